@@ -1,0 +1,1 @@
+"""dynadepth_core.cli."""

@@ -1,0 +1,17 @@
+"""`dynadepth kitti2bag` (not implemented yet: filled in by its issue)."""
+
+from __future__ import annotations
+
+import argparse
+
+from dynadepth_core.errors import DynaDepthError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the options of `dynadepth kitti2bag`."""
+    parser.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run `dynadepth kitti2bag`."""
+    raise DynaDepthError("'dynadepth kitti2bag' is not implemented in this version yet")

@@ -1,0 +1,17 @@
+"""`dynadepth replay` (not implemented yet: filled in by its issue)."""
+
+from __future__ import annotations
+
+import argparse
+
+from dynadepth_core.errors import DynaDepthError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the options of `dynadepth replay`."""
+    parser.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run `dynadepth replay`."""
+    raise DynaDepthError("'dynadepth replay' is not implemented in this version yet")
