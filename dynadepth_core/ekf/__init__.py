@@ -1,1 +1,22 @@
-"""dynadepth_core.ekf."""
+"""Camera-centric error-state EKF of DynaDepth (paper Sec. 3.2; docs/EKF.md).
+
+``fuse_interval`` fuses one (batched) frame interval of IMU samples with a pose-network
+measurement (training, per pair); ``RecursiveEkf`` carries velocity, gravity, biases and their
+covariance from interval to interval for the node.
+"""
+
+from dynadepth_core.ekf.config import ORIGINAL_NOISE, STATE_DIM, EkfConfig, initial_covariance
+from dynadepth_core.ekf.errors import EkfError
+from dynadepth_core.ekf.fusion import FusionResult, carry_covariance, fuse_interval, run_filter
+
+__all__ = [
+    "ORIGINAL_NOISE",
+    "STATE_DIM",
+    "EkfConfig",
+    "EkfError",
+    "FusionResult",
+    "carry_covariance",
+    "fuse_interval",
+    "initial_covariance",
+    "run_filter",
+]

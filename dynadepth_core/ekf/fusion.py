@@ -1,0 +1,268 @@
+"""Per-pair camera-centric EKF fusion: ``fuse_interval`` (the training mode of the paper, Sec. 3.2).
+
+One call propagates an 18-state error-state EKF over the IMU samples between frames k and k+1
+(:mod:`.propagation`), updates it with the pose network's relative pose and covariance
+(:mod:`.update`), injects the correction on the manifold (``R <- R Exp(dphi)``) and returns the
+fused ``T_ck_ck1`` with its covariance, the IMU-only prior, and ``v``/``g`` re-expressed in c_k+1.
+Everything is batched over B intervals and differentiable (w.r.t. the measurement, its covariance,
+``v``, ``g``, biases and the IMU samples).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from dynadepth_core.ekf.config import (
+    SL_BA,
+    SL_BG,
+    SL_G,
+    SL_P,
+    SL_PHI,
+    SL_V,
+    STATE_DIM,
+    EkfConfig,
+    initial_covariance,
+    noise_diagonal,
+)
+from dynadepth_core.ekf.errors import EkfError
+from dynadepth_core.ekf.propagation import NominalState, propagate
+from dynadepth_core.ekf.update import measurement_jacobian, measurement_model, update
+from dynadepth_core.geometry.so3 import make_transform, skew, so3_exp
+from dynadepth_core.imu.types import ImuInterval, ImuNoise
+
+__all__ = ["FusionResult", "carry_covariance", "fuse_interval", "run_filter"]
+
+
+@dataclass
+class FusionResult:
+    """Output of :func:`fuse_interval` for B intervals (frames c_k -> c_k+1).
+
+    T_ck_ck1 (B,4,4): fused relative pose (maps points of c_k+1 into c_k).
+    cov_pose (B,6,6): covariance of ``[Log R_ck_ck1, p_ck_ck1]`` (rad, m; the measurement's
+        coordinates, order [rotation, translation]) of the fused pose.
+    T_ck_ck1_prior (B,4,4), cov_pose_prior (B,6,6): the IMU-only propagation, same coordinates.
+    v_ck1 (B,3) [m/s], g_ck1 (B,3) [m/s^2]: fused IMU velocity at t_k+1 and gravity, in c_k+1 axes.
+    bias_gyro (B,3) [rad/s], bias_accel (B,3) [m/s^2]: fused biases (IMU frame).
+    P (B,18,18): posterior error-state covariance at t_k+1 in c_k coordinates
+        (order ``[dphi, dp, dv, dg, db_g, db_a]``); P_prior (B,18,18) before the update.
+    P_next (B,18,18): P carried to the next interval (v, g re-expressed in c_k+1; pose block zero).
+    gain_norm (B,): ``||H K||_F / sqrt(6)`` in [0, ~1]: fraction of the measurement taken.
+    innovation (B,6): ``xi - h(x_prior)``; nis (B,): ``innovation^T S^-1 innovation`` (chi^2, 6 dof).
+    dt_s (B,): interval length [s].
+    """
+
+    T_ck_ck1: torch.Tensor
+    cov_pose: torch.Tensor
+    T_ck_ck1_prior: torch.Tensor
+    cov_pose_prior: torch.Tensor
+    v_ck1: torch.Tensor
+    g_ck1: torch.Tensor
+    bias_gyro: torch.Tensor
+    bias_accel: torch.Tensor
+    P: torch.Tensor
+    P_prior: torch.Tensor
+    P_next: torch.Tensor
+    gain_norm: torch.Tensor
+    innovation: torch.Tensor
+    nis: torch.Tensor
+    dt_s: torch.Tensor
+
+
+def _batched(x: torch.Tensor | None, name: str, tail: tuple[int, ...], batch: int) -> torch.Tensor | None:
+    """Check ``x`` is ``(B, *tail)`` or ``tail`` (broadcast); return it as ``(B, *tail)``."""
+    if x is None:
+        return None
+    if not isinstance(x, torch.Tensor):
+        shape = ", ".join(map(str, tail))
+        raise EkfError(f"{name} must be a torch.Tensor of shape (B, {shape}), got {type(x).__name__}")
+    if tuple(x.shape) == tail:
+        return x.expand(batch, *tail)
+    if x.dim() != len(tail) + 1 or tuple(x.shape[1:]) != tail or x.shape[0] != batch:
+        shape = ", ".join(map(str, tail))
+        raise EkfError(f"{name} must have shape (B={batch}, {shape}) or ({shape}), got {tuple(x.shape)}")
+    return x
+
+
+def _check_finite(named: dict[str, torch.Tensor | None]) -> None:
+    for name, x in named.items():
+        if x is not None and not bool(torch.isfinite(x).all()):
+            raise EkfError(f"{name} contains NaN or inf: drop or repair that sample/prediction before fusing")
+
+
+def run_filter(
+    interval: ImuInterval,
+    T_cb: torch.Tensor,
+    v_ck: torch.Tensor,
+    g_ck: torch.Tensor,
+    noise: ImuNoise,
+    meas_phi: torch.Tensor | None,
+    meas_p: torch.Tensor | None,
+    meas_cov: torch.Tensor | None,
+    P0: torch.Tensor | None = None,
+    bias_gyro: torch.Tensor | None = None,
+    bias_accel: torch.Tensor | None = None,
+    config: EkfConfig | None = None,
+) -> FusionResult:
+    """:func:`fuse_interval` with an optional measurement: all three ``meas_*`` None means
+    propagation only (the result's fused fields then equal the prior, gain 0, NaN innovation/NIS)."""
+    config = config or EkfConfig()
+    if not isinstance(interval, ImuInterval):
+        raise EkfError(f"interval must be an ImuInterval, got {type(interval).__name__}")
+    gyro, accel = interval.gyro, interval.accel
+    if gyro.dim() != 3 or gyro.shape[-1] != 3 or accel.shape != gyro.shape or gyro.shape[1] < 1:
+        raise EkfError(
+            f"interval.gyro/accel must both be (B, N>=1, 3), got {tuple(gyro.shape)} and {tuple(accel.shape)}; "
+            "use stack_intervals() to batch single intervals"
+        )
+    has_meas = [x is not None for x in (meas_phi, meas_p, meas_cov)]
+    if any(has_meas) and not all(has_meas):
+        raise EkfError("pass all of meas_phi, meas_p, meas_cov (update) or none of them (propagation only)")
+    batch = gyro.shape[0]
+    T_cb_b = _batched(T_cb, "T_cb", (4, 4), batch)
+    v0 = _batched(v_ck, "v_ck", (3,), batch)
+    g0 = _batched(g_ck, "g_ck", (3,), batch)
+    mphi = _batched(meas_phi, "meas_phi", (3,), batch)
+    mp = _batched(meas_p, "meas_p", (3,), batch)
+    mcov = _batched(meas_cov, "meas_cov", (6, 6), batch)
+    P0_b = _batched(P0, "P0", (STATE_DIM, STATE_DIM), batch)
+    bg = _batched(bias_gyro, "bias_gyro", (3,), batch)
+    ba = _batched(bias_accel, "bias_accel", (3,), batch)
+    assert T_cb_b is not None and v0 is not None and g0 is not None
+    floats = [t for t in (gyro, accel, T_cb_b, v0, g0, mphi, mp, mcov, P0_b, bg, ba) if t is not None]
+    dtype = floats[0].dtype
+    for t in floats[1:]:
+        dtype = torch.promote_types(dtype, t.dtype)
+    if not dtype.is_floating_point:
+        raise EkfError(f"EKF inputs must be floating point (float32/float64), got {dtype}")
+    device = gyro.device
+    if config.check_finite:
+        _check_finite({"interval.gyro": gyro, "interval.accel": accel, "T_cb": T_cb_b, "v_ck": v0, "g_ck": g0,
+                       "meas_phi": mphi, "meas_p": mp, "meas_cov": mcov, "P0": P0_b, "bias_gyro": bg,
+                       "bias_accel": ba})
+
+    def cast(t: torch.Tensor) -> torch.Tensor:
+        return t.to(device=device, dtype=dtype)
+
+    zeros3 = torch.zeros(batch, 3, dtype=dtype, device=device)
+    bg = zeros3 if bg is None else cast(bg)
+    ba = zeros3 if ba is None else cast(ba)
+    P_init = initial_covariance(config, batch, dtype, device) if P0_b is None else cast(P0_b)
+    T_cb_b = cast(T_cb_b)
+    R_cb, p_cb = T_cb_b[:, :3, :3], T_cb_b[:, :3, 3]
+    R_bc = R_cb.transpose(-1, -2)
+    p_bc = -(R_bc @ p_cb[..., None]).squeeze(-1)
+    dt = interval.dt().to(device=device, dtype=dtype)
+    nominal, P_prior = propagate(
+        cast(gyro), cast(accel), dt, R_cb, p_cb, cast(v0), cast(g0), bg, ba, P_init,
+        noise_diagonal(noise, dtype, device),
+    )
+
+    phi_prior, p_prior = measurement_model(nominal.R_ck_bt, nominal.p_ck_bt, R_bc, p_bc)
+    H_prior = measurement_jacobian(phi_prior, nominal.R_ck_bt, R_cb, p_bc)
+    cov_prior = H_prior @ P_prior @ H_prior.transpose(-1, -2)
+    T_prior = make_transform(nominal.R_ck_bt @ R_bc, p_prior)
+
+    if mphi is None or mp is None or mcov is None:
+        post, P_post = nominal, P_prior
+        nan6 = torch.full((batch, 6), float("nan"), dtype=dtype, device=device)
+        innovation, nis, gain = nan6, nan6[:, 0], torch.zeros(batch, dtype=dtype, device=device)
+    else:
+        mcov = cast(mcov)
+        innovation = torch.cat((cast(mphi) - phi_prior, cast(mp) - p_prior), -1)
+        upd = update(P_prior, H_prior, innovation, 0.5 * (mcov + mcov.transpose(-1, -2)), config.jitter_for(dtype))
+        post = _inject(nominal, upd.dx)
+        P_post, nis, gain = upd.P, upd.nis, upd.gain_norm
+
+    phi_post, p_post = measurement_model(post.R_ck_bt, post.p_ck_bt, R_bc, p_bc)
+    H_post = measurement_jacobian(phi_post, post.R_ck_bt, R_cb, p_bc)
+    cov_pose = H_post @ P_post @ H_post.transpose(-1, -2)
+    R_ck_ck1 = post.R_ck_bt @ R_bc
+    R_ck1_ck = R_ck_ck1.transpose(-1, -2)
+    v_ck1 = (R_ck1_ck @ post.v_ck[..., None]).squeeze(-1)
+    g_ck1 = (R_ck1_ck @ post.g_ck[..., None]).squeeze(-1)
+    return FusionResult(
+        T_ck_ck1=make_transform(R_ck_ck1, p_post),
+        cov_pose=0.5 * (cov_pose + cov_pose.transpose(-1, -2)),
+        T_ck_ck1_prior=T_prior,
+        cov_pose_prior=0.5 * (cov_prior + cov_prior.transpose(-1, -2)),
+        v_ck1=v_ck1,
+        g_ck1=g_ck1,
+        bias_gyro=post.bias_gyro,
+        bias_accel=post.bias_accel,
+        P=P_post,
+        P_prior=P_prior,
+        P_next=carry_covariance(P_post, R_cb, R_ck1_ck, v_ck1, g_ck1),
+        gain_norm=gain,
+        innovation=innovation,
+        nis=nis,
+        dt_s=nominal.dt_s,
+    )
+
+
+def fuse_interval(
+    interval: ImuInterval,
+    T_cb: torch.Tensor,
+    v_ck: torch.Tensor,
+    g_ck: torch.Tensor,
+    meas_phi: torch.Tensor,
+    meas_p: torch.Tensor,
+    meas_cov: torch.Tensor,
+    noise: ImuNoise,
+    P0: torch.Tensor | None = None,
+    bias_gyro: torch.Tensor | None = None,
+    bias_accel: torch.Tensor | None = None,
+    config: EkfConfig | None = None,
+) -> FusionResult:
+    """Fuse the IMU motion of B intervals with a pose measurement each (paper Sec. 3.2).
+
+    interval: :class:`ImuInterval` with stamps (B,N) int64 ns, gyro (B,N,3) rad/s, accel (B,N,3)
+        m/s^2 specific force in the IMU frame b, mask (B,N); padding (dt = 0) changes nothing.
+    T_cb (B,4,4) or (4,4): IMU -> camera extrinsics.
+    v_ck (B,3): IMU velocity at t_k in c_k axes [m/s]; g_ck (B,3): gravity in c_k axes, pointing up
+        (|g| ~ 9.81 m/s^2).
+    meas_phi (B,3) rad, meas_p (B,3) m: the pose net's ``T_ck_ck1`` as rotation vector + translation;
+    meas_cov (B,6,6): its covariance, order [rotation, translation] (symmetrised here).
+    noise: continuous IMU noise densities (``Q_c`` of the paper).
+    P0 (B,18,18) | None: initial error covariance; default from ``config`` (DESIGN.md section 5).
+    bias_gyro, bias_accel (B,3) | None: nominal biases (default zero).
+    config: :class:`EkfConfig` (initial variances, jitter, finiteness check).
+    Returns a :class:`FusionResult`. dtype is the promotion of the inputs; device is the IMU's.
+    """
+    return run_filter(interval, T_cb, v_ck, g_ck, noise, meas_phi, meas_p, meas_cov, P0, bias_gyro, bias_accel, config)
+
+
+def _inject(nominal: NominalState, dx: torch.Tensor) -> NominalState:
+    """Apply the error-state correction on the manifold: ``R <- R Exp(dphi)``, the rest additive."""
+    return NominalState(
+        R_ck_bt=nominal.R_ck_bt @ so3_exp(dx[:, SL_PHI]),
+        p_ck_bt=nominal.p_ck_bt + dx[:, SL_P],
+        v_ck=nominal.v_ck + dx[:, SL_V],
+        g_ck=nominal.g_ck + dx[:, SL_G],
+        bias_gyro=nominal.bias_gyro + dx[:, SL_BG],
+        bias_accel=nominal.bias_accel + dx[:, SL_BA],
+        dt_s=nominal.dt_s,
+    )
+
+
+def carry_covariance(
+    P: torch.Tensor, R_cb: torch.Tensor, R_ck1_ck: torch.Tensor, v_ck1: torch.Tensor, g_ck1: torch.Tensor
+) -> torch.Tensor:
+    """Re-express the posterior covariance for the next interval (recursive mode).
+
+    With ``R_ck_bk1 = R_hat Exp(dphi)`` the new-frame velocity ``v' = R_cb R_ck_bk1^T v`` has the
+    error ``dv' = [v']x R_cb dphi + R_ck1_ck dv`` (likewise g); the relative pose restarts at zero
+    error in c_k+1 and the biases carry over. P (B,18,18), R_cb, R_ck1_ck (B,3,3), v_ck1, g_ck1 (B,3).
+    """
+    batch = P.shape[0]
+    J = P.new_zeros(batch, STATE_DIM, STATE_DIM)
+    J[:, SL_V, SL_PHI] = skew(v_ck1) @ R_cb
+    J[:, SL_V, SL_V] = R_ck1_ck
+    J[:, SL_G, SL_PHI] = skew(g_ck1) @ R_cb
+    J[:, SL_G, SL_G] = R_ck1_ck
+    eye3 = torch.eye(3, dtype=P.dtype, device=P.device)
+    J[:, SL_BG, SL_BG] = eye3
+    J[:, SL_BA, SL_BA] = eye3
+    out = J @ P @ J.transpose(-1, -2)
+    return 0.5 * (out + out.transpose(-1, -2))
