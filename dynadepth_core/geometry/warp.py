@@ -1,0 +1,80 @@
+"""Differentiable inverse warp: reconstruct a target view by sampling a source image.
+
+Each target pixel ``y`` with depth ``z`` is backprojected, moved into the source camera by
+``T_src_tgt`` and projected: ``y_src ~ K (R_src_tgt z K^-1 y + p_src_tgt)`` (paper Eq. 6's
+``K R K^-1 y + K p / z`` after multiplying by z). The source image is then sampled bilinearly at
+``y_src`` (monodepth2-style backwarping; Jaderberg et al. 2015 spatial transformer sampling).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from dynadepth_core.geometry.camera import backproject, project
+from dynadepth_core.geometry.errors import GeometryError
+
+__all__ = ["inverse_warp", "pixel_to_grid"]
+
+PADDING_MODES = ("border", "zeros")
+
+
+def pixel_to_grid(pix: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """Pixel-centre coordinates ``(B, H, W, 2)`` -> ``grid_sample`` coordinates for
+    ``align_corners=False`` (pixel ``j``'s centre at ``(2 j + 1) / W - 1``)."""
+    scale = torch.tensor([2.0 / width, 2.0 / height], dtype=pix.dtype, device=pix.device)
+    return (pix + 0.5) * scale - 1.0
+
+
+def inverse_warp(
+    src: torch.Tensor,
+    depth_tgt: torch.Tensor,
+    T_src_tgt: torch.Tensor,
+    K: torch.Tensor,
+    padding_mode: str = "border",
+    min_depth: float = 1e-3,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sample ``src (B, C, H, W)`` at the projection of every target pixel.
+
+    Args:
+        src: source image (B, C, H, W).
+        depth_tgt: target depth (B, 1, H, W) [m]; non-positive or non-finite depth is invalid.
+        T_src_tgt: (B, 4, 4) maps target-frame points into the source frame. To reconstruct
+            frame k from frame k+1 pass ``T_ck1_ck = transform_inverse(T_ck_ck1)``.
+        K: (B, 3, 3) intrinsics of both views (same camera).
+        padding_mode: ``"border"`` or ``"zeros"`` for samples outside the source image.
+        min_depth: points with depth below this [m] in either view count as invalid.
+
+    Returns:
+        ``warped (B, C, H, W)`` and ``valid (B, 1, H, W)`` float (1 where the target depth is
+        positive, the point lies in front of the source camera and projects inside the source
+        image's pixel centres ``[0, W-1] x [0, H-1]``).
+    """
+    if padding_mode not in PADDING_MODES:
+        raise GeometryError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
+    if src.ndim != 4 or depth_tgt.ndim != 4 or depth_tgt.shape[1] != 1:
+        raise GeometryError(
+            f"inverse_warp needs src (B, C, H, W) and depth_tgt (B, 1, H, W); got "
+            f"{tuple(src.shape)}, {tuple(depth_tgt.shape)}"
+        )
+    b, _, h, w = src.shape
+    if depth_tgt.shape != (b, 1, h, w) or T_src_tgt.shape != (b, 4, 4) or K.shape != (b, 3, 3):
+        raise GeometryError(
+            f"inverse_warp shapes disagree: src {tuple(src.shape)}, depth_tgt {tuple(depth_tgt.shape)}, "
+            f"T_src_tgt {tuple(T_src_tgt.shape)} (want (B, 4, 4)), K {tuple(K.shape)} (want (B, 3, 3))"
+        )
+    finite = torch.isfinite(depth_tgt)
+    depth = torch.where(finite, depth_tgt, torch.zeros_like(depth_tgt))
+    points_tgt = backproject(depth, K)
+    T = T_src_tgt.to(depth.dtype)
+    points_src = (T[:, :3, :3] @ points_tgt.reshape(b, 3, h * w) + T[:, :3, 3:4]).reshape(b, 3, h, w)
+    pix, z_src = project(points_src, K, eps=min_depth)
+    u, v = pix[..., 0], pix[..., 1]
+    inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    valid = finite & (depth > min_depth) & (z_src > min_depth) & inside[:, None]
+    grid = pixel_to_grid(pix, h, w)
+    # Points behind either camera get a grid far outside, so they sample padding, not garbage.
+    behind = ~(finite & (depth > min_depth) & (z_src > min_depth))[:, 0, :, :, None]
+    grid = torch.where(behind, torch.full_like(grid, -2.0), grid)
+    warped = F.grid_sample(src, grid.to(src.dtype), mode="bilinear", padding_mode=padding_mode, align_corners=False)
+    return warped, valid.to(src.dtype)
