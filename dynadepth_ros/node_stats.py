@@ -1,0 +1,157 @@
+"""Bookkeeping of ``depth_node``: rates, latencies, bad-input counters and the /diagnostics message.
+
+Kept apart from the node so the node file only declares, converts, delegates and publishes.
+Clocks: rates and processing times use the wall clock (``time.monotonic``); the stamp-to-publish
+latency uses the node clock (``/clock`` under ``use_sim_time``), as a user measuring it would.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from std_msgs.msg import Header
+
+from dynadepth_core.estimator.types import EstimatorStats
+
+# chi^2 with 6 degrees of freedom at 99.9 %: a pose-net innovation beyond it is suspicious.
+NIS_CHI2_6DOF_999 = 22.46
+
+
+class RateMeter:
+    """Events per second over a sliding wall-clock window."""
+
+    def __init__(self, window_s: float = 5.0) -> None:
+        self.window_s = window_s
+        self._times: deque[float] = deque()
+        self.total = 0
+
+    def tick(self, now: float | None = None) -> None:
+        """Count one event."""
+        now = time.monotonic() if now is None else now
+        self._times.append(now)
+        self.total += 1
+        while self._times and now - self._times[0] > self.window_s:
+            self._times.popleft()
+
+    def rate(self, now: float | None = None) -> float:
+        """Events per second in the window (0 with fewer than two events)."""
+        now = time.monotonic() if now is None else now
+        while self._times and now - self._times[0] > self.window_s:
+            self._times.popleft()
+        if len(self._times) < 2:
+            return 0.0
+        span = self._times[-1] - self._times[0]
+        return (len(self._times) - 1) / span if span > 0 else 0.0
+
+
+class BadInput:
+    """Counts bad messages per kind and logs one warning per kind at most every ``period_s``."""
+
+    def __init__(self, warn: Callable[[str], None], period_s: float = 10.0) -> None:
+        self._warn = warn
+        self.period_s = period_s
+        self.counts: dict[str, int] = {}
+        self._last: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    def report(self, kind: str, text: str) -> None:
+        """Count a bad message of ``kind``; warn unless this kind warned within ``period_s``."""
+        now = time.monotonic()
+        with self._lock:
+            self.counts[kind] = self.counts.get(kind, 0) + 1
+            last = self._last.get(kind)
+            if last is not None and now - last < self.period_s:
+                return
+            self._last[kind] = now
+            count = self.counts[kind]
+        suffix = f" ({count} so far; next warning of this kind in >= {self.period_s:.0f} s)" if count > 1 else ""
+        self._warn(f"[{kind}] {text}{suffix}")
+
+
+class NodeStats:
+    """Everything /diagnostics reports (thread-safe enough: counters only grow, deques are bounded)."""
+
+    def __init__(self) -> None:
+        self.images = RateMeter()
+        self.imu = RateMeter()
+        self.depth = RateMeter()
+        self.latency_s: deque[float] = deque(maxlen=200)
+        self.processing_s: deque[float] = deque(maxlen=200)
+        self.frames_dropped_stale = 0
+        self.imu_queue_overflow = 0
+        self.imu_gaps_seen = 0
+        self.resets = 0
+        self.last_reset_reason = ""
+        self.vision_only = False
+        self.frames_vision_only = 0
+        self.no_camera_info = 0
+        self.last_imu_ns: int | None = None
+
+    def latency_percentiles(self) -> tuple[float, float]:
+        """(p50, p95) stamp-to-publish latency in ms (NaN before the first frame)."""
+        if not self.latency_s:
+            return float("nan"), float("nan")
+        arr = np.asarray(self.latency_s) * 1e3
+        return float(np.percentile(arr, 50)), float(np.percentile(arr, 95))
+
+    def diagnostics(
+        self, header: Header, name: str, est: EstimatorStats | None, bad: dict[str, int]
+    ) -> DiagnosticArray:
+        """One DiagnosticArray with the node's status and its key values."""
+        now = time.monotonic()
+        p50, p95 = self.latency_percentiles()
+        proc = float(np.mean(self.processing_s)) * 1e3 if self.processing_s else float("nan")
+        values: dict[str, str] = {
+            "image_rate_hz": f"{self.images.rate(now):.2f}",
+            "imu_rate_hz": f"{self.imu.rate(now):.1f}",
+            "depth_rate_hz": f"{self.depth.rate(now):.2f}",
+            "frames_received": str(self.images.total),
+            "frames_published": str(self.depth.total),
+            "frames_dropped_stale": str(self.frames_dropped_stale),
+            "latency_p50_ms": f"{p50:.1f}",
+            "latency_p95_ms": f"{p95:.1f}",
+            "processing_mean_ms": f"{proc:.1f}",
+            "imu_received": str(self.imu.total),
+            "imu_queue_overflow": str(self.imu_queue_overflow),
+            "imu_gaps": str(self.imu_gaps_seen),
+            "vision_only": str(self.vision_only).lower(),
+            "frames_vision_only": str(self.frames_vision_only),
+            "filter_resets": str(self.resets),
+            "last_reset_reason": self.last_reset_reason,
+            "frames_without_camera_info": str(self.no_camera_info),
+        }
+        health = "ok"
+        if est is not None:
+            values.update({
+                "estimator_frames_in": str(est.frames_in),
+                "estimator_frames_processed": str(est.frames_processed),
+                "estimator_frames_dropped": str(est.frames_dropped),
+                "estimator_imu_rejected": str(est.imu_rejected),
+                "estimator_imu_overflow": str(est.imu_overflow),
+                "estimator_imu_gaps": str(est.imu_gaps),
+                "nets_mean_ms": f"{est.nets_mean_s * 1e3:.1f}",
+                "imu_ekf_mean_ms": f"{est.imu_ekf_mean_s * 1e3:.2f}",
+                "ekf_gain_norm": f"{est.last_gain_norm:.4g}",
+                "ekf_nis": f"{est.last_nis:.3g}",
+            })
+            if np.isfinite(est.last_nis) and est.last_nis > NIS_CHI2_6DOF_999:
+                health = "innovation above the chi2(6) 99.9 % bound"
+        values["filter_health"] = health
+        for kind, count in sorted(bad.items()):
+            values[f"bad_{kind}"] = str(count)
+        status = DiagnosticStatus(name=name, hardware_id="dynadepth", level=DiagnosticStatus.WARN)
+        if self.depth.total == 0:
+            status.message = "no depth published yet"
+        elif self.vision_only:
+            status.message = "vision-only: no usable IMU, odometry from the pose net"
+        elif health != "ok" or bad:
+            status.message = "running; " + (health if health != "ok" else "bad input seen")
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "running, camera-IMU fusion"
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        return DiagnosticArray(header=header, status=[status])

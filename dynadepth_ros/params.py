@@ -1,0 +1,346 @@
+"""Parameters of ``depth_node``: declared with descriptions and ranges, read into a typed record.
+
+Every parameter is listed once in :data:`PARAMETERS` (name, default, description, range/choices,
+whether it can change at run time). ``config/depth_node.yaml`` documents each key; a test checks
+that the YAML and this table agree. Nested YAML keys map to dotted names (``qos.image.depth``).
+
+Run-time changes: the model parameters (checkpoint, device, precision, input size, output
+resolution) and the estimator parameters (extrinsics, time offset, noise) rebuild the estimator on
+the next frame; topics, QoS and frames are read only (restart the node to change them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from dynadepth_core.errors import DynaDepthError
+from dynadepth_core.estimator.config import (
+    BACKENDS,
+    DEVICES,
+    PRECISIONS,
+    VG_INITS,
+    EstimatorConfig,
+)
+from dynadepth_core.imu.types import ImuNoise
+from dynadepth_ros.errors import ParameterError
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One node parameter: default, description, optional range or choices, run-time changeable."""
+
+    name: str
+    default: Any
+    description: str
+    int_range: tuple[int, int, int] | None = None  # (from, to, step)
+    float_range: tuple[float, float] | None = None
+    choices: tuple[str, ...] | None = None
+    dynamic: bool = False
+
+
+_QOS_TOPICS = ("image", "camera_info", "imu", "outputs")
+
+_EST = EstimatorConfig()
+_NOISE = ImuNoise()
+
+PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec(
+        "checkpoint", "",
+        "model checkpoint (.pt); empty = the model shipped with the package; 'random' = an untrained model "
+        "(tests, benchmarks)",
+        dynamic=True,
+    ),
+    ParamSpec("device", "auto", "inference device (auto = cuda if available)", choices=DEVICES, dynamic=True),
+    ParamSpec(
+        "precision", "auto", "inference precision: auto = bf16 on CPUs with AMX/AVX-512 bf16, fp16 on CUDA, else fp32",
+        choices=PRECISIONS, dynamic=True,
+    ),
+    ParamSpec("backend", "eager", "inference backend (compile = torch.compile)", choices=BACKENDS, dynamic=True),
+    ParamSpec("input_width", 0, "network input width [px], a multiple of 32; 0 = the checkpoint's",
+              int_range=(0, 4096, 32), dynamic=True),
+    ParamSpec("input_height", 0, "network input height [px], a multiple of 32; 0 = the checkpoint's",
+              int_range=(0, 4096, 32), dynamic=True),
+    ParamSpec(
+        "output_resolution", "input",
+        "resolution of ~/depth: input = the input image's (pixel aligned with it), model = the network's",
+        choices=("input", "model"), dynamic=True,
+    ),
+    ParamSpec("max_depth_m", 0.0, "depths beyond this [m] are published as NaN; 0 = keep all",
+              float_range=(0.0, 1000.0), dynamic=True),
+    ParamSpec(
+        "T_cam_imu", [0.0],
+        "extrinsics T_cam_imu (maps IMU-frame points into the camera optical frame): 16 values row-major, "
+        "or 7 values [x, y, z, qx, qy, qz, qw] (m); [0.0] = identity",
+        dynamic=True,
+    ),
+    ParamSpec("time_offset_s", 0.0, "camera-IMU clock offset [s]: t_imu = t_camera + offset",
+              float_range=(-1.0, 1.0), dynamic=True),
+    ParamSpec("noise.gyro_noise", _NOISE.gyro_noise, "gyro white-noise density [rad/s/sqrt(Hz)]",
+              float_range=(0.0, 1.0), dynamic=True),
+    ParamSpec("noise.accel_noise", _NOISE.accel_noise, "accelerometer white-noise density [m/s^2/sqrt(Hz)]",
+              float_range=(0.0, 10.0), dynamic=True),
+    ParamSpec("noise.gyro_bias_rw", _NOISE.gyro_bias_rw, "gyro bias random walk [rad/s^2/sqrt(Hz)]",
+              float_range=(0.0, 1.0), dynamic=True),
+    ParamSpec("noise.accel_bias_rw", _NOISE.accel_bias_rw, "accelerometer bias random walk [m/s^3/sqrt(Hz)]",
+              float_range=(0.0, 10.0), dynamic=True),
+    ParamSpec("estimator.imu_buffer_len", _EST.imu_buffer_len, "IMU ring-buffer capacity [samples]",
+              int_range=(16, 1_000_000, 1), dynamic=True),
+    ParamSpec("estimator.max_pending_frames", _EST.max_pending_frames,
+              "frames waiting for IMU coverage inside the estimator; beyond it the oldest is dropped",
+              int_range=(1, 64, 1), dynamic=True),
+    ParamSpec("estimator.frame_wait_timeout_s", _EST.frame_wait_timeout_s,
+              "a frame waits at most this long [s, stream time] for IMU, then runs vision-only",
+              float_range=(1e-3, 10.0), dynamic=True),
+    ParamSpec("estimator.imu_absent_s", _EST.imu_absent_s,
+              "newest IMU older than this [s] before the frame: vision-only at once (no wait)",
+              float_range=(1e-3, 60.0), dynamic=True),
+    ParamSpec("estimator.max_imu_gap_s", _EST.max_imu_gap_s,
+              "an IMU gap longer than this [s] inside a frame interval: that pair is vision-only",
+              float_range=(1e-4, 10.0), dynamic=True),
+    ParamSpec("estimator.backwards_jump_s", _EST.backwards_jump_s,
+              "a stamp older than the newest by more than this [s] is a time jump (filter reset)",
+              float_range=(1e-3, 3600.0), dynamic=True),
+    ParamSpec("estimator.long_gap_s", _EST.long_gap_s, "frames further apart than this [s] reset the filter",
+              float_range=(1e-3, 3600.0), dynamic=True),
+    ParamSpec("estimator.vg_init", _EST.vg_init,
+              "filter initialisation of velocity/gravity: nets, or static (rig starts at rest)",
+              choices=VG_INITS, dynamic=True),
+    ParamSpec("estimator.gravity_align_odom", _EST.gravity_align_odom,
+              "start odom gravity-aligned (z up, yaw 0) instead of at the first base_link pose", dynamic=True),
+    ParamSpec("estimator.random_preset", "", "model preset of checkpoint 'random'; empty = its default",
+              dynamic=True),
+    ParamSpec("estimator.seed", _EST.seed, "seed of checkpoint 'random'", int_range=(0, 2**31 - 1, 1), dynamic=True),
+    ParamSpec("odom_frame", "odom", "REP 105 odometry frame (header of ~/odometry and ~/ego_motion's parent)"),
+    ParamSpec("base_frame", "base_link", "REP 105 robot frame (child of ~/odometry); the IMU frame of the rig"),
+    ParamSpec("compressed", False, "subscribe sensor_msgs/CompressedImage on image/compressed instead of image"),
+    ParamSpec("publish.colored", True, "publish ~/depth/colored (rgb8 preview; computed only while subscribed)"),
+    ParamSpec("publish.points", False, "publish ~/points (sensor_msgs/PointCloud2 from the depth)"),
+    ParamSpec("publish.points_stride", 2, "use every n-th pixel (both directions) for ~/points",
+              int_range=(1, 64, 1)),
+    ParamSpec("publish.tf", True, "broadcast TF odom -> base_link (only where tf2_ros is importable)"),
+    ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics [s]", float_range=(0.1, 60.0)),
+    ParamSpec("imu_queue_len", 20000, "hand-off queue IMU callback -> estimator [samples] (bounded; overflow counted)",
+              int_range=(16, 1_000_000, 1)),
+    *(
+        spec
+        for topic in _QOS_TOPICS
+        for spec in (
+            ParamSpec(
+                f"qos.{topic}.reliability", "reliable" if topic == "outputs" else "best_effort",
+                "QoS reliability of " + ("the published topics" if topic == "outputs" else f"the {topic} subscription"),
+                choices=("best_effort", "reliable"),
+            ),
+            ParamSpec(
+                f"qos.{topic}.depth", 1000 if topic == "imu" else (10 if topic == "outputs" else 5),
+                "QoS history depth (keep last) [messages]", int_range=(1, 100000, 1),
+            ),
+        )
+    ),
+)
+SPECS: dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETERS}
+
+
+def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    text = spec.description
+    if spec.choices:
+        text += f" (one of: {', '.join(spec.choices)})"
+    desc = ParameterDescriptor(description=text, read_only=not spec.dynamic)
+    if spec.int_range is not None:
+        lo, hi, step = spec.int_range
+        desc.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=step)]
+    if spec.float_range is not None:
+        desc.floating_point_range = [
+            FloatingPointRange(from_value=spec.float_range[0], to_value=spec.float_range[1], step=0.0)
+        ]
+    if isinstance(spec.default, list):
+        desc.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+        desc.dynamic_typing = True  # accept [1, 0, ...] written as integers in YAML
+    return desc
+
+
+def declare_parameters(node: Node) -> None:
+    """Declare every parameter of :data:`PARAMETERS` on ``node`` (values from --params-file win)."""
+    for spec in PARAMETERS:
+        node.declare_parameter(spec.name, spec.default, _descriptor(spec))
+
+
+def check_value(name: str, value: Any) -> None:
+    """Raise ParameterError when ``value`` is not allowed for parameter ``name`` (choices, T_cam_imu)."""
+    spec = SPECS[name]
+    if spec.choices is not None and value not in spec.choices:
+        raise ParameterError(f"parameter {name} = {value!r} is not one of {', '.join(spec.choices)}")
+    if name == "T_cam_imu":
+        extrinsics_matrix(list(value))
+
+
+def extrinsics_matrix(values: list[float]) -> np.ndarray | None:
+    """T_cam_imu from 16 row-major values or [x, y, z, qx, qy, qz, qw]; None for the default [0.0]."""
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.size <= 1:
+        return None
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"T_cam_imu has non-finite values {values}")
+    if arr.size == 16:
+        T_cb = arr.reshape(4, 4)
+        R = T_cb[:3, :3]
+        if not np.allclose(T_cb[3], [0, 0, 0, 1]) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4):
+            raise ParameterError("T_cam_imu (16 values) must be a rigid transform: orthonormal R, last row 0 0 0 1")
+        return T_cb
+    if arr.size == 7:
+        q = arr[3:]
+        norm = float(np.linalg.norm(q))
+        if abs(norm - 1.0) > 1e-3:
+            raise ParameterError(f"T_cam_imu quaternion [qx, qy, qz, qw] has norm {norm:.4f}; it must be unit")
+        x, y, z, w = q / norm
+        R = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ])
+        T_cb = np.eye(4)
+        T_cb[:3, :3] = R
+        T_cb[:3, 3] = arr[:3]
+        return T_cb
+    raise ParameterError(f"T_cam_imu needs 16 values (row-major 4x4) or 7 ([x y z qx qy qz qw]), got {arr.size}")
+
+
+@dataclass
+class QosSettings:
+    """Reliability and history depth of one topic group."""
+
+    reliability: str
+    depth: int
+
+    def profile(self) -> QoSProfile:
+        """The rclpy QoS profile (keep-last, volatile)."""
+        rel = ReliabilityPolicy.RELIABLE if self.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.depth, reliability=rel)
+
+
+@dataclass
+class NodeParams:
+    """All parameters of the node, typed: the estimator's config plus the ROS-side settings."""
+
+    estimator: EstimatorConfig
+    odom_frame: str = "odom"
+    base_frame: str = "base_link"
+    compressed: bool = False
+    publish_colored: bool = True
+    publish_points: bool = False
+    points_stride: int = 2
+    publish_tf: bool = True
+    diagnostics_period_s: float = 1.0
+    imu_queue_len: int = 20000
+    qos: dict[str, QosSettings] = field(default_factory=dict)
+
+
+def read_parameters(node: Node) -> NodeParams:
+    """The node's current parameter values as :class:`NodeParams` (validated)."""
+    values = {spec.name: node.get_parameter(spec.name).value for spec in PARAMETERS}
+    return params_from_values(values)
+
+
+def estimator_config_from_values(merged: dict[str, Any]) -> EstimatorConfig:
+    """Map the node parameters onto :class:`EstimatorConfig` (1:1 apart from units and spelling)."""
+    checkpoint = str(merged["checkpoint"]).strip()
+    width, height = int(merged["input_width"]), int(merged["input_height"])
+    if (width == 0) != (height == 0):
+        raise ParameterError(f"set both input_width and input_height (or both 0), got {width}x{height}")
+    T_cb = extrinsics_matrix(list(merged["T_cam_imu"]))
+    max_depth = float(merged["max_depth_m"])
+    preset = str(merged["estimator.random_preset"]).strip()
+    values: dict[str, Any] = {
+        "checkpoint": checkpoint or None,
+        "device": str(merged["device"]),
+        "precision": str(merged["precision"]),
+        "backend": str(merged["backend"]),
+        "input_size": (height, width) if width else None,
+        "depth_at_input_resolution": merged["output_resolution"] == "input",
+        "max_output_depth_m": max_depth if max_depth > 0 else None,
+        "T_cb": T_cb if T_cb is not None else np.eye(4),
+        "time_offset_ns": round(float(merged["time_offset_s"]) * 1e9),
+        "imu_noise": ImuNoise(**{k.split(".", 1)[1]: float(v) for k, v in merged.items() if k.startswith("noise.")}),
+        "random_preset": preset or None,
+    }
+    for name, value in merged.items():
+        if name.startswith("estimator.") and name != "estimator.random_preset":
+            values[name.split(".", 1)[1]] = value
+    try:
+        return EstimatorConfig.from_dict(values)
+    except DynaDepthError as err:
+        raise ParameterError(f"invalid estimator parameters: {err}") from err
+
+
+def params_from_values(values: dict[str, Any]) -> NodeParams:
+    """Build :class:`NodeParams` from a {dotted name: value} dict (missing names take defaults).
+
+    Unknown names are rejected (a typo in a params file would otherwise be ignored silently).
+    """
+    unknown = sorted(set(values) - set(SPECS) - {"use_sim_time"})
+    if unknown:
+        raise ParameterError(f"unknown depth_node parameter(s) {unknown}; see config/depth_node.yaml")
+    merged = {spec.name: spec.default for spec in PARAMETERS}
+    merged.update({k: v for k, v in values.items() if k in SPECS})
+    for name, value in merged.items():
+        check_value(name, value)
+    return NodeParams(
+        estimator=estimator_config_from_values(merged),
+        odom_frame=str(merged["odom_frame"]),
+        base_frame=str(merged["base_frame"]),
+        compressed=bool(merged["compressed"]),
+        publish_colored=bool(merged["publish.colored"]),
+        publish_points=bool(merged["publish.points"]),
+        points_stride=int(merged["publish.points_stride"]),
+        publish_tf=bool(merged["publish.tf"]),
+        diagnostics_period_s=float(merged["diagnostics_period_s"]),
+        imu_queue_len=int(merged["imu_queue_len"]),
+        qos={
+            topic: QosSettings(str(merged[f"qos.{topic}.reliability"]), int(merged[f"qos.{topic}.depth"]))
+            for topic in _QOS_TOPICS
+        },
+    )
+
+
+def parameters_to_yaml_dict(node: Node, node_name: str = "depth_node") -> dict[str, Any]:
+    """The node's declared parameters as a nested ``--params-file`` dict (like ``ros2 param dump``)."""
+    nested: dict[str, Any] = {}
+    for spec in PARAMETERS:
+        value = node.get_parameter(spec.name).value
+        if hasattr(value, "tolist"):
+            value = value.tolist()
+        elif isinstance(value, (list, tuple)) or type(value).__name__ == "array":
+            value = list(value)
+        parts = spec.name.split(".")
+        cursor = nested
+        for part in parts[:-1]:
+            cursor = cursor.setdefault(part, {})
+        cursor[parts[-1]] = value
+    return {node_name: {"ros__parameters": nested}}
+
+
+def flatten_yaml_parameters(data: dict[str, Any], node_name: str = "depth_node") -> dict[str, Any]:
+    """{dotted name: value} of a ``--params-file`` dict (the inverse of :func:`parameters_to_yaml_dict`)."""
+    params = data.get(node_name, data.get("/**", {})).get("ros__parameters", {})
+    flat: dict[str, Any] = {}
+
+    def walk(prefix: str, tree: dict[str, Any]) -> None:
+        for key, value in tree.items():
+            name = f"{prefix}{key}"
+            if isinstance(value, dict):
+                walk(name + ".", value)
+            else:
+                flat[name] = value
+
+    walk("", params)
+    return flat
