@@ -1,0 +1,200 @@
+"""Configuration of the estimator facade: one typed dataclass, validated, loadable from a dict.
+
+The ROS node maps its parameters 1:1 onto these fields (``EstimatorConfig.from_dict``), and
+``dynadepth replay`` fills them from its options, so both run the very same estimator.
+
+Clocks: image stamps are on the camera clock, IMU stamps on the IMU clock, with
+``t_imu = t_cam + time_offset_ns``. All durations are in seconds (float) except that offset (int ns).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from dynadepth_core.estimator.errors import EstimatorConfigError
+from dynadepth_core.imu.types import ImuNoise
+
+Device = Literal["auto", "cpu", "cuda"]
+Precision = Literal["auto", "fp32", "bf16", "fp16"]
+Backend = Literal["eager", "compile"]
+VgInit = Literal["nets", "static"]
+
+DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+BACKENDS = ("eager", "compile")
+VG_INITS = ("nets", "static")
+RANDOM_CHECKPOINT = "random"
+"""``checkpoint`` value that builds a randomly initialised model (tests, benchmarks; no weights)."""
+
+
+def _eye4() -> np.ndarray:
+    return np.eye(4, dtype=np.float64)
+
+
+@dataclass
+class EstimatorConfig:
+    """Everything the estimator needs besides the sensor streams.
+
+    Model and inference
+        checkpoint: path of a ``.pt`` checkpoint; ``None`` = the shipped model
+            (``training.checkpoint.default_checkpoint_path()``); ``"random"`` = a randomly
+            initialised model of ``random_preset`` (for tests/benchmarks; seeded by ``seed``).
+        device: ``auto`` (cuda if available, else cpu), ``cpu``, ``cuda``.
+        precision: ``auto`` (bf16 on CPUs with AMX/avx512_bf16, fp16 on CUDA, else fp32),
+            ``fp32``, ``bf16``, ``fp16`` (fp16 only on CUDA).
+        backend: ``eager`` or ``compile`` (``torch.compile``; needs a C++ compiler on CPU).
+        channels_last: ``None`` = on for bf16/fp16, off for fp32; or force it.
+        input_size: network input ``(H, W)`` in pixels; ``None`` = the checkpoint's.
+        depth_at_input_resolution: output depth at the input image's resolution (pixel-aligned
+            with it; default) or at the network's.
+        max_output_depth_m: depths beyond this are NaN in the output (``None`` = keep all).
+
+    Sensors
+        T_cb: camera-from-IMU extrinsics ``T_cam_imu`` (4, 4), ``x_c = T_cb x_b``; the IMU frame
+            ``b`` is ``base_link`` of the published odometry.
+        time_offset_ns: camera-IMU clock offset, ``t_imu = t_cam + time_offset_ns``.
+        imu_noise: continuous-time noise densities (:class:`~dynadepth_core.imu.types.ImuNoise`).
+
+    Buffering and robustness
+        imu_buffer_len: IMU ring-buffer capacity in samples (oldest dropped first; never blocks).
+        max_pending_frames: frames waiting for IMU coverage; beyond it the oldest is dropped.
+        frame_wait_timeout_s: a frame waits at most this long (stream time) for IMU coverage of
+            ``t + offset``, then runs vision-only with ``flags.imu_timeout``.
+        imu_absent_s: if the newest IMU sample is older than ``t + offset - imu_absent_s`` (or
+            there was none), the frame runs vision-only at once instead of waiting.
+        max_imu_gap_s: IMU samples further apart than this inside a frame interval make it
+            untrusted: that pair runs vision-only with ``flags.imu_gap``.
+        reset_on_backwards_jump: reset filter and buffers when time jumps backwards (bag loop).
+        backwards_jump_s: a stamp older than the newest by more than this is a time jump; a
+            smaller step backwards is an out-of-order sample and is rejected (counted).
+        long_gap_s: frames further apart than this reset the filter (``flags.reset``).
+
+    Filter initialisation (recursive EKF, see docs/ESTIMATOR.md)
+        vg_init: ``nets`` = v and g from the velocity/gravity nets on the first pair; ``static`` =
+            the rig starts at rest (v = 0, g from the mean accelerometer reading).
+        p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis.
+        p0_bias_gyro_var, p0_bias_accel_var: initial bias variances per axis.
+        gravity_align_odom: start ``odom`` gravity-aligned (z up, REP 103) from the first gravity
+            estimate, yaw 0; otherwise ``odom`` = the first ``base_link`` pose.
+        seed: RNG seed of the ``"random"`` model.
+        random_preset: ``nets.preset_config`` name of the ``"random"`` model (``cpu`` | ``paper``).
+    """
+
+    checkpoint: str | None = None
+    device: str = "auto"
+    precision: str = "auto"
+    backend: str = "eager"
+    channels_last: bool | None = None
+    input_size: tuple[int, int] | None = None
+    depth_at_input_resolution: bool = True
+    max_output_depth_m: float | None = None
+
+    T_cb: np.ndarray = field(default_factory=_eye4)
+    time_offset_ns: int = 0
+    imu_noise: ImuNoise = field(default_factory=ImuNoise)
+
+    imu_buffer_len: int = 4096
+    max_pending_frames: int = 4
+    frame_wait_timeout_s: float = 0.1
+    imu_absent_s: float = 0.5
+    max_imu_gap_s: float = 0.05
+    reset_on_backwards_jump: bool = True
+    backwards_jump_s: float = 0.5
+    long_gap_s: float = 1.0
+
+    vg_init: str = "nets"
+    p0_vel_var: float = 1e-2
+    p0_grav_var: float = 1e-4
+    p0_bias_gyro_var: float = 1e-8
+    p0_bias_accel_var: float = 1e-2
+    gravity_align_odom: bool = True
+    seed: int = 0
+    random_preset: str = "cpu"
+
+    def __post_init__(self) -> None:
+        self.T_cb = np.asarray(self.T_cb, dtype=np.float64)
+        if self.input_size is not None:
+            self.input_size = (int(self.input_size[0]), int(self.input_size[1]))
+        if isinstance(self.imu_noise, dict):
+            self.imu_noise = ImuNoise(**self.imu_noise)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`EstimatorConfigError` naming the first bad value and what is allowed."""
+        _choice("device", self.device, DEVICES)
+        _choice("precision", self.precision, PRECISIONS)
+        _choice("backend", self.backend, BACKENDS)
+        _choice("vg_init", self.vg_init, VG_INITS)
+        if self.T_cb.shape != (4, 4) or not np.isfinite(self.T_cb).all():
+            raise EstimatorConfigError(f"T_cb must be a finite 4x4 matrix (T_cam_imu), got shape {self.T_cb.shape}")
+        rot = self.T_cb[:3, :3]
+        orthonormal = np.abs(rot @ rot.T - np.eye(3)).max() <= 1e-4 and np.linalg.det(rot) > 0
+        if not orthonormal or np.any(self.T_cb[3] != [0, 0, 0, 1]):
+            raise EstimatorConfigError(
+                "T_cb must be a rigid transform: orthonormal rotation with det +1 and last row [0, 0, 0, 1]"
+            )
+        if self.input_size is not None and (min(self.input_size) < 32 or any(s % 32 for s in self.input_size)):
+            raise EstimatorConfigError(
+                f"input_size must be (H, W) multiples of 32 (the encoder's stride), got {self.input_size}"
+            )
+        for name in ("imu_buffer_len", "max_pending_frames"):
+            if int(getattr(self, name)) < 1:
+                raise EstimatorConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        positive = (
+            "frame_wait_timeout_s", "imu_absent_s", "max_imu_gap_s", "backwards_jump_s", "long_gap_s",
+            "p0_vel_var", "p0_grav_var", "p0_bias_gyro_var", "p0_bias_accel_var",
+        )
+        for name in positive:
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value <= 0:
+                raise EstimatorConfigError(f"{name} must be a positive finite number, got {value}")
+        if self.max_output_depth_m is not None and not self.max_output_depth_m > 0:
+            raise EstimatorConfigError(f"max_output_depth_m must be > 0 or None, got {self.max_output_depth_m}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> EstimatorConfig:
+        """Build from a plain dict (YAML / ROS parameters); unknown keys are rejected.
+
+        ``T_cb`` may be 16 numbers (row-major) or a 4x4 nested list; ``imu_noise`` a dict of
+        :class:`ImuNoise` fields; ``input_size`` ``[H, W]`` or ``None``/``[]``/``[0, 0]``.
+        """
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise EstimatorConfigError(f"unknown estimator option(s) {unknown}; known options: {sorted(known)}")
+        kwargs = dict(values)
+        if "T_cb" in kwargs:
+            arr = np.asarray(kwargs["T_cb"], dtype=np.float64)
+            if arr.size != 16:
+                raise EstimatorConfigError(f"T_cb needs 16 numbers (row-major 4x4), got {arr.size}")
+            kwargs["T_cb"] = arr.reshape(4, 4)
+        if "input_size" in kwargs:
+            size = kwargs["input_size"]
+            kwargs["input_size"] = None if not size or all(int(s) == 0 for s in size) else tuple(size)
+        if isinstance(kwargs.get("imu_noise"), dict):
+            noise_fields = {f.name for f in dataclasses.fields(ImuNoise)}
+            bad = sorted(set(kwargs["imu_noise"]) - noise_fields)
+            if bad:
+                raise EstimatorConfigError(f"unknown imu_noise key(s) {bad}; known: {sorted(noise_fields)}")
+            kwargs["imu_noise"] = ImuNoise(**kwargs["imu_noise"])
+        try:
+            return cls(**kwargs)
+        except TypeError as err:
+            raise EstimatorConfigError(f"bad estimator options: {err}") from err
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain, YAML/JSON-friendly dict (inverse of :meth:`from_dict`)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["T_cb"] = self.T_cb.reshape(-1).tolist()
+        out["imu_noise"] = dataclasses.asdict(self.imu_noise)
+        out["input_size"] = list(self.input_size) if self.input_size is not None else None
+        return out
+
+
+def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise EstimatorConfigError(f"{name} must be one of {list(allowed)}, got {value!r}")

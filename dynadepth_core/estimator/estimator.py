@@ -1,0 +1,433 @@
+"""The estimator facade: IMU and images in, metric depth and fused odometry with covariance out.
+
+One frame step (DESIGN.md section 2): wait until the IMU covers ``t_k+1 + offset`` (or time out)
+-> depth net on frame k+1 -> pose net on (k, k+1) -> camera-centric EKF over the IMU samples of
+[t_k, t_k+1] updated with the pose net (paper Sec. 3.2), v, g, biases carried recursively -> fused
+``T_ck_ck1`` and covariance -> chained into ``odom -> base_link`` (REP 105) -> result.
+
+Threading contract (the ROS node): ``feed_imu`` may be called from one thread while
+``submit_image``/``poll``/``feed_image``/``flush`` run on another. ``feed_imu`` only appends to the
+ring buffer (a lock held for microseconds) and never waits for the networks. The frame-processing
+methods serialise on their own lock.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dynadepth_core.ekf import EkfConfig
+from dynadepth_core.estimator import filter_state as fs
+from dynadepth_core.estimator.config import EstimatorConfig
+from dynadepth_core.estimator.errors import EstimatorConfigError, EstimatorInputError
+from dynadepth_core.estimator.imu_buffer import ImuBuffer, PushStatus
+from dynadepth_core.estimator.inference import ModelRunner, load_estimator_model, resolve_device, resolve_precision
+from dynadepth_core.estimator.odometry import (
+    OdometryChain,
+    gravity_aligned_rotation,
+    relative_to_body,
+    twist_from_relative,
+)
+from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, EstimatorStats
+from dynadepth_core.geometry.so3 import so3_exp
+
+_UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
+
+
+@dataclass
+class _Frame:
+    stamp_ns: int
+    image: np.ndarray
+    K: np.ndarray
+    t_in: float
+
+
+@dataclass
+class _Previous:
+    stamp_ns: int
+    img: torch.Tensor
+
+
+class Estimator:
+    """Online metric depth + fused odometry (see module docstring and docs/ESTIMATOR.md).
+
+    config: :class:`EstimatorConfig` (default: all defaults). model: a ready ``DynaDepthModel``
+    (then ``config.checkpoint`` is ignored; ``config.input_size`` or the model's input size is used).
+    """
+
+    def __init__(self, config: EstimatorConfig | None = None, model: torch.nn.Module | None = None) -> None:
+        self.config = config or EstimatorConfig()
+        cfg = self.config
+        self.device = resolve_device(cfg.device)
+        dtype = resolve_precision(cfg.precision, self.device)
+        if model is None:
+            model, input_size, self.meta = load_estimator_model(cfg, self.device)
+        else:
+            size = cfg.input_size or getattr(model, "input_size", None)
+            if size is None:
+                raise EstimatorConfigError("set input_size (H, W): the given model does not declare one")
+            input_size, self.meta = (int(size[0]), int(size[1])), {"checkpoint": "<in-memory model>"}
+        self.input_size: tuple[int, int] = input_size
+        self.runner = ModelRunner(model, input_size, self.device, dtype, cfg.channels_last, cfg.backend)
+        self._T_cb_np = cfg.T_cb.copy()
+        self._T_cb_t = torch.from_numpy(self._T_cb_np.copy())
+        self._ekf_config = EkfConfig()
+        self._p0 = fs.initial_state(np.zeros(3), np.zeros(3), cfg.p0_vel_var, cfg.p0_grav_var,
+                                    cfg.p0_bias_gyro_var, cfg.p0_bias_accel_var)
+        jump_ns = int(cfg.backwards_jump_s * 1e9)
+        self._buffer = ImuBuffer(cfg.imu_buffer_len, jump_ns)
+        self._jump_ns = jump_ns
+        self._pending: collections.deque[_Frame] = collections.deque()
+        self._frame_lock = threading.Lock()
+        self._process_lock = threading.Lock()
+        self._stats_lock = threading.Lock()
+        self._stats = EstimatorStats()
+        self._odom = OdometryChain()
+        self._prev: _Previous | None = None
+        self._state: fs.CarriedState | None = None
+        self._last_image_ns: int | None = None
+        self._newest_stream_ns: int | None = None
+        self._reset_request: str | None = None
+        self._reset_flag: str | None = None
+
+    # ----------------------------------------------------------------------------------- inputs
+    @property
+    def precision(self) -> str:
+        """The inference path in use: ``fp32`` | ``bf16`` | ``fp16``."""
+        return self.runner.precision_name
+
+    @property
+    def stats(self) -> EstimatorStats:
+        """A snapshot copy of the diagnostics counters."""
+        with self._stats_lock:
+            snap = dataclasses.replace(self._stats)
+        snap.imu_overflow = self._buffer.overflow
+        return snap
+
+    def feed_imu(self, stamp_ns: int, gyro: np.ndarray, accel: np.ndarray) -> None:
+        """Buffer one IMU sample: stamp int ns (IMU clock), gyro (3,) rad/s, accel (3,) m/s^2 (IMU frame).
+
+        Non-finite, duplicate and out-of-order samples are dropped and counted (``stats``); a jump
+        back by more than ``backwards_jump_s`` (either stream, camera clock) clears the buffer and
+        requests a reset. Never blocks behind inference.
+        """
+        self._check_jump(int(stamp_ns) - self.config.time_offset_ns, "IMU")
+        status = self._buffer.push(stamp_ns, gyro, accel)
+        with self._stats_lock:
+            self._stats.imu_in += 1
+            if status is PushStatus.NONFINITE:
+                self._stats.imu_rejected_nonfinite += 1
+            elif status is PushStatus.DUPLICATE:
+                self._stats.imu_rejected_duplicate += 1
+            elif status is PushStatus.OUT_OF_ORDER:
+                self._stats.imu_rejected_out_of_order += 1
+
+    def _check_jump(self, t_cam_ns: int, source: str) -> None:
+        """Detect a backwards time jump on either stream (camera clock) once per jump.
+
+        Both streams jump on a bag loop; whichever arrives first triggers one reset: the IMU
+        buffer and pending frames are cleared right away (so new data is not rejected as out of
+        order), the filter restart happens on the processing thread at the next poll.
+        """
+        with self._frame_lock:
+            newest = self._newest_stream_ns
+            if newest is not None and t_cam_ns < newest - self._jump_ns:
+                self._newest_stream_ns = t_cam_ns
+                if not self.config.reset_on_backwards_jump:
+                    return
+                self._reset_request = (
+                    f"{source} time jumped backwards by {(newest - t_cam_ns) * 1e-9:.3f} s (bag loop or clock reset)"
+                )
+                self._buffer.clear()
+                self._count_dropped(len(self._pending))
+                self._pending.clear()
+                self._last_image_ns = None
+            elif newest is None or t_cam_ns > newest:
+                self._newest_stream_ns = t_cam_ns
+
+    def submit_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray) -> None:
+        """Queue one frame without running the networks (cheap; pair with :meth:`poll`).
+
+        stamp int ns (camera clock); image (H, W, 3) uint8 RGB (kept by reference until processed:
+        do not modify it); K (3, 3) intrinsics of ``image``.
+        """
+        if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8):
+            got = f"{image.shape} {image.dtype}" if isinstance(image, np.ndarray) else type(image).__name__
+            raise EstimatorInputError(f"image must be an (H, W, 3) uint8 RGB array, got {got}; convert it first")
+        K_arr = np.asarray(K, dtype=np.float64)
+        if K_arr.shape != (3, 3) or not np.isfinite(K_arr).all() or K_arr[0, 0] <= 0 or K_arr[1, 1] <= 0:
+            raise EstimatorInputError(
+                f"K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K_arr.tolist()}"
+            )
+        stamp = int(stamp_ns)
+        with self._stats_lock:
+            self._stats.frames_in += 1
+        self._check_jump(stamp, "image")
+        with self._frame_lock:
+            last = self._last_image_ns
+            if last is not None and stamp <= last:  # duplicate or out of order (a jump was handled above)
+                self._count_dropped(1)
+                return
+            self._last_image_ns = stamp
+            self._pending.append(_Frame(stamp, image, K_arr, time.perf_counter()))
+            while len(self._pending) > self.config.max_pending_frames:
+                self._pending.popleft()
+                self._count_dropped(1)
+
+    def feed_image(
+        self, stamp_ns: int, image: np.ndarray, K: np.ndarray, now_ns: int | None = None
+    ) -> list[EstimatorResult]:
+        """:meth:`submit_image` then :meth:`poll`: the results of every frame that became ready.
+
+        Usually the list holds this frame's result, or is empty while the frame waits for IMU
+        coverage (its result then comes from a later ``poll``/``feed_image``/``flush``).
+        """
+        self.submit_image(stamp_ns, image, K)
+        return self.poll(now_ns)
+
+    def has_ready_frame(self, now_ns: int | None = None) -> bool:
+        """True when :meth:`poll` would process a frame now (cheap: no networks)."""
+        with self._frame_lock:
+            frame = self._pending[0] if self._pending else None
+        return frame is not None and self._readiness(frame, now_ns) is not None
+
+    def poll(self, now_ns: int | None = None) -> list[EstimatorResult]:
+        """Process every pending frame that is ready, oldest first; returns their results.
+
+        A frame is ready when the IMU covers ``t + offset`` (fused), when IMU is absent (no sample
+        newer than ``t + offset - imu_absent_s``; vision-only at once), or when the stream time
+        ``max(now_ns, newest image stamp, newest IMU stamp - offset)`` passed ``t +
+        frame_wait_timeout_s`` (vision-only, ``flags.imu_timeout``). ``now_ns`` (camera clock, e.g. the
+        node's ROS time) lets a live node time out without new messages.
+        """
+        results: list[EstimatorResult] = []
+        with self._process_lock:
+            while True:
+                self._apply_reset_request()
+                with self._frame_lock:
+                    frame = self._pending[0] if self._pending else None
+                if frame is None:
+                    break
+                mode = self._readiness(frame, now_ns)
+                if mode is None:
+                    break
+                with self._frame_lock:
+                    if not self._pending or self._pending[0] is not frame:
+                        continue  # cleared by a reset meanwhile
+                    self._pending.popleft()
+                results.append(self._process(frame, use_imu=mode == "imu"))
+        return results
+
+    def flush(self) -> list[EstimatorResult]:
+        """Process every pending frame now (end of stream), fusing IMU where it covers the frame."""
+        results: list[EstimatorResult] = []
+        with self._process_lock:
+            self._apply_reset_request()
+            with self._frame_lock:
+                frames = list(self._pending)
+                self._pending.clear()
+            for frame in frames:
+                covered = self._buffer.covers(frame.stamp_ns + self.config.time_offset_ns)
+                res = self._process(frame, use_imu=covered)
+                res.flags.flushed = True
+                results.append(res)
+        return results
+
+    def reset(self, reason: str, odometry: bool = False) -> None:
+        """Restart the filter now: clear the IMU buffer, pending frames and carried state.
+
+        The odometry pose continues (REP 105: ``odom`` is continuous) unless ``odometry=True``,
+        which restarts it at the origin. The next result carries ``flags.reset`` and ``reason``.
+        """
+        with self._process_lock:
+            self._do_reset(reason, odometry)
+
+    # --------------------------------------------------------------------------------- internals
+    def _count_dropped(self, n: int) -> None:
+        with self._stats_lock:
+            self._stats.frames_dropped += n
+
+    def _apply_reset_request(self) -> None:
+        with self._frame_lock:
+            reason, self._reset_request = self._reset_request, None
+        if reason is not None:
+            self._do_reset(reason, odometry=False, keep_pending=True)
+
+    def _do_reset(self, reason: str, odometry: bool, keep_pending: bool = False) -> None:
+        if not keep_pending:
+            self._buffer.clear()
+            with self._frame_lock:
+                self._count_dropped(len(self._pending))
+                self._pending.clear()
+                self._last_image_ns = None
+                self._newest_stream_ns = None
+        self._prev = None
+        self._state = None
+        if odometry:
+            self._odom = OdometryChain()
+        self._reset_flag = reason
+        with self._stats_lock:
+            self._stats.resets += 1
+            self._stats.last_reset_reason = reason
+
+    def _readiness(self, frame: _Frame, now_ns: int | None) -> str | None:
+        """``imu`` (covered), ``absent`` / ``timeout`` (vision-only now) or None (keep waiting)."""
+        cfg = self.config
+        t_imu = frame.stamp_ns + cfg.time_offset_ns
+        newest = self._buffer.newest_ns
+        if newest is not None and newest >= t_imu:
+            return "imu"
+        if self._prev is None:
+            return "imu"  # a first frame needs no interval: never wait for it
+        if newest is None or newest < t_imu - int(cfg.imu_absent_s * 1e9):
+            return "absent"
+        candidates = [self._last_image_ns or frame.stamp_ns, newest - cfg.time_offset_ns]
+        if now_ns is not None:
+            candidates.append(int(now_ns))
+        if max(candidates) - frame.stamp_ns >= int(cfg.frame_wait_timeout_s * 1e9):
+            return "timeout"
+        return None
+
+    def _process(self, frame: _Frame, use_imu: bool) -> EstimatorResult:
+        cfg = self.config
+        flags = EstimatorFlags()
+        prev = self._prev
+        if prev is not None and (frame.stamp_ns - prev.stamp_ns) * 1e-9 > cfg.long_gap_s:
+            gap = (frame.stamp_ns - prev.stamp_ns) * 1e-9
+            self._do_reset(f"gap of {gap:.2f} s between frames > long_gap_s={cfg.long_gap_s}", False, keep_pending=True)
+            prev = None
+        if self._reset_flag is not None:
+            flags.reset, flags.reset_reason, self._reset_flag = True, self._reset_flag, None
+        timing: dict[str, float] = {}
+        t0 = time.perf_counter()
+        img = self.runner.preprocess(frame.image)
+        t1 = time.perf_counter()
+        depth_t = self.runner.depth(img)
+        if prev is None:
+            t2 = time.perf_counter()
+            result = self._first_frame(frame, flags)
+        else:
+            need_vg = self._state is None and use_imu and cfg.vg_init == "nets"
+            phi, trans, cov_vis, vg = self.runner.pose(prev.img, img, with_vg=need_vg)
+            t2 = time.perf_counter()
+            dt_s = (frame.stamp_ns - prev.stamp_ns) * 1e-9
+            T_vis = np.eye(4)
+            T_vis[:3, :3] = so3_exp(torch.from_numpy(phi)).numpy()
+            T_vis[:3, 3] = trans
+            result = self._pair(frame, flags, dt_s, T_vis, phi, trans, cov_vis, vg, use_imu)
+        imu_ekf = time.perf_counter() - t2
+        timing["preprocess"], timing["nets"] = t1 - t0, t2 - t1
+        timing["imu_ekf"] = imu_ekf
+        t3 = time.perf_counter()
+        out_size = frame.image.shape[:2] if cfg.depth_at_input_resolution else None
+        result.depth = self.runner.depth_to_numpy(depth_t, out_size, cfg.max_output_depth_m)
+        result.K = frame.K.copy() if cfg.depth_at_input_resolution else self._scaled_K(frame)
+        self._prev = _Previous(frame.stamp_ns, img)
+        t4 = time.perf_counter()
+        timing["postprocess"] = t4 - t3
+        result.timing_s = timing
+        result.latency_s = t4 - frame.t_in
+        self._account(result)
+        return result
+
+    def _scaled_K(self, frame: _Frame) -> np.ndarray:
+        h0, w0 = frame.image.shape[:2]
+        K = frame.K.copy()
+        K[0] *= self.input_size[1] / w0
+        K[1] *= self.input_size[0] / h0
+        return K
+
+    def _first_frame(self, frame: _Frame, flags: EstimatorFlags) -> EstimatorResult:
+        """No pair yet: depth only; start the odometry (gravity-aligned from the accelerometer if any)."""
+        flags.first_frame = True
+        flags.vision_only = True
+        if not self._odom.started:
+            R_ob = None
+            if self.config.gravity_align_odom:
+                t = frame.stamp_ns + self.config.time_offset_ns
+                acc = self._buffer.mean_accel(t - 100_000_000, t)
+                R_ob = gravity_aligned_rotation(acc) if acc is not None else None
+            self._odom.start(R_ob)
+        eye6 = np.eye(6)
+        return EstimatorResult(
+            stamp_ns=frame.stamp_ns, depth=np.empty((0, 0), np.float32), K=frame.K,
+            T_ck_ck1=np.eye(4), cov_ck_ck1=eye6 * self._odom.initial_cov,
+            T_odom_base=self._odom.T_odom_base.copy(), cov_pose=self._odom.cov_pose.copy(),
+            twist=np.zeros(6), cov_twist=eye6 * _UNKNOWN_TWIST_VAR, flags=flags,
+        )
+
+    def _pair(
+        self, frame: _Frame, flags: EstimatorFlags, dt_s: float, T_vis: np.ndarray, phi: np.ndarray,
+        trans: np.ndarray, cov_vis: np.ndarray, vg: tuple[np.ndarray, np.ndarray] | None, use_imu: bool,
+    ) -> EstimatorResult:
+        cfg = self.config
+        assert self._prev is not None
+        t0_imu = self._prev.stamp_ns + cfg.time_offset_ns
+        t1_imu = frame.stamp_ns + cfg.time_offset_ns
+        fused: fs.FusedStep | None = None
+        if use_imu:
+            window = self._buffer.window(t0_imu, t1_imu)
+            if window is None or window.max_gap_s > cfg.max_imu_gap_s:
+                flags.imu_gap = True
+                with self._stats_lock:
+                    self._stats.imu_gaps += 1
+            else:
+                if self._state is None:
+                    self._state = self._init_state(vg, window.accel)
+                fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
+                                     self._T_cb_t, phi, trans, cov_vis, cfg.imu_noise, self._ekf_config)
+            self._buffer.discard_before(t1_imu)
+        else:
+            flags.imu_timeout = True  # timed out waiting, or IMU absent
+        if fused is None:
+            flags.vision_only = True
+            T_rel, cov_rel, T_imu = T_vis, cov_vis, np.full((4, 4), np.nan)
+            if self._state is not None:
+                self._state = fs.carry_without_imu(self._state, T_vis, dt_s, self._p0)
+            gain, nis = float("nan"), float("nan")
+        else:
+            T_rel, cov_rel, T_imu = fused.T_ck_ck1, fused.cov_ck_ck1, fused.T_ck_ck1_prior
+            self._state = fused.next_state
+            gain, nis = fused.gain_norm, fused.nis
+        T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_cb_np)
+        T_ob, cov_ob = self._odom.step(T_b, cov_b)
+        twist, cov_twist = twist_from_relative(T_b, cov_b, dt_s)
+        return EstimatorResult(
+            stamp_ns=frame.stamp_ns, depth=np.empty((0, 0), np.float32), K=frame.K,
+            T_ck_ck1=T_rel, cov_ck_ck1=cov_rel, T_odom_base=T_ob, cov_pose=cov_ob, twist=twist,
+            cov_twist=cov_twist, flags=flags, gain_norm=gain, nis=nis, T_ck_ck1_vision=T_vis,
+            cov_ck_ck1_vision=cov_vis, T_ck_ck1_imu=T_imu, dt_s=dt_s,
+        )
+
+    def _init_state(self, vg: tuple[np.ndarray, np.ndarray] | None, accel: np.ndarray) -> fs.CarriedState:
+        """v, g at the first fused pair: from the nets (``vg_init='nets'``) or a static start."""
+        cfg = self.config
+        if cfg.vg_init == "nets" and vg is not None:
+            v_ck, g_ck = vg
+        else:
+            v_ck, g_ck = np.zeros(3), fs.static_gravity_c(accel.mean(axis=0), self._T_cb_np)
+        return fs.initial_state(v_ck, g_ck, cfg.p0_vel_var, cfg.p0_grav_var, cfg.p0_bias_gyro_var,
+                                cfg.p0_bias_accel_var)
+
+    def _account(self, result: EstimatorResult) -> None:
+        with self._stats_lock:
+            s = self._stats
+            s.frames_processed += 1
+            if result.flags.vision_only and not result.flags.first_frame:
+                s.frames_vision_only += 1
+            if result.flags.imu_timeout:
+                s.frames_imu_timeout += 1
+            n = s.frames_processed
+            s.latency_last_s = result.latency_s
+            s.latency_mean_s += (result.latency_s - s.latency_mean_s) / n
+            s.latency_max_s = max(s.latency_max_s, result.latency_s)
+            s.nets_mean_s += (result.timing_s.get("nets", 0.0) - s.nets_mean_s) / n
+            s.imu_ekf_mean_s += (result.timing_s.get("imu_ekf", 0.0) - s.imu_ekf_mean_s) / n
+            if np.isfinite(result.gain_norm):
+                s.last_gain_norm, s.last_nis = result.gain_norm, result.nis

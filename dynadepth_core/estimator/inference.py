@@ -1,0 +1,225 @@
+"""Model loading and the inference paths of the estimator (issue #9).
+
+Paths (``EstimatorConfig.precision`` / ``backend``):
+  fp32 eager   the baseline: contiguous NCHW float32.
+  bf16         CPU: ``torch.autocast("cpu", torch.bfloat16)`` + channels_last weights/inputs; fast
+               on CPUs with AMX or avx512_bf16 (oneDNN uses them), merely emulated elsewhere.
+  fp16         CUDA: ``torch.autocast("cuda", torch.float16)`` + channels_last.
+  auto         bf16 on a CPU with AMX/avx512_bf16, fp16 on CUDA, fp32 otherwise.
+  backend=compile  wraps the net calls in ``torch.compile`` (first frames are slow: compilation).
+Outputs are always cast back to float32 (depth) / float64 (pose, covariance) so the filter and the
+published messages never see reduced precision.
+
+Preprocessing avoids Python loops and per-frame allocation: ``cv2.resize`` writes into a
+preallocated uint8 buffer, which is copied into one of two preallocated float tensors (frame k and
+k+1 alternate, so the previous frame is kept for the pose net without copying).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from dynadepth_core.estimator.config import RANDOM_CHECKPOINT, EstimatorConfig
+from dynadepth_core.estimator.errors import EstimatorConfigError, EstimatorError, EstimatorInputError
+
+
+@functools.lru_cache(maxsize=1)
+def cpu_has_fast_bf16() -> bool:
+    """True on CPUs with native bf16 matmul (AMX or avx512_bf16), from /proc/cpuinfo or torch."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+        if "amx_bf16" in flags or "avx512_bf16" in flags:
+            return True
+    except OSError:
+        pass
+    try:
+        return torch.backends.cpu.get_cpu_capability() in ("AVX512_BF16", "AMX")
+    except AttributeError:  # older torch
+        return False
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` | ``cpu`` | ``cuda`` -> a torch device (``cuda`` without a GPU is an error)."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise EstimatorConfigError("device 'cuda' requested but torch sees no CUDA GPU; use device 'cpu' or 'auto'")
+    return torch.device(name)
+
+
+def resolve_precision(name: str, device: torch.device) -> torch.dtype:
+    """``auto`` | ``fp32`` | ``bf16`` | ``fp16`` -> the compute dtype on ``device``."""
+    if name == "auto":
+        if device.type == "cuda":
+            return torch.float16
+        return torch.bfloat16 if cpu_has_fast_bf16() else torch.float32
+    if name == "fp16" and device.type != "cuda":
+        raise EstimatorConfigError("precision 'fp16' needs device 'cuda'; on CPU use 'bf16' or 'fp32'")
+    return {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[name]
+
+
+def load_estimator_model(
+    config: EstimatorConfig, device: torch.device
+) -> tuple[torch.nn.Module, tuple[int, int], dict]:
+    """The model named by ``config.checkpoint`` on ``device``, in eval mode, its input size and meta.
+
+    ``None`` = the shipped checkpoint; ``"random"`` = ``build_model`` of ``config.random_preset``
+    seeded with ``config.seed`` (no file needed).
+    """
+    from dynadepth_core import nets
+    from dynadepth_core.training import checkpoint as ckpt
+
+    meta: dict = {}
+    if config.checkpoint == RANDOM_CHECKPOINT:
+        model_cfg = nets.preset_config(config.random_preset)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            model = nets.build_model(model_cfg)
+        meta = {"checkpoint": RANDOM_CHECKPOINT, "seed": config.seed}
+    else:
+        path = Path(config.checkpoint) if config.checkpoint else Path(ckpt.default_checkpoint_path())
+        if not path.is_file():
+            raise EstimatorConfigError(
+                f"checkpoint {path} does not exist; pass an existing .pt file (or 'random' for an untrained model)"
+            )
+        model, model_cfg, meta = ckpt.load_model(path, device)
+        meta = dict(meta or {})
+        meta.setdefault("checkpoint", str(path))
+    size = config.input_size or (int(model_cfg.height), int(model_cfg.width))
+    model = model.to(device).eval()
+    return model, size, meta
+
+
+class ModelRunner:
+    """Runs the depth, pose and velocity/gravity nets on preprocessed frames, on one inference path.
+
+    model: a ``DynaDepthModel`` (``predict_depth``, ``pose``, ``velocity_gravity``); input_size (H, W).
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        input_size: tuple[int, int],
+        device: torch.device,
+        dtype: torch.dtype,
+        channels_last: bool | None = None,
+        backend: str = "eager",
+    ) -> None:
+        self.model = model
+        self.height, self.width = int(input_size[0]), int(input_size[1])
+        self.device = device
+        self.dtype = dtype
+        self.channels_last = (dtype != torch.float32) if channels_last is None else bool(channels_last)
+        self.memory_format = torch.channels_last if self.channels_last else torch.contiguous_format
+        self.model.to(device=device, memory_format=self.memory_format)  # type: ignore[call-overload]
+        self.model.eval()
+        self._resized = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        self._slots = [
+            torch.empty((1, 3, self.height, self.width), device=device).contiguous(memory_format=self.memory_format)
+            for _ in range(2)
+        ]
+        self._slot = 0
+        self._depth_fn: Callable[..., Any] = model.predict_depth  # type: ignore[assignment]
+        self._pose_fn: Callable[..., Any] = model.pose  # type: ignore[assignment]
+        self._pose_vg_fn: Callable[..., Any] = getattr(model, "pose_with_vg", self._pose_fn)
+        cfg = getattr(model, "cfg", None)
+        self.has_vg = cfg is None or getattr(cfg, "vg_net", "separate") != "none"
+        self.shared_vg = cfg is not None and getattr(cfg, "vg_net", "") == "shared"
+        if backend == "compile":
+            try:
+                self._depth_fn = torch.compile(self._depth_fn)
+                self._pose_fn = torch.compile(self._pose_fn)
+            except Exception as err:  # torch.compile raises many types (missing compiler, ...)
+                raise EstimatorError(f"torch.compile failed ({err}); use backend 'eager'") from err
+
+    @property
+    def precision_name(self) -> str:
+        """``fp32`` | ``bf16`` | ``fp16``."""
+        return {torch.float32: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}[self.dtype]
+
+    @contextlib.contextmanager
+    def _context(self) -> Iterator[None]:
+        with torch.inference_mode():
+            if self.dtype == torch.float32:
+                yield
+            else:
+                with torch.autocast(self.device.type, dtype=self.dtype):
+                    yield
+
+    def preprocess(self, image: np.ndarray) -> torch.Tensor:
+        """(H, W, 3) uint8 RGB -> (1, 3, h, w) float [0, 1] on the device (one of two reused buffers).
+
+        Downscaling uses INTER_AREA (anti-aliased), upscaling INTER_LINEAR.
+        """
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise EstimatorInputError(f"image must be (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
+        h0, w0 = image.shape[:2]
+        if (h0, w0) == (self.height, self.width):
+            np.copyto(self._resized, image)
+        else:
+            interp = cv2.INTER_AREA if h0 * w0 > self.height * self.width else cv2.INTER_LINEAR
+            cv2.resize(image, (self.width, self.height), dst=self._resized, interpolation=interp)
+        self._slot ^= 1
+        buf = self._slots[self._slot]
+        with torch.inference_mode():
+            src = torch.from_numpy(self._resized).to(self.device, non_blocking=True).permute(2, 0, 1)[None]
+            buf.copy_(src).mul_(1.0 / 255.0)
+        return buf
+
+    def depth(self, img: torch.Tensor) -> torch.Tensor:
+        """img (1, 3, h, w) -> depth (1, 1, h, w) float32 metres on the device."""
+        with self._context():
+            return self._depth_fn(img).float()
+
+    def pose(
+        self, img_a: torch.Tensor, img_b: torch.Tensor, with_vg: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+        """Pose net on (a, b), estimating ``T_a_b``; optionally the velocity/gravity nets too.
+
+        Returns phi (3,) rad, trans (3,) m, cov (6, 6) [rot, trans] and, when ``with_vg`` and the
+        model has the heads, ``(v (3,) m/s, g (3,) m/s^2)`` of the IMU in c_a axes; float64 numpy.
+        """
+        vg: tuple[np.ndarray, np.ndarray] | None = None
+        with self._context():
+            if with_vg and self.has_vg and self.shared_vg:
+                out, raw = self._pose_vg_fn(img_a, img_b)
+                v, g = self.model.vg_from_raw(raw.float())  # type: ignore[operator]
+                vg = (_np3(v), _np3(g))
+            else:
+                out = self._pose_fn(img_a, img_b)
+                if with_vg and self.has_vg:
+                    v, g = self.model.velocity_gravity(img_a, img_b)  # type: ignore[operator]
+                    vg = (_np3(v), _np3(g))
+        cov = out.cov.float().reshape(6, 6).cpu().numpy().astype(np.float64)
+        return _np3(out.phi), _np3(out.trans), 0.5 * (cov + cov.T), vg
+
+    def depth_to_numpy(
+        self, depth: torch.Tensor, out_size: tuple[int, int] | None, max_depth_m: float | None
+    ) -> np.ndarray:
+        """depth (1, 1, h, w) -> (H, W) float32 numpy at ``out_size`` (bilinear), NaN where invalid."""
+        with torch.inference_mode():
+            if out_size is not None and tuple(out_size) != (self.height, self.width):
+                depth = F.interpolate(depth, size=tuple(out_size), mode="bilinear", align_corners=False)
+            arr = depth[0, 0].to("cpu", torch.float32).numpy()
+        arr = np.ascontiguousarray(arr)
+        bad = ~np.isfinite(arr) | (arr <= 0)
+        if max_depth_m is not None:
+            bad |= arr > max_depth_m
+        if bad.any():
+            arr = arr.copy()
+            arr[bad] = np.nan
+        return arr
+
+
+def _np3(x: torch.Tensor) -> np.ndarray:
+    """(1, 3) tensor -> (3,) float64 numpy."""
+    return x.detach().float().reshape(3).cpu().numpy().astype(np.float64)

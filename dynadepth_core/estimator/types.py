@@ -1,0 +1,144 @@
+"""Plain records the estimator hands out: per-frame results, status flags, diagnostics counters.
+
+Everything is numpy (float64 for poses/covariances, float32 for depth) so the ROS layer can
+publish without touching torch. 6-DoF covariances are ordered ``[rotation, translation]`` as
+everywhere in dynadepth_core; :func:`cov_to_ros` / :func:`vec_to_ros` reorder to the
+REP 103 / ``geometry_msgs`` order ``[x, y, z, roll, pitch, yaw]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# [rot(0:3), trans(3:6)] -> [trans, rot]
+_ROS_PERM = np.array([3, 4, 5, 0, 1, 2])
+
+
+def cov_to_ros(cov_rot_trans: np.ndarray) -> np.ndarray:
+    """Reorder a (6, 6) covariance from ``[rot, trans]`` to ROS ``[x, y, z, roll, pitch, yaw]``."""
+    cov = np.asarray(cov_rot_trans, dtype=np.float64)
+    if cov.shape != (6, 6):
+        raise ValueError(f"cov_to_ros expects a (6, 6) covariance, got {cov.shape}")
+    return cov[np.ix_(_ROS_PERM, _ROS_PERM)]
+
+
+def vec_to_ros(vec_rot_trans: np.ndarray) -> np.ndarray:
+    """Reorder a (6,) vector ``[rot, trans]`` (e.g. twist ``[omega, v]``) to ``[trans, rot]``."""
+    vec = np.asarray(vec_rot_trans, dtype=np.float64)
+    if vec.shape != (6,):
+        raise ValueError(f"vec_to_ros expects a (6,) vector, got {vec.shape}")
+    return vec[_ROS_PERM]
+
+
+@dataclass
+class EstimatorFlags:
+    """Status of one result.
+
+    vision_only: no IMU was fused for this frame (pose from the pose net alone).
+    imu_timeout: the frame waited ``frame_wait_timeout_s`` (or IMU was absent) without IMU coverage.
+    imu_gap: IMU existed but had a gap > ``max_imu_gap_s`` inside the interval (not fused).
+    reset: the filter was (re)initialised at this frame; ``reset_reason`` says why.
+    first_frame: no previous frame: depth only; relative motion is identity, twist unknown.
+    flushed: processed by :meth:`Estimator.flush` (end of stream) rather than on coverage.
+    """
+
+    vision_only: bool = False
+    imu_timeout: bool = False
+    imu_gap: bool = False
+    reset: bool = False
+    first_frame: bool = False
+    flushed: bool = False
+    reset_reason: str = ""
+
+
+@dataclass
+class EstimatorResult:
+    """The estimator's output for one processed frame (camera clock stamp).
+
+    stamp_ns: the image stamp (camera clock), int ns.
+    depth: (H, W) float32 metres, NaN invalid; at the input image's resolution by default
+        (``EstimatorConfig.depth_at_input_resolution``), else the network's.
+    K: (3, 3) intrinsics of ``depth`` (the input K, or rescaled to the network resolution).
+    T_ck_ck1: (4, 4) fused motion of the camera from the previous processed frame k to this one
+        (points of this frame into the previous), float64. Identity on a first frame.
+    cov_ck_ck1: (6, 6) its covariance, ``[rot, trans]``, rotation as a right perturbation
+        ``R = R_hat Exp(dphi)``, translation additive in c_k.
+    T_odom_base: (4, 4) pose of ``base_link`` (the IMU frame b) in ``odom`` (REP 105).
+    cov_pose: (6, 6) its covariance ``[rot, trans]``: ``R = Exp(dphi) R_hat``, ``p = p_hat + dp``,
+        both in ``odom`` axes (what nav_msgs/Odometry pose covariance means, after reordering).
+    twist: (6,) ``[omega (rad/s), v (m/s)]`` of base_link, in base_link axes (nav_msgs twist is in
+        the child frame), the mean over the last frame interval.
+    cov_twist: (6, 6) its covariance, same order.
+    flags: :class:`EstimatorFlags`.
+    gain_norm: Frobenius norm of the EKF gain's pose block (NaN when vision-only) - a fusion health
+        signal (pitfall 5 of DESIGN.md: a gain ~1e-4 means fusion does nothing).
+    nis: normalised innovation squared of the pose-net measurement (chi^2, 6 dof; NaN if not fused).
+    T_ck_ck1_vision: (4, 4) the pose net's own estimate (the EKF measurement), for diagnostics.
+    cov_ck_ck1_vision: (6, 6) the pose net's covariance ``[rot, trans]``.
+    T_ck_ck1_imu: (4, 4) the IMU-only prior (NaN-filled when vision-only).
+    dt_s: seconds since the previous processed frame (0 on a first frame).
+    latency_s: wall-clock seconds from the frame entering the estimator to this result.
+    timing_s: wall-clock seconds per stage: ``preprocess``, ``nets``, ``imu_ekf``, ``postprocess``.
+    """
+
+    stamp_ns: int
+    depth: np.ndarray
+    K: np.ndarray
+    T_ck_ck1: np.ndarray
+    cov_ck_ck1: np.ndarray
+    T_odom_base: np.ndarray
+    cov_pose: np.ndarray
+    twist: np.ndarray
+    cov_twist: np.ndarray
+    flags: EstimatorFlags = field(default_factory=EstimatorFlags)
+    gain_norm: float = float("nan")
+    nis: float = float("nan")
+    T_ck_ck1_vision: np.ndarray = field(default_factory=lambda: np.eye(4))
+    cov_ck_ck1_vision: np.ndarray = field(default_factory=lambda: np.eye(6))
+    T_ck_ck1_imu: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    dt_s: float = 0.0
+    latency_s: float = 0.0
+    timing_s: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class EstimatorStats:
+    """Diagnostics counters since construction (a snapshot copy is returned by ``Estimator.stats``).
+
+    frames_in: images handed in; frames_processed: results produced; frames_dropped: discarded
+    (pending queue full, duplicate/out-of-order stamp, or cleared by a reset);
+    frames_vision_only: results without IMU fusion; frames_imu_timeout: of those, by timeout.
+    imu_in: IMU samples handed in; imu_rejected_nonfinite / _duplicate / _out_of_order: rejected;
+    imu_overflow: dropped from the full ring buffer before use; imu_gaps: frame intervals with a
+    gap > max_imu_gap_s. resets: filter resets; last_reset_reason.
+    latency_last_s / latency_mean_s / latency_max_s: feed-to-result wall time;
+    nets_mean_s / imu_ekf_mean_s: mean per-frame stage costs; last_gain_norm, last_nis: EKF health.
+    """
+
+    frames_in: int = 0
+    frames_processed: int = 0
+    frames_dropped: int = 0
+    frames_vision_only: int = 0
+    frames_imu_timeout: int = 0
+    imu_in: int = 0
+    imu_rejected_nonfinite: int = 0
+    imu_rejected_duplicate: int = 0
+    imu_rejected_out_of_order: int = 0
+    imu_overflow: int = 0
+    imu_gaps: int = 0
+    resets: int = 0
+    last_reset_reason: str = ""
+    latency_last_s: float = 0.0
+    latency_mean_s: float = 0.0
+    latency_max_s: float = 0.0
+    nets_mean_s: float = 0.0
+    imu_ekf_mean_s: float = 0.0
+    last_gain_norm: float = float("nan")
+    last_nis: float = float("nan")
+
+    @property
+    def imu_rejected(self) -> int:
+        """All rejected IMU samples (non-finite + duplicate + out of order)."""
+        return self.imu_rejected_nonfinite + self.imu_rejected_duplicate + self.imu_rejected_out_of_order
