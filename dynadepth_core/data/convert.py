@@ -1,0 +1,176 @@
+"""ROS messages (as decoded by rosbags) -> numpy arrays. No cv_bridge (DESIGN.md section 7).
+
+Works on ROS 1 and ROS 2 message objects (field names differ only in CameraInfo ``K``/``k``).
+Row padding (``step > width * bytes_per_pixel``) and big-endian 16/32-bit data are handled with
+array views, no Python loops over pixels.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from dynadepth_core.data.bag_reader import header_stamp_ns
+from dynadepth_core.data.errors import ConvertError
+from dynadepth_core.geometry.so3 import quat_to_matrix
+
+# encoding -> (channels, numpy dtype of one channel)
+_ENCODINGS: dict[str, tuple[int, str]] = {
+    "rgb8": (3, "u1"),
+    "bgr8": (3, "u1"),
+    "rgba8": (4, "u1"),
+    "bgra8": (4, "u1"),
+    "mono8": (1, "u1"),
+    "8UC1": (1, "u1"),
+    "8UC3": (3, "u1"),
+    "mono16": (1, "u2"),
+    "16UC1": (1, "u2"),
+    "32FC1": (1, "f4"),
+}
+
+
+def image_array(msg: Any) -> np.ndarray:
+    """The pixels of a sensor_msgs/Image as ``(H, W, C)`` in the message's own encoding and dtype."""
+    enc = str(msg.encoding)
+    if enc not in _ENCODINGS:
+        raise ConvertError(f"image encoding {enc!r} is not supported: use one of {', '.join(_ENCODINGS)}")
+    channels, kind = _ENCODINGS[enc]
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    dtype = np.dtype(kind).newbyteorder(">" if msg.is_bigendian else "<")
+    row_bytes = w * channels * dtype.itemsize
+    data = np.frombuffer(memoryview(msg.data), dtype=np.uint8)
+    if step < row_bytes or data.size < h * step:
+        raise ConvertError(
+            f"{enc} image {w}x{h} with step {step} needs {h * max(step, row_bytes)} bytes, got {data.size}: "
+            "the message is truncated or its step field is wrong"
+        )
+    rows = data[: h * step].reshape(h, step)[:, :row_bytes]
+    pix = np.ascontiguousarray(rows).view(dtype).reshape(h, w, channels)
+    return pix.astype(dtype.newbyteorder("="), copy=False)
+
+
+def image_msg_to_rgb(msg: Any) -> np.ndarray:
+    """sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8, mono16/16UC1) -> ``(H, W, 3) uint8`` RGB.
+
+    16-bit images keep their 8 most significant bits (a 16-bit camera image shown as 8-bit).
+    """
+    enc = str(msg.encoding)
+    if enc == "32FC1":
+        raise ConvertError("a 32FC1 image is a depth/float image, not a colour image: use depth_msg_to_m")
+    pix = image_array(msg)
+    if pix.dtype == np.uint16:
+        pix = np.right_shift(pix, 8).astype(np.uint8)
+    if enc in ("bgr8", "bgra8"):
+        return np.ascontiguousarray(pix[..., 2::-1])
+    if pix.shape[2] == 1:
+        return np.repeat(pix, 3, axis=2)
+    return np.ascontiguousarray(pix[..., :3])
+
+
+def compressed_to_rgb(msg: Any) -> np.ndarray:
+    """sensor_msgs/CompressedImage (png/jpeg, colour or grey, 8/16 bit) -> ``(H, W, 3) uint8`` RGB."""
+    import cv2
+
+    fmt = str(msg.format).lower()
+    if "compresseddepth" in fmt:
+        raise ConvertError(f"compressed image format {msg.format!r} is a compressedDepth image, not colour")
+    buf = np.frombuffer(memoryview(msg.data), dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+    if img is None:
+        raise ConvertError(f"cannot decode a CompressedImage ({msg.format!r}, {buf.size} bytes): corrupt data?")
+    if img.dtype == np.uint16:
+        img = np.right_shift(img, 8).astype(np.uint8)
+    if img.ndim == 2:
+        return np.repeat(img[..., None], 3, axis=2)
+    # OpenCV decodes to BGR(A) regardless of the format string, unless the publisher stored RGB
+    # data as "bgr8" (image_transport writes "<enc>; <codec> compressed bgr8"). Only a raw rgb
+    # payload with no colour conversion ("rgb8; png compressed rgb8") needs no swap.
+    if fmt.endswith("compressed rgb8"):
+        return np.ascontiguousarray(img[..., :3])
+    return np.ascontiguousarray(img[..., 2::-1])
+
+
+def depth_msg_to_m(msg: Any) -> np.ndarray:
+    """Depth image (32FC1 metres or 16UC1 millimetres) -> ``(H, W) float32`` metres, NaN invalid.
+
+    Per REP 118 non-finite 32FC1 values and 0 in 16UC1 mean "no measurement"; they, and any
+    value <= 0, become NaN.
+    """
+    enc = str(msg.encoding)
+    pix = image_array(msg)[..., 0]
+    if enc == "32FC1":
+        depth = pix.astype(np.float32, copy=True)
+    elif enc in ("16UC1", "mono16"):
+        depth = pix.astype(np.float32) * np.float32(1e-3)
+    else:
+        raise ConvertError(f"depth image encoding {enc!r} is not supported: use 32FC1 (m) or 16UC1 (mm)")
+    depth[~(np.isfinite(depth) & (depth > 0))] = np.nan
+    return depth
+
+
+def camera_info_K(msg: Any) -> np.ndarray:
+    """sensor_msgs/CameraInfo -> intrinsics ``K (3, 3) float64`` (ROS 2 ``k`` or ROS 1 ``K``)."""
+    k = getattr(msg, "k", None)
+    if k is None:
+        k = msg.K
+    arr = np.asarray(k, dtype=np.float64)
+    if arr.size != 9 or arr[0] <= 0 or arr[4] <= 0:
+        raise ConvertError(f"CameraInfo K {arr.tolist()} is not a valid 3x3 intrinsic matrix (fx, fy must be > 0)")
+    return arr.reshape(3, 3).copy()
+
+
+def camera_info_size(msg: Any) -> tuple[int, int]:
+    """``(height, width)`` of a sensor_msgs/CameraInfo."""
+    return int(msg.height), int(msg.width)
+
+
+def imu_msg_arrays(msg: Any) -> tuple[int, np.ndarray, np.ndarray]:
+    """sensor_msgs/Imu -> ``(stamp_ns, gyro (3,) rad/s, accel (3,) m/s^2)`` in the IMU frame."""
+    w, a = msg.angular_velocity, msg.linear_acceleration
+    return (
+        header_stamp_ns(msg, 0),
+        np.array([w.x, w.y, w.z], dtype=np.float64),
+        np.array([a.x, a.y, a.z], dtype=np.float64),
+    )
+
+
+def _transform_matrix(translation: Any, rotation: Any) -> np.ndarray:
+    q = torch.tensor([rotation.x, rotation.y, rotation.z, rotation.w], dtype=torch.float64)
+    if float(q.norm()) == 0.0:
+        raise ConvertError("transform with a zero quaternion: the bag's tf data is invalid")
+    m = np.eye(4)
+    m[:3, :3] = quat_to_matrix(q).numpy()
+    m[:3, 3] = [translation.x, translation.y, translation.z]
+    return m
+
+
+def tf_static_to_transforms(msg: Any) -> list[tuple[str, str, np.ndarray]]:
+    """tf2_msgs/TFMessage -> ``[(parent, child, T_parent_child (4, 4) float64), ...]``.
+
+    ``T_parent_child`` maps child-frame points into the parent frame. Leading slashes of frame ids
+    (ROS 1 style) are stripped.
+    """
+    out = []
+    for tr in msg.transforms:
+        parent = str(tr.header.frame_id).lstrip("/")
+        child = str(tr.child_frame_id).lstrip("/")
+        out.append((parent, child, _transform_matrix(tr.transform.translation, tr.transform.rotation)))
+    return out
+
+
+def odometry_msg_arrays(msg: Any) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """nav_msgs/Odometry -> ``(stamp_ns, T_parent_child (4, 4), v_lin (3,), v_ang (3,))``.
+
+    The twist is in ``child_frame_id`` axes (nav_msgs/Odometry definition).
+    """
+    pose = msg.pose.pose
+    t_pc = _transform_matrix(pose.position, pose.orientation)
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    return (
+        header_stamp_ns(msg, 0),
+        t_pc,
+        np.array([lin.x, lin.y, lin.z], dtype=np.float64),
+        np.array([ang.x, ang.y, ang.z], dtype=np.float64),
+    )

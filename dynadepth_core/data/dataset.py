@@ -1,0 +1,385 @@
+"""``BagDataset``: training triplets (k-1, k, k+1) with IMU intervals read from rosbag2 / ROS 1 bags.
+
+Index time (once, in ``__init__``): one pass per bag over everything except the pixels
+(:mod:`~dynadepth_core.data.bag_index`), interval checks (IMU gaps, too few samples, dropped
+frames; reasons in :attr:`BagDataset.rejected`), the IMU samples of every accepted interval cut with
+``slice_interval`` (ends interpolated at the frame times, padded to a fixed N), and their
+preintegration, batched, with ``preintegrate_interval`` (paper Sec. 3.2.1), cached as tensors.
+``__getitem__`` only reads and decodes the three images (and GT depth) with a bag-time range read
+through a reader opened once per process, so memory is bounded and DataLoader workers work.
+
+Sample dict (docs/ARCHITECTURE.md; ``F`` = ``dtype``, default float32):
+``images (3, 3, H, W)`` float32 in [0, 1] (frames k-1, k, k+1); ``K (3, 3)`` at (H, W); ``T_cb (4, 4)``;
+``imu_prev_stamps_ns (N,)`` int64 (IMU clock), ``imu_prev_gyro (N, 3)``, ``imu_prev_accel (N, 3)``,
+``imu_prev_mask (N,)`` bool for [k-1, k], ``imu_next_*`` for [k, k+1]; ``pre_prev_delta_R (3, 3)``,
+``pre_prev_alpha (3,)``, ``pre_prev_beta (3,)``, ``pre_prev_dt ()``, ``pre_prev_cov (9, 9)``, and
+``pre_next_*``; ``speed (3,)`` |IMU velocity| at k-1, k, k+1 from the odometry (NaN if absent);
+``stamps_ns (3,)`` camera header stamps; ``frame_index (3,)``; ``bag_index ()``; with ``with_gt`` and
+GT in the bags: ``gt_depth (1, H, W)`` metres (NaN invalid, nearest-neighbour resized),
+``gt_T_ck_ckm1``, ``gt_T_ck_ck1 (4, 4)``, ``gt_v_ck (3,)``, ``gt_g_ck (3,)`` (NaN where unknown).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from dynadepth_core.data.bag_index import BagStreams, check_intervals, default_pad_to, median_period_ns, read_streams
+from dynadepth_core.data.bag_reader import BagReader, header_stamp_ns
+from dynadepth_core.data.convert import compressed_to_rgb, depth_msg_to_m, image_msg_to_rgb
+from dynadepth_core.data.errors import DatasetError
+from dynadepth_core.data.ground_truth import camera_motion_gt, interpolate_odometry, relative_pose
+from dynadepth_core.data.rig import Rig, load_rig_yaml, rig_from_tf
+from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
+from dynadepth_core.imu.interval import slice_interval, stack_intervals
+from dynadepth_core.imu.preintegration import preintegrate_interval
+from dynadepth_core.imu.types import ImuInterval, ImuNoise
+
+PathLike = str | os.PathLike[str]
+_PRE_FIELDS = ("delta_R", "alpha", "beta", "dt", "cov")
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """A rejected frame interval [k, k+1] of one bag (stamps: camera clock, ns)."""
+
+    bag: str
+    k: int
+    t0_ns: int
+    t1_ns: int
+    kind: str
+    detail: str
+
+
+def resize_K(K: np.ndarray, size_from: tuple[int, int], size_to: tuple[int, int]) -> np.ndarray:
+    """Intrinsics ``K (3, 3)`` of an ``(h0, w0)`` image for the image resized to ``(h1, w1)``.
+
+    Pixel centres map as in ``cv2.resize``: ``u1 + 0.5 = (u0 + 0.5) * w1 / w0``, so
+    ``fx1 = fx0 sx`` and ``cx1 = (cx0 + 0.5) sx - 0.5`` (likewise y).
+    """
+    (h0, w0), (h1, w1) = size_from, size_to
+    sx, sy = w1 / w0, h1 / h0
+    out = np.array(K, dtype=np.float64, copy=True)
+    out[0, 0] *= sx
+    out[0, 1] *= sx
+    out[1, 1] *= sy
+    out[0, 2] = (out[0, 2] + 0.5) * sx - 0.5
+    out[1, 2] = (out[1, 2] + 0.5) * sy - 0.5
+    return out
+
+
+@dataclass
+class _BagEntry:
+    path: str
+    image_topic: str
+    image_type: str
+    depth_topic: str | None
+    frame_stamps_ns: np.ndarray
+    frame_bag_ns: np.ndarray
+    depth_bag_ns: np.ndarray
+    K: np.ndarray
+    T_cb: np.ndarray
+    interval_row: np.ndarray  # (F-1,) row into the cached IMU/preintegration tensors, -1 rejected
+    gt: dict[str, np.ndarray] | None
+
+
+class BagDataset(Dataset[dict[str, torch.Tensor]]):
+    """Triplets from one or many bags (see the module docstring for the sample dict).
+
+    Args:
+        bags: bag path(s): rosbag2 directories, ``.mcap``/``.db3`` files or ROS 1 ``.bag`` files.
+        height, width: output image size (pixels); K is scaled to it.
+        topics: topic names (``BagTopics``); the colour stream is ``image`` or ``image_compressed``.
+        rig: a :class:`Rig`, a rig YAML path, or None to read ``/tf_static`` of each bag.
+        time_offset_ns: camera-IMU clock offset, ``t_imu = t_cam + offset``; None: the rig's (0).
+        max_imu_gap_s: reject intervals with a gap between IMU samples longer than this.
+        max_imu_samples: pad length N of the IMU intervals; default from the rates (1.5 frame
+            periods of samples + 2). Intervals holding more are rejected.
+        with_gt: add the ``gt_*`` keys when the bags hold GT depth / odometry.
+        frames: frame ids for the tf lookups.
+        min_imu_samples: minimum samples strictly inside an interval; default half the expected.
+        K: intrinsics at the bags' image size, when the bags have no CameraInfo.
+        noise: IMU noise densities for the preintegration covariance (default ``ImuNoise()``).
+        dtype: float dtype of the non-image outputs (K, T_cb, IMU, preintegration, GT).
+        default_typestore: typestore for bags without embedded message definitions.
+    """
+
+    def __init__(
+        self,
+        bags: PathLike | Sequence[PathLike],
+        height: int,
+        width: int,
+        topics: BagTopics = DEFAULT_TOPICS,
+        rig: Rig | PathLike | None = None,
+        time_offset_ns: int | None = None,
+        max_imu_gap_s: float = 0.05,
+        max_imu_samples: int | None = None,
+        with_gt: bool = True,
+        frames: FrameIds = DEFAULT_FRAMES,
+        min_imu_samples: int | None = None,
+        K: np.ndarray | None = None,
+        noise: ImuNoise | None = None,
+        dtype: torch.dtype = torch.float32,
+        default_typestore: str | None = None,
+    ) -> None:
+        paths = [bags] if isinstance(bags, str | os.PathLike) else list(bags)
+        if not paths:
+            raise DatasetError("BagDataset needs at least one bag path")
+        if height <= 0 or width <= 0:
+            raise DatasetError(f"image size must be positive, got height={height}, width={width}")
+        self.height, self.width = int(height), int(width)
+        self.topics, self.frames, self.dtype = topics, frames, dtype
+        self.with_gt = with_gt
+        self.max_imu_gap_s = float(max_imu_gap_s)
+        self._default_typestore = default_typestore
+        rig_obj = load_rig_yaml(rig) if isinstance(rig, str | os.PathLike) else rig
+        self.notes: list[str] = []
+        streams = []
+        for p in paths:
+            with BagReader(p, default_typestore=default_typestore) as reader:
+                streams.append(read_streams(reader, topics))
+        self.pad_to = int(max_imu_samples) if max_imu_samples is not None else max(
+            default_pad_to(median_period_ns(s.frame_stamps_ns), median_period_ns(s.imu_stamps_ns)) for s in streams
+        )
+        self.rejected: list[Rejection] = []
+        self.rejected_triplets: list[tuple[str, int, str]] = []
+        intervals: list[ImuInterval] = []
+        self._entries: list[_BagEntry] = []
+        samples: list[tuple[int, int]] = []
+        for b, st in enumerate(streams):
+            entry, ivs = self._index_bag(st, rig_obj, time_offset_ns, min_imu_samples, K, len(intervals))
+            intervals.extend(ivs)
+            self._entries.append(entry)
+            row = entry.interval_row
+            kinds = {r.k: r.kind for r in self.rejected if r.bag == st.path}
+            for k in range(1, entry.frame_stamps_ns.size - 1):
+                if row[k - 1] >= 0 and row[k] >= 0:
+                    samples.append((b, k))
+                else:
+                    why = "; ".join(f"interval [{j}, {j + 1}]: {kinds[j]}" for j in (k - 1, k) if j in kinds)
+                    self.rejected_triplets.append((st.path, k, why))
+        if not samples:
+            raise DatasetError(
+                f"no usable triplet in {', '.join(map(str, paths))}: {self.rejection_summary() or 'too few frames'}"
+                " (check the IMU topic, max_imu_gap_s and the camera-IMU time offset)"
+            )
+        self._samples = np.array(samples, dtype=np.int64)
+        self._cache_preintegration(intervals, noise)
+        self._has_depth = with_gt and any(e.depth_topic is not None for e in self._entries)
+        self._has_odom = with_gt and any(e.gt is not None for e in self._entries)
+        self._readers: dict[int, BagReader] = {}
+        self._reader_pid = -1
+
+    # ------------------------------------------------------------------ index
+    def _index_bag(
+        self, st: BagStreams, rig: Rig | None, time_offset_ns: int | None, min_imu_samples: int | None,
+        K: np.ndarray | None, row0: int,
+    ) -> tuple[_BagEntry, list[ImuInterval]]:
+        if st.imu_stamps_ns.size < 2:
+            raise DatasetError(f"bag {st.path} has no IMU stream on {self.topics.imu}: set BagTopics(imu=...)")
+        if st.K is not None:
+            k_raw = st.K
+            k_size = st.K_size if st.K_size and st.K_size[0] > 0 else st.image_size
+        elif K is not None:
+            k_raw, k_size = np.asarray(K, dtype=np.float64), st.image_size
+        else:
+            raise DatasetError(
+                f"bag {st.path} has no {self.topics.camera_info}: pass K= (intrinsics at the bag's image size)"
+            )
+        if not k_size or not k_size[0]:
+            k_size = self._decode_size(st)
+        bag_rig = rig if rig is not None else self._rig_from_bag(st)
+        offset = bag_rig.time_offset_ns if time_offset_ns is None else int(time_offset_ns)
+        checks = check_intervals(
+            st.frame_stamps_ns, st.imu_stamps_ns, offset, self.max_imu_gap_s, min_imu_samples, self.pad_to
+        )
+        row = np.full(max(st.frame_stamps_ns.size - 1, 0), -1, dtype=np.int64)
+        ivs = []
+        s = st.imu_stamps_ns
+        for c in checks:
+            if not c.ok:
+                self.rejected.append(Rejection(st.path, c.k, c.t0_ns - offset, c.t1_ns - offset, c.kind, c.detail))
+                continue
+            # a local window (one sample beyond each end) keeps slicing O(samples in the interval)
+            lo = max(int(np.searchsorted(s, c.t0_ns, side="right")) - 1, 0)
+            hi = min(int(np.searchsorted(s, c.t1_ns, side="left")) + 1, s.size)
+            ivs.append(
+                slice_interval(s[lo:hi], st.imu_gyro[lo:hi], st.imu_accel[lo:hi], c.t0_ns, c.t1_ns, pad_to=self.pad_to)
+            )
+            row[c.k] = row0 + len(ivs) - 1
+        gt = self._gt_for_bag(st, bag_rig) if self.with_gt else None
+        entry = _BagEntry(
+            path=st.path, image_topic=st.image_topic, image_type=st.image_type, depth_topic=st.depth_topic,
+            frame_stamps_ns=st.frame_stamps_ns, frame_bag_ns=st.frame_bag_ns, depth_bag_ns=st.depth_bag_ns,
+            K=resize_K(k_raw, k_size, (self.height, self.width)), T_cb=bag_rig.T_cb, interval_row=row, gt=gt,
+        )
+        return entry, ivs
+
+    def _rig_from_bag(self, st: BagStreams) -> Rig:
+        if not st.tf:
+            raise DatasetError(
+                f"bag {st.path} has no {self.topics.tf_static}: pass rig= a rig YAML (e.g. config/rig_synthetic.yaml)"
+            )
+        return rig_from_tf(st.tf, self.frames)
+
+    def _decode_size(self, st: BagStreams) -> tuple[int, int]:
+        with BagReader(st.path, default_typestore=self._default_typestore) as reader:
+            for _, _, msgtype, raw in reader.raw_messages([st.image_topic]):
+                return self._decode_rgb(reader.deserialize(raw, msgtype), msgtype).shape[:2]  # type: ignore[return-value]
+        raise DatasetError(f"bag {st.path} has no image on {st.image_topic}")
+
+    def _gt_for_bag(self, st: BagStreams, rig: Rig) -> dict[str, np.ndarray] | None:
+        if st.odom_stamps_ns.size == 0:
+            return None
+        t_base_cam, t_base_imu = rig.T_base_camera, rig.T_base_imu
+        if (t_base_cam is None or t_base_imu is None) and st.tf:
+            tf_rig = rig_from_tf(st.tf, self.frames)
+            t_base_cam, t_base_imu = tf_rig.T_base_camera, tf_rig.T_base_imu
+        if t_base_cam is None or t_base_imu is None:
+            self.notes.append(f"{st.path}: rig has no base_link transforms, GT motion left NaN")
+            return None
+        pose, v_lin, v_ang = interpolate_odometry(
+            st.odom_stamps_ns, st.T_odom_base, st.odom_v_lin, st.odom_v_ang, st.frame_stamps_ns
+        )
+        return camera_motion_gt(pose, v_lin, v_ang, t_base_cam, t_base_imu)
+
+    def _cache_preintegration(self, intervals: list[ImuInterval], noise: ImuNoise | None, chunk: int = 4096) -> None:
+        batch = stack_intervals(intervals)
+        self._imu = {"stamps_ns": batch.stamps_ns, "gyro": batch.gyro, "accel": batch.accel, "mask": batch.mask}
+        parts: dict[str, list[torch.Tensor]] = {f: [] for f in _PRE_FIELDS}
+        for i in range(0, batch.stamps_ns.shape[0], chunk):
+            sub = ImuInterval(*(x[i : i + chunk] for x in (batch.stamps_ns, batch.gyro, batch.accel, batch.mask)))
+            pre = preintegrate_interval(sub, noise=noise)
+            for f in _PRE_FIELDS:
+                parts[f].append(getattr(pre, f))
+        self._pre = {f: torch.cat(v).to(self.dtype) for f, v in parts.items()}
+        self._imu["gyro"] = self._imu["gyro"].to(self.dtype)
+        self._imu["accel"] = self._imu["accel"].to(self.dtype)
+
+    # ------------------------------------------------------------------ reporting
+    def rejection_counts(self) -> dict[str, int]:
+        """``{reason: number of rejected intervals}``."""
+        out: dict[str, int] = {}
+        for r in self.rejected:
+            out[r.kind] = out.get(r.kind, 0) + 1
+        return out
+
+    def rejection_summary(self) -> str:
+        """One line: rejected intervals per reason and the triplets they cost."""
+        counts = self.rejection_counts()
+        if not counts:
+            return ""
+        parts = ", ".join(f"{n} x {kind}" for kind, n in sorted(counts.items()))
+        return f"rejected {len(self.rejected)} intervals ({parts}), {len(self.rejected_triplets)} triplets"
+
+    # ------------------------------------------------------------------ samples
+    def __len__(self) -> int:
+        return int(self._samples.shape[0])
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_readers"] = {}  # open files are not picklable; each worker opens its own
+        return state
+
+    def _reader(self, b: int) -> BagReader:
+        if self._reader_pid != os.getpid():  # forked DataLoader worker: do not share file handles
+            self._readers, self._reader_pid = {}, os.getpid()
+        if b not in self._readers:
+            self._readers[b] = BagReader(self._entries[b].path, default_typestore=self._default_typestore).open()
+        return self._readers[b]
+
+    @staticmethod
+    def _decode_rgb(msg: Any, msgtype: str) -> np.ndarray:
+        return compressed_to_rgb(msg) if msgtype.endswith("CompressedImage") else image_msg_to_rgb(msg)
+
+    def _resize(self, img: np.ndarray, nearest: bool = False) -> np.ndarray:
+        import cv2
+
+        if img.shape[:2] == (self.height, self.width):
+            return img
+        if nearest:
+            interp = cv2.INTER_NEAREST
+        else:
+            interp = cv2.INTER_AREA if img.shape[0] > self.height else cv2.INTER_LINEAR
+        return cv2.resize(img, (self.width, self.height), interpolation=interp)
+
+    def _read_frames(self, b: int, ks: Sequence[int]) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+        e = self._entries[b]
+        want = {int(e.frame_stamps_ns[k]): i for i, k in enumerate(ks)}
+        bag_times = [int(e.frame_bag_ns[k]) for k in ks]
+        topics = [e.image_topic]
+        if self._has_depth and e.depth_topic is not None:
+            topics.append(e.depth_topic)
+            bag_times += [int(e.depth_bag_ns[k]) for k in ks if e.depth_bag_ns[k] >= 0]
+        rgb: list[np.ndarray | None] = [None] * len(ks)
+        depth: list[np.ndarray | None] = [None] * len(ks)
+        reader = self._reader(b)
+        for topic, bag_ns, msgtype, raw in reader.raw_messages(topics, min(bag_times), max(bag_times) + 1):
+            msg = reader.deserialize(raw, msgtype)
+            i = want.get(header_stamp_ns(msg, bag_ns))
+            if i is None:
+                continue
+            if topic == e.image_topic:
+                rgb[i] = self._resize(self._decode_rgb(msg, msgtype))
+            else:
+                depth[i] = self._resize(depth_msg_to_m(msg), nearest=True)
+        missing = [ks[i] for i, x in enumerate(rgb) if x is None]
+        if missing:
+            raise DatasetError(f"bag {e.path}: image(s) of frame(s) {missing} could not be read back (bag changed?)")
+        return [x for x in rgb if x is not None], depth
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        b, k = (int(x) for x in self._samples[index])
+        e = self._entries[b]
+        ks = [k - 1, k, k + 1]
+        rgb, depth = self._read_frames(b, ks)
+        images = torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2).to(torch.float32) / 255.0
+        out: dict[str, torch.Tensor] = {
+            "images": images.contiguous(),
+            "K": torch.from_numpy(e.K).to(self.dtype),
+            "T_cb": torch.from_numpy(e.T_cb).to(self.dtype),
+            "stamps_ns": torch.from_numpy(e.frame_stamps_ns[ks].copy()),
+            "frame_index": torch.tensor(ks, dtype=torch.int64),
+            "bag_index": torch.tensor(b, dtype=torch.int64),
+        }
+        for name, row in (("prev", e.interval_row[k - 1]), ("next", e.interval_row[k])):
+            for f, v in self._imu.items():
+                out[f"imu_{name}_{f}"] = v[row]
+            for f, v in self._pre.items():
+                out[f"pre_{name}_{f}"] = v[row]
+        gt = e.gt
+        speed = gt["speed"][ks].copy() if gt is not None else np.full(3, np.nan)
+        out["speed"] = torch.from_numpy(speed).to(self.dtype)
+        if self._has_depth:
+            nan = np.full((self.height, self.width), np.nan, dtype=np.float32)
+            out["gt_depth"] = torch.from_numpy(depth[1] if depth[1] is not None else nan)[None].contiguous()
+        if self._has_odom:
+            if gt is not None:
+                t_ck = gt["T_odom_c"][k]
+                poses = (relative_pose(t_ck, gt["T_odom_c"][k - 1]), relative_pose(t_ck, gt["T_odom_c"][k + 1]))
+                v_ck, g_ck = gt["v_c"][k], gt["g_c"][k]
+            else:
+                poses = (np.full((4, 4), np.nan), np.full((4, 4), np.nan))
+                v_ck = g_ck = np.full(3, np.nan)
+            out["gt_T_ck_ckm1"] = torch.from_numpy(poses[0]).to(self.dtype)
+            out["gt_T_ck_ck1"] = torch.from_numpy(poses[1]).to(self.dtype)
+            out["gt_v_ck"] = torch.from_numpy(np.asarray(v_ck)).to(self.dtype)
+            out["gt_g_ck"] = torch.from_numpy(np.asarray(g_ck)).to(self.dtype)
+        return out
+
+    def sample_info(self, index: int) -> tuple[str, int]:
+        """``(bag path, k)`` of sample ``index`` (k = middle frame)."""
+        b, k = (int(x) for x in self._samples[index])
+        return self._entries[b].path, k
+
+    @property
+    def bags(self) -> list[Path]:
+        """The bag paths, in ``bag_index`` order."""
+        return [Path(e.path) for e in self._entries]
