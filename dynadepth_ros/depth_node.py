@@ -1,38 +1,327 @@
-"""The ``depth_node`` executable (placeholder until the node issue lands).
+"""The ``depth_node`` executable: online metric depth and camera-IMU fused odometry (issue #8).
 
-A real rclpy node that declares its parameters (read from ``--ros-args --params-file``), logs them,
-spins, and exits 0 on SIGINT. ``main()`` only starts, spins and shuts down.
+A thin rclpy layer over :class:`dynadepth_core.estimator.Estimator`: it declares parameters
+(:mod:`dynadepth_ros.params`), converts messages (:mod:`dynadepth_ros.conversions`), delegates
+every computation to the estimator, and publishes.
+
+Threads (MultiThreadedExecutor, one callback group each):
+  * ``imu``: the IMU callback converts and hands the sample to ``Estimator.feed_imu`` (a bounded
+    ring buffer behind a lock held for microseconds); it never waits behind the network.
+  * ``input``: image and camera_info callbacks store the newest message in a one-slot mailbox (an
+    unprocessed older frame is dropped and counted: stale frames are never queued) and trigger the
+    inference guard condition.
+  * ``inference``: submits the newest frame, runs every frame that became ready (IMU coverage, or
+    vision-only after the timeout), publishes. One at a time; also polled by a 10 Hz timer.
+  * default group: the /diagnostics timer.
+
+Topics (relative names, remap with ``-r``): subscribes ``image`` (``sensor_msgs/Image``) or
+``image/compressed`` (``compressed: true``), ``camera_info``, ``imu``; publishes ``~/depth``
+(32FC1 m, NaN invalid, the input image's header), ``~/depth/camera_info``, ``~/depth/colored``
+(only computed while subscribed), ``~/points`` (``publish.points``), ``~/odometry`` (``odom`` ->
+``base_link``, REP 105), ``~/ego_motion`` and ``/diagnostics``; TF ``odom -> base_link`` where
+``tf2_ros`` imports. A bad message never stops the node: it is counted in /diagnostics and logged
+once per kind every 10 s.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
+import threading
+import time
+from typing import Any
 
+import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
+from std_msgs.msg import Header
+
+from dynadepth_core.errors import DynaDepthError
+from dynadepth_core.estimator.config import RANDOM_CHECKPOINT, EstimatorConfig
+from dynadepth_core.estimator.types import EstimatorResult, EstimatorStats
+from dynadepth_ros import conversions as conv
+from dynadepth_ros.node_stats import BadInput, NodeStats
+from dynadepth_ros.params import PARAMETERS, SPECS, NodeParams, declare_parameters, params_from_values, read_parameters
+
+try:  # tf2 is not available as PyPI wheels (DESIGN.md section 7); with a full ROS install it is.
+    from tf2_ros import TransformBroadcaster  # type: ignore[import-not-found, unused-ignore]
+except ImportError:  # pragma: no cover - depends on the installation
+    TransformBroadcaster = None
+
+
+def _make_estimator(config: EstimatorConfig) -> Any:
+    """Build the estimator (imported lazily: the model import is the slow part of start-up)."""
+    from dynadepth_core.estimator import Estimator
+
+    return Estimator(config)
+
+
+def _as_results(out: Any) -> list[EstimatorResult]:
+    """feed_* may return nothing, one result or a list of results (frames waiting for IMU)."""
+    if out is None:
+        return []
+    if isinstance(out, EstimatorResult):
+        return [out]
+    return list(out)
 
 
 class DepthNode(Node):
-    """Metric depth and fused odometry node (placeholder: parameters only)."""
+    """Metric depth and fused odometry node (see the module docstring for topics and threads)."""
 
-    def __init__(self, context: Context | None = None) -> None:
-        super().__init__("depth_node", context=context)
-        self.declare_parameter("checkpoint", "")
-        self.declare_parameter("device", "auto")
-        self.declare_parameter("odom_frame", "odom")
-        self.declare_parameter("base_frame", "base_link")
-        names = ["checkpoint", "device", "odom_frame", "base_frame"]
-        values = {n: self.get_parameter(n).value for n in names}
-        self.get_logger().info(f"depth_node started with parameters {values}")
+    def __init__(self, context: Context | None = None, node_name: str = "depth_node") -> None:
+        super().__init__(node_name, context=context)
+        declare_parameters(self)
+        self.params: NodeParams = read_parameters(self)
+        self.stats = NodeStats()
+        self.bad = BadInput(lambda text: self.get_logger().warning(text))
+        self._lock = threading.Lock()  # guards the mailbox, camera_info and pending params
+        self._mailbox: tuple[Image | CompressedImage, float] | None = None
+        self._camera_info: tuple[np.ndarray, tuple[int, int]] | None = None
+        self._frame_headers: dict[int, tuple[Header, float]] = {}
+        self._pending_params: NodeParams | None = None
+        self._estimator: Any = None
+        self._estimator_stats: EstimatorStats | None = None
+        self._build_estimator(self.params)
+
+        p = self.params
+        self._imu_group = MutuallyExclusiveCallbackGroup()
+        self._input_group = MutuallyExclusiveCallbackGroup()
+        self._infer_group = MutuallyExclusiveCallbackGroup()
+        self._work_gc = self.create_guard_condition(self._work, callback_group=self._infer_group)
+        self.create_timer(0.1, self._work, callback_group=self._infer_group)
+        if p.compressed:
+            self.create_subscription(
+                CompressedImage, "image/compressed", self._on_image, p.qos["image"].profile(),
+                callback_group=self._input_group,
+            )
+        else:
+            self.create_subscription(
+                Image, "image", self._on_image, p.qos["image"].profile(), callback_group=self._input_group
+            )
+        self.create_subscription(
+            CameraInfo, "camera_info", self._on_camera_info, p.qos["camera_info"].profile(),
+            callback_group=self._input_group,
+        )
+        self.create_subscription(Imu, "imu", self._on_imu, p.qos["imu"].profile(), callback_group=self._imu_group)
+
+        out = p.qos["outputs"].profile()
+        self.pub_depth = self.create_publisher(Image, "~/depth", out)
+        self.pub_depth_info = self.create_publisher(CameraInfo, "~/depth/camera_info", out)
+        self.pub_colored = self.create_publisher(Image, "~/depth/colored", out) if p.publish_colored else None
+        self.pub_points = self.create_publisher(PointCloud2, "~/points", out) if p.publish_points else None
+        self.pub_odom = self.create_publisher(Odometry, "~/odometry", out)
+        self.pub_ego = self.create_publisher(PoseWithCovarianceStamped, "~/ego_motion", out)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._tf = None
+        if p.publish_tf:
+            if TransformBroadcaster is None:
+                self.get_logger().info("tf2_ros is not importable (PyPI wheels): TF odom->base_link is not broadcast; "
+                                       "use ~/odometry")
+            else:  # pragma: no cover - needs a full ROS install
+                self._tf = TransformBroadcaster(self)
+        self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f"depth_node started: model={self.model_description} device={self._estimator.device} "
+            f"precision={self._estimator.precision} input_size={self._estimator.input_size} "
+            f"compressed={p.compressed} frames {p.odom_frame}->{p.base_frame}"
+        )
+
+    # ----------------------------------------------------------------------------- parameters
+    def _build_estimator(self, params: NodeParams) -> None:
+        config = params.estimator
+        if config.checkpoint is None:
+            from dynadepth_core.training.checkpoint import default_checkpoint_path
+
+            if not default_checkpoint_path().is_file():
+                self.get_logger().error(
+                    f"the shipped model {default_checkpoint_path()} is not installed: running an UNTRAINED random "
+                    "model (depth is meaningless); set the checkpoint parameter to a trained .pt file"
+                )
+                config = dataclasses.replace(config, checkpoint=RANDOM_CHECKPOINT)
+        self._estimator = _make_estimator(config)
+        self.model_description = str(self._estimator.meta.get("checkpoint", config.checkpoint))
+        self._estimator_stats = None
+
+    def _on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
+        """Validate run-time changes; dynamic ones rebuild the estimator before the next frame."""
+        values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
+        for change in changes:
+            if change.name in SPECS:
+                values[change.name] = change.value
+        try:
+            new = params_from_values(values)
+        except DynaDepthError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        if any(c.name in SPECS for c in changes):
+            with self._lock:
+                self._pending_params = new
+            self._work_gc.trigger()
+        return SetParametersResult(successful=True)
+
+    # ----------------------------------------------------------------------------- callbacks
+    def _on_imu(self, msg: Imu) -> None:
+        try:
+            sample = conv.imu_to_arrays(msg)
+        except DynaDepthError as err:
+            self.bad.report("imu", str(err))
+            return
+        stats = self.stats
+        stats.imu.tick()
+        if stats.last_imu_ns is not None and sample[0] - stats.last_imu_ns > self.params.estimator.max_imu_gap_s * 1e9:
+            stats.imu_gaps_seen += 1
+        stats.last_imu_ns = sample[0]
+        estimator = self._estimator
+        try:
+            estimator.feed_imu(*sample)
+            if estimator.has_ready_frame():
+                self._work_gc.trigger()  # a frame waiting for IMU coverage can run now
+        except DynaDepthError as err:
+            self.bad.report("imu", str(err))
+
+    def _on_image(self, msg: Image | CompressedImage) -> None:
+        self.stats.images.tick()
+        with self._lock:
+            if self._mailbox is not None:
+                self.stats.frames_dropped_stale += 1
+            self._mailbox = (msg, time.monotonic())
+        self._work_gc.trigger()
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            info = conv.camera_info_to_K(msg)
+        except DynaDepthError as err:
+            self.bad.report("camera_info", str(err))
+            return
+        with self._lock:
+            self._camera_info = info
+
+    def _work(self) -> None:
+        """Inference callback: never raises (a failure is counted and logged, the node goes on)."""
+        try:
+            self.work_once()
+        except Exception as err:  # a bug or a torch failure must not kill the node
+            self.bad.report("internal", f"{type(err).__name__}: {err}")
+
+    # ----------------------------------------------------------------------------- processing
+    def work_once(self) -> list[EstimatorResult]:
+        """Apply pending parameters, submit the newest frame, run ready frames, publish; return the results."""
+        with self._lock:
+            pending, self._pending_params = self._pending_params, None
+            item, self._mailbox = self._mailbox, None
+            info = self._camera_info
+        if pending is not None:
+            self.get_logger().info("parameters changed: rebuilding the estimator")
+            self.params = pending
+            self._build_estimator(pending)
+        if item is not None:
+            self._submit_frame(item[0], item[1], info)
+        results = self._call(self._estimator.poll, "estimator")
+        self._estimator_stats = self._estimator.stats
+        for result in results:
+            self._publish(result)
+        return results
+
+    def _call(self, call: Any, kind: str, *args: Any) -> list[EstimatorResult]:
+        try:
+            return _as_results(call(*args))
+        except DynaDepthError as err:
+            self.bad.report(kind, str(err))
+            return []
+
+    def _submit_frame(
+        self, msg: Image | CompressedImage, received: float, info: tuple[np.ndarray, tuple[int, int]] | None
+    ) -> None:
+        try:
+            rgb = conv.compressed_to_rgb(msg) if isinstance(msg, CompressedImage) else conv.image_to_rgb(msg)
+        except DynaDepthError as err:
+            self.bad.report("image", str(err))
+            return
+        if info is None:
+            self.stats.no_camera_info += 1
+            self.bad.report("no_camera_info", "image received before any valid camera_info: frame skipped")
+            return
+        K = conv.K_for_image(info[0], info[1], (rgb.shape[1], rgb.shape[0]))
+        stamp_ns = conv.stamp_to_ns(msg.header.stamp)
+        self._frame_headers[stamp_ns] = (msg.header, received)
+        while len(self._frame_headers) > 64:  # frames the estimator dropped never come back
+            self._frame_headers.pop(next(iter(self._frame_headers)))
+        self._call(self._estimator.submit_image, "image", stamp_ns, rgb, K)
+
+    def _publish(self, result: EstimatorResult) -> None:
+        header_received = self._frame_headers.pop(result.stamp_ns, None)
+        if header_received is None:
+            return
+        header, received = header_received
+        p, stats = self.params, self.stats
+        flags = result.flags
+        if flags.reset and stats.depth.total > 0:  # the node's very first frame is no news
+            stats.resets += 1
+            stats.last_reset_reason = flags.reset_reason
+            self.get_logger().warning(f"filter reset at stamp {result.stamp_ns} ns: {flags.reset_reason or 'reset'}")
+        stats.vision_only = bool(flags.vision_only)
+        stats.frames_vision_only += int(flags.vision_only)
+        depth = result.depth
+        self.pub_depth.publish(conv.depth_to_image(depth, header))
+        self.pub_depth_info.publish(conv.K_to_camera_info(result.K, depth.shape[1], depth.shape[0], header))
+        if self.pub_colored is not None and self.pub_colored.get_subscription_count() > 0:
+            self.pub_colored.publish(conv.rgb_to_image(conv.colorize_depth(depth), header))
+        if self.pub_points is not None and self.pub_points.get_subscription_count() > 0:
+            self.pub_points.publish(conv.depth_to_pointcloud(depth, result.K, header, p.points_stride))
+        odom_header = Header(stamp=header.stamp, frame_id=p.odom_frame)
+        self.pub_odom.publish(
+            conv.odometry_msg(result.T_odom_base, result.cov_pose, result.twist, result.cov_twist, odom_header,
+                              p.base_frame)
+        )
+        if not flags.first_frame:
+            self.pub_ego.publish(conv.pose_with_covariance_msg(result.T_ck_ck1, result.cov_ck_ck1, header))
+        if self._tf is not None:  # pragma: no cover - needs tf2_ros
+            self._broadcast_tf(result, odom_header)
+        stats.depth.tick()
+        stats.processing_s.append(time.monotonic() - received)
+        now_ns = self.get_clock().now().nanoseconds
+        stats.latency_s.append(max(now_ns - result.stamp_ns, 0) * 1e-9)
+
+    def _broadcast_tf(self, result: EstimatorResult, header: Header) -> None:  # pragma: no cover
+        from geometry_msgs.msg import TransformStamped
+
+        pose = conv.transform_to_pose(result.T_odom_base)
+        tf = TransformStamped(header=header, child_frame_id=self.params.base_frame)
+        tf.transform.translation.x = pose.position.x
+        tf.transform.translation.y = pose.position.y
+        tf.transform.translation.z = pose.position.z
+        tf.transform.rotation = pose.orientation
+        self._tf.sendTransform(tf)
+
+    def _publish_diagnostics(self) -> None:
+        try:
+            header = Header(stamp=self.get_clock().now().to_msg())
+            msg = self.stats.diagnostics(header, f"{self.get_name()}: depth and odometry", self._estimator_stats,
+                                         dict(self.bad.counts))
+            self.pub_diag.publish(msg)
+        except Exception as err:  # diagnostics must never take the node down
+            self.bad.report("internal", f"diagnostics: {type(err).__name__}: {err}")
 
 
 def main(args: list[str] | None = None) -> int:
     """Start, spin and shut down the node; 0 on SIGINT."""
     rclpy.init(args=args)
-    node = DepthNode()
-    executor = MultiThreadedExecutor()
+    try:
+        node = DepthNode()
+    except DynaDepthError as err:
+        print(f"depth_node: error: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
     try:
         executor.spin()
@@ -41,8 +330,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         executor.shutdown()
         node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        rclpy.try_shutdown()
     return 0
 
 

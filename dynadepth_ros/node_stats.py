@@ -83,7 +83,6 @@ class NodeStats:
         self.latency_s: deque[float] = deque(maxlen=200)
         self.processing_s: deque[float] = deque(maxlen=200)
         self.frames_dropped_stale = 0
-        self.imu_queue_overflow = 0
         self.imu_gaps_seen = 0
         self.resets = 0
         self.last_reset_reason = ""
@@ -117,7 +116,6 @@ class NodeStats:
             "latency_p95_ms": f"{p95:.1f}",
             "processing_mean_ms": f"{proc:.1f}",
             "imu_received": str(self.imu.total),
-            "imu_queue_overflow": str(self.imu_queue_overflow),
             "imu_gaps": str(self.imu_gaps_seen),
             "vision_only": str(self.vision_only).lower(),
             "frames_vision_only": str(self.frames_vision_only),

@@ -84,6 +84,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "or 7 values [x, y, z, qx, qy, qz, qw] (m); [0.0] = identity",
         dynamic=True,
     ),
+    ParamSpec(
+        "T_base_imu", [0.0],
+        "pose of the IMU in base_link (maps IMU-frame points into base_link): 16 values or [x y z qx qy qz qw]; "
+        "[0.0] = identity (the IMU frame is base_link)",
+        dynamic=True,
+    ),
     ParamSpec("time_offset_s", 0.0, "camera-IMU clock offset [s]: t_imu = t_camera + offset",
               float_range=(-1.0, 1.0), dynamic=True),
     ParamSpec("noise.gyro_noise", _NOISE.gyro_noise, "gyro white-noise density [rad/s/sqrt(Hz)]",
@@ -118,7 +124,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               choices=VG_INITS, dynamic=True),
     ParamSpec("estimator.gravity_align_odom", _EST.gravity_align_odom,
               "start odom gravity-aligned (z up, yaw 0) instead of at the first base_link pose", dynamic=True),
-    ParamSpec("estimator.random_preset", "", "model preset of checkpoint 'random'; empty = its default",
+    ParamSpec("estimator.random_preset", "cpu", "model preset of checkpoint 'random' (cpu or paper)",
               dynamic=True),
     ParamSpec("estimator.seed", _EST.seed, "seed of checkpoint 'random'", int_range=(0, 2**31 - 1, 1), dynamic=True),
     ParamSpec("odom_frame", "odom", "REP 105 odometry frame (header of ~/odometry and ~/ego_motion's parent)"),
@@ -130,8 +136,6 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               int_range=(1, 64, 1)),
     ParamSpec("publish.tf", True, "broadcast TF odom -> base_link (only where tf2_ros is importable)"),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics [s]", float_range=(0.1, 60.0)),
-    ParamSpec("imu_queue_len", 20000, "hand-off queue IMU callback -> estimator [samples] (bounded; overflow counted)",
-              int_range=(16, 1_000_000, 1)),
     *(
         spec
         for topic in _QOS_TOPICS
@@ -180,28 +184,29 @@ def check_value(name: str, value: Any) -> None:
     spec = SPECS[name]
     if spec.choices is not None and value not in spec.choices:
         raise ParameterError(f"parameter {name} = {value!r} is not one of {', '.join(spec.choices)}")
-    if name == "T_cam_imu":
-        extrinsics_matrix(list(value))
+    if name in ("T_cam_imu", "T_base_imu"):
+        extrinsics_matrix(list(value), name)
 
 
-def extrinsics_matrix(values: list[float]) -> np.ndarray | None:
-    """T_cam_imu from 16 row-major values or [x, y, z, qx, qy, qz, qw]; None for the default [0.0]."""
+def extrinsics_matrix(values: list[float], name: str = "T_cam_imu") -> np.ndarray | None:
+    """A rigid transform from 16 row-major values or [x, y, z, qx, qy, qz, qw]; None for the default [0.0]."""
     arr = np.asarray(values, dtype=np.float64)
     if arr.size <= 1:
         return None
     if not np.all(np.isfinite(arr)):
-        raise ParameterError(f"T_cam_imu has non-finite values {values}")
+        raise ParameterError(f"{name} has non-finite values {values}")
     if arr.size == 16:
         T_cb = arr.reshape(4, 4)
         R = T_cb[:3, :3]
-        if not np.allclose(T_cb[3], [0, 0, 0, 1]) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4):
-            raise ParameterError("T_cam_imu (16 values) must be a rigid transform: orthonormal R, last row 0 0 0 1")
+        if not np.allclose(T_cb[3], [0, 0, 0, 1]) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4) \
+                or np.linalg.det(R) < 0:
+            raise ParameterError(f"{name} (16 values) must be a rigid transform: orthonormal R, last row 0 0 0 1")
         return T_cb
     if arr.size == 7:
         q = arr[3:]
         norm = float(np.linalg.norm(q))
         if abs(norm - 1.0) > 1e-3:
-            raise ParameterError(f"T_cam_imu quaternion [qx, qy, qz, qw] has norm {norm:.4f}; it must be unit")
+            raise ParameterError(f"{name} quaternion [qx, qy, qz, qw] has norm {norm:.4f}; it must be unit")
         x, y, z, w = q / norm
         R = np.array([
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -212,7 +217,7 @@ def extrinsics_matrix(values: list[float]) -> np.ndarray | None:
         T_cb[:3, :3] = R
         T_cb[:3, 3] = arr[:3]
         return T_cb
-    raise ParameterError(f"T_cam_imu needs 16 values (row-major 4x4) or 7 ([x y z qx qy qz qw]), got {arr.size}")
+    raise ParameterError(f"{name} needs 16 values (row-major 4x4) or 7 ([x y z qx qy qz qw]), got {arr.size}")
 
 
 @dataclass
@@ -241,7 +246,6 @@ class NodeParams:
     points_stride: int = 2
     publish_tf: bool = True
     diagnostics_period_s: float = 1.0
-    imu_queue_len: int = 20000
     qos: dict[str, QosSettings] = field(default_factory=dict)
 
 
@@ -258,6 +262,7 @@ def estimator_config_from_values(merged: dict[str, Any]) -> EstimatorConfig:
     if (width == 0) != (height == 0):
         raise ParameterError(f"set both input_width and input_height (or both 0), got {width}x{height}")
     T_cb = extrinsics_matrix(list(merged["T_cam_imu"]))
+    T_base_imu = extrinsics_matrix(list(merged["T_base_imu"]))
     max_depth = float(merged["max_depth_m"])
     preset = str(merged["estimator.random_preset"]).strip()
     values: dict[str, Any] = {
@@ -269,6 +274,7 @@ def estimator_config_from_values(merged: dict[str, Any]) -> EstimatorConfig:
         "depth_at_input_resolution": merged["output_resolution"] == "input",
         "max_output_depth_m": max_depth if max_depth > 0 else None,
         "T_cb": T_cb if T_cb is not None else np.eye(4),
+        "T_base_imu": T_base_imu if T_base_imu is not None else np.eye(4),
         "time_offset_ns": round(float(merged["time_offset_s"]) * 1e9),
         "imu_noise": ImuNoise(**{k.split(".", 1)[1]: float(v) for k, v in merged.items() if k.startswith("noise.")}),
         "random_preset": preset or None,
@@ -304,7 +310,6 @@ def params_from_values(values: dict[str, Any]) -> NodeParams:
         points_stride=int(merged["publish.points_stride"]),
         publish_tf=bool(merged["publish.tf"]),
         diagnostics_period_s=float(merged["diagnostics_period_s"]),
-        imu_queue_len=int(merged["imu_queue_len"]),
         qos={
             topic: QosSettings(str(merged[f"qos.{topic}.reliability"]), int(merged[f"qos.{topic}.depth"]))
             for topic in _QOS_TOPICS
