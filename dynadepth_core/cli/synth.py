@@ -1,17 +1,115 @@
-"""`dynadepth synth` (not implemented yet: filled in by its issue)."""
+"""`dynadepth synth`: render a synthetic camera+IMU drive into a rosbag2 bag (docs/SYNTHETIC.md)."""
 
 from __future__ import annotations
 
 import argparse
+import time
+from pathlib import Path
 
-from dynadepth_core.errors import DynaDepthError
+from dynadepth_core.data.synthetic.errors import SynthError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options of `dynadepth synth`."""
-    parser.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
+    parser.add_argument("--out", required=True, type=Path, help="bag directory to create")
+    parser.add_argument("--seed", type=int, default=0, help="world/motion/noise seed (default 0)")
+    parser.add_argument("--frames", type=int, default=200, help="camera frames (default 200 = 20 s at 10 Hz)")
+    parser.add_argument("--width", type=int, default=640, help="image width [px] (default 640)")
+    parser.add_argument("--height", type=int, default=192, help="image height [px] (default 192)")
+    parser.add_argument("--camera-rate", type=float, default=10.0, help="camera rate [Hz] (default 10)")
+    parser.add_argument("--imu-rate", type=float, default=100.0, help="IMU rate [Hz] (default 100, up to 1000)")
+    parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (default mcap)")
+    parser.add_argument(
+        "--distro",
+        choices=("humble", "jazzy", "kilted"),
+        default="humble",
+        help="typestore of the embedded message definitions (default humble)",
+    )
+    parser.add_argument(
+        "--degrade",
+        choices=("none", "illumination", "moving-objects"),
+        default="none",
+        help="vision degradation (paper Table 4)",
+    )
+    parser.add_argument(
+        "--style",
+        type=int,
+        default=None,
+        help="scene style index 0-3 (downtown, suburb, old_town, industrial); default by seed",
+    )
+    parser.add_argument("--kitti-raw", type=Path, default=None, help="also write the drive in KITTI raw layout here")
+    parser.add_argument(
+        "--compressed",
+        choices=("png", "jpeg"),
+        default=None,
+        help="write /camera/image_raw/compressed instead of raw rgb8 images",
+    )
+    parser.add_argument("--noise-free-imu", action="store_true", help="exact IMU (no white noise, zero biases)")
+    parser.add_argument("--rig", type=Path, default=None, help="rig YAML (default config/rig_synthetic.yaml)")
+    parser.add_argument("--supersample", type=int, default=2, help="supersamples per pixel and axis (default 2)")
+    parser.add_argument("--preview", type=Path, default=None, help="write a PNG strip of frames + GT depth")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `dynadepth synth`."""
-    raise DynaDepthError("'dynadepth synth' is not implemented in this version yet")
+    from dynadepth_core.data.synthetic.drive import DriveConfig, SyntheticDrive, write_bag
+    from dynadepth_core.data.synthetic.rig import load_rig
+
+    if args.out.exists() and not args.overwrite:
+        raise SynthError(f"output {args.out} exists already: choose another --out or pass --overwrite")
+    cfg = DriveConfig(
+        seed=args.seed,
+        frames=args.frames,
+        width=args.width,
+        height=args.height,
+        camera_rate_hz=args.camera_rate,
+        imu_rate_hz=args.imu_rate,
+        degrade=args.degrade,
+        noise_free_imu=args.noise_free_imu,
+        supersample=args.supersample,
+        style_index=args.style,
+        rig=load_rig(args.rig),
+    )
+    drive = SyntheticDrive(cfg)
+    hooks = []
+    kitti = None
+    if args.kitti_raw is not None:
+        from dynadepth_core.data.synthetic.kitti_raw import KittiRawWriter
+
+        kitti = KittiRawWriter(args.kitti_raw, drive, overwrite=args.overwrite)
+        hooks.append(kitti.add_frame)
+    preview = None
+    if args.preview is not None:
+        from dynadepth_core.data.synthetic.preview import PreviewCollector
+
+        preview = PreviewCollector(cfg.frames)
+        hooks.append(preview.add_frame)
+
+    def on_frame(fr: object) -> None:
+        for h in hooks:
+            h(fr)
+
+    t0 = time.perf_counter()
+    counts = write_bag(
+        drive,
+        args.out,
+        storage=args.storage,
+        compressed=args.compressed,
+        overwrite=args.overwrite,
+        distro=args.distro,
+        on_frame=on_frame,
+    )
+    if kitti is not None:
+        kitti.finish()
+    if preview is not None:
+        preview.save(args.preview)
+    dt = time.perf_counter() - t0
+    print(f"wrote {args.out} ({args.storage}, style {drive.scene.style.name}, seed {cfg.seed}) in {dt:.1f} s:")
+    for topic, n in sorted(counts.items()):
+        print(f"  {topic:<32} {n}")
+    if kitti is not None:
+        print(f"  KITTI raw layout in {args.kitti_raw}")
+    if preview is not None:
+        print(f"  preview {args.preview}")
+    return 0

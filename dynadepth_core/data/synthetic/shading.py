@@ -1,0 +1,311 @@
+"""Materials and shading: (hit, surface coordinates) -> linear RGB in [0, 1].
+
+Each material is a procedural function of surface coordinates in metres (road: x, y; facades:
+along-facade coordinate and height; ...), pre-filtered over the sample footprint (:mod:`.textures`),
+so the images carry texture at every scale (asphalt grain, paving joints, bricks, windows, leaves)
+without aliasing. Lighting is view-independent (Lambert sun + ambient + a little sky light and a
+distance haze), so the same surface point has the same colour in every frame, as the photometric
+loss assumes. Sky is a gradient with clouds, a function of the ray direction only (at infinity).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+from dynadepth_core.data.synthetic.textures import ValueNoise, box_coverage, stripe
+from dynadepth_core.data.synthetic.world import (
+    CAR_BODY,
+    CAR_GLASS,
+    FACADE,
+    FOLIAGE,
+    KERB,
+    PARKING_LANE_M,
+    POLE,
+    ROAD,
+    ROOF,
+    SIDEWALK,
+    SIGN,
+    TRUNK,
+    TYRE,
+    PrimitiveSet,
+    Scene,
+)
+
+if TYPE_CHECKING:
+    from dynadepth_core.data.synthetic.renderer import Hits
+
+_KIND_GROUND, _KIND_BOX, _KIND_CYL, _KIND_SPH = 1, 2, 3, 4
+_FACE_NORMALS = torch.tensor(
+    [[-1.0, 0, 0], [1.0, 0, 0], [0, -1.0, 0], [0, 1.0, 0], [0, 0, -1.0], [0, 0, 1.0]], dtype=torch.float32
+)
+
+
+def _col(c: tuple[float, float, float]) -> torch.Tensor:
+    return torch.tensor(c, dtype=torch.float32)
+
+
+class Shader:
+    """Shades the hits of one scene (noise tables and light set up once per scene)."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self.noise = ValueNoise(scene.seed * 7919 + 17)
+        st = scene.style
+        sun = torch.tensor(st.sun_dir, dtype=torch.float32)
+        self.sun = sun / sun.norm()
+        self.ambient = st.ambient
+        self.horizon, self.zenith = _col(st.sky_horizon), _col(st.sky_zenith)
+        rng = torch.Generator().manual_seed(scene.seed * 31 + 5)
+        # Crosswalks at a few street positions.
+        x0, x1 = scene.x_range
+        n_cw = max(1, int((x1 - x0) / 150))
+        self.crosswalks = x0 + 60 + torch.rand(n_cw, generator=rng) * (x1 - x0 - 60)
+
+    # -------------------------------------------------------------------------------- entry point
+    def shade(
+        self, hits: Hits, d: torch.Tensor, o: torch.Tensor, prims: dict[int, PrimitiveSet], fx_ss: float
+    ) -> torch.Tensor:
+        """Colours (R, 3) of the rays ``d (R, 3)`` from ``o (3,)`` with hit records ``hits``."""
+        R = d.shape[0]
+        out = torch.empty((R, 3), dtype=torch.float32)
+        sky = ~torch.isfinite(hits.t)
+        if bool(sky.any()):
+            out[sky] = self._sky(d[sky])
+        solid = torch.nonzero(~sky).squeeze(1)
+        if solid.numel() == 0:
+            return out
+        t, kind, idx, face = hits.t[solid], hits.kind[solid], hits.index[solid], hits.face[solid]
+        ds = d[solid]
+        p = o + t[:, None] * ds
+        n = torch.zeros_like(p)
+        mat = torch.full_like(kind, ROAD)
+        color = torch.zeros_like(p)
+        param = torch.zeros((p.shape[0], 4), dtype=torch.float32)
+        for k, ps in prims.items():
+            m = kind == k
+            if not bool(m.any()):
+                continue
+            i = idx[m]
+            mat[m], color[m], param[m] = ps.material[i], ps.color[i], ps.param[i]
+            if k == _KIND_BOX:
+                n[m] = _FACE_NORMALS[face[m]]
+            elif k == _KIND_CYL:
+                g = ps.geom[i]
+                rad = p[m, :2] - g[:, :2]
+                n[m] = torch.cat((rad / g[:, 2:3], torch.zeros_like(rad[:, :1])), 1)
+            else:
+                g = ps.geom[i]
+                n[m] = (p[m] - g[:, :3]) / g[:, 3:4]
+        n[kind == _KIND_GROUND] = torch.tensor([0.0, 0.0, 1.0])
+        dn = ds.norm(dim=1)
+        dist = t * dn
+        cos_i = ((ds * n).sum(1).abs() / dn).clamp(min=0.08)
+        fp = dist / fx_ss / cos_i  # footprint of one supersample on the surface [m]
+        vertical = n[:, 2].abs() < 0.5
+        # Vertical box faces: sidewalk slabs show a kerb, cars' cabins show glass, ...
+        is_box = kind == _KIND_BOX
+        mat = torch.where(is_box & vertical & (mat == SIDEWALK), KERB, mat)
+        mat = torch.where(is_box & ~vertical & (mat == FACADE), ROOF, mat)
+        alb = torch.empty_like(p)
+        for m_id, fn in self._materials().items():
+            sel = mat == m_id
+            if bool(sel.any()):
+                alb[sel] = fn(p[sel], n[sel], fp[sel], color[sel], param[sel])
+        # Lambert sun + ambient + sky light (view independent).
+        lam = (n @ self.sun).clamp(min=0.0)
+        light = self.ambient + (1.0 - self.ambient) * lam + 0.08 * n[:, 2].clamp(min=0.0)
+        rgb = alb * light[:, None]
+        haze = 1.0 - torch.exp(-dist / 700.0)
+        out[solid] = torch.lerp(rgb, self.horizon.expand_as(rgb), haze[:, None])
+        return out
+
+    def _materials(self) -> dict[int, object]:
+        return {
+            ROAD: self._road,
+            SIDEWALK: self._sidewalk,
+            KERB: self._kerb,
+            FACADE: self._facade,
+            ROOF: self._roof,
+            CAR_BODY: self._car_body,
+            CAR_GLASS: self._car_glass,
+            TYRE: self._tyre,
+            POLE: self._pole,
+            TRUNK: self._trunk,
+            FOLIAGE: self._foliage,
+            SIGN: self._sign,
+        }
+
+    # -------------------------------------------------------------------------------- helpers
+    def _grain(self, u: torch.Tensor, v: torch.Tensor, fp: torch.Tensor, lam: float, octaves: int) -> torch.Tensor:
+        return self.noise.fbm(u, v, lam, octaves, fp)
+
+    @staticmethod
+    def _facade_uv(p: torch.Tensor, n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Along-face horizontal coordinate and height [m] of points on vertical faces."""
+        along = torch.where(n[:, 0].abs() > 0.5, p[:, 1], p[:, 0])
+        return along, p[:, 2]
+
+    # -------------------------------------------------------------------------------- materials
+    def _sky(self, d: torch.Tensor) -> torch.Tensor:
+        dh = d / d.norm(dim=1, keepdim=True)
+        elev = dh[:, 2].clamp(min=0.0)
+        base = torch.lerp(self.horizon.expand(d.shape[0], 3), self.zenith.expand(d.shape[0], 3), (elev.sqrt())[:, None])
+        k = 1.0 / (dh[:, 2].clamp(min=0.02) + 0.12)
+        cu, cv = dh[:, 0] * k * 6.0, dh[:, 1] * k * 6.0
+        cloud = self.noise.fbm(cu, cv, 4.0, 4, torch.full_like(cu, 0.05))
+        cover = ((cloud + 0.35 - 0.6 * (1 - self.scene.style.cloudiness)) * 2.5).clamp(0.0, 1.0)
+        return torch.lerp(base, torch.tensor([0.95, 0.95, 0.96]).expand_as(base), (0.85 * cover)[:, None])
+
+    def _road(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        x, y = p[:, 0], p[:, 1]
+        g = 0.30 + 0.07 * self._grain(x, y, fp, 6.0, 3) + 0.09 * self._grain(x + 91, y, fp, 0.35, 4)
+        alb = torch.stack((g, g * 0.99, g * 1.02), 1)
+        st = self.scene.style
+        rh = st.road_half_m
+        lw = 0.13
+        centre = box_coverage(y, -lw / 2, lw / 2, fp) * stripe(x, 9.0, 3.0, fp)
+        park = rh - PARKING_LANE_M
+        edges = box_coverage(y.abs(), park - lw / 2, park + lw / 2, fp)
+        cw = torch.zeros_like(x)
+        for xc in self.crosswalks.tolist():
+            cw = torch.maximum(
+                cw,
+                box_coverage(x, xc, xc + 4.0, fp)
+                * stripe(y + 100.0, 1.0, 0.5, fp)
+                * box_coverage(y.abs(), 0.0, park, fp),
+            )
+        mark = torch.maximum(torch.maximum(centre, edges), cw) * (0.85 + 0.15 * self._grain(x, y * 3, fp, 0.5, 2))
+        alb = torch.lerp(alb, _col(st.marking_color).expand_as(alb), mark[:, None].clamp(0, 1))
+        gutter = 1.0 - 0.25 * (1.0 - ((rh - y.abs()) / 0.6).clamp(0, 1))  # darker by the kerb
+        return alb * gutter[:, None]
+
+    def _sidewalk(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        x, y = p[:, 0], p[:, 1]
+        rh, sw = q[:, 0], q[:, 1]
+        slab = 0.6
+        joint = torch.maximum(stripe(x, slab, 0.025, fp), stripe(y, slab, 0.025, fp))
+        tint = 0.06 * self.noise.sample(torch.floor(x / slab) * 1.37, torch.floor(y / slab) * 1.91)
+        g = 0.58 + tint + 0.06 * self._grain(x, y, fp, 0.4, 3) + 0.04 * self._grain(x, y, fp, 5.0, 2)
+        paving = torch.stack((g, g * 0.98, g * 0.95), 1) * (1.0 - 0.35 * joint)[:, None]
+        # Behind the sidewalk: lawn and soil patches.
+        grass_n = self._grain(x + 13, y, fp, 1.5, 4)
+        grass = torch.stack((0.22 + 0.08 * grass_n, 0.36 + 0.12 * grass_n, 0.14 + 0.05 * grass_n), 1)
+        soil = self._grain(x, y + 50, fp, 12.0, 2)
+        grass = torch.lerp(grass, torch.tensor([0.42, 0.36, 0.28]).expand_as(grass), (soil * 2.0).clamp(0, 1)[:, None])
+        behind = box_coverage(y.abs() - rh, sw, 1000.0, fp)
+        return torch.lerp(paving, grass, behind[:, None])
+
+    def _kerb(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        u, v = self._facade_uv(p, n)
+        g = 0.66 + 0.07 * self._grain(u, v, fp, 0.3, 3) - 0.15 * stripe(u, 1.0, 0.02, fp)
+        return torch.stack((g, g, g * 0.97), 1)
+
+    def _facade(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        u, v = self._facade_uv(p, n)
+        floor_h, spacing, brick, variant = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        wall = c * (1.0 + 0.12 * self._grain(u, v, fp, 4.0, 3) + 0.05 * self._grain(u, v, fp, 0.25, 3))[:, None]
+        # Bricks: 0.24 x 0.09 m with 1.2 cm mortar, every other course offset by half a brick.
+        course = torch.floor(v / 0.09)
+        off = 0.12 * torch.remainder(course, 2.0)
+        mortar = torch.maximum(stripe(v, 0.09, 0.012, fp), stripe(u + off, 0.24, 0.012, fp))
+        btint = 0.08 * self.noise.sample(torch.floor((u + off) / 0.24) * 2.3, course * 1.7)
+        brick_col = wall * (1.0 + btint)[:, None]
+        brick_col = torch.lerp(brick_col, torch.tensor([0.78, 0.76, 0.72]).expand_as(wall), mortar[:, None])
+        wall = torch.where(brick[:, None] > 0.5, brick_col, wall)
+        # Upper-floor windows (1.2 x 1.5 m) with a light frame, on a grid of floors x spacing.
+        upper = box_coverage(v, floor_h, 1e4, fp)
+        wu = stripe(u - 0.5 * spacing + 0.6, spacing, 1.2, fp)
+        wv = stripe(v - 0.9, floor_h, 1.5, fp)
+        fu = stripe(u - 0.5 * spacing + 0.7, spacing, 1.4, fp)
+        fv = stripe(v - 0.8, floor_h, 1.7, fp)
+        win = wu * wv * upper
+        frame = (fu * fv * upper - win).clamp(0, 1)
+        cell_u = torch.floor((u - 0.5 * spacing + 0.6) / spacing)
+        cell_v = torch.floor((v - 0.9) / floor_h)
+        lit = self.noise.sample(cell_u * 3.1 + variant * 50, cell_v * 2.7)
+        frac_v = torch.remainder(v - 0.9, floor_h) / 1.5
+        glass_g = 0.12 + 0.18 * frac_v.clamp(0, 1) + 0.1 * lit
+        glass = torch.stack((glass_g * 0.85, glass_g * 0.95, glass_g * 1.15), 1)
+        # Ground floor: shop windows or doors alternating with wall.
+        shop = stripe(u + variant * 7.0, 2.0 * spacing, 1.4 * spacing, fp) * box_coverage(v, 0.35, 2.6, fp)
+        door = stripe(u + variant * 11.0, 3.0 * spacing, 1.1, fp) * box_coverage(v, 0.0, 2.2, fp)
+        ground_open = torch.where(variant[:, None] > 0.5, shop[:, None], door[:, None]).squeeze(1)
+        door_col = torch.stack((0.30 + 0.0 * u, 0.20 + 0.0 * u, 0.12 + 0.0 * u), 1)
+        ground_fill = torch.where(variant[:, None] > 0.5, glass, door_col)
+        plinth = box_coverage(v, 0.0, 0.4, fp)
+        out = torch.lerp(wall, wall * 0.7, plinth[:, None])
+        out = torch.lerp(out, torch.tensor([0.88, 0.87, 0.84]).expand_as(out), frame[:, None])
+        out = torch.lerp(out, glass, win[:, None])
+        out = torch.lerp(out, ground_fill, ground_open[:, None])
+        # Contact darkening near the ground (cheap ambient occlusion).
+        return out * (0.75 + 0.25 * (v / 1.0).clamp(0, 1))[:, None]
+
+    def _roof(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        g = 0.32 + 0.08 * self._grain(p[:, 0], p[:, 1], fp, 2.0, 3)
+        return torch.stack((g, g * 0.95, g * 0.92), 1)
+
+    def _car_body(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        u, v = self._facade_uv(p, n)
+        seam = stripe(u, 1.15, 0.02, fp) * box_coverage(v, 0.35, 0.9, fp)
+        trim = box_coverage(v, 0.3, 0.42, fp) * (n[:, 2].abs() < 0.5).float()
+        out = c * (0.95 + 0.05 * self._grain(p[:, 0], p[:, 1] + v, fp, 0.8, 2))[:, None]
+        out = torch.lerp(out, torch.full_like(out, 0.08), torch.maximum(seam, trim)[:, None])
+        return out
+
+    def _car_glass(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        u, v = self._facade_uv(p, n)
+        g = 0.08 + 0.25 * ((v - 0.9) / 0.55).clamp(0, 1) + 0.04 * self._grain(u, v, fp, 0.5, 2)
+        glass = torch.stack((g * 0.9, g, g * 1.1), 1)
+        pillar = stripe(u, 1.1, 0.12, fp)[:, None]
+        glass = torch.lerp(glass, c, pillar * 0.8)
+        return torch.where((n[:, 2] > 0.5)[:, None], c * 0.9, glass)
+
+    def _tyre(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        g = 0.05 + 0.03 * self._grain(p[:, 0], p[:, 2], fp, 0.2, 2)
+        return torch.stack((g, g, g), 1)
+
+    def _pole(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        band = stripe(p[:, 2], 2.5, 0.1, fp)
+        return c * (1.0 + 0.1 * self._grain(p[:, 2], p[:, 0], fp, 0.5, 2) - 0.3 * band)[:, None]
+
+    def _trunk(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        ang = torch.atan2(n[:, 1], n[:, 0]) * 0.2
+        return c * (1.0 + 0.35 * self.noise.fbm(ang * 8.0, p[:, 2] * 0.5, 0.6, 3, fp))[:, None]
+
+    def _foliage(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        u = p[:, 0] + 0.7 * p[:, 1] + q[:, 0] * 40.0
+        v = p[:, 2] + 0.5 * p[:, 1]
+        leaf = self.noise.fbm(u, v, 1.2, 5, fp)
+        return c * (0.9 + 0.9 * leaf)[:, None]
+
+    def _sign(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        u, v = self._facade_uv(p, n)
+        letters = stripe(u + q[:, 0] * 3.0, 0.28, 0.14, fp) * box_coverage(v, 3.2, 3.6, fp)
+        letters = letters * (self.noise.sample(torch.floor(u / 0.28) * 5.3, q[:, 0] * 9.0) > -0.3).float()
+        return torch.lerp(c, torch.tensor([0.95, 0.95, 0.92]).expand_as(c), letters[:, None])
