@@ -1,0 +1,1 @@
+"""Tests of dynadepth_core.data."""

@@ -1,0 +1,139 @@
+"""BagDataset: sample contract, IMU vs GT motion, IMU-gap rejection, resize, workers, storages."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from dynadepth_core.data.dataset import BagDataset
+from dynadepth_core.data.errors import DatasetError
+from dynadepth_core.data.schema import BagTopics
+from dynadepth_core.data.toy_bag import ToyBagSpec, toy_image, toy_K, write_toy_bag
+from dynadepth_core.geometry.so3 import so3_log
+from dynadepth_core.imu.motion import camera_centric_motion
+
+SPEC = ToyBagSpec(frames=8, width=64, height=32)
+
+
+@pytest.fixture(scope="module")
+def toy_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_toy_bag(tmp_path_factory.mktemp("ds") / "bag", SPEC)
+
+
+def test_sample_contract(toy_bag: Path) -> None:
+    ds = BagDataset(toy_bag, 32, 64)
+    assert len(ds) == 6 and ds.rejected == [] and ds.pad_to == 17
+    s = ds[2]
+    assert s["images"].shape == (3, 3, 32, 64) and s["images"].dtype == torch.float32
+    # frames k-1, k, k+1 = 2, 3, 4, decoded exactly
+    for j, k in enumerate((2, 3, 4)):
+        want = torch.from_numpy(toy_image(SPEC, k)).permute(2, 0, 1).float() / 255
+        assert torch.equal(s["images"][j], want)
+    assert s["stamps_ns"].tolist() == [SPEC.t0_ns + k * 100_000_000 for k in (2, 3, 4)]
+    for side in ("prev", "next"):
+        assert s[f"imu_{side}_stamps_ns"].shape == (17,) and s[f"imu_{side}_gyro"].shape == (17, 3)
+        mask = s[f"imu_{side}_mask"]
+        assert int(mask.sum()) == 12  # 10 samples inside + 2 interpolated ends
+        stamps = s[f"imu_{side}_stamps_ns"][mask]
+        assert int(stamps[-1] - stamps[0]) == 100_000_000
+        assert s[f"pre_{side}_delta_R"].shape == (3, 3) and s[f"pre_{side}_cov"].shape == (9, 9)
+        assert float(s[f"pre_{side}_dt"]) == pytest.approx(0.1)
+    assert int(s["imu_prev_stamps_ns"][0]) == s["stamps_ns"][0] and int(s["imu_next_stamps_ns"][0]) == s["stamps_ns"][1]
+    assert torch.allclose(s["K"], torch.from_numpy(toy_K(64, 32)).float())
+    assert s["gt_depth"].shape == (1, 32, 64) and torch.isnan(s["gt_depth"][0, :10]).all()
+    assert s["speed"].shape == (3,) and torch.allclose(s["speed"], torch.full((3,), 9.9254), atol=1e-3)
+    assert torch.allclose(s["gt_g_ck"].norm(), torch.tensor(9.80665))
+
+
+def test_imu_integration_reproduces_gt_motion(toy_bag: Path) -> None:
+    ds = BagDataset(toy_bag, 32, 64, dtype=torch.float64)
+    s = ds[3]
+    pre = SimpleNamespace(delta_R=s["pre_next_delta_R"], alpha=s["pre_next_alpha"], dt=s["pre_next_dt"])
+    t_ck_ck1 = camera_centric_motion(pre, s["T_cb"], s["gt_v_ck"], s["gt_g_ck"])  # type: ignore[arg-type]
+    gt = s["gt_T_ck_ck1"]
+    assert float((t_ck_ck1[:3, 3] - gt[:3, 3]).norm()) < 1e-4  # metres (0.1 mm)
+    rot_err = so3_log(t_ck_ck1[:3, :3].T @ gt[:3, :3]).norm()
+    assert float(rot_err) < np.deg2rad(0.001)
+    # 1 m forward at 10 m/s, yaw 0.03 rad: in the optical frame the motion is along +z
+    assert gt[2, 3] == pytest.approx(0.9995, abs=1e-3)
+    # the backward motion is the inverse of the forward one from the previous sample
+    prev = ds[2]["gt_T_ck_ck1"]
+    assert torch.allclose(s["gt_T_ck_ckm1"] @ prev, torch.eye(4, dtype=torch.float64), atol=1e-9)
+
+
+def test_imu_gap_rejects_exactly_the_affected_triplets(tmp_path: Path) -> None:
+    spec = ToyBagSpec(frames=20, width=32, height=16, gap_start_s=0.62, gap_s=0.5, with_gt=False)
+    ds = BagDataset(write_toy_bag(tmp_path / "gap", spec), 16, 32)
+    # IMU samples at n/100 - 0.005 s; the gap removes 0.625 .. 1.115, so the samples around it are
+    # 0.615 and 1.125 s (a 0.51 s gap). Interval [k, k+1] spans it when t_k < 1.125 and t_k+1 > 0.615:
+    # k = 6..11. A triplet (k-1, k, k+1) needs both [k-1, k] and [k, k+1]: k = 6..12 are lost.
+    assert [r.k for r in ds.rejected] == list(range(6, 12))
+    assert {r.kind for r in ds.rejected} == {"IMU gap"}
+    assert all("0.510 s without IMU" in r.detail for r in ds.rejected)
+    assert [k for _, k, _ in ds.rejected_triplets] == list(range(6, 13))
+    assert len(ds) == 18 - 7
+    assert sorted(ds.sample_info(i)[1] for i in range(len(ds))) == [1, 2, 3, 4, 5, 13, 14, 15, 16, 17, 18]
+    assert ds.rejection_counts() == {"IMU gap": 6}
+    assert ds.rejection_summary() == "rejected 6 intervals (6 x IMU gap), 7 triplets"
+    assert "gt_depth" not in ds[0] and torch.isnan(ds[0]["speed"]).all()
+    # a generous threshold still rejects the intervals with no sample inside ...
+    loose = BagDataset(tmp_path / "gap", 16, 32, max_imu_gap_s=0.6)
+    # ([0.6, 0.7] keeps 2 samples < the default minimum 4 = half of the 9 expected)
+    assert [r.k for r in loose.rejected] == [6, 7, 8, 9, 10]
+    assert loose.rejection_counts() == {"too few IMU samples": 5}
+    # ... and with no minimum the interpolation bridges the gap everywhere
+    assert len(BagDataset(tmp_path / "gap", 16, 32, max_imu_gap_s=0.6, min_imu_samples=0)) == 18
+
+
+def test_resize_scales_intrinsics_and_keeps_depth_nan(toy_bag: Path) -> None:
+    ds = BagDataset(toy_bag, 16, 32)
+    s = ds[0]
+    K = toy_K(64, 32)
+    assert s["images"].shape == (3, 3, 16, 32)
+    # half size: f halves, pixel centres map (c + 0.5) / 2 - 0.5
+    assert torch.allclose(s["K"], torch.tensor([[K[0, 0] / 2, 0, (K[0, 2] + 0.5) / 2 - 0.5],
+                                                [0, K[1, 1] / 2, (K[1, 2] + 0.5) / 2 - 0.5], [0, 0, 1]]).float())
+    d = s["gt_depth"][0]
+    assert torch.isnan(d[:5]).all() and not torch.isnan(d[6:]).any()
+
+
+@pytest.mark.parametrize("storage,compressed", [("sqlite3", None), ("mcap", "png")])
+def test_storages_and_compressed(tmp_path: Path, storage: str, compressed: str | None) -> None:
+    spec = ToyBagSpec(frames=4, width=32, height=16, storage=storage, compressed=compressed)
+    ds = BagDataset(write_toy_bag(tmp_path / "b", spec), 16, 32)
+    assert len(ds) == 2
+    want = torch.from_numpy(toy_image(spec, 2)).permute(2, 0, 1).float() / 255
+    assert torch.equal(ds[1]["images"][1], want)
+
+
+def test_dataloader_with_two_workers(toy_bag: Path) -> None:
+    ds = BagDataset(toy_bag, 32, 64)
+    loader = DataLoader(ds, batch_size=2, num_workers=2, shuffle=False)
+    batches = list(loader)
+    assert len(batches) == 3
+    assert batches[0]["images"].shape == (2, 3, 3, 32, 64)
+    stamps = torch.cat([b["stamps_ns"][:, 1] for b in batches])
+    assert stamps.tolist() == [SPEC.t0_ns + k * 100_000_000 for k in range(1, 7)]
+    assert torch.equal(batches[1]["images"][0], ds[2]["images"])
+
+
+def test_time_offset_shifts_the_imu_window(toy_bag: Path) -> None:
+    ds = BagDataset(toy_bag, 32, 64, time_offset_ns=3_000_000)
+    s = ds[0]
+    assert int(s["imu_next_stamps_ns"][0]) == int(s["stamps_ns"][1]) + 3_000_000
+
+
+def test_errors(tmp_path: Path, toy_bag: Path) -> None:
+    with pytest.raises(DatasetError, match=r"no usable triplet.*IMU gap"):
+        BagDataset(toy_bag, 32, 64, max_imu_gap_s=0.001)
+    with pytest.raises(DatasetError, match="image size must be positive"):
+        BagDataset(toy_bag, 0, 64)
+    with pytest.raises(DatasetError, match="no IMU stream on /imu/other: set BagTopics"):
+        BagDataset(toy_bag, 16, 32, topics=BagTopics(imu="/imu/other"))
+    with pytest.raises(DatasetError, match="2 x too many IMU samples"):
+        BagDataset(write_toy_bag(tmp_path / "b3", ToyBagSpec(frames=3)), 16, 32, max_imu_samples=5)
