@@ -1,17 +1,106 @@
-"""`dynadepth eval` (not implemented yet: filled in by its issue)."""
+"""``dynadepth eval``: depth, scale and ego-motion (with covariance) of the node's estimator on a bag.
+
+Runs the very estimator the node runs (:class:`dynadepth_core.estimator.Estimator`) over the bag
+and scores it against the bag's ground truth (docs/EVALUATION.md):
+
+    dynadepth eval --bag bags/synth_val --json out/eval.json --report out/report
+    dynadepth eval --checkpoint runs/x/best.pt --bag BAG --degrade illumination --max-frames 200
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
 
-from dynadepth_core.errors import DynaDepthError
+from dynadepth_core.data.schema import DEFAULT_TOPICS
+from dynadepth_core.evaluation.metrics import DEPTH_KEYS
+
+_TOPIC_OPTIONS = {"image_topic": "image", "camera_info_topic": "camera_info", "imu_topic": "imu",
+                  "odom_topic": "gt_odom"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options of `dynadepth eval`."""
-    parser.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
+    parser.add_argument("--bag", required=True, help="bag to evaluate (rosbag2 directory, .mcap/.db3, or ROS 1 .bag)")
+    parser.add_argument("--checkpoint", default=None,
+                        help="model checkpoint (.pt); default: the shipped model; 'random': an untrained model")
+    parser.add_argument("--baseline-checkpoint", default=None,
+                        help="also score this (vision-only) model's depth on the same frames, e.g. "
+                             "dynadepth_core/models/vision_only.pt (scale-ratio histogram, paper Fig. 1b)")
+    parser.add_argument("--json", default=None, help="write the metrics JSON here (atomically)")
+    parser.add_argument("--report", default=None, help="write an HTML report with PNG figures into this folder")
+    parser.add_argument("--run-dir", default=None, help="training run folder: its CSV log gives the training curves")
+    parser.add_argument("--max-frames", type=int, default=None, help="evaluate only the first N frames")
+    parser.add_argument("--degrade", default="none", choices=["none", "illumination", "moving-objects"],
+                        help="degrade the images on the fly, deterministically (paper Table 4)")
+    parser.add_argument("--degrade-seed", type=int, default=0, help="seed of the degradation draw")
+    parser.add_argument("--gt-topic", default=None,
+                        help=f"ground-truth depth topic: an Image (32FC1/16UC1) or a PointCloud2 lidar scan "
+                             f"(projected into the camera); default {DEFAULT_TOPICS.gt_depth}")
+    parser.add_argument("--crop", default="garg", choices=["garg", "none"], help="evaluation crop (default garg)")
+    parser.add_argument("--max-depth", type=float, default=80.0, help="ground-truth cap in metres (default 80)")
+    parser.add_argument("--min-depth", type=float, default=1e-3, help="ground-truth floor in metres (default 1e-3)")
+    parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="inference device")
+    parser.add_argument("--random-preset", default=None, help="model preset of --checkpoint random (cpu, paper)")
+    parser.add_argument("--input-size", type=int, nargs=2, metavar=("H", "W"), default=None,
+                        help="network input size (multiples of 32); default: the checkpoint's")
+    parser.add_argument("--image-topic", default=None, help=f"camera topic (default {DEFAULT_TOPICS.image})")
+    parser.add_argument("--camera-info-topic", default=None, help=f"default {DEFAULT_TOPICS.camera_info}")
+    parser.add_argument("--imu-topic", default=None, help=f"default {DEFAULT_TOPICS.imu}")
+    parser.add_argument("--odom-topic", default=None, help=f"ground-truth odometry (default {DEFAULT_TOPICS.gt_odom})")
+    parser.add_argument("--samples", type=int, default=4, help="frames shown in the report's depth strip")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _options(args: argparse.Namespace) -> Any:
+    from dynadepth_core.evaluation.runner import EvalOptions
+
+    topics = replace(DEFAULT_TOPICS, **{field: getattr(args, opt) for opt, field in _TOPIC_OPTIONS.items()
+                                        if getattr(args, opt)})
+    estimator: dict[str, Any] = {}
+    if args.random_preset:
+        estimator["random_preset"] = args.random_preset
+    if args.input_size:
+        estimator["input_size"] = tuple(args.input_size)
+    return EvalOptions(
+        bag=Path(args.bag), checkpoint=args.checkpoint, baseline_checkpoint=args.baseline_checkpoint,
+        max_frames=args.max_frames, degrade=args.degrade, degrade_seed=args.degrade_seed, gt_topic=args.gt_topic,
+        crop=args.crop, min_depth=args.min_depth, max_depth=args.max_depth, device=args.device, topics=topics,
+        report_samples=args.samples, estimator_options=estimator, progress=not args.no_progress,
+    )
+
+
+def _print_summary(summary: dict[str, Any]) -> None:
+    def f(v: Any) -> str:
+        return "   n/a" if v is None else f"{v:6.3f}"
+
+    depth = summary["depth"]
+    print(f"frames {summary['frames']}  (gt depth: {depth.get('gt_kind')})")
+    print("depth          abs_rel sq_rel   rmse rmse_log    a1     a2     a3")
+    for mode in ("median_scaled", "metric"):
+        row = depth[mode]
+        print(f"  {mode:<13}" + " ".join(f(row[k]) for k in DEPTH_KEYS))
+    ratio = depth["scale_ratio"]
+    print(f"  scale ratio median(gt)/median(pred): {f(ratio['mean'])} ± {f(ratio['std'])}")
+    print("ego-motion     rpe_t[m] rpe_r[deg] ate[m]  nees")
+    for source, block in summary["ego_motion"].items():
+        print(f"  {source:<13}" + " ".join(f(block.get(k)) for k in ("rpe_trans_m", "rpe_rot_deg", "ate_m", "nees")))
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `dynadepth eval`."""
-    raise DynaDepthError("'dynadepth eval' is not implemented in this version yet")
+    from dynadepth_core.evaluation.report import write_report
+    from dynadepth_core.evaluation.runner import run_evaluation
+    from dynadepth_core.evaluation.summary import summarize, write_json_atomic
+
+    evaluation = run_evaluation(_options(args))
+    summary = summarize(evaluation)
+    if args.json:
+        print(f"wrote {write_json_atomic(args.json, summary)}", file=sys.stderr)
+    if args.report:
+        print(f"wrote {write_report(evaluation, summary, args.report, args.run_dir)}", file=sys.stderr)
+    _print_summary(summary)
+    return 0

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from dynadepth_core.evaluation.errors import EvaluationError
 
@@ -186,7 +186,8 @@ def nees(errors: Any, cov: Any) -> np.ndarray:
 
 def sigma_thresholds(dof: int = 6) -> dict[int, float]:
     """NEES thresholds of the 1/2/3-sigma masses for ``dof`` degrees of freedom (chi-square quantiles)."""
-    return {k: float(chi2.ppf(mass, dof)) for k, mass in SIGMA_MASS.items()}
+    # chi-square quantile via the inverse regularised gamma function (scipy.stats costs seconds to import)
+    return {k: float(2.0 * gammaincinv(dof / 2.0, mass)) for k, mass in SIGMA_MASS.items()}
 
 
 def nees_summary(errors: Any, cov: Any) -> dict[str, Any]:

@@ -1,0 +1,369 @@
+"""Run the node's estimator over a bag and collect what the metrics need (``dynadepth eval``).
+
+One pass over the bag in header-stamp order, exactly as the node sees the streams: IMU samples go
+to :meth:`Estimator.feed_imu`, images (optionally degraded, :mod:`.degrade`) to
+:meth:`Estimator.feed_image`; every result gives the depth of its frame and the fused motion
+``T_ck_ck1`` (+ covariance) since the previous processed frame, with the pose net's own estimate
+and the IMU-only prior beside it (``EstimatorResult.T_ck_ck1_vision`` / ``T_ck_ck1_imu``).
+
+Ground truth: depth images (``/ground_truth/depth``, 32FC1/16UC1) or lidar scans (PointCloud2,
+projected with :func:`.velodyne.project_velodyne`) matched to frames by stamp, and
+``nav_msgs/Odometry`` poses (``/ground_truth/odom``) interpolated at the frame stamps. Extrinsics
+come from ``/tf_static``.
+
+A vision-only baseline model (``baseline_checkpoint``, e.g. a monodepth2-style model without IMU)
+can be scored on the same frames for the scale-ratio histogram (paper Fig. 1b).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dynadepth_core.data.schema import DEFAULT_TOPICS, BagTopics
+from dynadepth_core.evaluation.degrade import DEGRADATIONS, degrade_image
+from dynadepth_core.evaluation.errors import EvaluationError
+from dynadepth_core.evaluation.gt import GroundTruthTrajectory, StampMatcher
+from dynadepth_core.evaluation.metrics import DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M, DepthAccumulator
+from dynadepth_core.evaluation.tf_tree import StaticTfTree
+from dynadepth_core.evaluation.velodyne import pointcloud2_xyz, project_velodyne
+
+__all__ = ["EvalOptions", "EvalRun", "SampleFrame", "run_evaluation"]
+
+POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
+MOTION_SOURCES = ("fused", "vision", "imu")
+
+
+@dataclass
+class EvalOptions:
+    """What ``dynadepth eval`` evaluates and how (CLI options map 1:1)."""
+
+    bag: Path
+    checkpoint: str | None = None
+    baseline_checkpoint: str | None = None
+    max_frames: int | None = None
+    degrade: str = "none"
+    degrade_seed: int = 0
+    gt_topic: str | None = None
+    crop: str = "garg"
+    min_depth: float = DEFAULT_MIN_DEPTH_M
+    max_depth: float = DEFAULT_MAX_DEPTH_M
+    device: str = "auto"
+    topics: BagTopics = DEFAULT_TOPICS
+    gt_tolerance_s: float = 0.02
+    report_samples: int = 4
+    estimator_options: dict[str, Any] = field(default_factory=dict)
+    progress: bool = True
+
+    def validate(self) -> None:
+        """Raise :class:`EvaluationError` for a bad option value (naming the option)."""
+        if self.degrade not in DEGRADATIONS:
+            raise EvaluationError(f"--degrade {self.degrade!r}: use one of {', '.join(DEGRADATIONS)}")
+        if self.crop not in ("garg", "none"):
+            raise EvaluationError(f"--crop {self.crop!r}: use garg or none")
+        if not 0 <= self.min_depth < self.max_depth:
+            raise EvaluationError(f"--max-depth {self.max_depth} must be above the minimum depth {self.min_depth}")
+        if self.max_frames is not None and self.max_frames < 2:
+            raise EvaluationError(f"--max-frames {self.max_frames}: need at least 2 frames (one interval)")
+
+
+@dataclass
+class SampleFrame:
+    """One frame kept for the report's depth strip."""
+
+    index: int
+    stamp_ns: int
+    image: np.ndarray  # (H, W, 3) uint8, as fed to the networks (degraded if asked)
+    pred: np.ndarray | None = None  # (H, W) metres
+    gt: np.ndarray | None = None  # (H, W) metres, NaN invalid
+    baseline: np.ndarray | None = None
+
+
+@dataclass
+class EvalRun:
+    """Everything collected by one pass (numpy, float64 poses)."""
+
+    options: EvalOptions
+    frames: int = 0
+    depth: DepthAccumulator = field(default_factory=DepthAccumulator)
+    baseline_depth: DepthAccumulator | None = None
+    result_stamps_ns: list[int] = field(default_factory=list)
+    interval_stamps_ns: list[tuple[int, int]] = field(default_factory=list)
+    motions: dict[str, list[np.ndarray]] = field(default_factory=lambda: {s: [] for s in MOTION_SOURCES})
+    covs: dict[str, list[np.ndarray | None]] = field(default_factory=lambda: {s: [] for s in MOTION_SOURCES})
+    gain_norm: list[float] = field(default_factory=list)
+    nis: list[float] = field(default_factory=list)
+    vision_only: int = 0
+    resets: int = 0
+    gt_trajectory: GroundTruthTrajectory = field(default_factory=GroundTruthTrajectory)
+    gt_depth_kind: str = "none"
+    samples: list[SampleFrame] = field(default_factory=list)
+    unmatched_gt_depth: int = 0
+    warnings: list[str] = field(default_factory=list)
+
+    def warn(self, text: str) -> None:
+        """Record a warning (also shown on stderr)."""
+        self.warnings.append(text)
+        warnings.warn(text, stacklevel=2)
+
+
+def _as_list(out: Any) -> list[Any]:
+    """Normalise an estimator return (None, one result, or a list of results) to a list."""
+    if out is None:
+        return []
+    if isinstance(out, list | tuple):
+        return [r for r in out if r is not None]
+    return [out]
+
+
+def _pick_image_topic(available: dict[str, tuple[str, int]], topics: BagTopics) -> str:
+    for name in (topics.image, topics.image_compressed):
+        if name in available:
+            return name
+    raise EvaluationError(
+        f"no camera topic {topics.image} or {topics.image_compressed} in the bag; available: "
+        f"{', '.join(sorted(available))} (pass the camera topic with --image-topic)"
+    )
+
+
+class _BagContext:
+    """Static facts read up front: topics, intrinsics, image frame, extrinsics."""
+
+    def __init__(self, reader: Any, options: EvalOptions, run: EvalRun) -> None:
+        from dynadepth_core.data.convert import camera_info_K, camera_info_size, tf_static_to_transforms
+
+        topics = options.topics
+        self.available: dict[str, tuple[str, int]] = reader.topics()
+        self.image_topic = _pick_image_topic(self.available, topics)
+        self.image_count = self.available[self.image_topic][1]
+        self.tree = StaticTfTree()
+        if topics.tf_static in self.available:
+            for _, _, msg in reader.messages([topics.tf_static]):
+                for parent, child, t_pc in tf_static_to_transforms(msg):
+                    self.tree.add(parent, child, t_pc)
+        self.K: np.ndarray | None = None
+        self.size: tuple[int, int] | None = None
+        self.camera_frame = ""
+        if topics.camera_info in self.available:
+            for _, _, msg in reader.messages([topics.camera_info]):
+                self.K, self.size = camera_info_K(msg), camera_info_size(msg)
+                self.camera_frame = str(msg.header.frame_id).lstrip("/")
+                break
+        if self.K is None:
+            raise EvaluationError(f"no CameraInfo on {topics.camera_info}: the evaluator needs the intrinsics K")
+        self.imu_topic = topics.imu if topics.imu in self.available else None
+        self.imu_frame = ""
+        if self.imu_topic is not None:
+            for _, _, msg in reader.messages([self.imu_topic]):
+                self.imu_frame = str(msg.header.frame_id).lstrip("/")
+                break
+        else:
+            run.warn(f"no IMU topic {topics.imu} in the bag: the estimator runs vision-only")
+        self.T_cb = np.eye(4)
+        if self.imu_frame and self.camera_frame:
+            try:
+                self.T_cb = self.tree.lookup(self.camera_frame, self.imu_frame)
+            except EvaluationError as err:
+                run.warn(f"{err}; using T_cam_imu = identity, the IMU-only and fused motion will be wrong")
+        gt_topic = options.gt_topic or topics.gt_depth
+        self.gt_topic = gt_topic if gt_topic in self.available else None
+        if options.gt_topic and self.gt_topic is None:
+            raise EvaluationError(
+                f"--gt-topic {options.gt_topic} is not in the bag; available: {', '.join(sorted(self.available))}"
+            )
+        self.gt_is_cloud = self.gt_topic is not None and self.available[self.gt_topic][0] in POINTCLOUD2
+        self.odom_topic = topics.gt_odom if topics.gt_odom in self.available else None
+
+    def topics_to_read(self) -> list[str]:
+        names = [self.image_topic, self.imu_topic, self.gt_topic, self.odom_topic]
+        return [n for n in names if n is not None]
+
+
+def _make_estimator(options: EvalOptions, ctx: _BagContext) -> Any:
+    from dynadepth_core.estimator import Estimator, EstimatorConfig
+
+    values: dict[str, Any] = {"checkpoint": options.checkpoint, "device": options.device, "T_cb": ctx.T_cb}
+    values.update(options.estimator_options)
+    return Estimator(EstimatorConfig(**values))
+
+
+class _Baseline:
+    """A second (vision-only) model scored on the same frames; depth only."""
+
+    def __init__(self, path: str, device: str) -> None:
+        import torch
+
+        from dynadepth_core.training.checkpoint import load_model
+
+        self.torch = torch
+        self.device = torch.device("cuda" if device in ("auto", "cuda") and torch.cuda.is_available() else "cpu")
+        self.model, cfg, _ = load_model(path, self.device)
+        self.model.eval()
+        self.size = (int(getattr(cfg, "height", 192)), int(getattr(cfg, "width", 640)))
+
+    def depth(self, rgb: np.ndarray) -> np.ndarray:
+        torch = self.torch
+        img = torch.from_numpy(rgb).to(self.device).permute(2, 0, 1)[None].float() / 255.0
+        net_in = torch.nn.functional.interpolate(img, size=self.size, mode="bilinear", align_corners=False)
+        with torch.inference_mode():
+            depth = self.model.predict_depth(net_in)
+        out = torch.nn.functional.interpolate(depth.float(), size=rgb.shape[:2], mode="bilinear", align_corners=False)
+        return out[0, 0].cpu().numpy().astype(np.float32)
+
+
+def _sample_indices(total: int, count: int) -> set[int]:
+    if total <= 0 or count <= 0:
+        return set()
+    return {round(float(i)) for i in np.linspace(0, total - 1, min(count, total))}
+
+
+def _record_result(run: EvalRun, result: Any, previous_stamp: int | None) -> None:
+    flags = result.flags
+    run.vision_only += int(bool(flags.vision_only) and not flags.first_frame)
+    run.resets += int(bool(flags.reset))
+    run.result_stamps_ns.append(int(result.stamp_ns))
+    if flags.first_frame or flags.reset or previous_stamp is None:
+        return
+    run.interval_stamps_ns.append((previous_stamp, int(result.stamp_ns)))
+    run.motions["fused"].append(np.asarray(result.T_ck_ck1, dtype=np.float64))
+    run.covs["fused"].append(np.asarray(result.cov_ck_ck1, dtype=np.float64))
+    run.motions["vision"].append(np.asarray(result.T_ck_ck1_vision, dtype=np.float64))
+    run.covs["vision"].append(np.asarray(result.cov_ck_ck1_vision, dtype=np.float64))
+    run.motions["imu"].append(np.asarray(result.T_ck_ck1_imu, dtype=np.float64))
+    cov_imu = getattr(result, "cov_ck_ck1_imu", None)
+    run.covs["imu"].append(None if cov_imu is None else np.asarray(cov_imu, dtype=np.float64))
+    run.gain_norm.append(float(result.gain_norm))
+    run.nis.append(float(result.nis))
+
+
+def _iter_progress(items: Iterable[Any], total: int, enabled: bool) -> Iterable[Any]:
+    if not enabled:
+        return items
+    from tqdm import tqdm
+
+    return tqdm(items, total=total, unit="msg", desc="eval", dynamic_ncols=True)
+
+
+def run_evaluation(options: EvalOptions) -> EvalRun:
+    """One pass of the estimator over ``options.bag``; returns the collected :class:`EvalRun`."""
+    from dynadepth_core.data.bag_reader import BagReader
+    from dynadepth_core.data.convert import (
+        compressed_to_rgb,
+        depth_msg_to_m,
+        image_msg_to_rgb,
+        imu_msg_arrays,
+        odometry_msg_arrays,
+    )
+
+    options.validate()
+    run = EvalRun(options=options)
+    run.depth = DepthAccumulator(options.min_depth, options.max_depth, options.crop)
+    baseline = None
+    if options.baseline_checkpoint:
+        baseline = _Baseline(options.baseline_checkpoint, options.device)
+        run.baseline_depth = DepthAccumulator(options.min_depth, options.max_depth, options.crop)
+    with BagReader(options.bag) as reader:
+        ctx = _BagContext(reader, options, run)
+        estimator = _make_estimator(options, ctx)
+        total_frames = ctx.image_count if options.max_frames is None else min(ctx.image_count, options.max_frames)
+        keep = _sample_indices(total_frames, options.report_samples)
+        samples: dict[int, SampleFrame] = {}
+        matcher = StampMatcher(tolerance_ns=int(options.gt_tolerance_s * 1e9))
+        run.gt_depth_kind = "none" if ctx.gt_topic is None else ("lidar" if ctx.gt_is_cloud else "image")
+        frame_index_of: dict[int, int] = {}
+        previous_stamp: int | None = None
+        baseline_preds: dict[int, np.ndarray] = {}
+
+        def handle_results(results: list[Any]) -> None:
+            nonlocal previous_stamp
+            for result in results:
+                _record_result(run, result, previous_stamp)
+                previous_stamp = int(result.stamp_ns)
+                pair = matcher.add_pred(int(result.stamp_ns), (int(result.stamp_ns), result.depth))
+                if pair is not None:
+                    score(*pair)
+
+        def score(pred_item: tuple[int, np.ndarray], gt_depth: np.ndarray) -> None:
+            stamp, pred = pred_item
+            pred = _resize_like(pred, gt_depth)
+            run.depth.add(pred, gt_depth)
+            base = baseline_preds.pop(stamp, None)
+            if base is not None and run.baseline_depth is not None:
+                run.baseline_depth.add(_resize_like(base, gt_depth), gt_depth)
+            index = frame_index_of.get(stamp)
+            if index in samples:
+                samples[index].pred, samples[index].gt, samples[index].baseline = pred, gt_depth, base
+
+        wanted = ctx.topics_to_read()
+        stream = _iter_progress(reader.messages(wanted), sum(ctx.available[t][1] for t in wanted), options.progress)
+        for topic, stamp, msg in stream:
+            if topic == ctx.image_topic:
+                if run.frames >= total_frames:
+                    break
+                rgb = compressed_to_rgb(msg) if topic == options.topics.image_compressed else image_msg_to_rgb(msg)
+                rgb = degrade_image(rgb, options.degrade, options.degrade_seed, run.frames)
+                frame_index_of[stamp] = run.frames
+                if run.frames in keep:
+                    samples[run.frames] = SampleFrame(run.frames, stamp, rgb)
+                if baseline is not None:
+                    baseline_preds[stamp] = baseline.depth(rgb)
+                run.frames += 1
+                handle_results(_as_list(estimator.feed_image(stamp, rgb, ctx.K)))
+            elif topic == ctx.imu_topic:
+                t_ns, gyro, accel = imu_msg_arrays(msg)
+                estimator.feed_imu(t_ns, gyro, accel)
+                # a frame waiting for IMU coverage is processed as soon as the IMU reaches it (node behaviour)
+                if estimator.has_ready_frame():
+                    handle_results(_as_list(estimator.poll()))
+            elif topic == ctx.odom_topic:
+                t_ns, t_w_child, _, _ = odometry_msg_arrays(msg)
+                if not run.gt_trajectory.child_frame:
+                    run.gt_trajectory.child_frame = str(msg.child_frame_id).lstrip("/")
+                run.gt_trajectory.add(t_ns, t_w_child)
+            elif topic == ctx.gt_topic:
+                gt = _gt_depth(msg, ctx, depth_msg_to_m)
+                pair = matcher.add_gt(stamp, gt)
+                if pair is not None:
+                    score(*pair)
+        handle_results(_as_list(estimator.flush()))
+        matcher.finish()
+        run.unmatched_gt_depth = matcher.dropped_gts
+        _set_child_to_camera(run, ctx)
+    run.samples = [samples[i] for i in sorted(samples)]
+    if run.frames < 2:
+        raise EvaluationError(f"bag {options.bag} gave {run.frames} frame(s) on {ctx.image_topic}: need at least 2")
+    return run
+
+
+def _gt_depth(msg: Any, ctx: _BagContext, depth_msg_to_m: Any) -> np.ndarray:
+    if not ctx.gt_is_cloud:
+        return np.asarray(depth_msg_to_m(msg), dtype=np.float32)
+    assert ctx.K is not None and ctx.size is not None
+    cloud_frame = str(msg.header.frame_id).lstrip("/")
+    t_cam_velo = ctx.tree.lookup(ctx.camera_frame, cloud_frame)
+    return project_velodyne(pointcloud2_xyz(msg), t_cam_velo, ctx.K, ctx.size[0], ctx.size[1])
+
+
+def _set_child_to_camera(run: EvalRun, ctx: _BagContext) -> None:
+    traj = run.gt_trajectory
+    if not len(traj):
+        return
+    try:
+        traj.T_child_cam = ctx.tree.lookup(traj.child_frame, ctx.camera_frame)
+    except EvaluationError as err:
+        run.warn(f"{err}; treating the ground-truth odometry as camera poses")
+
+
+def _resize_like(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Bilinear resize of a prediction to the ground truth's (H, W) (monodepth2 resizes to the gt)."""
+    pred = np.asarray(pred, dtype=np.float32)
+    if pred.shape == gt.shape:
+        return pred
+    import cv2
+
+    return cv2.resize(pred, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_LINEAR)

@@ -1,0 +1,155 @@
+"""The evaluation pass over a toy bag: plumbing checked with an oracle estimator, then the real one."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from dynadepth_core.cli.main import main
+from dynadepth_core.data.toy_bag import T_BASE_CAMERA, ToyBagSpec, toy_depth, toy_pose, write_toy_bag
+from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult
+from dynadepth_core.evaluation import runner as runner_mod
+from dynadepth_core.evaluation.errors import EvaluationError
+from dynadepth_core.evaluation.metrics import DEPTH_KEYS
+from dynadepth_core.evaluation.runner import EvalOptions, run_evaluation
+from dynadepth_core.evaluation.summary import summarize
+
+SPEC = ToyBagSpec(frames=6, width=64, height=32)
+
+
+@pytest.fixture(scope="module")
+def toy_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_toy_bag(tmp_path_factory.mktemp("eval") / "toy", SPEC)
+
+
+def _gt_motion(t0_ns: int, t1_ns: int) -> np.ndarray:
+    poses, _ = toy_pose(SPEC, np.array([(t0_ns - SPEC.t0_ns) * 1e-9, (t1_ns - SPEC.t0_ns) * 1e-9]))
+    t_w_c = poses @ T_BASE_CAMERA
+    return np.linalg.inv(t_w_c[0]) @ t_w_c[1]
+
+
+class OracleEstimator:
+    """Depth = ground truth; fused = ground-truth motion; vision = 0.1 m off along x; IMU missing once."""
+
+    def __init__(self, scale: float = 1.0) -> None:
+        self.scale = scale
+        self.prev: int | None = None
+        self.count = 0
+
+    def feed_imu(self, stamp_ns: int, gyro: np.ndarray, accel: np.ndarray) -> None:
+        assert gyro.shape == (3,) and accel.shape == (3,)
+
+    def has_ready_frame(self) -> bool:
+        return False
+
+    def poll(self) -> list[EstimatorResult]:
+        return []
+
+    def flush(self) -> list[EstimatorResult]:
+        return []
+
+    def feed_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray) -> list[EstimatorResult]:
+        assert image.shape == (SPEC.height, SPEC.width, 3) and K.shape == (3, 3)
+        flags = EstimatorFlags(first_frame=self.prev is None)
+        motion = np.eye(4) if self.prev is None else _gt_motion(self.prev, stamp_ns)
+        vision = motion.copy()
+        vision[0, 3] += 0.1
+        imu = np.full((4, 4), np.nan) if self.count == 2 else motion
+        cov = np.diag([1e-4] * 3 + [1e-2] * 3)
+        result = EstimatorResult(
+            stamp_ns=stamp_ns, depth=np.nan_to_num(toy_depth(SPEC), nan=5.0) * self.scale, K=K, T_ck_ck1=motion,
+            cov_ck_ck1=cov, T_odom_base=np.eye(4), cov_pose=np.eye(6), twist=np.zeros(6), cov_twist=np.eye(6),
+            flags=flags, T_ck_ck1_vision=vision, cov_ck_ck1_vision=cov, T_ck_ck1_imu=imu,
+        )
+        self.prev = stamp_ns
+        self.count += 1
+        return [result]
+
+
+def test_oracle_estimator_scores_perfectly(toy_bag: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(runner_mod, "_make_estimator", lambda options, ctx: OracleEstimator())
+    run = run_evaluation(EvalOptions(bag=toy_bag, progress=False, crop="none"))
+    summary = summarize(run)
+    assert summary["frames"] == SPEC.frames
+    assert summary["depth"]["images"] == SPEC.frames
+    assert summary["depth"]["metric"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+    assert summary["depth"]["scale_ratio"]["mean"] == pytest.approx(1.0, abs=1e-6)
+    fused, vision, imu = (summary["ego_motion"][s] for s in ("fused", "vision", "imu"))
+    assert fused["intervals"] == SPEC.frames - 1
+    # the odometry is interpolated linearly between 100 Hz poses on a circle: errors of ~1e-5 m remain
+    assert fused["rpe_trans_m"] == pytest.approx(0.0, abs=1e-4)
+    assert fused["rpe_rot_deg"] == pytest.approx(0.0, abs=1e-4)
+    assert fused["ate_m"] == pytest.approx(0.0, abs=1e-4)
+    assert vision["rpe_trans_m"] == pytest.approx(0.1, abs=1e-4)
+    assert vision["ate_unaligned_m"] > 0.1
+    # translation errors of 0.1 m against sigma 0.1 m: NEES = 1 per interval
+    assert vision["nees"] == pytest.approx(1.0, abs=1e-2)
+    assert imu["intervals"] == SPEC.frames - 2 and imu["bridged_intervals"] == 1
+    assert imu["nees"] is None and "no covariance" in imu["note"]
+
+
+def test_oracle_twice_too_far(toy_bag: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(runner_mod, "_make_estimator", lambda options, ctx: OracleEstimator(scale=2.0))
+    summary = summarize(run_evaluation(EvalOptions(bag=toy_bag, progress=False, crop="none", max_depth=200.0)))
+    assert summary["depth"]["scale_ratio"]["mean"] == pytest.approx(0.5, abs=1e-6)
+    assert summary["depth"]["median_scaled"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_bad_options_are_named(toy_bag: Path) -> None:
+    with pytest.raises(EvaluationError, match="--max-frames 1"):
+        run_evaluation(EvalOptions(bag=toy_bag, max_frames=1))
+    with pytest.raises(EvaluationError, match="--gt-topic /nope is not in the bag"):
+        run_evaluation(EvalOptions(bag=toy_bag, gt_topic="/nope", checkpoint="random", progress=False))
+
+
+def _contract_keys(data: dict[str, Any]) -> None:
+    assert isinstance(data["frames"], int)
+    for mode in ("median_scaled", "metric"):
+        assert set(DEPTH_KEYS) <= set(data["depth"][mode])
+        assert all(isinstance(data["depth"][mode][k], float) for k in DEPTH_KEYS)
+    assert {"mean", "std"} <= set(data["depth"]["scale_ratio"])
+    for source in ("fused", "vision", "imu"):
+        assert {"rpe_trans_m", "rpe_rot_deg", "ate_m", "nees"} <= set(data["ego_motion"][source])
+        assert isinstance(data["ego_motion"][source]["rpe_trans_m"], float)
+    assert isinstance(data["ego_motion"]["fused"]["nees"], float)
+
+
+def test_cli_eval_json_and_report(toy_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from PIL import Image
+
+    out_json, report = tmp_path / "out" / "eval.json", tmp_path / "report"
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "metrics.csv").write_text(
+        "step,loss,val_abs_rel,mean_pose_var\n0,1.0,0.5,0.3\n100,0.8,,0.2\n200,0.6,0.2,0.1\n"
+    )
+    code = main([
+        "eval", "--bag", str(toy_bag), "--checkpoint", "random", "--random-preset", "cpu", "--input-size", "64", "128",
+        "--json", str(out_json), "--report", str(report), "--run-dir", str(run_dir), "--crop", "none",
+        "--degrade", "moving-objects", "--no-progress",
+    ])
+    assert code == 0
+    data = json.loads(out_json.read_text())
+    _contract_keys(data)
+    assert data["frames"] == SPEC.frames and data["degrade"] == "moving-objects"
+    assert "scale ratio" in capsys.readouterr().out
+    html = (report / "index.html").read_text()
+    assert "data:image/png;base64," in html and "AbsRel" in html
+    names = ["depth_strip.png", "scale_ratio_hist.png", "trajectory_topview.png", "translation_uncertainty.png",
+             "training_curves.png"]
+    for name in names:
+        img = np.asarray(Image.open(report / name).convert("RGB"))
+        assert img.shape[0] >= 200 and img.shape[1] >= 300, name
+        assert img.std() > 5.0, name  # not a blank canvas
+        assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20, name
+    assert json.loads((report / "eval.json").read_text())["frames"] == SPEC.frames
+
+
+def test_cli_reports_a_missing_bag_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["eval", "--bag", str(tmp_path / "none"), "--checkpoint", "random"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not exist" in err[0]
