@@ -84,7 +84,8 @@ def test_stamp_matcher_pairs_within_tolerance() -> None:
 
 def test_training_curves_are_read_tolerantly(tmp_path: Path) -> None:
     (tmp_path / "notes.csv").write_text("a,b\n1,2\n")
-    (tmp_path / "log.csv").write_text("epoch,train_abs_rel,val/abs_rel,ego_cov_mean\n0,0.4,0.5,3\n1,0.3,nan,2\n2,,0.2,\n")
+    log = "epoch,train_abs_rel,val/abs_rel,ego_cov_mean\n0,0.4,0.5,3\n1,0.3,nan,2\n2,,0.2,\n"
+    (tmp_path / "log.csv").write_text(log)
     curves = read_training_curves(tmp_path)
     assert curves is not None
     assert curves["columns"] == {"abs_rel": "val/abs_rel", "mean_var": "ego_cov_mean"}
