@@ -27,6 +27,7 @@ DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 BACKENDS = ("eager", "compile")
 VG_INITS = ("nets", "static")
+EKF_BACKENDS = ("numpy", "torch")
 RANDOM_CHECKPOINT = "random"
 """``checkpoint`` value that builds a randomly initialised model (tests, benchmarks; no weights)."""
 
@@ -54,8 +55,9 @@ class EstimatorConfig:
         max_output_depth_m: depths beyond this are NaN in the output (``None`` = keep all).
 
     Sensors
-        T_cb: camera-from-IMU extrinsics ``T_cam_imu`` (4, 4), ``x_c = T_cb x_b``; the IMU frame
-            ``b`` is ``base_link`` of the published odometry.
+        T_cb: camera-from-IMU extrinsics ``T_cam_imu`` (4, 4), ``x_c = T_cb x_b``.
+        T_base_imu: pose of the IMU in ``base_link`` (4, 4); identity (default) makes the IMU frame
+            ``b`` the ``base_link`` of the published odometry (REP 105 child frame).
         time_offset_ns: camera-IMU clock offset, ``t_imu = t_cam + time_offset_ns``.
         imu_noise: continuous-time noise densities (:class:`~dynadepth_core.imu.types.ImuNoise`).
 
@@ -76,6 +78,8 @@ class EstimatorConfig:
     Filter initialisation (recursive EKF, see docs/ESTIMATOR.md)
         vg_init: ``nets`` = v and g from the velocity/gravity nets on the first pair; ``static`` =
             the rig starts at rest (v = 0, g from the mean accelerometer reading).
+        ekf_backend: ``numpy`` (the hot path, :mod:`.fast_ekf`) or ``torch`` (the reference
+            ``ekf.run_filter``; same numbers, ~30x slower per frame).
         p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis.
         p0_bias_gyro_var, p0_bias_accel_var: initial bias variances per axis.
         gravity_align_odom: start ``odom`` gravity-aligned (z up, REP 103) from the first gravity
@@ -94,6 +98,7 @@ class EstimatorConfig:
     max_output_depth_m: float | None = None
 
     T_cb: np.ndarray = field(default_factory=_eye4)
+    T_base_imu: np.ndarray = field(default_factory=_eye4)
     time_offset_ns: int = 0
     imu_noise: ImuNoise = field(default_factory=ImuNoise)
 
@@ -107,6 +112,7 @@ class EstimatorConfig:
     long_gap_s: float = 1.0
 
     vg_init: str = "nets"
+    ekf_backend: str = "numpy"
     p0_vel_var: float = 1e-2
     p0_grav_var: float = 1e-4
     p0_bias_gyro_var: float = 1e-8
@@ -117,6 +123,7 @@ class EstimatorConfig:
 
     def __post_init__(self) -> None:
         self.T_cb = np.asarray(self.T_cb, dtype=np.float64)
+        self.T_base_imu = np.asarray(self.T_base_imu, dtype=np.float64)
         if self.input_size is not None:
             self.input_size = (int(self.input_size[0]), int(self.input_size[1]))
         if isinstance(self.imu_noise, dict):
@@ -129,14 +136,9 @@ class EstimatorConfig:
         _choice("precision", self.precision, PRECISIONS)
         _choice("backend", self.backend, BACKENDS)
         _choice("vg_init", self.vg_init, VG_INITS)
-        if self.T_cb.shape != (4, 4) or not np.isfinite(self.T_cb).all():
-            raise EstimatorConfigError(f"T_cb must be a finite 4x4 matrix (T_cam_imu), got shape {self.T_cb.shape}")
-        rot = self.T_cb[:3, :3]
-        orthonormal = np.abs(rot @ rot.T - np.eye(3)).max() <= 1e-4 and np.linalg.det(rot) > 0
-        if not orthonormal or np.any(self.T_cb[3] != [0, 0, 0, 1]):
-            raise EstimatorConfigError(
-                "T_cb must be a rigid transform: orthonormal rotation with det +1 and last row [0, 0, 0, 1]"
-            )
+        _choice("ekf_backend", self.ekf_backend, EKF_BACKENDS)
+        _check_rigid("T_cb", self.T_cb)
+        _check_rigid("T_base_imu", self.T_base_imu)
         if self.input_size is not None and (min(self.input_size) < 32 or any(s % 32 for s in self.input_size)):
             raise EstimatorConfigError(
                 f"input_size must be (H, W) multiples of 32 (the encoder's stride), got {self.input_size}"
@@ -167,11 +169,12 @@ class EstimatorConfig:
         if unknown:
             raise EstimatorConfigError(f"unknown estimator option(s) {unknown}; known options: {sorted(known)}")
         kwargs = dict(values)
-        if "T_cb" in kwargs:
-            arr = np.asarray(kwargs["T_cb"], dtype=np.float64)
-            if arr.size != 16:
-                raise EstimatorConfigError(f"T_cb needs 16 numbers (row-major 4x4), got {arr.size}")
-            kwargs["T_cb"] = arr.reshape(4, 4)
+        for name in ("T_cb", "T_base_imu"):
+            if name in kwargs:
+                arr = np.asarray(kwargs[name], dtype=np.float64)
+                if arr.size != 16:
+                    raise EstimatorConfigError(f"{name} needs 16 numbers (row-major 4x4), got {arr.size}")
+                kwargs[name] = arr.reshape(4, 4)
         if "input_size" in kwargs:
             size = kwargs["input_size"]
             kwargs["input_size"] = None if not size or all(int(s) == 0 for s in size) else tuple(size)
@@ -190,9 +193,21 @@ class EstimatorConfig:
         """Plain, YAML/JSON-friendly dict (inverse of :meth:`from_dict`)."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out["T_cb"] = self.T_cb.reshape(-1).tolist()
+        out["T_base_imu"] = self.T_base_imu.reshape(-1).tolist()
         out["imu_noise"] = dataclasses.asdict(self.imu_noise)
         out["input_size"] = list(self.input_size) if self.input_size is not None else None
         return out
+
+
+def _check_rigid(name: str, T: np.ndarray) -> None:
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise EstimatorConfigError(f"{name} must be a finite 4x4 matrix, got shape {T.shape}")
+    rot = T[:3, :3]
+    orthonormal = np.abs(rot @ rot.T - np.eye(3)).max() <= 1e-4 and np.linalg.det(rot) > 0
+    if not orthonormal or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
+        raise EstimatorConfigError(
+            f"{name} must be a rigid transform: orthonormal rotation with det +1 and last row [0, 0, 0, 1]"
+        )
 
 
 def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:

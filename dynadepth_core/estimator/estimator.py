@@ -32,6 +32,7 @@ from dynadepth_core.estimator.odometry import (
     OdometryChain,
     gravity_aligned_rotation,
     relative_to_body,
+    transform_inverse_np,
     twist_from_relative,
 )
 from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, EstimatorStats
@@ -76,6 +77,8 @@ class Estimator:
         self.input_size: tuple[int, int] = input_size
         self.runner = ModelRunner(model, input_size, self.device, dtype, cfg.channels_last, cfg.backend)
         self._T_cb_np = cfg.T_cb.copy()
+        # Odometry is of base_link: motion of the IMU moved to base_link with T_c_base = T_cb T_imu_base.
+        self._T_c_base = self._T_cb_np @ transform_inverse_np(cfg.T_base_imu)
         self._T_cb_t = torch.from_numpy(self._T_cb_np.copy())
         self._ekf_config = EkfConfig()
         self._p0 = fs.initial_state(np.zeros(3), np.zeros(3), cfg.p0_vel_var, cfg.p0_grav_var,
@@ -352,7 +355,7 @@ class Estimator:
             if self.config.gravity_align_odom:
                 t = frame.stamp_ns + self.config.time_offset_ns
                 acc = self._buffer.mean_accel(t - 100_000_000, t)
-                R_ob = gravity_aligned_rotation(acc) if acc is not None else None
+                R_ob = gravity_aligned_rotation(self.config.T_base_imu[:3, :3] @ acc) if acc is not None else None
             self._odom.start(R_ob)
         eye6 = np.eye(6)
         return EstimatorResult(
@@ -380,8 +383,12 @@ class Estimator:
             else:
                 if self._state is None:
                     self._state = self._init_state(vg, window.accel)
-                fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
-                                     self._T_cb_t, phi, trans, cov_vis, cfg.imu_noise, self._ekf_config)
+                if cfg.ekf_backend == "numpy":
+                    fused = fs.fuse_step_fast(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu,
+                                              t1_imu, self._T_cb_np, phi, trans, cov_vis, cfg.imu_noise)
+                else:
+                    fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
+                                         self._T_cb_t, phi, trans, cov_vis, cfg.imu_noise, self._ekf_config)
             self._buffer.discard_before(t1_imu)
         else:
             flags.imu_timeout = True  # timed out waiting, or IMU absent
@@ -395,7 +402,7 @@ class Estimator:
             T_rel, cov_rel, T_imu = fused.T_ck_ck1, fused.cov_ck_ck1, fused.T_ck_ck1_prior
             self._state = fused.next_state
             gain, nis = fused.gain_norm, fused.nis
-        T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_cb_np)
+        T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_c_base)
         T_ob, cov_ob = self._odom.step(T_b, cov_b)
         twist, cov_twist = twist_from_relative(T_b, cov_b, dt_s)
         return EstimatorResult(

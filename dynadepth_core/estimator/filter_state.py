@@ -22,6 +22,7 @@ import torch
 
 from dynadepth_core.conventions import GRAVITY_M_S2
 from dynadepth_core.ekf import EkfConfig, run_filter
+from dynadepth_core.estimator.fast_ekf import fast_fuse
 from dynadepth_core.imu import slice_interval
 from dynadepth_core.imu.types import ImuNoise
 
@@ -72,6 +73,49 @@ def static_gravity_c(mean_accel_b: np.ndarray, T_cb: np.ndarray) -> np.ndarray:
     return T_cb[:3, :3] @ g_b
 
 
+def interval_samples(
+    stamps_ns: np.ndarray, gyro: np.ndarray, accel: np.ndarray, t0_ns: int, t1_ns: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples of [t0, t1] with linearly interpolated endpoints (numpy twin of ``imu.slice_interval``).
+
+    Input: samples bracketing the interval, stamps (M,) sorted. Output: stamps (N,) starting at t0
+    and ending at t1, gyro/accel (N, 3).
+    """
+    inside = (stamps_ns > t0_ns) & (stamps_ns < t1_ns)
+    ends = np.array([t0_ns, t1_ns], dtype=np.int64)
+    rel = (stamps_ns - stamps_ns[0]).astype(np.float64)
+    ends_rel = (ends - stamps_ns[0]).astype(np.float64)
+
+    def interp(x: np.ndarray) -> np.ndarray:
+        e = np.stack([np.interp(ends_rel, rel, x[:, j]) for j in range(3)], axis=1)
+        return np.concatenate([e[:1], x[inside], e[1:]])
+
+    return np.concatenate([ends[:1], stamps_ns[inside], ends[1:]]), interp(gyro), interp(accel)
+
+
+def fuse_step_fast(
+    state: CarriedState,
+    stamps_ns: np.ndarray,
+    gyro: np.ndarray,
+    accel: np.ndarray,
+    t0_ns: int,
+    t1_ns: int,
+    T_cb: np.ndarray,
+    meas_phi: np.ndarray,
+    meas_p: np.ndarray,
+    meas_cov: np.ndarray,
+    noise: ImuNoise,
+) -> FusedStep:
+    """:func:`fuse_step` on the numpy hot path (:mod:`.fast_ekf`), same inputs, same result."""
+    s, g, a = interval_samples(stamps_ns, gyro, accel, t0_ns, t1_ns)
+    r = fast_fuse(s, g, a, T_cb, state.v_ck, state.g_ck, state.bias_gyro, state.bias_accel, state.P, noise,
+                  meas_phi, meas_p, meas_cov)
+    return FusedStep(
+        T_ck_ck1=r.T_ck_ck1, cov_ck_ck1=r.cov_pose, T_ck_ck1_prior=r.T_ck_ck1_prior, gain_norm=r.gain_norm,
+        nis=r.nis, next_state=CarriedState(r.v_ck1, r.g_ck1, r.bias_gyro, r.bias_accel, r.P_next),
+    )
+
+
 def fuse_step(
     state: CarriedState,
     stamps_ns: np.ndarray,
@@ -86,7 +130,8 @@ def fuse_step(
     noise: ImuNoise,
     ekf_config: EkfConfig,
 ) -> FusedStep:
-    """Propagate over the IMU window [t0, t1] (IMU clock) and update with the pose-net measurement.
+    """Propagate over the IMU window [t0, t1] (IMU clock) and update with the pose-net measurement,
+    with the reference torch filter (``ekf.run_filter``; ``EstimatorConfig.ekf_backend='torch'``).
 
     stamps_ns (M,) int64 bracketing [t0, t1]; gyro, accel (M, 3); T_cb (4, 4) float64 tensor;
     meas_phi, meas_p (3,), meas_cov (6, 6) [rot, trans].

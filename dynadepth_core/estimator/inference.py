@@ -80,7 +80,8 @@ def load_estimator_model(
 
     meta: dict = {}
     if config.checkpoint == RANDOM_CHECKPOINT:
-        model_cfg = nets.preset_config(config.random_preset)
+        size_kw = {"height": config.input_size[0], "width": config.input_size[1]} if config.input_size else {}
+        model_cfg = nets.preset_config(config.random_preset, **size_kw)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             model = nets.build_model(model_cfg)

@@ -1,0 +1,182 @@
+"""Estimator behaviour on simulated streams with a stub model (GT pose net): waiting for IMU,
+timeouts, vision-only, resets, fusion tracking ground truth, bounded queues, counters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorInputError, EstimatorResult
+from tests.core.estimator.sim import K_TEST, T_CB, StubModel, feed_stream, index_image, inv, simulate
+
+
+def make(sim, **kw) -> Estimator:  # type: ignore[no-untyped-def]
+    cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", **kw)
+    return Estimator(cfg, model=StubModel(sim))
+
+
+def assert_spd(m: np.ndarray) -> None:
+    np.testing.assert_allclose(m, m.T, atol=1e-12 * max(1.0, np.abs(m).max()))
+    assert np.linalg.eigvalsh(m).min() > 0
+
+
+def rel_odom(results: list[EstimatorResult], i: int) -> np.ndarray:
+    return inv(results[0].T_odom_base) @ results[i].T_odom_base
+
+
+def test_perfect_measurement_fused_odometry_tracks_ground_truth() -> None:
+    sim = simulate(n_frames=12)
+    est = make(sim)
+    res = feed_stream(est, sim)
+    assert [r.stamp_ns for r in res] == sim.frame_ns.tolist()
+    assert res[0].flags.first_frame and all(not r.flags.vision_only for r in res[1:])
+    for k, r in enumerate(res[1:], start=1):
+        # The IMU-only prior matches truth: v and g carried across frames stay right (recursive EKF).
+        np.testing.assert_allclose(r.T_ck_ck1_imu, sim.T_ck_ck1[k], atol=1e-5)
+        np.testing.assert_allclose(r.T_ck_ck1, sim.T_ck_ck1[k], atol=1e-6)
+        assert 0.05 < r.gain_norm < 1.0 and r.nis < 1e-3
+        for cov in (r.cov_ck_ck1, r.cov_pose, r.cov_twist):
+            assert_spd(cov)
+        assert r.depth.shape == (64, 128) and np.all(r.depth == 5.0)
+    for k in (5, 11):
+        np.testing.assert_allclose(rel_odom(res, k), inv(sim.T_w_b[0]) @ sim.T_w_b[k], atol=1e-5)
+    # The pose covariance grows along the drive (dead reckoning).
+    assert np.trace(res[11].cov_pose) > np.trace(res[5].cov_pose) > np.trace(res[1].cov_pose)
+    # Twist: mean body velocity over the last interval, in base_link axes (~2 m/s forward = +x).
+    assert res[-1].twist[3] == pytest.approx(np.linalg.norm(sim.v_ck[-1]), rel=0.1)
+    s = est.stats
+    assert (s.frames_in, s.frames_processed, s.frames_vision_only, s.resets) == (12, 12, 0, 0)
+    assert s.imu_in == len(sim.imu_ns) and s.imu_rejected == 0
+
+
+def test_frame_waits_for_imu_coverage_then_fuses() -> None:
+    sim = simulate(n_frames=3)
+    est = make(sim)
+    t1 = int(sim.frame_ns[1])
+    for i, t in enumerate(sim.imu_ns):
+        if t < sim.frame_ns[0]:
+            est.feed_imu(int(t), sim.gyro[i], sim.accel[i])
+    assert len(est.feed_image(int(sim.frame_ns[0]), index_image(0), K_TEST)) == 1  # a first frame never waits
+    later = [i for i, t in enumerate(sim.imu_ns) if sim.frame_ns[0] <= t < t1]
+    for i in later:
+        est.feed_imu(int(sim.imu_ns[i]), sim.gyro[i], sim.accel[i])
+    assert est.feed_image(t1, index_image(1), K_TEST) == []  # IMU does not reach t1 yet
+    assert not est.has_ready_frame()
+    nxt = int(np.searchsorted(sim.imu_ns, t1))
+    est.feed_imu(int(sim.imu_ns[nxt]), sim.gyro[nxt], sim.accel[nxt])
+    assert est.has_ready_frame()
+    (r,) = est.poll()
+    assert r.stamp_ns == t1 and not r.flags.vision_only and not r.flags.imu_timeout
+
+
+def test_timeout_gives_vision_only_with_flag() -> None:
+    sim = simulate(n_frames=4)
+    est = make(sim, frame_wait_timeout_s=0.05, imu_absent_s=5.0)
+    cut = int(sim.frame_ns[2]) - 30_000_000  # IMU stops 30 ms before frame 2
+    for i, t in enumerate(sim.imu_ns):
+        if t <= sim.frame_ns[1] + 5_000_000:
+            est.feed_imu(int(t), sim.gyro[i], sim.accel[i])
+    assert len(est.feed_image(int(sim.frame_ns[0]), index_image(0), K_TEST)) == 1
+    assert len(est.feed_image(int(sim.frame_ns[1]), index_image(1), K_TEST)) == 1
+    for i, t in enumerate(sim.imu_ns):
+        if sim.frame_ns[1] + 5_000_000 < t <= cut:
+            est.feed_imu(int(t), sim.gyro[i], sim.accel[i])
+    t2 = int(sim.frame_ns[2])
+    assert est.feed_image(t2, index_image(2), K_TEST) == []
+    assert est.poll(now_ns=t2 + 40_000_000) == []  # still within the 50 ms wait
+    (r,) = est.poll(now_ns=t2 + 60_000_000)  # the node's clock moved on: time out
+    assert r.flags.vision_only and r.flags.imu_timeout and np.isnan(r.nis)
+    np.testing.assert_allclose(r.T_ck_ck1, sim.T_ck_ck1[2], atol=1e-6)  # pose net alone
+    assert est.stats.frames_imu_timeout == 1
+
+
+def test_stream_without_imu_is_vision_only_at_once() -> None:
+    sim = simulate(n_frames=6)
+    est = make(sim)
+    res = []
+    for k in range(6):
+        out = est.feed_image(int(sim.frame_ns[k]), index_image(k), K_TEST)
+        assert len(out) == 1 and out[0].flags.vision_only  # never waits for IMU that is not there
+        res += out
+    assert all(r.flags.imu_timeout for r in res[1:])
+    # Pose-net odometry alone still tracks (the stub's pose net is exact).
+    np.testing.assert_allclose(rel_odom(res, 5), inv(sim.T_w_b[0]) @ sim.T_w_b[5], atol=1e-5)
+    assert est.stats.frames_vision_only == 5
+
+
+def test_backwards_jump_resets_once_and_keeps_publishing() -> None:
+    sim = simulate(n_frames=6)
+    est = make(sim)
+    first = feed_stream(est, sim)
+    second = feed_stream(est, sim)  # the bag plays again: time jumps back by 0.5 s
+    assert len(first) == len(second) == 6
+    r0 = second[0]
+    assert r0.flags.reset and r0.flags.first_frame and "jumped backwards" in r0.flags.reset_reason
+    assert sum(r.flags.reset for r in second) == 1 and est.stats.resets == 1
+    assert all(not r.flags.vision_only for r in second[1:])
+    # REP 105: odom stays continuous across the reset; motion after it chains on.
+    np.testing.assert_allclose(r0.T_odom_base, first[-1].T_odom_base, atol=1e-12)
+    np.testing.assert_allclose(inv(r0.T_odom_base) @ second[-1].T_odom_base,
+                               inv(sim.T_w_b[0]) @ sim.T_w_b[5], atol=1e-5)
+
+
+def test_long_gap_resets_filter() -> None:
+    sim = simulate(n_frames=8)
+    est = make(sim, long_gap_s=0.25)
+    res = feed_stream(est, sim, frames=[0, 1, 2, 6, 7])
+    assert [r.flags.reset for r in res] == [False, False, False, True, False]
+    assert res[3].flags.first_frame and "gap of 0.40 s" in res[3].flags.reset_reason
+    assert not res[4].flags.vision_only
+
+
+def test_imu_gap_inside_interval_is_not_fused() -> None:
+    sim = simulate(n_frames=5)
+    keep = ~((sim.imu_ns > sim.frame_ns[2] + 20_000_000) & (sim.imu_ns < sim.frame_ns[2] + 85_000_000))
+    sim.imu_ns, sim.gyro, sim.accel = sim.imu_ns[keep], sim.gyro[keep], sim.accel[keep]
+    est = make(sim, max_imu_gap_s=0.05)
+    res = feed_stream(est, sim)
+    assert [r.flags.imu_gap for r in res] == [False, False, False, True, False]
+    assert res[3].flags.vision_only and not res[4].flags.vision_only
+    assert est.stats.imu_gaps == 1
+
+
+def test_bad_samples_are_counted_not_raised() -> None:
+    sim = simulate(n_frames=2)
+    est = make(sim)
+    est.feed_imu(100, np.zeros(3), np.ones(3))
+    est.feed_imu(100, np.zeros(3), np.ones(3))
+    est.feed_imu(90, np.zeros(3), np.ones(3))
+    est.feed_imu(110, np.array([np.nan, 0, 0]), np.ones(3))
+    s = est.stats
+    assert (s.imu_in, s.imu_rejected_duplicate, s.imu_rejected_out_of_order, s.imu_rejected_nonfinite) == (4, 1, 1, 1)
+    with pytest.raises(EstimatorInputError, match=r"image must be an \(H, W, 3\) uint8 RGB array"):
+        est.feed_image(200, np.zeros((4, 4), np.float32), K_TEST)
+    with pytest.raises(EstimatorInputError, match="K must be a finite"):
+        est.feed_image(200, index_image(0), np.zeros((3, 3)))
+    est.feed_image(300, index_image(0), K_TEST)
+    assert est.feed_image(300, index_image(0), K_TEST) == []  # duplicate frame stamp: dropped
+    assert est.stats.frames_dropped == 1
+
+
+def test_pending_frames_are_bounded_keep_newest() -> None:
+    sim = simulate(n_frames=6)
+    est = make(sim, max_pending_frames=2, frame_wait_timeout_s=10.0, imu_absent_s=10.0)
+    for i, t in enumerate(sim.imu_ns[:60]):  # IMU up to ~0.1 s past frame 0 only
+        est.feed_imu(int(t), sim.gyro[i], sim.accel[i])
+    est.feed_image(int(sim.frame_ns[0]), index_image(0), K_TEST)
+    for k in range(2, 6):
+        assert est.feed_image(int(sim.frame_ns[k]), index_image(k), K_TEST) == []
+    assert est.stats.frames_dropped == 2
+    flushed = est.flush()
+    assert [r.stamp_ns for r in flushed] == sim.frame_ns[4:].tolist()
+    assert all(r.flags.flushed and r.flags.vision_only for r in flushed)
+
+
+def test_public_reset_can_restart_odometry() -> None:
+    sim = simulate(n_frames=4)
+    est = make(sim)
+    feed_stream(est, sim, frames=[0, 1, 2])
+    est.reset("operator request", odometry=True)
+    (r,) = est.feed_image(int(sim.frame_ns[3]), index_image(3), K_TEST)
+    assert r.flags.reset and r.flags.reset_reason == "operator request"
+    np.testing.assert_allclose(r.T_odom_base[:3, 3], 0.0)
