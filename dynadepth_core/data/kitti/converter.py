@@ -1,0 +1,352 @@
+"""KITTI raw drive -> rosbag2 bag (``dynadepth kitti2bag``), streaming and atomic.
+
+What goes where (see docs/KITTI.md):
+
+* ``/camera_0X/image_raw`` (rgb8) + ``/camera_0X/camera_info`` (K, P from ``P_rect_0X``, D = 0) per
+  camera, frame ``camera_0X_optical_frame``, stamps from ``image_0X/timestamps.txt``.
+* ``/imu/data`` from the **100 Hz extract OXTS** (``--extract``); without it the synced 10 Hz OXTS
+  is used with a loud warning (DynaDepth's IMU terms need ~100 Hz). Body rates ``wx, wy, wz``, specific
+  force ``ax, ay, az``, orientation from roll/pitch/yaw, REP 145 covariances from :data:`OXTS_NOISE`.
+* ``/ground_truth/odom``: ``base_link`` (= ``imu_link``) in ``odom`` from the devkit's Mercator pose
+  relative to the first fix, with ``vf, vl, vu`` and ``wx, wy, wz`` as the twist (child-frame axes).
+* ``/tf_static`` once (latched): base_link->imu_link, base_link->camera_0X_optical_frame (each camera
+  its own chain, :mod:`.calib`), base_link->velodyne.
+* ``/velodyne_points`` (PointCloud2) with ``--velodyne``.
+
+Memory stays bounded: files are read one at a time and written immediately; the bag appears under
+its final name only when complete (:class:`~dynadepth_core.data.bag_writer.BagWriter`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import logging
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from dynadepth_core.data.bag_writer import (
+    CAMERA_INFO,
+    IMAGE,
+    IMU,
+    ODOMETRY,
+    TF_MESSAGE,
+    BagWriter,
+    camera_info_msg,
+    image_msg,
+    imu_msg,
+    odometry_msg,
+    tf_static_msg,
+)
+from dynadepth_core.data.kitti import oxts
+from dynadepth_core.data.kitti.calib import KittiCalib, load_calib
+from dynadepth_core.data.kitti.errors import KittiError
+from dynadepth_core.data.kitti.timestamps import read_timestamps
+from dynadepth_core.data.kitti.velodyne import POINT_CLOUD2, point_cloud2_msg, read_scan
+from dynadepth_core.geometry.so3 import matrix_to_quat
+from dynadepth_core.imu.types import ImuNoise
+
+LOG = logging.getLogger("dynadepth.kitti2bag")
+
+# REP 145 covariances of the OXTS RT3003 records, from the noise model of config/imu_oxts_rt3003.yaml
+# (continuous densities; a 100 Hz sample has variance density^2 * 100) and the datasheet's attitude
+# accuracy (roll/pitch 0.03 deg, heading 0.1 deg, 1 sigma).
+OXTS_NOISE = ImuNoise(gyro_noise=3.1623e-4, accel_noise=1.0e-1, gyro_bias_rw=3.1623e-4, accel_bias_rw=3.1623e-2)
+OXTS_ATTITUDE_STD_RAD = (math.radians(0.03), math.radians(0.03), math.radians(0.1))
+MAX_IMU_GAP_S = 0.05
+IMU_MARGIN_NS = 200_000_000
+
+
+@dataclass
+class ConvertOptions:
+    """Options of one conversion (the ``dynadepth kitti2bag`` flags)."""
+
+    drive_dir: Path
+    calib_dir: Path
+    out_dir: Path
+    extract_dir: Path | None = None
+    cameras: tuple[str, ...] = ("02",)
+    storage: str = "mcap"
+    distro: str = "humble"
+    velodyne: bool = False
+    start: int = 0
+    frames: int | None = None
+    overwrite: bool = False
+    progress: bool = True
+
+
+@dataclass
+class ConversionSummary:
+    """What was written and what was skipped (and why)."""
+
+    frames: dict[str, int] = field(default_factory=dict)
+    imu_samples: int = 0
+    imu_source: str = ""
+    imu_rate_hz: float = 0.0
+    scans: int = 0
+    intervals: int = 0
+    rejected_intervals: int = 0
+    skipped: Counter[str] = field(default_factory=Counter)
+    warnings: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    bytes_written: int = 0
+
+    def format(self) -> str:
+        """A few human-readable lines."""
+        cams = ", ".join(f"camera {k}: {v} frames" for k, v in self.frames.items())
+        lines = [
+            f"{cams}; IMU: {self.imu_samples} samples at {self.imu_rate_hz:.1f} Hz from {self.imu_source} OXTS;"
+            f" velodyne scans: {self.scans}",
+            f"frame intervals: {self.intervals}, rejected for IMU gaps > {MAX_IMU_GAP_S * 1e3:.0f} ms: "
+            f"{self.rejected_intervals}",
+            f"{self.seconds:.1f} s, {self.bytes_written / 1e6:.1f} MB"
+            f" ({sum(self.frames.values()) / max(self.seconds, 1e-9):.1f} frames/s,"
+            f" {self.bytes_written / 1e6 / max(self.seconds, 1e-9):.1f} MB/s)",
+        ]
+        if self.skipped:
+            lines.append("skipped: " + ", ".join(f"{k}: {v}" for k, v in sorted(self.skipped.items())))
+        return "\n".join(lines)
+
+
+def _warn(summary: ConversionSummary, text: str) -> None:
+    summary.warnings.append(text)
+    LOG.warning(text)
+
+
+def _monotonic(stamps: list[int | None], what: str, summary: ConversionSummary) -> list[bool]:
+    """Which entries are usable: parsed and strictly after the last usable one."""
+    ok: list[bool] = []
+    last = -1
+    bad_parse = bad_order = 0
+    for s in stamps:
+        if s is None:
+            ok.append(False)
+            bad_parse += 1
+        elif s <= last:
+            ok.append(False)
+            bad_order += 1
+        else:
+            ok.append(True)
+            last = s
+    if bad_parse:
+        summary.skipped[f"{what}: unparsable timestamp"] += bad_parse
+        _warn(summary, f"{what}: {bad_parse} unparsable timestamp lines skipped")
+    if bad_order:
+        summary.skipped[f"{what}: non-monotonic timestamp"] += bad_order
+        _warn(summary, f"{what}: {bad_order} non-monotonic timestamps skipped (duplicates or jumps backwards)")
+    return ok
+
+
+def _select_frames(opts: ConvertOptions, summary: ConversionSummary) -> dict[str, list[tuple[int, int]]]:
+    """Per camera: [(file index, stamp_ns)] of the requested range with usable stamps."""
+    out: dict[str, list[tuple[int, int]]] = {}
+    for cam in opts.cameras:
+        cam_dir = opts.drive_dir / f"image_{cam}"
+        if not cam_dir.is_dir():
+            raise KittiError(f"{cam_dir} not found: the drive has no camera {cam} (use --cameras)")
+        stamps = read_timestamps(cam_dir / "timestamps.txt")
+        ok = _monotonic(stamps, f"image_{cam}", summary)
+        stop = len(stamps) if opts.frames is None else min(len(stamps), opts.start + opts.frames)
+        out[cam] = [(i, s) for i, s in enumerate(stamps[:stop]) if i >= opts.start and ok[i] and s is not None]
+        if not out[cam]:
+            raise KittiError(f"{cam_dir}: no frames in --start {opts.start} --frames {opts.frames}")
+    return out
+
+
+def _load_oxts(opts: ConvertOptions, t_lo: int, t_hi: int, summary: ConversionSummary) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps_ns (N,), records (N, 30)) of the OXTS stream within [t_lo, t_hi]."""
+    sync_dir = opts.drive_dir / "oxts"
+    oxts_dir = sync_dir
+    summary.imu_source = "synced"
+    if opts.extract_dir is not None:
+        if (opts.extract_dir / "oxts").is_dir():
+            oxts_dir = opts.extract_dir / "oxts"
+            summary.imu_source = "extract"
+        else:
+            raise KittiError(
+                f"{opts.extract_dir / 'oxts'} not found: --extract must be the DATE_drive_XXXX_extract folder"
+            )
+    if summary.imu_source == "synced":
+        _warn(
+            summary,
+            "WARNING: using the synced OXTS (10 Hz): DynaDepth's IMU terms need the 100 Hz stream of the "
+            "*_extract drive (pass --extract DATE/DATE_drive_XXXX_extract); 10 Hz IMU intervals are rejected "
+            "by training and weaken the IMU losses",
+        )
+    stamps = read_timestamps(oxts_dir / "timestamps.txt")
+    ok = _monotonic(stamps, "oxts", summary)
+    keep_t: list[int] = []
+    keep_v: list[np.ndarray] = []
+    for i, s in enumerate(stamps):
+        if not ok[i] or s is None or s < t_lo or s > t_hi:
+            continue
+        rec = oxts.read_oxts_file(oxts_dir / "data" / f"{i:010d}.txt")
+        if rec is None:
+            summary.skipped["oxts: missing or garbled record"] += 1
+            continue
+        keep_t.append(s)
+        keep_v.append(rec)
+    if summary.skipped["oxts: missing or garbled record"]:
+        _warn(summary, f"oxts: {summary.skipped['oxts: missing or garbled record']} missing/garbled records skipped")
+    if len(keep_t) < 2:
+        raise KittiError(f"{oxts_dir}: fewer than 2 valid OXTS records cover the selected frames")
+    return np.array(keep_t, dtype=np.int64), np.stack(keep_v)
+
+
+def _static_transforms(
+    calib: KittiCalib, cameras: tuple[str, ...], stamp_ns: int
+) -> list[tuple[int, str, str, np.ndarray]]:
+    tfs = [(stamp_ns, "base_link", "imu_link", np.eye(4))]
+    for cam in cameras:
+        tfs.append((stamp_ns, "base_link", f"camera_{cam}_optical_frame", np.linalg.inv(calib.camera(cam).T_cam_imu)))
+    tfs.append((stamp_ns, "base_link", "velodyne", np.linalg.inv(calib.T_velo_imu)))
+    return tfs
+
+
+def _write_oxts(bag: BagWriter, stamps: np.ndarray, rec: np.ndarray, rate_hz: float) -> None:
+    f = oxts.field
+    R_odom_imu = oxts.rotation_from_rpy(f(rec, "roll"), f(rec, "pitch"), f(rec, "yaw"))
+    q = matrix_to_quat(torch.from_numpy(R_odom_imu)).numpy()
+    origin = oxts.MercatorOrigin.from_first_fix(
+        float(f(rec[0], "lat")), float(f(rec[0], "lon")), float(f(rec[0], "alt"))
+    )
+    p = origin.position(f(rec, "lat"), f(rec, "lon"), f(rec, "alt"))
+    gyro_var = OXTS_NOISE.gyro_noise**2 * rate_hz
+    accel_var = OXTS_NOISE.accel_noise**2 * rate_hz
+    att_var = np.square(OXTS_ATTITUDE_STD_RAD)
+    pose_acc = np.maximum(f(rec, "pos_accuracy"), 0.05)
+    vel_acc = np.maximum(f(rec, "vel_accuracy"), 0.02)
+    for i, s in enumerate(stamps.tolist()):
+        gyro = rec[i, [17, 18, 19]]
+        accel = rec[i, [11, 12, 13]]
+        bag.write(
+            "/imu/data",
+            IMU,
+            s,
+            imu_msg(
+                s,
+                "imu_link",
+                gyro,
+                accel,
+                q[i],
+                gyro_cov=[gyro_var] * 3,
+                accel_cov=[accel_var] * 3,
+                orientation_cov=att_var,
+            ),
+        )
+        pose_cov = np.diag([pose_acc[i] ** 2] * 3 + list(att_var))
+        twist_cov = np.diag([vel_acc[i] ** 2] * 3 + [gyro_var] * 3)
+        bag.write(
+            "/ground_truth/odom",
+            ODOMETRY,
+            s,
+            odometry_msg(
+                s, "odom", "base_link", p[i], q[i], rec[i, [8, 9, 10]], gyro, pose_cov=pose_cov, twist_cov=twist_cov
+            ),
+        )
+
+
+def _count_rejected(frame_stamps: list[int], imu_stamps: np.ndarray) -> tuple[int, int]:
+    """(intervals, rejected): an interval is rejected when its IMU coverage has a gap > MAX_IMU_GAP_S."""
+    rejected = 0
+    for a, b in itertools.pairwise(frame_stamps):
+        lo = np.searchsorted(imu_stamps, a, side="right") - 1
+        hi = np.searchsorted(imu_stamps, b, side="left")
+        if lo < 0 or hi >= imu_stamps.size:
+            rejected += 1
+            continue
+        gaps = np.diff(imu_stamps[lo : hi + 1]) * 1e-9
+        if gaps.size == 0 or gaps.max() > MAX_IMU_GAP_S:
+            rejected += 1
+    return max(len(frame_stamps) - 1, 0), rejected
+
+
+def convert_drive(opts: ConvertOptions) -> ConversionSummary:
+    """Convert one drive; returns the summary. Raises :class:`KittiError` on unusable input."""
+    started = time.monotonic()
+    summary = ConversionSummary()
+    if not opts.drive_dir.is_dir():
+        raise KittiError(f"drive folder {opts.drive_dir} not found (expected DATE/DATE_drive_XXXX_sync)")
+    calib = load_calib(opts.calib_dir)
+    for cam in opts.cameras:
+        calib.camera(cam)
+    frames = _select_frames(opts, summary)
+    ref = frames[opts.cameras[0]]
+    t_lo, t_hi = ref[0][1] - IMU_MARGIN_NS, ref[-1][1] + IMU_MARGIN_NS
+    oxts_t, oxts_v = _load_oxts(opts, t_lo, t_hi, summary)
+    summary.imu_rate_hz = float((oxts_t.size - 1) / ((oxts_t[-1] - oxts_t[0]) * 1e-9))
+    with BagWriter(opts.out_dir, storage=opts.storage, distro=opts.distro, overwrite=opts.overwrite) as bag:  # type: ignore[arg-type]
+        t0 = int(min(ref[0][1], int(oxts_t[0])))
+        bag.write("/tf_static", TF_MESSAGE, t0, tf_static_msg(_static_transforms(calib, opts.cameras, t0)))
+        _write_oxts(bag, oxts_t, oxts_v, summary.imu_rate_hz)
+        summary.imu_samples = int(oxts_t.size)
+        _write_images(bag, opts, calib, frames, summary)
+    summary.intervals, summary.rejected_intervals = _count_rejected([s for _, s in ref], oxts_t)
+    if summary.intervals and summary.rejected_intervals == summary.intervals:
+        _warn(summary, "every frame interval has IMU gaps: training on this bag will have no IMU terms")
+    summary.bytes_written = sum(p.stat().st_size for p in Path(opts.out_dir).rglob("*") if p.is_file())
+    summary.seconds = time.monotonic() - started
+    return summary
+
+
+def _write_images(
+    bag: BagWriter,
+    opts: ConvertOptions,
+    calib: KittiCalib,
+    frames: dict[str, list[tuple[int, int]]],
+    summary: ConversionSummary,
+) -> None:
+    total = sum(len(v) for v in frames.values())
+    bar = tqdm(total=total, desc="kitti2bag", unit="img", disable=not opts.progress)
+    for cam in opts.cameras:
+        cal = calib.camera(cam)
+        frame_id = f"camera_{cam}_optical_frame"
+        written = 0
+        for index, stamp in frames[cam]:
+            bar.update(1)
+            img = cv2.imread(str(opts.drive_dir / f"image_{cam}" / "data" / f"{index:010d}.png"), cv2.IMREAD_COLOR)
+            if img is None:
+                summary.skipped[f"image_{cam}: missing or unreadable png"] += 1
+                continue
+            rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+            h, w = rgb.shape[:2]
+            info = camera_info_msg(stamp, frame_id, cal.K, w, h)
+            info = dataclasses.replace(info, p=cal.P_rect.reshape(12).astype(np.float64))
+            bag.write(f"/camera_{cam}/camera_info", CAMERA_INFO, stamp, info)
+            bag.write(f"/camera_{cam}/image_raw", IMAGE, stamp, image_msg(stamp, frame_id, rgb))
+            written += 1
+        summary.frames[cam] = written
+        if summary.skipped[f"image_{cam}: missing or unreadable png"]:
+            _warn(
+                summary,
+                f"image_{cam}: {summary.skipped[f'image_{cam}: missing or unreadable png']} missing images skipped",
+            )
+    bar.close()
+    if opts.velodyne:
+        _write_velodyne(bag, opts, frames[opts.cameras[0]], summary)
+
+
+def _write_velodyne(
+    bag: BagWriter, opts: ConvertOptions, ref: list[tuple[int, int]], summary: ConversionSummary
+) -> None:
+    velo_dir = opts.drive_dir / "velodyne_points"
+    if not velo_dir.is_dir():
+        _warn(summary, f"--velodyne given but {velo_dir} does not exist: no scans written")
+        return
+    stamps = read_timestamps(velo_dir / "timestamps.txt")
+    for index, _ in ref:
+        s = stamps[index] if index < len(stamps) else None
+        scan = read_scan(velo_dir / "data" / f"{index:010d}.bin")
+        if s is None or scan is None:
+            summary.skipped["velodyne: missing or malformed scan"] += 1
+            continue
+        bag.write("/velodyne_points", POINT_CLOUD2, s, point_cloud2_msg(s, "velodyne", scan))
+        summary.scans += 1
