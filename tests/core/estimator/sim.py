@@ -84,7 +84,7 @@ class StubModel(nn.Module):
 
     @staticmethod
     def _index(img: torch.Tensor) -> int:
-        return int(round(float(img[0, 0, 0, 0]) * 255.0))
+        return round(float(img[0, 0, 0, 0]) * 255.0)
 
     def predict_depth(self, img: torch.Tensor) -> torch.Tensor:
         return torch.full((img.shape[0], 1, *img.shape[-2:]), 5.0) + self.dummy * 0

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from dynadepth_core.ekf import run_filter
-from dynadepth_core.estimator.filter_state import interval_samples
 from dynadepth_core.estimator.fast_ekf import fast_fuse
+from dynadepth_core.estimator.filter_state import interval_samples
 from dynadepth_core.imu import slice_interval
 from dynadepth_core.imu.types import ImuNoise
 from tests.core.estimator.sim import T_CB
@@ -20,7 +20,7 @@ def test_fast_fuse_matches_run_filter(seed: int) -> None:
     m = 40
     stamps = np.cumsum(rng.integers(800_000, 1_200_000, m)).astype(np.int64)  # ~1 kHz, jittered
     gyro = rng.normal(0, 0.3, (m, 3))
-    accel = rng.normal(0, 0.5, (m, 3)) + [0.0, 0.0, 9.81]
+    accel = rng.normal(0, 0.5, (m, 3)) + np.array([0.0, 0.0, 9.81])
     t0, t1 = int(stamps[2] + 123_456), int(stamps[-3] - 654_321)
     v, g = rng.normal(0, 2, 3), np.array([0.1, -9.8, 0.2])
     bg, ba = rng.normal(0, 1e-3, 3), rng.normal(0, 1e-2, 3)
