@@ -48,7 +48,7 @@ def inverse_warp(
     Returns:
         ``warped (B, C, H, W)`` and ``valid (B, 1, H, W)`` float (1 where the target depth is
         positive, the point lies in front of the source camera and projects inside the source
-        image's pixel centres ``[0, W-1] x [0, H-1]``).
+        image area ``[-0.5, W-0.5] x [-0.5, H-0.5]`` in pixel-centre coordinates).
     """
     if padding_mode not in PADDING_MODES:
         raise GeometryError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
@@ -70,7 +70,8 @@ def inverse_warp(
     points_src = (T[:, :3, :3] @ points_tgt.reshape(b, 3, h * w) + T[:, :3, 3:4]).reshape(b, 3, h, w)
     pix, z_src = project(points_src, K, eps=min_depth)
     u, v = pix[..., 0], pix[..., 1]
-    inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    # In-image = inside the image area (pixel edges, grid in [-1, 1] for align_corners=False).
+    inside = (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
     valid = finite & (depth > min_depth) & (z_src > min_depth) & inside[:, None]
     grid = pixel_to_grid(pix, h, w)
     # Points behind either camera get a grid far outside, so they sample padding, not garbage.
