@@ -15,6 +15,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config/mappings", glob("config/mappings/*.yaml")),
     ],
     install_requires=["setuptools"],
     extras_require={"test": ["pytest", "hypothesis", "gtsam"]},
