@@ -47,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise-free-imu", action="store_true", help="exact IMU (no white noise, zero biases)")
     parser.add_argument("--rig", type=Path, default=None, help="rig YAML (default config/rig_synthetic.yaml)")
     parser.add_argument("--supersample", type=int, default=2, help="supersamples per pixel and axis (default 2)")
+    parser.add_argument("--workers", type=int, default=2, help="rendering processes, one torch thread each (default 2)")
     parser.add_argument("--preview", type=Path, default=None, help="write a PNG strip of frames + GT depth")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
 
@@ -71,6 +72,11 @@ def run(args: argparse.Namespace) -> int:
         style_index=args.style,
         rig=load_rig(args.rig),
     )
+    if args.workers < 1:
+        raise SynthError(f"--workers {args.workers}: use 1 or more processes")
+    import torch
+
+    torch.set_num_threads(1)
     drive = SyntheticDrive(cfg)
     hooks = []
     kitti = None

@@ -10,7 +10,8 @@ The bag follows the project schema (``bags/README.md``, :mod:`dynadepth_core.dat
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import multiprocessing as mp
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -139,12 +140,41 @@ class SyntheticDrive:
         rgb8 = self.degrader.apply(index, rgb)
         return Frame(index, int(stamp_ns), float(t_s), rgb8, depth.astype(np.float32), T_wb, state)
 
-    def frames(self, progress: bool = False) -> Iterator[Frame]:
-        """Render every frame in order (a tqdm bar when ``progress``)."""
+    def frames(self, progress: bool = False, workers: int = 1) -> Iterator[Frame]:
+        """Render every frame in order (a tqdm bar when ``progress``).
+
+        ``workers > 1`` renders in that many forked processes with one torch thread each (frames
+        are independent and deterministic, so the output is identical; on a shared 2-core machine
+        two single-threaded processes are faster and far more robust than one 2-thread process).
+        """
         stamps, times = self.frame_times()
-        it = range(self.cfg.frames)
-        for k in tqdm(it, desc="synth: rendering", unit="frame", disable=not progress):
-            yield self.render_frame(k, int(stamps[k]), float(times[k]))
+        jobs = [(k, int(stamps[k]), float(times[k])) for k in range(self.cfg.frames)]
+        bar = tqdm(total=len(jobs), desc="synth: rendering", unit="frame", disable=not progress)
+        if workers <= 1:
+            for job in jobs:
+                yield self.render_frame(*job)
+                bar.update()
+        else:
+            ctx = mp.get_context("fork")
+            with ctx.Pool(workers, initializer=_worker_init, initargs=(self.cfg,)) as pool:
+                for fr in pool.imap(_worker_render, jobs, chunksize=1):
+                    yield fr
+                    bar.update()
+        bar.close()
+
+
+_WORKER_DRIVE: SyntheticDrive | None = None
+
+
+def _worker_init(cfg: DriveConfig) -> None:
+    global _WORKER_DRIVE
+    torch.set_num_threads(1)
+    _WORKER_DRIVE = SyntheticDrive(cfg)
+
+
+def _worker_render(job: tuple[int, int, float]) -> Frame:
+    assert _WORKER_DRIVE is not None
+    return _WORKER_DRIVE.render_frame(*job)
 
 
 def to_uint8(rgb: np.ndarray) -> np.ndarray:
@@ -162,7 +192,8 @@ def write_bag(
     topics: BagTopics = DEFAULT_TOPICS,
     frames_ids: FrameIds = DEFAULT_FRAMES,
     progress: bool = True,
-    on_frame: object | None = None,
+    on_frame: Callable[[Frame], None] | None = None,
+    workers: int = 1,
 ) -> dict[str, int]:
     """Render the drive and write the bag at ``out``. Returns message counts per topic.
 
@@ -210,7 +241,7 @@ def write_bag(
                 )
                 imu_i += 1
 
-        for fr in drive.frames(progress=progress):
+        for fr in drive.frames(progress=progress, workers=workers):
             flush_imu(fr.stamp_ns)
             s = fr.stamp_ns
             cam = frames_ids.camera
@@ -245,7 +276,7 @@ def write_bag(
                 ),
             )
             if on_frame is not None:
-                on_frame(fr)  # type: ignore[operator]
+                on_frame(fr)
         flush_imu(int(imu.stamps_ns[-1]))
         counts = dict(bag.counts)
     return counts

@@ -124,13 +124,19 @@ _HITTERS = {KIND_BOX: _hit_boxes, KIND_CYL: _hit_cylinders, KIND_SPH: _hit_spher
 
 
 class Renderer:
-    """Render RGB + GT depth of a scene from camera poses.
+    """Render RGB + GT depth of a scene from camera poses (adaptive supersampling).
+
+    Pass 1 casts one ray through every pixel centre. Pixels whose 3 x 3 neighbourhood hits the
+    same face of the same primitive are interior: they are shaded once with the pixel's footprint
+    (the textures are pre-filtered, so this equals the average over the pixel). The others are
+    silhouette pixels: pass 2 casts ``supersample^2`` rays through each and averages their colours.
+    This is what 2 x 2 supersampling gives at the edges, at about a third of the cost.
 
     Args:
         scene: the street (:func:`~.world.generate_scene`).
         K: intrinsics (3, 3) at the output size; width, height: output size [px].
-        supersample: supersamples per pixel and axis (2 -> 4 rays per pixel).
-        strip_px: width of a culling strip in supersampled pixels.
+        supersample: rays per silhouette pixel and axis (2 -> 4 rays).
+        strip_px: width of a culling strip [px].
         max_dist_m: primitives farther than this are not drawn [m].
     """
 
@@ -141,7 +147,7 @@ class Renderer:
         width: int,
         height: int,
         supersample: int = 2,
-        strip_px: int = 32,
+        strip_px: int = 16,
         max_dist_m: float = 400.0,
     ) -> None:
         if width < 8 or height < 8:
@@ -150,20 +156,22 @@ class Renderer:
             raise SynthError(f"supersample must be >= 1, got {supersample}")
         self.scene, self.width, self.height, self.ss = scene, width, height, supersample
         self.max_dist = max_dist_m
-        self.fx_ss = float(K[0, 0]) * supersample
-        s = supersample
-        sub = (torch.arange(s, dtype=torch.float64) + 0.5) / s - 0.5
-        u = (torch.arange(width, dtype=torch.float64)[:, None] + sub[None, :]).reshape(-1)  # (W*s,)
-        v = (torch.arange(height, dtype=torch.float64)[:, None] + sub[None, :]).reshape(-1)  # (H*s,)
-        xn = (u - float(K[0, 2])) / float(K[0, 0])
-        yn = (v - float(K[1, 2])) / float(K[1, 1])
-        self.Hs, self.Ws = height * s, width * s
-        # Rays grouped by strip: strip j holds columns [j*strip, (j+1)*strip) of all rows.
-        self.strip = max(1, min(strip_px, self.Ws))
-        self.n_strips = (self.Ws + self.strip - 1) // self.strip
-        grid_x = xn[None, :].expand(self.Hs, self.Ws)
-        grid_y = yn[:, None].expand(self.Hs, self.Ws)
-        self.dirs_c = torch.stack((grid_x, grid_y, torch.ones_like(grid_x)), -1).to(torch.float32)  # (Hs, Ws, 3)
+        self.fx = float(K[0, 0])
+        self.fy = float(K[1, 1])
+        self.cx, self.cy = float(K[0, 2]), float(K[1, 2])
+        u = torch.arange(width, dtype=torch.float64)
+        v = torch.arange(height, dtype=torch.float64)
+        xn = ((u - self.cx) / self.fx)[None, :].expand(height, width)
+        yn = ((v - self.cy) / self.fy)[:, None].expand(height, width)
+        self.dirs_c = torch.stack((xn, yn, torch.ones_like(xn)), -1).to(torch.float32)  # (H, W, 3)
+        sub = (torch.arange(supersample, dtype=torch.float64) + 0.5) / supersample - 0.5
+        du, dv = torch.meshgrid(sub, sub, indexing="xy")
+        # Camera-frame offsets of the supersamples from the pixel-centre ray (S, 3), S = ss^2.
+        self.sub_c = torch.stack(
+            (du.reshape(-1) / self.fx, dv.reshape(-1) / self.fy, torch.zeros(supersample**2, dtype=torch.float64)), 1
+        ).to(torch.float32)
+        self.strip = max(1, min(strip_px, width))
+        self.n_strips = (width + self.strip - 1) // self.strip
         self.shader = Shader(scene)
 
     def primitives_at(self, t_s: float) -> dict[int, PrimitiveSet]:
@@ -183,77 +191,168 @@ class Renderer:
             out[kind] = PrimitiveSet(geom, ps.material, ps.color, ps.param, ps.vel_x)
         return out
 
-    def cast(
-        self, T_wc: np.ndarray, t_s: float = 0.0
-    ) -> tuple[Hits, torch.Tensor, torch.Tensor, dict[int, PrimitiveSet]]:
-        """Intersect every supersample ray. Returns hits (flat, Hs*Ws rays in row-major order),
-        world directions ``(Hs*Ws, 3)``, the origin ``(3,)`` and the primitives at ``t_s``."""
-        T = np.asarray(T_wc, dtype=np.float64)
-        if T.shape != (4, 4):
-            raise SynthError(f"T_wc must be (4, 4), got {T.shape}")
-        R_wc = torch.from_numpy(T[:3, :3].astype(np.float32))
-        o = torch.from_numpy(T[:3, 3].astype(np.float32))
-        d = (self.dirs_c @ R_wc.T).contiguous()  # (Hs, Ws, 3)
-        d = torch.where(d.abs() < 1e-9, torch.full_like(d, 1e-9), d)
-        prims = self.primitives_at(t_s)
-        heading = float(np.arctan2(T[1, 2], T[0, 2]))  # the optical axis projected on xy
-        # Azimuth wedge of every strip from its four corner rays (azimuth is monotonic on lines).
-        cols = torch.arange(self.n_strips) * self.strip
-        cols_end = torch.clamp(cols + self.strip - 1, max=self.Ws - 1)
-        corners = torch.stack((d[0, cols], d[-1, cols], d[0, cols_end], d[-1, cols_end]), 1)  # (S, 4, 3)
+    def _strip_masks(
+        self, R_wc: torch.Tensor, o: torch.Tensor, heading: float, prims: dict[int, PrimitiveSet]
+    ) -> dict[int, torch.Tensor]:
+        """(S, N) visibility of every primitive in every strip's azimuth wedge (from its corner rays,
+        at the pixel *edges* so that supersamples are covered; azimuth is monotonic along lines)."""
+        c0 = torch.arange(self.n_strips, dtype=torch.float64) * self.strip - 0.5
+        c1 = torch.clamp(c0 + self.strip, max=self.width - 0.5)
+        xs = torch.stack((c0, c0, c1, c1), 1)
+        ys = torch.tensor([-0.5, self.height - 0.5, -0.5, self.height - 0.5], dtype=torch.float64).expand_as(xs)
+        corners_c = torch.stack(((xs - self.cx) / self.fx, (ys - self.cy) / self.fy, torch.ones_like(xs)), -1)
+        corners = corners_c.to(torch.float32) @ R_wc.T  # (S, 4, 3)
         ch, sh = float(np.cos(heading)), float(np.sin(heading))
         az = torch.atan2(-corners[..., 0] * sh + corners[..., 1] * ch, corners[..., 0] * ch + corners[..., 1] * sh)
-        az_lo, az_hi = az.amin(1), az.amax(1)
-        masks = {
+        az_lo, az_hi = az.amin(1) - 1e-4, az.amax(1) + 1e-4
+        return {
             k: _wedge_cull(_xy_aabb(k, p.geom), o, heading, az_lo, az_hi, self.max_dist)
             for k, p in prims.items()
             if len(p) > 0
         }
 
-        H, W = self.Hs, self.Ws
-        t_all = torch.full((H, W), _INF)
-        kind_all = torch.zeros((H, W), dtype=torch.int64)
-        idx_all = torch.zeros((H, W), dtype=torch.int64)
-        # Ground plane z = 0 (the road): t = -o_z / d_z for downward rays.
-        t_ground = torch.where(d[..., 2] < 0, -o[2] / d[..., 2], torch.full_like(d[..., 2], _INF))
-        ground = torch.isfinite(t_ground)
-        t_all = torch.where(ground, t_ground, t_all)
-        kind_all[ground] = KIND_GROUND
-        for j in range(self.n_strips):
-            c0, c1 = j * self.strip, min((j + 1) * self.strip, W)
-            ds = d[:, c0:c1].reshape(-1, 3)
-            tb = t_all[:, c0:c1].reshape(-1)
-            kb = kind_all[:, c0:c1].reshape(-1)
-            ib = idx_all[:, c0:c1].reshape(-1)
-            for kind, mask in masks.items():
+    def _cast_groups(
+        self,
+        o: torch.Tensor,
+        groups: list[tuple[int, torch.Tensor]],
+        masks: dict[int, torch.Tensor],
+        prims: dict[int, PrimitiveSet],
+    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """Nearest hits (t, kind, index) of ray groups ``[(strip j, d (R, 3)), ...]``."""
+        out = []
+        for j, d in groups:
+            t = torch.where(d[:, 2] < 0, -o[2] / d[:, 2], torch.full_like(d[:, 2], _INF))  # ground z = 0
+            kind = torch.where(torch.isfinite(t), KIND_GROUND, KIND_SKY)
+            idx = torch.zeros_like(kind)
+            for k, mask in masks.items():
                 sel = torch.nonzero(mask[j]).squeeze(1)
                 if sel.numel() == 0:
                     continue
-                t_k, i_k = _HITTERS[kind](o, ds, prims[kind].geom[sel])
-                closer = t_k < tb
-                tb = torch.where(closer, t_k, tb)
-                kb = torch.where(closer, kind, kb)
-                ib = torch.where(closer, sel[i_k], ib)
-            t_all[:, c0:c1] = tb.view(H, c1 - c0)
-            kind_all[:, c0:c1] = kb.view(H, c1 - c0)
-            idx_all[:, c0:c1] = ib.view(H, c1 - c0)
-        t_flat, k_flat, i_flat = t_all.reshape(-1), kind_all.reshape(-1), idx_all.reshape(-1)
-        d_flat = d.reshape(-1, 3)
-        face = torch.zeros_like(k_flat)
-        is_box = k_flat == KIND_BOX
+                t_k, i_k = _HITTERS[k](o, d, prims[k].geom[sel])
+                closer = t_k < t
+                t = torch.where(closer, t_k, t)
+                kind = torch.where(closer, k, kind)
+                idx = torch.where(closer, sel[i_k], idx)
+            out.append((t, kind, idx))
+        return out
+
+    def _faces(self, o: torch.Tensor, d: torch.Tensor, hits: Hits, prims: dict[int, PrimitiveSet]) -> Hits:
+        is_box = hits.kind == KIND_BOX
         if bool(is_box.any()):
-            face[is_box] = _box_face(o, d_flat[is_box], t_flat[is_box], prims[KIND_BOX].geom[i_flat[is_box]])
-        return Hits(t_flat, k_flat, i_flat, face), d_flat, o, prims
+            hits.face[is_box] = _box_face(o, d[is_box], hits.t[is_box], prims[KIND_BOX].geom[hits.index[is_box]])
+        return hits
 
     def render(self, T_wc: np.ndarray, t_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """RGB ``(H, W, 3)`` float32 in [0, 1] and depth ``(H, W)`` float32 metres (NaN invalid)
-        seen by a camera with pose ``T_wc (4, 4)`` (optical frame -> street frame) at time ``t_s``."""
-        hits, d, o, prims = self.cast(T_wc, t_s)
-        rgb_ss = self.shader.shade(hits, d, o, prims, self.fx_ss)  # (Hs*Ws, 3)
-        s, H, W = self.ss, self.height, self.width
-        rgb = rgb_ss.view(H, s, W, s, 3).mean(dim=(1, 3))
-        depth = _pixel_depth(hits, H, W, s)
-        return rgb.clamp(0.0, 1.0).numpy(), depth.numpy()
+        seen by a camera with pose ``T_wc (4, 4)`` (optical frame -> street frame) at time ``t_s``.
+
+        The depth is the exact z-depth of the pixel-centre ray; it is NaN for sky and for
+        silhouette pixels whose supersamples do not all hit the same face as the centre ray.
+        """
+        T = np.asarray(T_wc, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise SynthError(f"T_wc must be (4, 4), got {T.shape}")
+        H, W, S = self.height, self.width, self.ss**2
+        R_wc = torch.from_numpy(T[:3, :3].astype(np.float32))
+        o = torch.from_numpy(T[:3, 3].astype(np.float32))
+        d = _no_zero(self.dirs_c @ R_wc.T)  # (H, W, 3)
+        prims = self.primitives_at(t_s)
+        heading = float(np.arctan2(T[1, 2], T[0, 2]))  # the optical axis projected on xy
+        masks = self._strip_masks(R_wc, o, heading, prims)
+        # Pass 1: pixel centres, strip by strip.
+        cols = [(j * self.strip, min((j + 1) * self.strip, W)) for j in range(self.n_strips)]
+        res = self._cast_groups(o, [(j, d[:, a:b].reshape(-1, 3)) for j, (a, b) in enumerate(cols)], masks, prims)
+        t1 = torch.empty(H, W)
+        k1 = torch.empty(H, W, dtype=torch.int64)
+        i1 = torch.empty(H, W, dtype=torch.int64)
+        for (a, b), (t, k, i) in zip(cols, res, strict=True):
+            t1[:, a:b], k1[:, a:b], i1[:, a:b] = t.view(H, b - a), k.view(H, b - a), i.view(H, b - a)
+        d_flat = d.reshape(-1, 3)
+        centre = self._faces(
+            o,
+            d_flat,
+            Hits(t1.reshape(-1), k1.reshape(-1), i1.reshape(-1), torch.zeros(H * W, dtype=torch.int64)),
+            prims,
+        )
+        key = _hit_key(centre).view(H, W)
+        edge = _silhouettes(key)
+        # Pass 2: supersamples of silhouette pixels, grouped by strip.
+        e_idx = torch.nonzero(edge.reshape(-1)).squeeze(1)
+        e_col = e_idx % W
+        off = self.sub_c @ R_wc.T  # (S, 3)
+        groups, order = [], []
+        for j, (a, b) in enumerate(cols):
+            sel = e_idx[(e_col >= a) & (e_col < b)]
+            if sel.numel():
+                groups.append((j, _no_zero((d_flat[sel][:, None, :] + off[None]).reshape(-1, 3))))
+                order.append(sel)
+        res2 = self._cast_groups(o, groups, masks, prims)
+        if order:
+            e_sorted = torch.cat(order)
+            d2 = torch.cat([g for _, g in groups])
+            sub = self._faces(
+                o,
+                d2,
+                Hits(
+                    torch.cat([r[0] for r in res2]),
+                    torch.cat([r[1] for r in res2]),
+                    torch.cat([r[2] for r in res2]),
+                    torch.zeros(d2.shape[0], dtype=torch.int64),
+                ),
+                prims,
+            )
+        else:
+            e_sorted = torch.zeros(0, dtype=torch.int64)
+            d2 = torch.zeros(0, 3)
+            sub = Hits(
+                torch.zeros(0),
+                torch.zeros(0, dtype=torch.int64),
+                torch.zeros(0, dtype=torch.int64),
+                torch.zeros(0, dtype=torch.int64),
+            )
+        # Shade interior pixels once (pixel footprint) and silhouette supersamples (sub-pixel footprint).
+        interior = torch.nonzero(~edge.reshape(-1)).squeeze(1)
+        rgb = torch.empty(H * W, 3)
+        c_int = self.shader.shade(_take(centre, interior), d_flat[interior], o, prims, self.fx)
+        rgb[interior] = c_int
+        if e_sorted.numel():
+            c_sub = self.shader.shade(sub, d2, o, prims, self.fx * self.ss)
+            rgb[e_sorted] = c_sub.view(-1, S, 3).mean(1)
+        # Depth: the centre ray's z-depth where the whole pixel sees one face.
+        depth = centre.t.clone()
+        if e_sorted.numel():
+            same = (_hit_key(sub).view(-1, S) == _hit_key(centre)[e_sorted][:, None]).all(1)
+            depth[e_sorted[~same]] = _INF
+        depth = torch.where(torch.isfinite(depth), depth, torch.full_like(depth, float("nan")))
+        return rgb.view(H, W, 3).clamp(0.0, 1.0).numpy(), depth.view(H, W).numpy()
+
+
+def _no_zero(d: torch.Tensor) -> torch.Tensor:
+    """Replace exact-zero direction components (slab tests divide by them) with a tiny value."""
+    return torch.where(d.abs() < 1e-9, torch.full_like(d, 1e-9), d)
+
+
+def _take(h: Hits, i: torch.Tensor) -> Hits:
+    return Hits(h.t[i], h.kind[i], h.index[i], h.face[i])
+
+
+def _hit_key(h: Hits) -> torch.Tensor:
+    """One integer per hit identifying (kind, primitive, face); sky = 0."""
+    return h.kind * 100_000_000 + h.index * 8 + h.face
+
+
+def _silhouettes(key: torch.Tensor) -> torch.Tensor:
+    """(H, W) bool: pixels whose 3 x 3 neighbourhood does not share one hit key."""
+    pad = torch.nn.functional.pad(key[None, None].to(torch.float64), (1, 1, 1, 1), mode="replicate")[0, 0]
+    H, W = key.shape
+    edge = torch.zeros(H, W, dtype=torch.bool)
+    kf = key.to(torch.float64)
+    for dy in (0, 1, 2):
+        for dx in (0, 1, 2):
+            if dy == 1 and dx == 1:
+                continue
+            edge |= pad[dy : dy + H, dx : dx + W] != kf
+    return edge
 
 
 def _box_face(o: torch.Tensor, d: torch.Tensor, t: torch.Tensor, geom: torch.Tensor) -> torch.Tensor:
@@ -264,14 +363,3 @@ def _box_face(o: torch.Tensor, d: torch.Tensor, t: torch.Tensor, geom: torch.Ten
     axis = torch.minimum(t0, t1).argmax(1)
     positive = torch.gather(d, 1, axis[:, None]).squeeze(1) < 0  # entering a +face when moving to -
     return axis * 2 + positive.to(torch.int64)
-
-
-def _pixel_depth(hits: Hits, H: int, W: int, s: int) -> torch.Tensor:
-    """Per-pixel depth (H, W): harmonic mean of the supersamples' z-depths when they all hit the
-    same face of the same primitive, else NaN (edges, sky)."""
-    t = hits.t.view(H, s, W, s)
-    key = (hits.kind * 10_000_000 + hits.index * 8 + hits.face).view(H, s, W, s)
-    same = (key == key[:, :1, :, :1]).all(dim=3).all(dim=1)
-    finite = torch.isfinite(t).all(dim=3).all(dim=1)
-    inv = (1.0 / t).mean(dim=(1, 3))
-    return torch.where(same & finite, 1.0 / inv, torch.full_like(inv, float("nan")))

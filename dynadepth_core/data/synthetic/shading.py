@@ -65,7 +65,7 @@ class Shader:
 
     # -------------------------------------------------------------------------------- entry point
     def shade(
-        self, hits: Hits, d: torch.Tensor, o: torch.Tensor, prims: dict[int, PrimitiveSet], fx_ss: float
+        self, hits: Hits, d: torch.Tensor, o: torch.Tensor, prims: dict[int, PrimitiveSet], fx_px: float
     ) -> torch.Tensor:
         """Colours (R, 3) of the rays ``d (R, 3)`` from ``o (3,)`` with hit records ``hits``."""
         R = d.shape[0]
@@ -102,7 +102,7 @@ class Shader:
         dn = ds.norm(dim=1)
         dist = t * dn
         cos_i = ((ds * n).sum(1).abs() / dn).clamp(min=0.08)
-        fp = dist / fx_ss / cos_i  # footprint of one supersample on the surface [m]
+        fp = dist / fx_px / cos_i  # footprint of one supersample on the surface [m]
         vertical = n[:, 2].abs() < 0.5
         # Vertical box faces: sidewalk slabs show a kerb, cars' cabins show glass, ...
         is_box = kind == _KIND_BOX
