@@ -29,6 +29,7 @@ import dataclasses
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -152,6 +153,21 @@ class DepthNode(Node):
         self.model_description = str(self._estimator.meta.get("checkpoint", config.checkpoint))
         self._estimator_stats = None
 
+    def _apply_params(self, params: NodeParams) -> None:
+        """Rebuild the estimator for new parameters; on failure keep the running one (and say so)."""
+        old = self._estimator
+        try:
+            self._build_estimator(params)
+        except DynaDepthError as err:
+            self._estimator = old
+            self.get_logger().error(f"new parameters not applied, keeping the running estimator: {err}")
+            return
+        self.params = params
+        self.get_logger().info(
+            f"parameters applied: model={self.model_description} input_size={self._estimator.input_size} "
+            f"precision={self._estimator.precision}"
+        )
+
     def _on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         """Validate run-time changes; dynamic ones rebuild the estimator before the next frame."""
         values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
@@ -162,6 +178,9 @@ class DepthNode(Node):
             new = params_from_values(values)
         except DynaDepthError as err:
             return SetParametersResult(successful=False, reason=str(err))
+        ckpt = new.estimator.checkpoint
+        if ckpt not in (None, RANDOM_CHECKPOINT) and not Path(ckpt).is_file():
+            return SetParametersResult(successful=False, reason=f"checkpoint {ckpt} does not exist")
         if any(c.name in SPECS for c in changes):
             with self._lock:
                 self._pending_params = new
@@ -220,9 +239,7 @@ class DepthNode(Node):
             item, self._mailbox = self._mailbox, None
             info = self._camera_info
         if pending is not None:
-            self.get_logger().info("parameters changed: rebuilding the estimator")
-            self.params = pending
-            self._build_estimator(pending)
+            self._apply_params(pending)
         if item is not None:
             self._submit_frame(item[0], item[1], info)
         results = self._call(self._estimator.poll, "estimator")

@@ -1,0 +1,168 @@
+"""The node over real DDS: bag_player -> depth_node -> bag_recorder, in subprocesses (own ROS_DOMAIN_ID).
+
+One node process serves two phases (module fixture, ~40 s on 2 cores):
+  A. the tiny toy bag played twice in a row (``--loop 2``: time jumps back) with IMU, use_sim_time;
+  B. the same bag without the IMU topic (vision-only).
+Each phase is recorded into its own bag with bag_recorder and decoded with rosbags.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dynadepth_core.data.schema import DEFAULT_TOPICS
+from dynadepth_core.data.toy_bag import ToyBagSpec, write_toy_bag
+from dynadepth_ros.output_eval import GroundTruth, NodeOutputs, read_ground_truth, read_outputs, score
+from dynadepth_ros.pipeline import (
+    NODE_OUTPUT_TOPICS,
+    node_command,
+    player_command,
+    recorder_command,
+    rig_parameters,
+    write_params_file,
+)
+from tests.conftest import REPO, make_ros_env
+from tests.proc_util import OutputCollector
+
+FRAMES = 16
+WARMUP = 2
+SPEC = ToyBagSpec(frames=FRAMES, width=128, height=64, camera_rate_hz=10.0, imu_rate_hz=100.0, seed=4)
+NODE_PARAMS = {
+    "checkpoint": "random",
+    "estimator.random_preset": "cpu",
+    "estimator.seed": 7,
+    "input_width": 128,
+    "input_height": 64,
+    "precision": "fp32",
+    "use_sim_time": True,
+    "diagnostics_period_s": 0.25,
+}
+
+
+@dataclass
+class Run:
+    """What the module fixture produced."""
+
+    bag: Path
+    params: dict[str, object]
+    gt: GroundTruth
+    with_imu: NodeOutputs
+    without_imu: NodeOutputs
+    node_log: str
+    player_logs: list[str]
+
+
+def _popen(cmd: list[str], env: dict[str, str], cwd: Path) -> OutputCollector:
+    proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return OutputCollector(proc)
+
+
+def _record_phase(env: dict[str, str], cwd: Path, out: Path, player_cmd: list[str]) -> tuple[NodeOutputs, str]:
+    rec = _popen(recorder_command(out), env, cwd)
+    try:
+        assert rec.wait_for(f"recording {len(NODE_OUTPUT_TOPICS)} topics", timeout=60), rec.text()
+        player = subprocess.run(player_cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=120)
+        assert player.returncode == 0, player.stdout + player.stderr
+        # Let the last frames through the network and a diagnostics period pass.
+        import time
+
+        time.sleep(1.5)
+    finally:
+        rec.proc.send_signal(signal.SIGINT)
+        code = rec.finish(timeout=30)
+    assert code == 0, rec.text()
+    assert "bag_recorder: wrote" in rec.text(), rec.text()
+    return read_outputs(out), player.stdout + player.stderr
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
+    tmp = tmp_path_factory.mktemp("dds")
+    bag = write_toy_bag(tmp / "toy", SPEC)
+    params = {**NODE_PARAMS, **rig_parameters(bag)}
+    params_file = write_params_file(tmp / "params.yaml", params)
+    env = make_ros_env()
+    node = _popen(node_command(params_file), env, REPO)
+    try:
+        assert node.wait_for("depth_node started", timeout=120), node.text()
+        inputs = [DEFAULT_TOPICS.image, DEFAULT_TOPICS.camera_info, DEFAULT_TOPICS.imu]
+        play_a = player_command(bag, rate=0.4, loop=2, wait_topics=inputs)
+        with_imu, log_a = _record_phase(env, REPO, tmp / "rec_imu", play_a)
+        play_b = player_command(bag, rate=0.4, loop=1, topics=inputs[:2], wait_topics=inputs[:2])
+        without_imu, log_b = _record_phase(env, REPO, tmp / "rec_no_imu", play_b)
+    finally:
+        node.proc.send_signal(signal.SIGINT)
+        code = node.finish(timeout=30)
+    assert code == 0, node.text()
+    return Run(bag, params, read_ground_truth(bag), with_imu, without_imu, node.text(), [log_a, log_b])
+
+
+def _published_fraction(outputs: NodeOutputs, stamps: list[int], times: int) -> float:
+    counts = {s: outputs.depth_stamps.count(s) for s in stamps}
+    return float(np.mean([min(counts[s], times) / times for s in stamps]))
+
+
+def test_depth_per_frame_with_image_stamp_frame_and_encoding(run: Run) -> None:
+    stamps = run.gt.image_stamps[WARMUP:]
+    assert len(run.gt.image_stamps) == FRAMES
+    # both loops: at least 90 % of the frames after warm-up, each loop
+    assert _published_fraction(run.with_imu, stamps, times=2) >= 0.9, run.node_log
+    assert run.with_imu.encodings == {"32FC1"}
+    assert set(run.with_imu.frame_ids.values()) == {"camera_optical_frame"}
+    assert set(run.with_imu.depth_stamps) <= set(run.gt.image_stamps)  # the input's stamps, nothing else
+    depth = run.with_imu.depth[stamps[0]]
+    assert depth.shape == (SPEC.height, SPEC.width)  # input resolution by default
+    assert np.isfinite(depth).mean() > 0.99 and np.nanmin(depth) > 0
+
+
+def test_odometry_covariances_are_symmetric_positive_definite(run: Run) -> None:
+    assert len(run.with_imu.odom_all) >= 2 * (FRAMES - WARMUP)
+    for _T, pose_cov, twist_cov in run.with_imu.odom_all:
+        for flat in (pose_cov, twist_cov):
+            cov = flat.reshape(6, 6)
+            np.testing.assert_allclose(cov, cov.T, rtol=0, atol=1e-12 * max(1.0, np.abs(cov).max()))
+            assert np.linalg.eigvalsh(cov).min() > 0
+
+
+def test_time_jump_back_resets_filter_with_warning_and_keeps_publishing(run: Run) -> None:
+    assert "bag_player: loop 2" in run.player_logs[0]
+    assert "filter reset" in run.node_log and "backwards" in run.node_log, run.node_log
+    second_loop = [s for s in run.gt.image_stamps[WARMUP:] if run.with_imu.depth_stamps.count(s) >= 2]
+    assert len(second_loop) >= 0.9 * (FRAMES - WARMUP)
+    assert int(run.with_imu.diagnostics["filter_resets"]) >= 1
+    assert run.with_imu.diagnostics["vision_only"] == "false"  # fused again after the reset
+
+
+def test_use_sim_time_stamps_diagnostics_with_bag_time(run: Run) -> None:
+    t0, t1 = run.gt.image_stamps[0], run.gt.image_stamps[-1]
+    assert run.with_imu.diagnostics_stamps, "no /diagnostics recorded"
+    for stamp in run.with_imu.diagnostics_stamps:
+        assert t0 - 1_000_000_000 <= stamp <= t1 + 1_000_000_000  # bag time, not the wall clock
+
+
+def test_stream_without_imu_publishes_depth_and_reports_vision_only(run: Run) -> None:
+    stamps = run.gt.image_stamps[WARMUP:]
+    assert _published_fraction(run.without_imu, stamps, times=1) >= 0.9
+    diag = run.without_imu.diagnostics
+    assert diag["vision_only"] == "true", diag
+    assert int(diag["frames_vision_only"]) >= FRAMES - WARMUP
+
+
+def test_recorded_depth_scores_like_replay(run: Run, tmp_path: Path) -> None:
+    """The node over DDS and `dynadepth replay` offline give the same depth metrics (within 1e-3)."""
+    from dynadepth_ros.replay_compare import replay_outputs
+
+    replayed = replay_outputs(run.bag, tmp_path / "replay", run.params)
+    common = sorted(set(run.with_imu.depth) & set(replayed.depth) & set(run.gt.depth))
+    assert len(common) >= 0.9 * FRAMES
+    node_scores = score(run.with_imu, run.gt, common)
+    replay_scores = score(replayed, run.gt, common)
+    assert node_scores["frames_scored"] == replay_scores["frames_scored"] == len(common)
+    for key in ("abs_rel_metric", "abs_rel_median_scaled", "scale_ratio_mean"):
+        assert node_scores[key] == pytest.approx(replay_scores[key], abs=1e-3), key
