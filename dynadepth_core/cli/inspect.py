@@ -1,17 +1,73 @@
-"""`dynadepth inspect` (not implemented yet: filled in by its issue)."""
+"""``dynadepth inspect BAG [BAG ...]``: topics, types, counts, rates, time span, IMU coverage and gaps
+per frame interval, and what a training run (``BagDataset`` with the same options) would accept or
+reject and why. Damaged / truncated bags are reported with where the damage starts.
+
+Exit status: 0 when every bag is readable and yields at least one training triplet, 1 otherwise,
+2 on bad input (missing path, ...), printed as one line.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
 
-from dynadepth_core.errors import DynaDepthError
+from dynadepth_core.data.schema import DEFAULT_TOPICS, BagTopics
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options of `dynadepth inspect`."""
-    parser.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
+    parser.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 directory, .mcap/.db3 file or ROS 1 .bag")
+    d = DEFAULT_TOPICS
+    parser.add_argument("--image-topic", default=d.image, help=f"Image topic (default {d.image})")
+    parser.add_argument("--compressed-topic", default=d.image_compressed,
+                        help=f"CompressedImage topic, used without an Image topic (default {d.image_compressed})")
+    parser.add_argument("--camera-info-topic", default=d.camera_info, help=f"default {d.camera_info}")
+    parser.add_argument("--imu-topic", default=d.imu, help=f"default {d.imu}")
+    parser.add_argument("--tf-static-topic", default=d.tf_static, help=f"default {d.tf_static}")
+    parser.add_argument("--gt-depth-topic", default=d.gt_depth, help=f"default {d.gt_depth}")
+    parser.add_argument("--gt-odom-topic", default=d.gt_odom, help=f"default {d.gt_odom}")
+    parser.add_argument("--max-imu-gap-s", type=float, default=0.05,
+                        help="reject frame intervals with an IMU gap longer than this [s] (default 0.05)")
+    parser.add_argument("--min-imu-samples", type=int, default=None,
+                        help="minimum IMU samples inside a frame interval (default: half the expected)")
+    parser.add_argument("--time-offset-ns", type=int, default=0,
+                        help="camera-IMU clock offset, t_imu = t_cam + offset [ns] (default 0)")
+    parser.add_argument("--typestore", default=None,
+                        help="typestore for bags without message definitions: humble, jazzy, kilted, noetic")
+    parser.add_argument("--intervals", action="store_true", help="print every frame interval, not only rejections")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the reports as JSON")
+
+
+def _write_json_atomic(path: Path, data: object) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as fh:
+        json.dump(data, fh, indent=1)
+    os.replace(tmp, path)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `dynadepth inspect`."""
-    raise DynaDepthError("'dynadepth inspect' is not implemented in this version yet")
+    from dynadepth_core.data.bag_inspect import format_report, inspect_bag
+
+    topics = BagTopics(
+        image=args.image_topic, image_compressed=args.compressed_topic, camera_info=args.camera_info_topic,
+        imu=args.imu_topic, tf_static=args.tf_static_topic, gt_depth=args.gt_depth_topic, gt_odom=args.gt_odom_topic,
+    )
+    reports = []
+    status = 0
+    for bag in args.bags:
+        rep = inspect_bag(
+            bag, topics=topics, max_imu_gap_s=args.max_imu_gap_s, min_imu_samples=args.min_imu_samples,
+            time_offset_ns=args.time_offset_ns, default_typestore=args.typestore,
+        )
+        print(format_report(rep, show_intervals=args.intervals))
+        reports.append(rep)
+        if rep.get("damage") or not rep.get("intervals", {}).get("triplets", {}).get("accepted"):
+            status = 1
+    if args.json is not None:
+        _write_json_atomic(args.json, reports if len(reports) > 1 else reports[0])
+    return status

@@ -83,6 +83,7 @@ class BagStreams:
     odom_v_ang: np.ndarray
     damage: str | None = None
     notes: list[str] = field(default_factory=list)
+    bag_times_ns: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def _pick_image_topic(topics: dict[str, tuple[str, int]], names: BagTopics, path: str) -> tuple[str, str]:
@@ -119,10 +120,12 @@ def read_streams(
     image_size = (0, 0)
     damage: str | None = None
     count, last_bag_ns = 0, None
+    bag_times: dict[str, list[int]] = {t: [] for t in wanted}
     try:
         for topic, bag_ns, msgtype, raw in reader.raw_messages(wanted):
             msg: Any = reader.deserialize(raw, msgtype)
             count, last_bag_ns = count + 1, bag_ns
+            bag_times[topic].append(bag_ns)
             if topic == image_topic:
                 frames.append((header_stamp_ns(msg, bag_ns), bag_ns))
                 if not image_size[0] and msgtype in IMAGE_TYPES:
@@ -169,6 +172,7 @@ def read_streams(
         odom_v_lin=np.array([x[2] for x in odom], dtype=np.float64).reshape(-1, 3),
         odom_v_ang=np.array([x[3] for x in odom], dtype=np.float64).reshape(-1, 3),
         damage=damage,
+        bag_times_ns={t: np.sort(np.array(v, dtype=np.int64)) for t, v in bag_times.items()},
     )
     if np.unique(f_stamps).size != f_stamps.size:
         streams.notes.append(f"{f_stamps.size - np.unique(f_stamps).size} duplicate image stamps")
