@@ -17,7 +17,7 @@ can be scored on the same frames for the scale-ratio histogram (paper Fig. 1b).
 
 from __future__ import annotations
 
-import warnings
+import logging
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +37,7 @@ __all__ = ["EvalOptions", "EvalRun", "SampleFrame", "run_evaluation"]
 
 POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
 MOTION_SOURCES = ("fused", "vision", "imu")
+_LOG = logging.getLogger("dynadepth.eval")
 
 
 @dataclass
@@ -107,9 +108,9 @@ class EvalRun:
     warnings: list[str] = field(default_factory=list)
 
     def warn(self, text: str) -> None:
-        """Record a warning (also shown on stderr)."""
+        """Record a warning (kept in the JSON, and logged to stderr)."""
         self.warnings.append(text)
-        warnings.warn(text, stacklevel=2)
+        _LOG.warning(text)
 
 
 def _as_list(out: Any) -> list[Any]:
@@ -121,14 +122,41 @@ def _as_list(out: Any) -> list[Any]:
     return [out]
 
 
-def _pick_image_topic(available: dict[str, tuple[str, int]], topics: BagTopics) -> str:
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/Image")
+COMPRESSED_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage")
+CAMERA_INFO_TYPES = ("sensor_msgs/msg/CameraInfo", "sensor_msgs/CameraInfo")
+
+
+def _of_type(available: dict[str, tuple[str, int]], types: tuple[str, ...]) -> list[str]:
+    return sorted(t for t, (msgtype, _) in available.items() if msgtype in types)
+
+
+def _pick_image_topic(available: dict[str, tuple[str, int]], topics: BagTopics, run: EvalRun) -> str:
+    """The configured camera topic, else the first colour Image topic (KITTI bags: /camera_02/image_raw)."""
     for name in (topics.image, topics.image_compressed):
         if name in available:
             return name
-    raise EvaluationError(
-        f"no camera topic {topics.image} or {topics.image_compressed} in the bag; available: "
-        f"{', '.join(sorted(available))} (pass the camera topic with --image-topic)"
-    )
+    candidates = [t for t in _of_type(available, IMAGE_TYPES) if "depth" not in t.lower()]
+    candidates += [t for t in _of_type(available, COMPRESSED_TYPES) if "depth" not in t.lower()]
+    if not candidates:
+        raise EvaluationError(
+            f"no camera topic {topics.image} or {topics.image_compressed} in the bag; available: "
+            f"{', '.join(sorted(available))} (pass the camera topic with --image-topic)"
+        )
+    run.warn(f"no {topics.image} in the bag: using the camera topic {candidates[0]} (set --image-topic to change)")
+    return candidates[0]
+
+
+def _pick_info_topic(available: dict[str, tuple[str, int]], topics: BagTopics, image_topic: str) -> str | None:
+    """The configured CameraInfo topic, else the image topic's sibling ``.../camera_info``."""
+    if topics.camera_info in available:
+        return topics.camera_info
+    base = image_topic.removesuffix("/compressed").rsplit("/", 1)[0]
+    sibling = f"{base}/camera_info"
+    if sibling in available:
+        return sibling
+    infos = _of_type(available, CAMERA_INFO_TYPES)
+    return infos[0] if len(infos) == 1 else None
 
 
 class _BagContext:
@@ -139,7 +167,8 @@ class _BagContext:
 
         topics = options.topics
         self.available: dict[str, tuple[str, int]] = reader.topics()
-        self.image_topic = _pick_image_topic(self.available, topics)
+        self.image_topic = _pick_image_topic(self.available, topics, run)
+        self.compressed = self.available[self.image_topic][0] in COMPRESSED_TYPES
         self.image_count = self.available[self.image_topic][1]
         self.tree = StaticTfTree()
         if topics.tf_static in self.available:
@@ -149,13 +178,17 @@ class _BagContext:
         self.K: np.ndarray | None = None
         self.size: tuple[int, int] | None = None
         self.camera_frame = ""
-        if topics.camera_info in self.available:
-            for _, _, msg in reader.messages([topics.camera_info]):
+        info_topic = _pick_info_topic(self.available, topics, self.image_topic)
+        if info_topic is not None:
+            for _, _, msg in reader.messages([info_topic]):
                 self.K, self.size = camera_info_K(msg), camera_info_size(msg)
                 self.camera_frame = str(msg.header.frame_id).lstrip("/")
                 break
         if self.K is None:
-            raise EvaluationError(f"no CameraInfo on {topics.camera_info}: the evaluator needs the intrinsics K")
+            raise EvaluationError(
+                f"no CameraInfo for {self.image_topic} (tried {topics.camera_info} and its sibling .../camera_info): "
+                "the evaluator needs the intrinsics K; pass --camera-info-topic"
+            )
         self.imu_topic = topics.imu if topics.imu in self.available else None
         self.imu_frame = ""
         if self.imu_topic is not None:
@@ -172,6 +205,10 @@ class _BagContext:
                 run.warn(f"{err}; using T_cam_imu = identity, the IMU-only and fused motion will be wrong")
         gt_topic = options.gt_topic or topics.gt_depth
         self.gt_topic = gt_topic if gt_topic in self.available else None
+        clouds = _of_type(self.available, POINTCLOUD2)
+        if self.gt_topic is None and not options.gt_topic and len(clouds) == 1:
+            self.gt_topic = clouds[0]
+            run.warn(f"no {topics.gt_depth} in the bag: projecting the lidar scans of {clouds[0]} as ground truth")
         if options.gt_topic and self.gt_topic is None:
             raise EvaluationError(
                 f"--gt-topic {options.gt_topic} is not in the bag; available: {', '.join(sorted(self.available))}"
@@ -305,7 +342,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
             if topic == ctx.image_topic:
                 if run.frames >= total_frames:
                     break
-                rgb = compressed_to_rgb(msg) if topic == options.topics.image_compressed else image_msg_to_rgb(msg)
+                rgb = compressed_to_rgb(msg) if ctx.compressed else image_msg_to_rgb(msg)
                 rgb = degrade_image(rgb, options.degrade, options.degrade_seed, run.frames)
                 frame_index_of[stamp] = run.frames
                 if run.frames in keep:

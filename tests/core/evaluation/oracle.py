@@ -1,0 +1,54 @@
+"""An oracle stand-in for the Estimator: ground-truth depth and motion for the toy bag (tests only)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dynadepth_core.data.toy_bag import T_BASE_CAMERA, ToyBagSpec, toy_depth, toy_pose
+from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult
+
+SPEC = ToyBagSpec(frames=6, width=64, height=32)
+
+
+def _gt_motion(t0_ns: int, t1_ns: int) -> np.ndarray:
+    poses, _ = toy_pose(SPEC, np.array([(t0_ns - SPEC.t0_ns) * 1e-9, (t1_ns - SPEC.t0_ns) * 1e-9]))
+    t_w_c = poses @ T_BASE_CAMERA
+    return np.linalg.inv(t_w_c[0]) @ t_w_c[1]
+
+
+class OracleEstimator:
+    """Depth = ground truth; fused = ground-truth motion; vision = 0.1 m off along x; IMU missing once."""
+
+    def __init__(self, scale: float = 1.0) -> None:
+        self.scale = scale
+        self.prev: int | None = None
+        self.count = 0
+
+    def feed_imu(self, stamp_ns: int, gyro: np.ndarray, accel: np.ndarray) -> None:
+        assert gyro.shape == (3,) and accel.shape == (3,)
+
+    def has_ready_frame(self) -> bool:
+        return False
+
+    def poll(self) -> list[EstimatorResult]:
+        return []
+
+    def flush(self) -> list[EstimatorResult]:
+        return []
+
+    def feed_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray) -> list[EstimatorResult]:
+        assert image.shape == (SPEC.height, SPEC.width, 3) and K.shape == (3, 3)
+        flags = EstimatorFlags(first_frame=self.prev is None)
+        motion = np.eye(4) if self.prev is None else _gt_motion(self.prev, stamp_ns)
+        vision = motion.copy()
+        vision[0, 3] += 0.1
+        imu = np.full((4, 4), np.nan) if self.count == 2 else motion
+        cov = np.diag([1e-4] * 3 + [1e-2] * 3)
+        result = EstimatorResult(
+            stamp_ns=stamp_ns, depth=np.nan_to_num(toy_depth(SPEC), nan=5.0) * self.scale, K=K, T_ck_ck1=motion,
+            cov_ck_ck1=cov, T_odom_base=np.eye(4), cov_pose=np.eye(6), twist=np.zeros(6), cov_twist=np.eye(6),
+            flags=flags, T_ck_ck1_vision=vision, cov_ck_ck1_vision=cov, T_ck_ck1_imu=imu,
+        )
+        self.prev = stamp_ns
+        self.count += 1
+        return [result]
