@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from dynadepth_core.data.synthetic.errors import SynthError
@@ -54,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `dynadepth synth`."""
-    from dynadepth_core.data.synthetic.drive import DriveConfig, SyntheticDrive, write_bag
+    from dynadepth_core.data.synthetic.drive import DriveConfig, Frame, SyntheticDrive, write_bag
     from dynadepth_core.data.synthetic.rig import load_rig
 
     if args.out.exists() and not args.overwrite:
@@ -78,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)
     drive = SyntheticDrive(cfg)
-    hooks = []
+    hooks: list[Callable[[Frame], None]] = []
     kitti = None
     if args.kitti_raw is not None:
         from dynadepth_core.data.synthetic.kitti_raw import KittiRawWriter
@@ -92,20 +93,26 @@ def run(args: argparse.Namespace) -> int:
         preview = PreviewCollector(cfg.frames)
         hooks.append(preview.add_frame)
 
-    def on_frame(fr: object) -> None:
+    def on_frame(fr: Frame) -> None:
         for h in hooks:
             h(fr)
 
     t0 = time.perf_counter()
-    counts = write_bag(
-        drive,
-        args.out,
-        storage=args.storage,
-        compressed=args.compressed,
-        overwrite=args.overwrite,
-        distro=args.distro,
-        on_frame=on_frame,
-    )
+    try:
+        counts = write_bag(
+            drive,
+            args.out,
+            storage=args.storage,
+            compressed=args.compressed,
+            overwrite=args.overwrite,
+            distro=args.distro,
+            on_frame=on_frame,
+            workers=args.workers,
+        )
+    except BaseException:
+        if kitti is not None:
+            kitti.abort()
+        raise
     if kitti is not None:
         kitti.finish()
     if preview is not None:

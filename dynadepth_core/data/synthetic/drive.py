@@ -50,6 +50,7 @@ class DriveConfig:
     noise_free_imu: bool = False
     supersample: int = 2
     style_index: int | None = None
+    render_right: bool = False
     start_ns: int = DEFAULT_START_NS
     rig: SyntheticRig = field(default_factory=load_rig)
 
@@ -81,6 +82,7 @@ class Frame:
     depth: np.ndarray
     T_wb: np.ndarray
     state: TrajectoryState
+    rgb_right: np.ndarray | None = None
 
 
 class SyntheticDrive:
@@ -138,7 +140,11 @@ class SyntheticDrive:
         T_wb = pose_matrix(state, 0)
         rgb, depth = self.renderer.render(T_wb @ self.T_bc, t_s)
         rgb8 = self.degrader.apply(index, rgb)
-        return Frame(index, int(stamp_ns), float(t_s), rgb8, depth.astype(np.float32), T_wb, state)
+        right = None
+        if self.cfg.render_right:
+            rgb_r, _ = self.renderer.render(T_wb @ self.cfg.rig.T_b_cright(), t_s)
+            right = self.degrader.apply(index, rgb_r)
+        return Frame(index, int(stamp_ns), float(t_s), rgb8, depth.astype(np.float32), T_wb, state, right)
 
     def frames(self, progress: bool = False, workers: int = 1) -> Iterator[Frame]:
         """Render every frame in order (a tqdm bar when ``progress``).
