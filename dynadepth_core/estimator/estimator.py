@@ -113,6 +113,12 @@ class Estimator:
         snap.imu_overflow = self._buffer.overflow
         return snap
 
+    @property
+    def pending_frames(self) -> int:
+        """Frames queued and not processed yet (waiting for IMU coverage)."""
+        with self._frame_lock:
+            return len(self._pending)
+
     def feed_imu(self, stamp_ns: int, gyro: np.ndarray, accel: np.ndarray) -> None:
         """Buffer one IMU sample: stamp int ns (IMU clock), gyro (3,) rad/s, accel (3,) m/s^2 (IMU frame).
 
@@ -385,7 +391,8 @@ class Estimator:
                     self._state = self._init_state(vg, window.accel)
                 if cfg.ekf_backend == "numpy":
                     fused = fs.fuse_step_fast(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu,
-                                              t1_imu, self._T_cb_np, phi, trans, cov_vis, cfg.imu_noise)
+                                              t1_imu, self._T_cb_np, phi, trans, cov_vis, cfg.imu_noise,
+                                              self._ekf_config)
                 else:
                     fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                          self._T_cb_t, phi, trans, cov_vis, cfg.imu_noise, self._ekf_config)

@@ -8,7 +8,8 @@ CPU (30+ ms per frame at 1 kHz), far over the 5 ms budget of issue #9. This modu
 it against ``run_filter`` to 1e-9. Keep the two in step when either changes.
 
 Propagation per IMU step (midpoint rule of DESIGN.md section 5, F at the step's midpoint):
-``Phi = I + F dt + F^2 dt^2 / 2``, ``P <- Phi (P + G Q_c G^T dt) Phi^T``. Update with the pose-net
+``Phi = I + F dt + F^2 dt^2 / 2``, ``P <- Phi P Phi^T + Q_d`` with ``Q_d = Phi' G Q_c G^T Phi'^T dt``,
+``Phi'`` at dt/2 (``qd_rule="midpoint"``) or at dt (``"paper"``) as ``ekf.EkfConfig.qd_rule``. Update with the pose-net
 measurement ``xi = [Log R_ck_ck1, p_ck_ck1]``: ``h`` and ``H`` of the paper (H with
 ``J_l(-phi)^-1 = J_r(phi)^-1``), the innovation covariance normalised by its diagonal before the
 Cholesky factorisation, Joseph-form posterior, correction injected as ``R <- R Exp(dphi)``.
@@ -128,6 +129,7 @@ def fast_fuse(
     stamps_ns: np.ndarray, gyro: np.ndarray, accel: np.ndarray, T_cb: np.ndarray, v_ck: np.ndarray,
     g_ck: np.ndarray, bias_gyro: np.ndarray, bias_accel: np.ndarray, P0: np.ndarray, noise: ImuNoise,
     meas_phi: np.ndarray, meas_p: np.ndarray, meas_cov: np.ndarray, jitter: float = 1e-10,
+    qd_rule: str = "midpoint",
 ) -> FastStep:
     """One interval: samples with stamps (N,) int ns exactly spanning [t_k, t_k+1] (endpoints already
     interpolated, as ``imu.slice_interval`` returns them), gyro/accel (N, 3); state at t_k in c_k
@@ -165,12 +167,17 @@ def fast_fuse(
     Fdt = F * dts[:, None, None]
     Phi = _I18 + Fdt + 0.5 * (Fdt @ Fdt)
     Phi_T = Phi.transpose(0, 2, 1)
-    qdt = q[None, :] * dts[:, None]  # (N-1, 18) diag(G Q_c G^T) dt
+    # Q_d = int_0^dt Phi(s) G Q_c G^T Phi(s)^T ds with Phi at s = dt/2 ("midpoint", the ekf
+    # package's default) or at s = dt (the paper's rule), as EkfConfig.qd_rule.
+    if qd_rule == "paper":
+        Phi_q = Phi
+    else:
+        Fh = 0.5 * Fdt
+        Phi_q = _I18 + Fh + 0.5 * (Fh @ Fh)
+    Q_d = (Phi_q * q) @ Phi_q.transpose(0, 2, 1) * dts[:, None, None]
     P = np.array(P0, dtype=np.float64)
-    diag = np.arange(18)
-    for i in range(n):  # P <- Phi (P + G Q G^T dt) Phi^T
-        P[diag, diag] += qdt[i]
-        P = Phi[i] @ P @ Phi_T[i]
+    for i in range(n):  # P <- Phi P Phi^T + Q_d
+        P = Phi[i] @ P @ Phi_T[i] + Q_d[i]
     # Nominal midpoint rule in c_k (gravity enters as -g), vectorised with cumulative sums.
     Ra = np.einsum("nij,nj->ni", R_all, a_c)  # (N, 3)
     acc_ck = 0.5 * (Ra[:-1] + Ra[1:]) - g  # (N-1, 3)

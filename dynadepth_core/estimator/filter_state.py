@@ -105,11 +105,13 @@ def fuse_step_fast(
     meas_p: np.ndarray,
     meas_cov: np.ndarray,
     noise: ImuNoise,
+    ekf_config: EkfConfig,
 ) -> FusedStep:
     """:func:`fuse_step` on the numpy hot path (:mod:`.fast_ekf`), same inputs, same result."""
     s, g, a = interval_samples(stamps_ns, gyro, accel, t0_ns, t1_ns)
     r = fast_fuse(s, g, a, T_cb, state.v_ck, state.g_ck, state.bias_gyro, state.bias_accel, state.P, noise,
-                  meas_phi, meas_p, meas_cov)
+                  meas_phi, meas_p, meas_cov, jitter=ekf_config.jitter_for(torch.float64),
+                  qd_rule=getattr(ekf_config, "qd_rule", "midpoint"))
     return FusedStep(
         T_ck_ck1=r.T_ck_ck1, cov_ck_ck1=r.cov_pose, T_ck_ck1_prior=r.T_ck_ck1_prior, gain_norm=r.gain_norm,
         nis=r.nis, next_state=CarriedState(r.v_ck1, r.g_ck1, r.bias_gyro, r.bias_accel, r.P_next),

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dynadepth_core.ekf import run_filter
+from dynadepth_core.ekf import EkfConfig, run_filter
 from dynadepth_core.estimator.fast_ekf import fast_fuse
 from dynadepth_core.estimator.filter_state import interval_samples
 from dynadepth_core.imu import slice_interval
@@ -14,8 +14,9 @@ from dynadepth_core.imu.types import ImuNoise
 from tests.core.estimator.sim import T_CB
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_fast_fuse_matches_run_filter(seed: int) -> None:
+@pytest.mark.parametrize(("seed", "qd_rule"), [(0, "midpoint"), (1, "paper")])
+def test_fast_fuse_matches_run_filter(seed: int, qd_rule: str) -> None:
+    config = EkfConfig(qd_rule=qd_rule)
     rng = np.random.default_rng(seed)
     m = 40
     stamps = np.cumsum(rng.integers(800_000, 1_200_000, m)).astype(np.int64)  # ~1 kHz, jittered
@@ -38,12 +39,12 @@ def test_fast_fuse_matches_run_filter(seed: int) -> None:
     np.testing.assert_array_equal(s, ref_iv.stamps_ns[0].numpy())
     np.testing.assert_allclose(gi, ref_iv.gyro[0].numpy(), atol=1e-12)
 
-    fast = fast_fuse(s, gi, ai, T_CB, v, g, bg, ba, P0, noise, meas_phi, meas_p, meas_cov)
+    fast = fast_fuse(s, gi, ai, T_CB, v, g, bg, ba, P0, noise, meas_phi, meas_p, meas_cov, qd_rule=qd_rule)
 
     def t(x: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.asarray(x, dtype=np.float64))[None]
 
-    ref = run_filter(ref_iv, t(T_CB), t(v), t(g), noise, t(meas_phi), t(meas_p), t(meas_cov),
+    ref = run_filter(ref_iv, t(T_CB), t(v), t(g), noise, t(meas_phi), t(meas_p), t(meas_cov), config=config,
                      P0=t(P0), bias_gyro=t(bg), bias_accel=t(ba))
     pairs = {
         "T_ck_ck1": (fast.T_ck_ck1, ref.T_ck_ck1),
