@@ -1,33 +1,37 @@
-"""Deterministic vision degradations for the robustness evaluation (paper Sec. 4.4, Table 4).
+"""Deterministic vision degradations applied on the fly by ``dynadepth eval --degrade`` (paper Table 4).
 
-The paper simulates *illumination change* by randomly altering the image contrast within a range
-of 0.5, and *moving objects* by inserting three 150x150 black squares, each image perturbed on
-its own. Here:
+This reuses the synthetic world's definition (:class:`dynadepth_core.data.synthetic.degrade.Degrader`)
+so evaluation-time and training-time degradations are the same thing:
 
-* ``illumination``: contrast factor ``c ~ U(0.5, 1.5)`` about the image's mean grey level
-  (``out = mean + c (img - mean)``, the definition of torchvision's ``adjust_contrast``);
-* ``moving-objects``: three black squares of side ``150 * W / 640`` pixels (150 px at the paper's
-  640x192 network input, scaled with the image width, capped at the image height), placed
-  uniformly inside the image.
+* ``illumination``: per image, brightness and contrast factors ``1 + b``, ``1 + c`` with
+  ``b, c ~ U(-0.5, 0.5)`` (the paper: "randomly alternating image contrast within a range 0.5");
+* ``moving-objects``: the paper's three black squares, 150 px at KITTI's 1242x375 scaled with the
+  image size, at random positions per image (on a recorded bag there are no synthetic cars to add,
+  so only the squares apply).
 
-The random draw depends only on ``(seed, frame index, kind)``, so a bag evaluates identically on
-every run and machine, and the same frames are degraded for DynaDepth and for the baseline.
+The draw depends only on ``(seed, frame index)``: a bag evaluates identically on every run, and
+DynaDepth and the baseline see the same degraded frames. Each image is perturbed on its own, not per
+triplet (paper Sec. 4.4).
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
+from dynadepth_core.data.synthetic.degrade import DEGRADATIONS as _SYNTH_DEGRADATIONS
+from dynadepth_core.data.synthetic.degrade import Degrader
 from dynadepth_core.evaluation.errors import EvaluationError
 
 __all__ = ["DEGRADATIONS", "degrade_image"]
 
-DEGRADATIONS: tuple[str, ...] = ("none", "illumination", "moving-objects")
-_KIND_ID = {"illumination": 1, "moving-objects": 2}
-_PAPER_SQUARE_PX = 150
-_PAPER_WIDTH_PX = 640
-_SQUARES = 3
-_CONTRAST_RANGE = 0.5
+DEGRADATIONS: tuple[str, ...] = tuple(_SYNTH_DEGRADATIONS)
+
+
+@lru_cache(maxsize=8)
+def _degrader(kind: str, seed: int, width: int, height: int) -> Degrader:
+    return Degrader(kind, seed, width, height)
 
 
 def degrade_image(rgb: np.ndarray, kind: str, seed: int, index: int) -> np.ndarray:
@@ -42,18 +46,5 @@ def degrade_image(rgb: np.ndarray, kind: str, seed: int, index: int) -> np.ndarr
         raise EvaluationError(f"degrade_image needs an (H, W, 3) uint8 image, got {img.shape} {img.dtype}")
     if kind == "none":
         return img.copy()
-    rng = np.random.default_rng([int(seed), int(index), _KIND_ID[kind]])
-    if kind == "illumination":
-        factor = rng.uniform(1.0 - _CONTRAST_RANGE, 1.0 + _CONTRAST_RANGE)
-        grey = img.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
-        mean = float(grey.mean())
-        out = mean + factor * (img.astype(np.float32) - mean)
-        return np.clip(np.rint(out), 0, 255).astype(np.uint8)
     height, width = img.shape[:2]
-    side = max(1, min(height, width, round(_PAPER_SQUARE_PX * width / _PAPER_WIDTH_PX)))
-    out = img.copy()
-    for _ in range(_SQUARES):
-        top = int(rng.integers(0, height - side + 1))
-        left = int(rng.integers(0, width - side + 1))
-        out[top : top + side, left : left + side] = 0
-    return out
+    return _degrader(kind, int(seed), width, height).apply(int(index), img.astype(np.float32) / 255.0)

@@ -138,18 +138,29 @@ def translation_uncertainty(tables: dict[str, dict[str, Any]]) -> bytes:
 
 
 def training_curves(
-    abs_rel: tuple[Sequence[float], Sequence[float]], mean_var: tuple[Sequence[float], Sequence[float]], x_label: str
+    abs_rel: tuple[Sequence[float], Sequence[float]],
+    variance: Mapping[str, tuple[Sequence[float], Sequence[float]]],
+    x_label: str,
 ) -> bytes:
-    """AbsRel (left) and mean ego-motion variance (right) over training (paper Fig. 3); each ``(x, y)``."""
+    """AbsRel (left) and the mean ego-motion variance series (right) over training (paper Fig. 3)."""
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, (xs, ys), title in zip(axes, (abs_rel, mean_var), ("AbsRel", "mean ego-motion variance")):
-        if len(ys):
-            ax.plot(xs, ys, "-o", ms=3)
-        else:
-            ax.text(0.5, 0.5, "not logged", ha="center", va="center", transform=ax.transAxes)
+    xs, ys = abs_rel
+    if len(ys):
+        axes[0].plot(xs, ys, "-o", ms=3)
+    else:
+        axes[0].text(0.5, 0.5, "not logged", ha="center", va="center", transform=axes[0].transAxes)
+    axes[0].set_title("validation AbsRel")
+    logged = {name: series for name, series in variance.items() if len(series[1])}
+    for name, (vx, vy) in logged.items():
+        axes[1].plot(vx, vy, "-", label=name)
+    if logged:
+        axes[1].legend(fontsize=8)
+        if all(min(vy) > 0 for _, vy in logged.values()):
+            axes[1].set_yscale("log")
+    else:
+        axes[1].text(0.5, 0.5, "not logged", ha="center", va="center", transform=axes[1].transAxes)
+    axes[1].set_title("mean ego-motion variance")
+    for ax in axes:
         ax.set_xlabel(x_label)
-        ax.set_title(title)
         ax.grid(alpha=0.3)
-    if len(mean_var[1]) and min(mean_var[1]) > 0:
-        axes[1].set_yscale("log")
     return _png(fig)

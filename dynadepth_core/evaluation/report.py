@@ -60,7 +60,11 @@ def _series(rows: list[dict[str, str]], x_col: str, col: str | None) -> tuple[li
 
 
 def read_training_curves(run_dir: str | os.PathLike[str]) -> dict[str, Any] | None:
-    """``{"x_label", "abs_rel": (xs, ys), "mean_var": (xs, ys), "source"}`` from a run's CSV, or None."""
+    """``{"x_label", "abs_rel": (xs, ys), "variance": {column: (xs, ys)}, "source", "columns"}`` or None.
+
+    Reads the trainer's ``metrics.csv`` (columns ``step``, ``val_abs_rel``, ``ego_var_rot``,
+    ``ego_var_trans``) or any CSV of similar shape; the file with the most values wins.
+    """
     root = Path(run_dir)
     files = sorted(root.glob("*.csv")) + sorted(root.glob("*/*.csv"))
     best: dict[str, Any] | None = None
@@ -75,14 +79,15 @@ def read_training_curves(run_dir: str | os.PathLike[str]) -> dict[str, Any] | No
         columns = list(rows[0])
         x_col = next((c for x in _X_COLUMNS for c in columns if c.lower() == x), None)
         rel_col = _pick(columns, ("abs_rel", "absrel"), ("val", "metric"))
-        var_col = _pick(columns, ("var", "cov"), ("mean", "ego", "pose", "trans"))
-        if x_col is None or (rel_col is None and var_col is None):
+        # the trainer logs ego_var_rot and ego_var_trans; other logs may have one mean variance column
+        var_cols = [c for c in columns if any(n in c.lower() for n in ("var", "cov")) and c != x_col][:3]
+        if x_col is None or (rel_col is None and not var_cols):
             continue
-
-        abs_rel, mean_var = _series(rows, x_col, rel_col), _series(rows, x_col, var_col)
-        found: dict[str, Any] = {"x_label": x_col, "abs_rel": abs_rel, "mean_var": mean_var, "source": str(path),
-                                 "columns": {"abs_rel": rel_col, "mean_var": var_col}}
-        score = len(abs_rel[1]) + len(mean_var[1])
+        abs_rel = _series(rows, x_col, rel_col)
+        variance = {c: _series(rows, x_col, c) for c in var_cols}
+        found: dict[str, Any] = {"x_label": x_col, "abs_rel": abs_rel, "variance": variance, "source": str(path),
+                                 "columns": {"abs_rel": rel_col, "variance": var_cols}}
+        score = len(abs_rel[1]) + sum(len(v[1]) for v in variance.values())
         if best is None or score > best["_score"]:
             best = {**found, "_score": score}
     if best is None:
@@ -197,7 +202,7 @@ def write_report(run: EvalRun, summary: dict[str, Any], out_dir: str | os.PathLi
     curves = read_training_curves(run_dir) if run_dir is not None else None
     if curves is not None:
         figures["training_curves.png"] = plots.training_curves(
-            curves["abs_rel"], curves["mean_var"], curves["x_label"]
+            curves["abs_rel"], curves["variance"], curves["x_label"]
         )
     for name, data in figures.items():
         write_bytes_atomic(out / name, data)

@@ -25,15 +25,14 @@ def test_degradations_are_deterministic_and_do_what_they_say() -> None:
         a, b = degrade_image(img, kind, 3, 7), degrade_image(img, kind, 3, 7)
         np.testing.assert_array_equal(a, b)
         assert not np.array_equal(a, degrade_image(img, kind, 3, 8))
+        assert not np.array_equal(a, img)
     np.testing.assert_array_equal(degrade_image(img, "none", 0, 0), img)
     squares = degrade_image(img, "moving-objects", 0, 0)
     black = (squares == 0).all(axis=2)
-    side = round(150 * 320 / 640)
+    side = round(150 * np.sqrt((320 / 1242) * (96 / 375)))  # 150 px at KITTI size, scaled
     assert side * side <= black.sum() <= 3 * side * side  # three squares, possibly overlapping
-    contrast = degrade_image(img, "illumination", 0, 0).astype(float)
-    grey = img.astype(float) @ np.array([0.299, 0.587, 0.114])
-    factor = np.std(contrast - contrast.mean()) / np.std(img - grey.mean())
-    assert 0.5 <= factor <= 1.5
+    untouched = ~black
+    np.testing.assert_array_equal(squares[untouched], img[untouched])
     with pytest.raises(EvaluationError, match="unknown degradation"):
         degrade_image(img, "rain", 0, 0)
 
@@ -88,7 +87,7 @@ def test_training_curves_are_read_tolerantly(tmp_path: Path) -> None:
     (tmp_path / "log.csv").write_text(log)
     curves = read_training_curves(tmp_path)
     assert curves is not None
-    assert curves["columns"] == {"abs_rel": "val/abs_rel", "mean_var": "ego_cov_mean"}
+    assert curves["columns"] == {"abs_rel": "val/abs_rel", "variance": ["ego_cov_mean"]}
     assert curves["abs_rel"] == ([0.0, 2.0], [0.5, 0.2])
-    assert curves["mean_var"] == ([0.0, 1.0], [3.0, 2.0])
+    assert curves["variance"]["ego_cov_mean"] == ([0.0, 1.0], [3.0, 2.0])
     assert read_training_curves(tmp_path / "missing") is None

@@ -79,7 +79,7 @@ def test_cli_eval_json_and_report(toy_bag: Path, tmp_path: Path, capsys: pytest.
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "metrics.csv").write_text(
-        "step,loss,val_abs_rel,mean_pose_var\n0,1.0,0.5,0.3\n100,0.8,,0.2\n200,0.6,0.2,0.1\n"
+        "step,loss,ego_var_rot,ego_var_trans,val_abs_rel\n0,1.0,1e-3,0.3,0.5\n100,0.8,5e-4,0.2,\n200,0.6,2e-4,0.1,0.2\n"
     )
     code = main([
         "eval", "--bag", str(toy_bag), "--checkpoint", "random", "--random-preset", "cpu", "--input-size", "64", "128",
