@@ -8,14 +8,18 @@ covariance from interval to interval for the node.
 from dynadepth_core.ekf.config import ORIGINAL_NOISE, STATE_DIM, EkfConfig, initial_covariance
 from dynadepth_core.ekf.errors import EkfError
 from dynadepth_core.ekf.fusion import FusionResult, carry_covariance, fuse_interval, run_filter
+from dynadepth_core.ekf.recursive import CarriedState, RecursiveEkf, carry_state
 
 __all__ = [
     "ORIGINAL_NOISE",
     "STATE_DIM",
+    "CarriedState",
     "EkfConfig",
     "EkfError",
     "FusionResult",
+    "RecursiveEkf",
     "carry_covariance",
+    "carry_state",
     "fuse_interval",
     "initial_covariance",
     "run_filter",

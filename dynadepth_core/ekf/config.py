@@ -22,6 +22,8 @@ __all__ = ["ORIGINAL_NOISE", "STATE_DIM", "EkfConfig", "initial_covariance", "no
 STATE_DIM = 18
 """Error state ``[dphi, dp, dv, dg, db_g, db_a]`` (DESIGN.md section 5, paper Sec. 3.2)."""
 
+QD_RULES = ("midpoint", "paper")
+
 SL_PHI, SL_P, SL_V, SL_G, SL_BG, SL_BA = (slice(3 * i, 3 * i + 3) for i in range(6))
 
 ORIGINAL_NOISE = ImuNoise(
@@ -46,6 +48,10 @@ class EkfConfig:
     factorisation (scale-free, so huge and tiny covariances factor alike); ``None`` picks 1e-10 for
     float64 and 1e-6 for float32.
     check_finite: raise :class:`EkfError` on NaN/inf inputs (one device sync per call).
+    qd_rule: quadrature of the discrete noise ``Q_d = int Phi(s) G Q_c G^T Phi(s)^T ds`` per IMU
+        step: ``"midpoint"`` (Phi at dt/2, default; matches the preintegration covariance) or
+        ``"paper"`` (Phi at dt, the paper's ``Phi G Q G^T Phi^T dt``, which overstates the
+        accelerometer part of the position variance by ~15% over 10 steps).
     """
 
     var_rot: float = 0.0
@@ -56,6 +62,7 @@ class EkfConfig:
     var_bias_accel: float = 1e-2
     jitter: float | None = None
     check_finite: bool = True
+    qd_rule: str = "midpoint"
 
     def __post_init__(self) -> None:
         for name in ("var_rot", "var_pos", "var_vel", "var_grav", "var_bias_gyro", "var_bias_accel"):
@@ -64,6 +71,8 @@ class EkfConfig:
                 raise EkfError(f"EkfConfig.{name} must be a finite variance >= 0, got {value}")
         if self.jitter is not None and not (0.0 <= self.jitter < 1.0):
             raise EkfError(f"EkfConfig.jitter must be in [0, 1) (relative), got {self.jitter}")
+        if self.qd_rule not in QD_RULES:
+            raise EkfError(f"EkfConfig.qd_rule must be one of {QD_RULES}, got {self.qd_rule!r}")
 
     def jitter_for(self, dtype: torch.dtype) -> float:
         """The Cholesky jitter used for ``dtype``."""

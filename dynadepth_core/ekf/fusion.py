@@ -156,7 +156,7 @@ def run_filter(
     dt = interval.dt().to(device=device, dtype=dtype)
     nominal, P_prior = propagate(
         cast(gyro), cast(accel), dt, R_cb, p_cb, cast(v0), cast(g0), bg, ba, P_init,
-        noise_diagonal(noise, dtype, device),
+        noise_diagonal(noise, dtype, device), config.qd_rule,
     )
 
     phi_prior, p_prior = measurement_model(nominal.R_ck_bt, nominal.p_ck_bt, R_bc, p_bc)

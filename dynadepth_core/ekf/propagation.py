@@ -17,8 +17,10 @@ Its continuous model ``d(dx)/dt = F dx + G n`` with the paper's F and G (Sec. 3.
 
 with ``w = w_m - b_g`` and ``a = a_m - b_a`` the bias-corrected specific force (the paper writes it
 as ``R^T g + a_bar``; the same vector). Per IMU step of length dt (F at the step's midpoint):
-``Phi = I + F dt + F^2 dt^2 / 2`` (Eq. for Phi), ``Q_d = Phi G Q_c G^T Phi^T dt`` and
-``P <- Phi P Phi^T + Q_d = Phi (P + G Q_c G^T dt) Phi^T``. Padding steps have dt = 0: Phi = I, Q_d = 0.
+``Phi = I + F dt + F^2 dt^2 / 2`` (Eq. for Phi), ``P <- Phi P Phi^T + Q_d`` with
+``Q_d = int_0^dt Phi(s) G Q_c G^T Phi(s)^T ds``, approximated as ``Phi(dt/2) G Q_c G^T Phi(dt/2)^T dt``
+(default) or, as the paper writes it, ``Phi(dt) G Q_c G^T Phi(dt)^T dt`` (``EkfConfig.qd_rule``).
+Padding steps have dt = 0: Phi = I, Q_d = 0.
 """
 
 from __future__ import annotations
@@ -53,17 +55,18 @@ class NominalState:
 def _transition(
     omega: torch.Tensor, accel: torch.Tensor, R_mid: torch.Tensor, dt: torch.Tensor
 ) -> torch.Tensor:
-    """``Phi = I + F dt + F^2 dt^2 / 2`` (B,18,18) for bias-corrected ``omega``, ``accel`` (B,3)."""
-    batch = omega.shape[0]
-    eye3 = torch.eye(3, dtype=omega.dtype, device=omega.device).expand(batch, 3, 3)
-    F = omega.new_zeros(batch, STATE_DIM, STATE_DIM)
-    F[:, SL_PHI, SL_PHI] = -skew(omega)
-    F[:, SL_PHI, SL_BG] = -eye3
-    F[:, SL_P, SL_V] = eye3
-    F[:, SL_V, SL_PHI] = -R_mid @ skew(accel)
-    F[:, SL_V, SL_G] = -eye3
-    F[:, SL_V, SL_BA] = -R_mid
-    Fdt = F * dt[:, None, None]
+    """``Phi = I + F dt + F^2 dt^2 / 2`` (...,18,18) for bias-corrected ``omega``, ``accel`` (...,3),
+    the midpoint rotation ``R_mid`` (...,3,3) and the step ``dt`` (...) in s."""
+    lead = omega.shape[:-1]
+    eye3 = torch.eye(3, dtype=omega.dtype, device=omega.device).expand(*lead, 3, 3)
+    F = omega.new_zeros(*lead, STATE_DIM, STATE_DIM)
+    F[..., SL_PHI, SL_PHI] = -skew(omega)
+    F[..., SL_PHI, SL_BG] = -eye3
+    F[..., SL_P, SL_V] = eye3
+    F[..., SL_V, SL_PHI] = -R_mid @ skew(accel)
+    F[..., SL_V, SL_G] = -eye3
+    F[..., SL_V, SL_BA] = -R_mid
+    Fdt = F * dt[..., None, None]
     eye = torch.eye(STATE_DIM, dtype=omega.dtype, device=omega.device)
     return eye + Fdt + 0.5 * (Fdt @ Fdt)
 
@@ -80,34 +83,51 @@ def propagate(
     bias_accel: torch.Tensor,
     P0: torch.Tensor,
     q_diag: torch.Tensor,
+    qd_rule: str = "midpoint",
 ) -> tuple[NominalState, torch.Tensor]:
     """Propagate the nominal state and the error covariance over one batch of intervals.
 
     gyro, accel (B,N,3) raw samples [rad/s, m/s^2] in b; dt (B,N-1) s (0 across padding);
     R_cb (B,3,3), p_cb (B,3) extrinsics; v_ck, g_ck, bias_gyro, bias_accel (B,3); P0 (B,18,18);
-    q_diag (18,) ``diag(G Q_c G^T)``. Returns the nominal end state and ``P (B,18,18)``.
-    All tensors already share dtype and device (checked by the caller).
+    q_diag (18,) ``diag(G Q_c G^T)``; qd_rule "midpoint" or "paper" (see :class:`EkfConfig`).
+    Returns the nominal end state and ``P (B,18,18)``. All tensors already share dtype and device
+    (checked by the caller).
+
+    Everything that does not depend on the previous step (per-step Exp, Phi, accelerations) is
+    computed for all steps at once; only the 3x3 rotation chain and ``P`` are sequential.
     """
-    R, p, v = R_cb, p_cb, v_ck
+    steps = gyro.shape[1] - 1
+    if steps == 0:
+        nominal = NominalState(R_cb, p_cb, v_ck, g_ck, bias_gyro, bias_accel, dt.sum(-1))
+        return nominal, 0.5 * (P0 + P0.transpose(-1, -2))
+    omega = 0.5 * (gyro[:, :-1] + gyro[:, 1:]) - bias_gyro[:, None]  # (B,S,3) midpoint rates
+    acc_b = accel - bias_accel[:, None]  # (B,N,3) bias-corrected specific force
+    rot_vec = omega * dt[..., None]
+    step_R = so3_exp(rot_vec)  # (B,S,3,3)
+    rots = [R_cb]
+    for i in range(steps):
+        rots.append(rots[-1] @ step_R[:, i])
+    R_all = torch.stack(rots, 1)  # (B,N,3,3): R_ck_bt at every sample
+    # F at the step's midpoint (second-order accurate like the nominal midpoint rule).
+    R_mid = R_all[:, :-1] @ so3_exp(0.5 * rot_vec)
+    acc_mid = 0.5 * (acc_b[:, :-1] + acc_b[:, 1:])
+    Phi = _transition(omega, acc_mid, R_mid, dt)  # (B,S,18,18)
+    # Q_d = int_0^dt Phi(s) G Q_c G^T Phi(s)^T ds. The paper evaluates Phi at s = dt; the midpoint
+    # s = dt/2 is the same integral to one order higher (the paper's rule overstates the
+    # accelerometer part of the position variance by ~3/(2N) over N steps: +15% at 10 steps).
+    Phi_q = Phi if qd_rule == "paper" else _transition(omega, acc_mid, R_mid, 0.5 * dt)
+    Q_d = (Phi_q * q_diag) @ Phi_q.transpose(-1, -2) * dt[..., None, None]  # (B,S,18,18)
     P = P0
-    q = torch.diag_embed(q_diag)
-    a_prev = accel[:, 0] - bias_accel
-    for i in range(1, gyro.shape[1]):
-        step = dt[:, i - 1]
-        a_next = accel[:, i] - bias_accel
-        omega = 0.5 * (gyro[:, i - 1] + gyro[:, i]) - bias_gyro
-        rot_vec = omega * step[:, None]
-        R_next = R @ so3_exp(rot_vec)
-        # F is evaluated at the step's midpoint (second-order accurate like the nominal midpoint rule).
-        R_mid = R @ so3_exp(0.5 * rot_vec)
-        Phi = _transition(omega, 0.5 * (a_prev + a_next), R_mid, step)
-        P = Phi @ (P + q * step[:, None, None]) @ Phi.transpose(-1, -2)
-        # Nominal midpoint rule (DESIGN.md section 5), in c_k: gravity enters as -g (a_m ~ R^T(a + g)).
-        acc_ck = 0.5 * ((R @ a_prev[..., None]) + (R_next @ a_next[..., None])).squeeze(-1) - g_ck
-        p = p + v * step[:, None] + 0.5 * acc_ck * (step * step)[:, None]
-        v = v + acc_ck * step[:, None]
-        R = R_next
-        a_prev = a_next
+    for i in range(steps):
+        P = Phi[:, i] @ P @ Phi[:, i].transpose(-1, -2) + Q_d[:, i]
     P = 0.5 * (P + P.transpose(-1, -2))
-    nominal = NominalState(R, p, v, g_ck, bias_gyro, bias_accel, dt.sum(-1))
+    # Nominal midpoint rule (DESIGN.md section 5) in c_k; gravity enters as -g (a_m ~ R^T (a + g)).
+    acc_rot = (R_all @ acc_b[..., None]).squeeze(-1)  # (B,N,3)
+    acc_ck = 0.5 * (acc_rot[:, :-1] + acc_rot[:, 1:]) - g_ck[:, None]  # (B,S,3)
+    dv = acc_ck * dt[..., None]
+    v_before = v_ck[:, None] + torch.cumsum(dv, 1) - dv  # velocity at the start of each step
+    dp = v_before * dt[..., None] + 0.5 * acc_ck * (dt * dt)[..., None]
+    nominal = NominalState(
+        R_all[:, -1], p_cb + dp.sum(1), v_ck + dv.sum(1), g_ck, bias_gyro, bias_accel, dt.sum(-1)
+    )
     return nominal, P
