@@ -1,0 +1,311 @@
+"""Typed training configuration loaded from commented YAML (``config/train_*.yaml``).
+
+Every section is a dataclass; loading rejects unknown keys (naming the full key, e.g.
+``optim.lerning_rate``) and values of the wrong type. The resolved config (defaults filled in,
+command-line overrides applied) is written to the run directory and stored in every checkpoint
+as a plain dict (:meth:`TrainConfig.to_dict`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dynadepth_core.nets.errors import NetError
+from dynadepth_core.nets.model import PRESETS, ModelConfig, preset_config
+from dynadepth_core.training.errors import TrainConfigError
+
+VELOCITY_SOURCES = ("net", "gt_odom")
+GRAVITY_SOURCES = ("net", "gt_odom")
+PRECISIONS = ("fp32", "bf16", "fp16")
+
+
+@dataclass
+class DataConfig:
+    """Reading and augmenting the bags.
+
+    time_offset_ns: camera-IMU clock offset ``t_imu = t_cam + offset`` [ns]; null = the rig's. max_imu_gap_s: an IMU gap
+    above this inside a frame interval rejects the sample [s]. cache_in_memory: decode every sample
+    once and keep it (fast epochs on small synthetic sets). color_jitter: brightness/contrast/
+    saturation jitter of the network inputs (losses use the original images). flip_prob: horizontal
+    flips; forced to 0 while IMU terms are on (DESIGN.md section 6, pitfall 3). imu_noise_file: YAML
+    of IMU noise densities for the EKF (``config/imu_*.yaml``); null = ``ImuNoise()`` defaults.
+    """
+
+    time_offset_ns: int | None = None
+    max_imu_gap_s: float = 0.05
+    cache_in_memory: bool = True
+    num_workers: int = 0
+    color_jitter: bool = True
+    flip_prob: float = 0.5
+    imu_noise_file: str | None = None
+
+
+@dataclass
+class LossConfig:
+    """Weights of the paper's total loss (Sec. 4.1) and photometric settings."""
+
+    smoothness: float = 1e-3
+    imu_photo: float = 0.5
+    consistency: float = 0.01
+    vg: float = 1e-3
+    ssim_alpha: float = 0.85
+    automask: bool = True
+
+
+@dataclass
+class MethodConfig:
+    """Ablation switches (paper Table 3) and where v, g come from. All IMU terms off = vision-only."""
+
+    use_ekf: bool = True
+    imu_photo: bool = True
+    consistency: bool = True
+    vg: bool = True
+    velocity_source: str = "net"
+    gravity_source: str = "net"
+
+
+@dataclass
+class EkfSection:
+    """Initial EKF variances per axis (see ``dynadepth_core.ekf.config``) and the filter dtype."""
+
+    var_vel: float = 1e-4
+    var_grav: float = 1e-8
+    var_bias_gyro: float = 1e-12
+    var_bias_accel: float = 1e-2
+    dtype: str = "float32"
+
+
+@dataclass
+class OptimConfig:
+    """Adam and the paper's schedule scaled to the step budget (lr x decay_factor after decay_at)."""
+
+    lr: float = 1e-4
+    batch_size: int = 8
+    max_steps: int = 1000
+    decay_at: float = 0.5
+    decay_factor: float = 0.1
+    weight_decay: float = 0.0
+    grad_clip: float = 0.0
+
+
+@dataclass
+class RunConfig:
+    """Run-time settings.
+
+    precision: fp32, bf16 (CPU/CUDA autocast) or fp16 (CUDA AMP with a grad scaler).
+    num_threads: torch intra-op threads per process (0 = leave torch's default).
+    log_every / checkpoint_every / val_every: in steps (0 disables validation).
+    val_max_samples: validation samples per run of the validation. max_nonfinite_in_a_row: stop after
+    this many consecutive non-finite losses. compile_losses: ``torch.compile`` the photometric error.
+    """
+
+    seed: int = 0
+    precision: str = "fp32"
+    channels_last: bool = False
+    num_threads: int = 0
+    log_every: int = 10
+    checkpoint_every: int = 200
+    val_every: int = 200
+    val_max_samples: int = 64
+    max_nonfinite_in_a_row: int = 20
+    compile_losses: bool = False
+    imagenet_weights: str | None = None
+
+
+@dataclass
+class TrainConfig:
+    """The whole training configuration."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    method: MethodConfig = field(default_factory=MethodConfig)
+    ekf: EkfSection = field(default_factory=EkfSection)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    @property
+    def uses_imu(self) -> bool:
+        """True if any IMU-based loss term is on."""
+        return self.method.imu_photo or self.method.consistency
+
+    def validate(self) -> None:
+        """Cross-field checks; raises :class:`TrainConfigError` naming the key."""
+        m = self.method
+        if m.velocity_source not in VELOCITY_SOURCES:
+            raise TrainConfigError(
+                f"method.velocity_source must be one of {VELOCITY_SOURCES}, got {m.velocity_source!r}"
+            )
+        if m.gravity_source not in GRAVITY_SOURCES:
+            raise TrainConfigError(f"method.gravity_source must be one of {GRAVITY_SOURCES}, got {m.gravity_source!r}")
+        if self.run.precision not in PRECISIONS:
+            raise TrainConfigError(f"run.precision must be one of {PRECISIONS}, got {self.run.precision!r}")
+        if self.ekf.dtype not in ("float32", "float64"):
+            raise TrainConfigError(f"ekf.dtype must be 'float32' or 'float64', got {self.ekf.dtype!r}")
+        needs_net = self.uses_imu and "net" in (m.velocity_source, m.gravity_source)
+        if needs_net and self.model.vg_net == "none":
+            raise TrainConfigError(
+                "method.velocity_source/gravity_source 'net' needs model.vg_net 'shared' or 'separate' (it is 'none')"
+            )
+        o = self.optim
+        if o.batch_size < 1 or o.max_steps < 1 or o.lr <= 0:
+            raise TrainConfigError("optim.batch_size and optim.max_steps must be >= 1 and optim.lr > 0")
+        if not 0.0 < o.decay_at <= 1.0 or not 0.0 < o.decay_factor <= 1.0:
+            raise TrainConfigError("optim.decay_at and optim.decay_factor must be in (0, 1]")
+        if not 0.0 <= self.data.flip_prob <= 1.0:
+            raise TrainConfigError(f"data.flip_prob must be in [0, 1], got {self.data.flip_prob}")
+        if self.run.checkpoint_every < 1 or self.run.log_every < 1:
+            raise TrainConfigError("run.checkpoint_every and run.log_every must be >= 1")
+        try:
+            self.model.validate()
+        except NetError as err:
+            raise TrainConfigError(f"model: {err}") from err
+
+    def effective_flip_prob(self) -> float:
+        """Flip probability actually used: 0 while IMU terms are on (the IMU motion is not mirrored)."""
+        return 0.0 if self.uses_imu else self.data.flip_prob
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (YAML/JSON/checkpoint safe)."""
+        d = dataclasses.asdict(self)
+        d["model"] = self.model.to_dict()
+        return d
+
+
+_SECTIONS: dict[str, type] = {
+    "data": DataConfig,
+    "loss": LossConfig,
+    "method": MethodConfig,
+    "ekf": EkfSection,
+    "optim": OptimConfig,
+    "run": RunConfig,
+}
+
+
+def _check_type(value: Any, annotation: Any, key: str) -> Any:
+    """Coerce/validate a YAML value against a dataclass field annotation."""
+    origin = typing.get_origin(annotation)
+    if origin in (types.UnionType, typing.Union):
+        args = typing.get_args(annotation)
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _check_type(value, inner[0], key)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise TrainConfigError(f"config key '{key}' must be true or false, got {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TrainConfigError(f"config key '{key}' must be an integer, got {value!r}")
+        return value
+    if annotation is float:
+        if isinstance(value, str):
+            try:
+                value = float(value)  # YAML reads "1e-4" (no dot) as a string
+            except ValueError:
+                pass
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise TrainConfigError(f"config key '{key}' must be a finite number, got {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise TrainConfigError(f"config key '{key}' must be a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise TrainConfigError(f"config key '{key}' must be a list, got {value!r}")
+        elem = typing.get_args(annotation)[0]
+        return tuple(_check_type(v, elem, f"{key}[{i}]") for i, v in enumerate(value))
+    return value
+
+
+def _section_from_dict(cls: type, data: Any, prefix: str) -> Any:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise TrainConfigError(f"config section '{prefix}' must be a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for key in data:
+        if key not in names:
+            raise TrainConfigError(f"unknown config key '{prefix}.{key}'; known keys of '{prefix}': {', '.join(names)}")
+    kwargs = {k: _check_type(v, hints[k], f"{prefix}.{k}") for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def _model_from_dict(data: Any) -> ModelConfig:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise TrainConfigError(f"config section 'model' must be a mapping, got {type(data).__name__}")
+    data = dict(data)
+    preset = data.pop("preset", None)
+    hints = typing.get_type_hints(ModelConfig)
+    names = [f.name for f in dataclasses.fields(ModelConfig)]
+    for key in data:
+        if key not in names:
+            raise TrainConfigError(
+                f"unknown config key 'model.{key}'; known keys of 'model': preset, {', '.join(names)}"
+            )
+    kwargs = {k: _check_type(v, hints[k], f"model.{k}") for k, v in data.items()}
+    try:
+        if preset is not None:
+            if preset not in PRESETS:
+                raise TrainConfigError(f"config key 'model.preset' must be one of {sorted(PRESETS)}, got {preset!r}")
+            return preset_config(preset, **kwargs)
+        cfg = ModelConfig(**kwargs)
+        cfg.validate()
+        return cfg
+    except NetError as err:
+        raise TrainConfigError(f"model: {err}") from err
+
+
+def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> TrainConfig:
+    """Build a validated :class:`TrainConfig`; unknown keys raise :class:`TrainConfigError` naming them."""
+    if not isinstance(data, dict):
+        raise TrainConfigError(f"{source}: a training config must be a mapping of sections")
+    known = ["model", *_SECTIONS]
+    for key in data:
+        if key not in known:
+            raise TrainConfigError(f"{source}: unknown config key '{key}'; known sections: {', '.join(known)}")
+    try:
+        cfg = TrainConfig(
+            model=_model_from_dict(data.get("model")),
+            **{name: _section_from_dict(cls, data.get(name), name) for name, cls in _SECTIONS.items()},
+        )
+        cfg.validate()
+    except TrainConfigError as err:
+        raise TrainConfigError(f"{source}: {err}") from err
+    return cfg
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    """Read a YAML training config; errors name the file and the key."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as err:
+        raise TrainConfigError(f"cannot read training config {path}: {err.strerror}") from err
+    except yaml.YAMLError as err:
+        raise TrainConfigError(f"{path}: not valid YAML ({err})") from err
+    return config_from_dict(data or {}, str(path))
+
+
+def save_config(cfg: TrainConfig, path: str | Path) -> None:
+    """Write the resolved config as YAML atomically (temp file + rename)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(
+        "# resolved training config (defaults filled in, overrides applied)\n"
+        + yaml.safe_dump(cfg.to_dict(), sort_keys=False)
+    )
+    tmp.replace(path)

@@ -1,0 +1,443 @@
+"""The training loop: one process, or many under ``torchrun`` (DDP, rank-0 logging/checkpoints).
+
+Orchestration only; the maths is in :mod:`.step` (nets -> ego-motion -> warps -> loss), the data
+plumbing in :mod:`.data`. A run directory holds ``config.yaml`` (resolved), ``metrics.csv``,
+``tensorboard/``, ``checkpoints/last.pt`` (atomic, every ``run.checkpoint_every`` steps and at the
+end), ``model.pt`` (inference weights at the end), ``run.json`` (summary) and ``train.log`` when the
+CLI is redirected there.
+
+Exact resume: the checkpoint carries model, Adam state, the step (the learning-rate schedule is a
+pure function of the step), RNG states and the data position; batch order and augmentation are
+pure functions of (seed, step, rank), so ``--resume`` continues with the very batch the killed
+run would have drawn next.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import sys
+import time
+import warnings
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import Dataset
+from tqdm import tqdm
+
+from dynadepth_core.ekf import EkfConfig, EkfError
+from dynadepth_core.imu.types import ImuNoise
+from dynadepth_core.losses import LossWeights, photometric_error
+from dynadepth_core.nets.model import DynaDepthModel, build_model
+from dynadepth_core.nets.resnet import load_imagenet_weights
+from dynadepth_core.training.checkpoint import read_checkpoint, save_checkpoint
+from dynadepth_core.training.config import TrainConfig, save_config
+from dynadepth_core.training.data import CachedDataset, ResumableBatches, augment, open_bag_dataset
+from dynadepth_core.training.distributed import DistInfo, all_reduce_flag, barrier, init_distributed, shutdown
+from dynadepth_core.training.errors import TrainingError
+from dynadepth_core.training.logger import RunLogger
+from dynadepth_core.training.step import StepOptions, TrainForward, compute_losses
+from dynadepth_core.training.validation import validate_depth
+
+
+@dataclass
+class TrainRequest:
+    """What the CLI asks for (everything beside the config file)."""
+
+    bags: list[str]
+    out_dir: Path
+    val_bags: list[str] = field(default_factory=list)
+    resume: bool = False
+    max_steps: int | None = None
+    device: str = "auto"
+    command: str = ""
+    quiet: bool = False
+
+
+def step_options(cfg: TrainConfig) -> StepOptions:
+    """The per-step switches of a config."""
+    m, lw = cfg.method, cfg.loss
+    return StepOptions(
+        weights=LossWeights(lw.smoothness, lw.imu_photo, lw.consistency, lw.vg, lw.ssim_alpha),
+        imu_photo=m.imu_photo,
+        consistency=m.consistency,
+        vg=m.vg,
+        use_ekf=m.use_ekf,
+        velocity_source=m.velocity_source,
+        gravity_source=m.gravity_source,
+        automask=lw.automask,
+        ekf=EkfConfig(
+            var_vel=cfg.ekf.var_vel,
+            var_grav=cfg.ekf.var_grav,
+            var_bias_gyro=cfg.ekf.var_bias_gyro,
+            var_bias_accel=cfg.ekf.var_bias_accel,
+            check_finite=False,
+        ),
+        ekf_dtype=torch.float64 if cfg.ekf.dtype == "float64" else torch.float32,
+        error_fn=torch.compile(photometric_error, dynamic=False) if cfg.run.compile_losses else photometric_error,
+    )
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """Paper schedule scaled to the budget: lr, then lr x decay_factor from ``decay_at * max_steps``."""
+    decay_step = round(cfg.optim.decay_at * cfg.optim.max_steps)
+    return cfg.optim.lr * (cfg.optim.decay_factor if step >= decay_step else 1.0)
+
+
+def rng_state() -> dict[str, Any]:
+    """torch / numpy / python RNG states as checkpoint-safe values (tensors, lists, ints)."""
+    np_state: tuple[Any, ...] = tuple(np.random.get_state(legacy=True))  # noqa: NPY002 (legacy global RNG)
+    state: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "numpy": [
+            np_state[0],
+            torch.from_numpy(np.asarray(np_state[1]).astype(np.int64)),
+            int(np_state[2]),
+            int(np_state[3]),
+            float(np_state[4]),
+        ],
+        "python": [*random.getstate()[1], random.getstate()[0]],
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Inverse of :func:`rng_state`."""
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state(  # noqa: NPY002
+        (
+            str(n[0]),
+            n[1].numpy().astype(np.uint32),
+            int(n[2]),
+            int(n[3]),
+            float(n[4]),
+        )
+    )
+    py = state["python"]
+    random.setstate((int(py[-1]), tuple(int(x) for x in py[:-1]), None))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def step_generator(seed: int, step: int, rank: int) -> torch.Generator:
+    """The augmentation RNG of one step on one rank (a pure function of its arguments)."""
+    return torch.Generator().manual_seed((seed * 1_000_003 + step * 7919 + rank * 104_729) % (2**63))
+
+
+class Trainer:
+    """Builds everything from a :class:`TrainConfig` and runs the loop (see module docstring)."""
+
+    def __init__(self, cfg: TrainConfig, req: TrainRequest, datasets: tuple[Dataset, Dataset | None] | None = None):
+        if req.max_steps is not None:
+            cfg.optim.max_steps = int(req.max_steps)
+        opts = step_options(cfg)
+        if not opts.needs_vg_nets and cfg.model.vg_net != "none":
+            cfg.model.vg_net = "none"  # no velocity/gravity nets to train: do not build (or ship) them
+        cfg.validate()
+        self.cfg, self.req, self.opts = cfg, req, opts
+        self.info: DistInfo = init_distributed(req.device)
+        if cfg.run.num_threads > 0:
+            torch.set_num_threads(cfg.run.num_threads)
+        self.run_dir = req.out_dir
+        self.ckpt_path = self.run_dir / "checkpoints" / "last.pt"
+        if self.info.is_main:
+            if not req.resume and self.ckpt_path.exists():
+                raise TrainingError(
+                    f"{self.run_dir} already holds a run (checkpoints/last.pt); pass --resume to continue it "
+                    "or choose a new --out directory"
+                )
+            (self.run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        barrier(self.info)
+        if req.resume and not self.ckpt_path.exists():
+            raise TrainingError(f"--resume: no checkpoint at {self.ckpt_path}; start without --resume")
+        self.noise = ImuNoise()
+        if cfg.data.imu_noise_file:
+            from dynadepth_core.imu.config import load_imu_noise
+
+            self.noise = load_imu_noise(cfg.data.imu_noise_file)
+
+        torch.manual_seed(cfg.run.seed)
+        np.random.seed(cfg.run.seed % (2**32))  # noqa: NPY002 (legacy global RNG, for user code)
+        random.seed(cfg.run.seed)
+        self.model: DynaDepthModel = build_model(cfg.model)
+        if cfg.run.imagenet_weights:
+            load_imagenet_weights(self.model.depth_encoder, cfg.run.imagenet_weights)
+            load_imagenet_weights(self.model.pose_net.encoder, cfg.run.imagenet_weights)
+        self.model.to(self.info.device)
+        if cfg.run.channels_last:
+            self.model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        self.forward: nn.Module = TrainForward(self.model, opts.needs_vg_nets)
+        if self.info.distributed:
+            ids = [self.info.device.index] if self.info.device.type == "cuda" else None
+            self.forward = DistributedDataParallel(self.forward, device_ids=ids)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+        use_scaler = cfg.run.precision == "fp16" and self.info.device.type == "cuda"
+        self.scaler = torch.amp.GradScaler("cuda") if use_scaler else None
+        self.step = 0
+        if req.resume:
+            self._load_resume()
+
+        if datasets is None:
+            datasets = self._open_datasets()
+        self.train_set, self.val_set = datasets
+        self.batches = ResumableBatches(
+            self.train_set, cfg.optim.batch_size, cfg.run.seed, self.info.rank, self.info.world_size
+        )
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _open_datasets(self) -> tuple[Dataset, Dataset | None]:
+        cfg, h, w = self.cfg, self.cfg.model.height, self.cfg.model.width
+        show = self.info.is_main and not self.req.quiet
+        base = open_bag_dataset(self.req.bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s)
+        train: Dataset = (
+            CachedDataset(base, drop=("gt_depth",), desc="caching training samples", show_progress=show)
+            if cfg.data.cache_in_memory
+            else base
+        )
+        val: Dataset | None = None
+        if self.req.val_bags:
+            vbase = open_bag_dataset(self.req.val_bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s)
+            val = CachedDataset(
+                vbase, desc="caching validation samples", show_progress=show, limit=cfg.run.val_max_samples * 4
+            )
+        return train, val
+
+    def _load_resume(self) -> None:
+        ckpt = read_checkpoint(self.ckpt_path, map_location=self.info.device)
+        own = self.model.cfg.to_dict()
+        if ckpt["model_config"] != own:
+            raise TrainingError(
+                f"--resume: {self.ckpt_path} holds a different model config than {self.run_dir}'s config; "
+                "resume with the same --config"
+            )
+        self.model.load_state_dict(ckpt["model_state"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        if self.scaler is not None and ckpt.get("scaler"):
+            self.scaler.load_state_dict(ckpt["scaler"])
+        self.step = int(ckpt["meta"]["step"])
+        set_rng_state(ckpt["rng"])
+        self._wall_before = float(ckpt["meta"].get("wall_time_s", 0.0))
+
+    def _autocast(self) -> AbstractContextManager[Any]:
+        p, dev = self.cfg.run.precision, self.info.device.type
+        if p == "bf16":
+            return torch.autocast(device_type=dev, dtype=torch.bfloat16)
+        if p == "fp16" and dev == "cuda":
+            return torch.autocast(device_type="cuda", dtype=torch.float16)
+        return nullcontext()
+
+    def _to_device(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: v.to(self.info.device, non_blocking=True) for k, v in batch.items()}
+
+    # ------------------------------------------------------------------ one step
+    def train_step(self, batch: dict[str, torch.Tensor]) -> tuple[bool, dict[str, float]]:
+        """Forward, loss, backward and (unless non-finite) an Adam step. Returns (stepped, logs)."""
+        cfg = self.cfg
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate(cfg, self.step)
+        gen = step_generator(cfg.run.seed, self.step, self.info.rank)
+        batch, net_images = augment(batch, gen, cfg.effective_flip_prob(), cfg.data.color_jitter)
+        batch = self._to_device(batch)
+        net_images = net_images.to(self.info.device)
+        if cfg.run.channels_last:
+            b, f, c, h, w = net_images.shape
+            net_images = net_images.reshape(b * f, c, h, w).contiguous(memory_format=torch.channels_last)
+            net_images = net_images.reshape(b, f, c, h, w)
+        self.optimizer.zero_grad(set_to_none=True)
+        bad = False
+        logs: dict[str, float] = {}
+        try:
+            with self._autocast():
+                out = self.forward(net_images)
+            loss, logs = compute_losses(self.opts, self.model, batch, out, self.noise)
+            bad = not bool(torch.isfinite(loss))
+        except EkfError as err:
+            warnings.warn(f"step {self.step}: EKF failed ({err}); skipping the step", stacklevel=2)
+            bad, loss = True, sum(p.sum() * 0.0 for p in self.model.parameters())  # type: ignore[assignment]
+        if bad:
+            loss = torch.nan_to_num(loss, nan=0.0, posinf=0.0, neginf=0.0) * 0.0
+        if self.scaler is not None:
+            self.scaler.scale(loss).backward()
+            self.scaler.unscale_(self.optimizer)
+        else:
+            loss.backward()
+        grads = [p.grad for p in self.model.parameters() if p.grad is not None]
+        gnorm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads])) if grads else None
+        bad = bad or (gnorm is not None and not bool(torch.isfinite(gnorm)))
+        bad = all_reduce_flag(bad, self.info)
+        if bad:
+            self.optimizer.zero_grad(set_to_none=True)
+            if self.scaler is not None:
+                self.scaler.update()
+            return False, logs
+        if cfg.optim.grad_clip > 0:
+            nn.utils.clip_grad_norm_(self.model.parameters(), cfg.optim.grad_clip)
+        if self.scaler is not None:
+            self.scaler.step(self.optimizer)
+            self.scaler.update()
+        else:
+            self.optimizer.step()
+        return True, logs
+
+    # ------------------------------------------------------------------ checkpoints
+    def meta(self, wall: float) -> dict[str, Any]:
+        """Plain metadata stored in checkpoints and run.json."""
+        return {
+            "step": self.step,
+            "max_steps": self.cfg.optim.max_steps,
+            "wall_time_s": wall,
+            "world_size": self.info.world_size,
+            "device": str(self.info.device.type),
+            "bags": list(self.req.bags),
+            "val_bags": list(self.req.val_bags),
+            "command": self.req.command,
+            "torch": torch.__version__,
+            "input_size": [self.cfg.model.height, self.cfg.model.width],
+        }
+
+    def save(self, wall: float) -> None:
+        """Atomic ``checkpoints/last.pt`` with everything ``--resume`` needs (rank 0 only)."""
+        if not self.info.is_main:
+            return
+        resume_state = {
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": {
+                "kind": "step_decay",
+                "decay_at": self.cfg.optim.decay_at,
+                "decay_factor": self.cfg.optim.decay_factor,
+                "last_step": self.step,
+            },
+            "rng": rng_state(),
+            "sampler": {
+                "epoch": self.batches.position(self.step)[0],
+                "offset": self.batches.position(self.step)[1],
+                "seed": self.cfg.run.seed,
+            },
+            "scaler": self.scaler.state_dict() if self.scaler is not None else {},
+        }
+        save_checkpoint(self.ckpt_path, self.model, self.cfg.to_dict(), self.meta(wall), resume_state)
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> dict[str, Any]:
+        """Train until ``optim.max_steps``; returns the summary written to ``run.json``."""
+        cfg, info = self.cfg, self.info
+        main = info.is_main
+        logger = RunLogger(self.run_dir, self.step if self.req.resume else None) if main else None
+        if main:
+            save_config(cfg, self.run_dir / "config.yaml")
+        wall0 = time.time() - getattr(self, "_wall_before", 0.0)
+        bar = tqdm(
+            total=cfg.optim.max_steps,
+            initial=self.step,
+            disable=not main or self.req.quiet,
+            desc="train",
+            dynamic_ncols=True,
+            mininterval=1.0 if sys.stderr.isatty() else 30.0,
+        )
+        acc: dict[str, list[float]] = {}
+        skipped_in_a_row = skipped_total = 0
+        t_log = time.time()
+        steps_since_log = 0
+        last_val: dict[str, float] = {}
+        it = self.batches.iterate(self.step)
+        self.model.train()
+        try:
+            while self.step < cfg.optim.max_steps:
+                epoch, batch = next(it)
+                stepped, logs = self.train_step(batch)
+                if not stepped:
+                    skipped_in_a_row += 1
+                    skipped_total += 1
+                    if main:
+                        warnings.warn(f"step {self.step}: non-finite loss or gradient; step skipped", stacklevel=1)
+                    if skipped_in_a_row >= cfg.run.max_nonfinite_in_a_row:
+                        raise TrainingError(
+                            f"{skipped_in_a_row} non-finite losses in a row at step {self.step}: training diverged; "
+                            "lower optim.lr, use run.precision fp32, or check the bags with `dynadepth inspect`"
+                        )
+                else:
+                    skipped_in_a_row = 0
+                    for k, v in logs.items():
+                        acc.setdefault(k, []).append(v)
+                self.step += 1
+                steps_since_log += 1
+                bar.update(1)
+                if "loss" in logs:
+                    bar.set_postfix(loss=f"{logs['loss']:.4f}", refresh=False)
+                do_val = self.val_due()
+                if do_val:
+                    last_val = self.validate()
+                if (
+                    main
+                    and logger is not None
+                    and (self.step % cfg.run.log_every == 0 or do_val or self.step == cfg.optim.max_steps)
+                ):
+                    dt = time.time() - t_log
+                    row: dict[str, float] = {k: float(np.mean(v)) for k, v in acc.items()}
+                    row.update(
+                        {
+                            "epoch": float(epoch),
+                            "lr": learning_rate(cfg, self.step - 1),
+                            "sec_per_step": dt / max(1, steps_since_log),
+                            "samples_per_s": steps_since_log * cfg.optim.batch_size * info.world_size / max(dt, 1e-9),
+                            "nonfinite_skipped": float(skipped_total),
+                        }
+                    )
+                    if do_val:
+                        row.update(last_val)
+                    logger.log(self.step, row)
+                    acc, t_log, steps_since_log = {}, time.time(), 0
+                if self.step % cfg.run.checkpoint_every == 0 or self.step == cfg.optim.max_steps:
+                    self.save(time.time() - wall0)
+            barrier(info)
+        finally:
+            bar.close()
+            if logger is not None:
+                logger.close()
+        wall = time.time() - wall0
+        summary = {
+            **self.meta(wall),
+            **{k: v for k, v in last_val.items()},
+            "nonfinite_skipped": skipped_total,
+            "config": cfg.to_dict(),
+        }
+        if main:
+            save_checkpoint(self.run_dir / "model.pt", self.model, cfg.to_dict(), self.meta(wall))
+            tmp = self.run_dir / "run.json.tmp"
+            tmp.write_text(json.dumps(summary, indent=2, default=str))
+            tmp.replace(self.run_dir / "run.json")
+        shutdown(info)
+        return summary
+
+    def val_due(self) -> bool:
+        """Validate every ``run.val_every`` steps and at the end (if there is a validation set)."""
+        if self.val_set is None or self.cfg.run.val_every <= 0:
+            return False
+        return self.step % self.cfg.run.val_every == 0 or self.step == self.cfg.optim.max_steps
+
+    def validate(self) -> dict[str, float]:
+        """Metric AbsRel and scale ratio on the validation bags (rank 0; others get NaNs)."""
+        if not self.info.is_main or self.val_set is None:
+            return {}
+        res = validate_depth(self.model, self.val_set, self.info.device, self.cfg.run.val_max_samples)
+        if not math.isnan(res["val_abs_rel"]) and not self.req.quiet:
+            tqdm.write(
+                f"step {self.step}: val abs_rel {res['val_abs_rel']:.4f}, scale "
+                f"{res['val_scale_mean']:.3f} +- {res['val_scale_std']:.3f}"
+            )
+        return res
+
+
+def train(cfg: TrainConfig, req: TrainRequest) -> dict[str, Any]:
+    """Build a :class:`Trainer` and run it."""
+    return Trainer(cfg, req).run()

@@ -1,0 +1,59 @@
+"""Validation during training: metric (unscaled) AbsRel and the per-image scale ratio on GT depth.
+
+The scale ratio of an image is ``median(gt) / median(pred)`` over valid pixels (the factor that
+median scaling would apply, paper Table 1's "Scale"); a metric model has mean ~1 and a small std.
+Predictions are capped to [min_depth, 80 m] and GT is valid where finite and in (1e-3, 80] m, as in
+the evaluation (DESIGN.md section 5). The full evaluation is ``dynadepth eval``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch.utils.data import Dataset
+
+from dynadepth_core.nets.model import DynaDepthModel
+from dynadepth_core.training.data import collate
+
+EVAL_MAX_DEPTH = 80.0
+
+
+@torch.no_grad()
+def validate_depth(
+    model: DynaDepthModel, dataset: Dataset, device: torch.device, max_samples: int = 64, batch_size: int = 8
+) -> dict[str, float]:
+    """-> ``{val_abs_rel, val_scale_mean, val_scale_std, val_samples}`` (NaN if no sample has GT)."""
+    was_training = model.training
+    model.eval()
+    n = min(len(dataset), max_samples)  # type: ignore[arg-type]
+    # evenly spread over the set, so short validation runs still see all drives
+    idx = [round(i * (len(dataset) - 1) / max(1, n - 1)) for i in range(n)] if n else []  # type: ignore[arg-type]
+    abs_rel: list[float] = []
+    ratios: list[float] = []
+    for start in range(0, len(idx), batch_size):
+        batch = collate([dataset[i] for i in idx[start : start + batch_size]])
+        if "gt_depth" not in batch:
+            break
+        img = batch["images"][:, 1].to(device)
+        pred = model.predict_depth(img).float().cpu().clamp(model.cfg.min_depth, EVAL_MAX_DEPTH)
+        gt = batch["gt_depth"].float()
+        for p, g in zip(pred, gt):
+            m = torch.isfinite(g) & (g > 1e-3) & (g <= EVAL_MAX_DEPTH)
+            if int(m.sum()) < 10:
+                continue
+            pv, gv = p[m], g[m]
+            abs_rel.append(float(((pv - gv).abs() / gv).mean()))
+            ratios.append(float(gv.median() / pv.median()))
+    if was_training:
+        model.train()
+    if not abs_rel:
+        nan = math.nan
+        return {"val_abs_rel": nan, "val_scale_mean": nan, "val_scale_std": nan, "val_samples": 0.0}
+    r = torch.tensor(ratios)
+    return {
+        "val_abs_rel": float(sum(abs_rel) / len(abs_rel)),
+        "val_scale_mean": float(r.mean()),
+        "val_scale_std": float(r.std(unbiased=False)),
+        "val_samples": float(len(abs_rel)),
+    }
