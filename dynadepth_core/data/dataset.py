@@ -310,26 +310,30 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
             interp = cv2.INTER_AREA if img.shape[0] > self.height else cv2.INTER_LINEAR
         return cv2.resize(img, (self.width, self.height), interpolation=interp)
 
-    def _read_frames(self, b: int, ks: Sequence[int]) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+    def _read_frames(self, b: int, ks: Sequence[int]) -> tuple[list[np.ndarray], np.ndarray | None]:
+        """RGB of frames ``ks`` (resized) and the GT depth of the middle one (None if absent)."""
         e = self._entries[b]
         want = {int(e.frame_stamps_ns[k]): i for i, k in enumerate(ks)}
+        k_mid = ks[len(ks) // 2]
         bag_times = [int(e.frame_bag_ns[k]) for k in ks]
         topics = [e.image_topic]
-        if self._has_depth and e.depth_topic is not None:
+        if self._has_depth and e.depth_topic is not None and e.depth_bag_ns[k_mid] >= 0:
             topics.append(e.depth_topic)
-            bag_times += [int(e.depth_bag_ns[k]) for k in ks if e.depth_bag_ns[k] >= 0]
+            bag_times.append(int(e.depth_bag_ns[k_mid]))
         rgb: list[np.ndarray | None] = [None] * len(ks)
-        depth: list[np.ndarray | None] = [None] * len(ks)
+        depth: np.ndarray | None = None
         reader = self._reader(b)
         for topic, bag_ns, msgtype, raw in reader.raw_messages(topics, min(bag_times), max(bag_times) + 1):
+            if topic != e.image_topic and bag_ns != bag_times[-1]:
+                continue  # a depth image of another frame: skip without decoding
             msg = reader.deserialize(raw, msgtype)
             i = want.get(header_stamp_ns(msg, bag_ns))
             if i is None:
                 continue
             if topic == e.image_topic:
                 rgb[i] = self._resize(self._decode_rgb(msg, msgtype))
-            else:
-                depth[i] = self._resize(depth_msg_to_m(msg), nearest=True)
+            elif ks[i] == k_mid:
+                depth = self._resize(depth_msg_to_m(msg), nearest=True)
         missing = [ks[i] for i, x in enumerate(rgb) if x is None]
         if missing:
             raise DatasetError(f"bag {e.path}: image(s) of frame(s) {missing} could not be read back (bag changed?)")
@@ -340,9 +344,12 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         e = self._entries[b]
         ks = [k - 1, k, k + 1]
         rgb, depth = self._read_frames(b, ks)
-        images = torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2).to(torch.float32) / 255.0
+        # channel-first in uint8, then float in numpy: single-threaded and cache friendly (torch's
+        # intra-op threads only add contention inside a data-loading call)
+        chw = np.ascontiguousarray(np.stack(rgb).transpose(0, 3, 1, 2)).astype(np.float32)
+        images = torch.from_numpy(np.divide(chw, np.float32(255.0), out=chw))
         out: dict[str, torch.Tensor] = {
-            "images": images.contiguous(),
+            "images": images,
             "K": torch.from_numpy(e.K).to(self.dtype),
             "T_cb": torch.from_numpy(e.T_cb).to(self.dtype),
             "stamps_ns": torch.from_numpy(e.frame_stamps_ns[ks].copy()),
@@ -359,7 +366,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         out["speed"] = torch.from_numpy(speed).to(self.dtype)
         if self._has_depth:
             nan = np.full((self.height, self.width), np.nan, dtype=np.float32)
-            out["gt_depth"] = torch.from_numpy(depth[1] if depth[1] is not None else nan)[None].contiguous()
+            out["gt_depth"] = torch.from_numpy(depth if depth is not None else nan)[None].contiguous()
         if self._has_odom:
             if gt is not None:
                 t_ck = gt["T_odom_c"][k]
