@@ -113,6 +113,7 @@ def test_storages_and_compressed(tmp_path: Path, storage: str, compressed: str |
 
 def test_dataloader_with_two_workers(toy_bag: Path) -> None:
     ds = BagDataset(toy_bag, 32, 64)
+    first = ds[0]  # the parent opens its reader before the workers fork: they must open their own
     loader = DataLoader(ds, batch_size=2, num_workers=2, shuffle=False)
     batches = list(loader)
     assert len(batches) == 3
@@ -120,6 +121,17 @@ def test_dataloader_with_two_workers(toy_bag: Path) -> None:
     stamps = torch.cat([b["stamps_ns"][:, 1] for b in batches])
     assert stamps.tolist() == [SPEC.t0_ns + k * 100_000_000 for k in range(1, 7)]
     assert torch.equal(batches[1]["images"][0], ds[2]["images"])
+    assert torch.equal(batches[0]["images"][0], first["images"])
+
+
+def test_many_bags_in_one_dataset(tmp_path: Path, toy_bag: Path) -> None:
+    other = write_toy_bag(tmp_path / "other", ToyBagSpec(frames=5, width=64, height=32, storage="sqlite3", seed=7))
+    ds = BagDataset([toy_bag, other], 32, 64)
+    assert len(ds) == 6 + 3 and [p.name for p in ds.bags] == ["bag", "other"]
+    s = ds[7]
+    assert int(s["bag_index"]) == 1 and s["frame_index"].tolist() == [1, 2, 3]
+    want = torch.from_numpy(toy_image(ToyBagSpec(seed=7), 2)).permute(2, 0, 1).float() / 255
+    assert torch.equal(s["images"][1], want)
 
 
 def test_time_offset_shifts_the_imu_window(toy_bag: Path) -> None:
