@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from dynadepth_core.estimator.config import RANDOM_CHECKPOINT, EstimatorConfig
 from dynadepth_core.estimator.errors import EstimatorConfigError, EstimatorError, EstimatorInputError
@@ -100,6 +101,37 @@ def load_estimator_model(
     return model, size, meta
 
 
+def _fp32_forward(module: torch.nn.Module) -> None:
+    """Make ``module`` run in float32 even inside an autocast region (its input is upcast)."""
+    orig = module.forward
+
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            return orig(x.float())
+
+    module.forward = forward  # type: ignore[method-assign]
+
+
+def keep_heads_fp32(model: torch.nn.Module) -> int:
+    """Run the output heads of a DynaDepthModel in float32 under bf16/fp16 autocast; returns how many.
+
+    The disparity head feeds a sigmoid whose logit sits around -4.6 for a 10 m depth: bf16's 8-bit
+    mantissa rounds that logit by ~0.02, i.e. ~2 % of depth, which would blow the issue #9 budget
+    (AbsRel change < 0.005). The same holds for the pose net's 0.01-scaled regression outputs
+    (translation and log-variances). These heads are single convolutions (1 output channel at full
+    resolution, or 1x1 on a small map): running them in fp32 costs well under 1 % of the frame.
+    """
+    count = 0
+    for name, module in model.named_modules():
+        if ".dispconvs." in f".{name}" and isinstance(module, torch.nn.Conv2d):
+            _fp32_forward(module)
+            count += 1
+        elif type(module).__name__ == "RegressionDecoder" and isinstance(getattr(module, "conv2", None), nn.Module):
+            _fp32_forward(module.conv2)
+            count += 1
+    return count
+
+
 class ModelRunner:
     """Runs the depth, pose and velocity/gravity nets on preprocessed frames, on one inference path.
 
@@ -123,6 +155,7 @@ class ModelRunner:
         self.memory_format = torch.channels_last if self.channels_last else torch.contiguous_format
         self.model.to(device=device, memory_format=self.memory_format)  # type: ignore[call-overload]
         self.model.eval()
+        self.fp32_heads = keep_heads_fp32(model) if dtype != torch.float32 else 0
         self._resized = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self._slots = [
             torch.empty((1, 3, self.height, self.width), device=device).contiguous(memory_format=self.memory_format)

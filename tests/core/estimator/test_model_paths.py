@@ -1,0 +1,81 @@
+"""The estimator with a real (randomly initialised) DynaDepth model on a tiny synthetic stream:
+finite outputs, SPD covariances, resolution/intrinsics handling, and the bf16 path against fp32."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorResult
+from dynadepth_core.estimator.inference import cpu_has_fast_bf16
+from tests.core.estimator.sim import K_TEST, T_CB, simulate
+from tests.core.estimator.test_replay import textured
+
+
+def run(
+    precision: str, n_frames: int = 4, image_hw: tuple[int, int] = (64, 128), **kw: object
+) -> list[EstimatorResult]:
+    sim = simulate(n_frames=n_frames)
+    cfg = EstimatorConfig(checkpoint="random", input_size=(64, 128), precision=precision, T_cb=T_CB, **kw)
+    est = Estimator(cfg)
+    h, w = image_hw
+    K = K_TEST.copy()
+    K[0] *= w / 128
+    K[1] *= h / 64
+    events = sorted([(int(t), 0, i) for i, t in enumerate(sim.imu_ns)] + [(int(t), 1, k) for k, t in
+                                                                          enumerate(sim.frame_ns)])
+    out: list[EstimatorResult] = []
+    for t, kind, i in events:
+        if kind == 0:
+            est.feed_imu(t, sim.gyro[i], sim.accel[i])
+            out += est.poll()
+        else:
+            out += est.feed_image(t, textured(i, h, w), K)
+    return out + est.flush()
+
+
+def assert_spd(m: np.ndarray) -> None:
+    np.testing.assert_allclose(m, m.T, atol=1e-12 * max(1.0, np.abs(m).max()))
+    assert np.linalg.eigvalsh(m).min() > 0
+
+
+@pytest.fixture(scope="module")
+def fp32_results() -> list[EstimatorResult]:
+    return run("fp32")
+
+
+def test_random_model_outputs_are_finite_and_spd(fp32_results: list[EstimatorResult]) -> None:
+    assert len(fp32_results) == 4
+    for r in fp32_results:
+        assert r.depth.dtype == np.float32 and r.depth.shape == (64, 128)
+        assert np.isfinite(r.depth).all() and (r.depth > 0.05).all()
+        for m in (r.T_ck_ck1, r.T_odom_base, r.twist):
+            assert np.isfinite(m).all()
+        for cov in (r.cov_ck_ck1, r.cov_pose, r.cov_twist):
+            assert_spd(cov)
+    fused = fp32_results[1:]
+    assert all(not r.flags.vision_only for r in fused)
+    assert all(0.0 < r.gain_norm <= 1.0 and np.isfinite(r.nis) for r in fused)
+
+
+def test_depth_resolution_and_intrinsics() -> None:
+    big = run("fp32", n_frames=2, image_hw=(128, 256))
+    assert big[1].depth.shape == (128, 256)  # default: aligned pixel for pixel with the input
+    np.testing.assert_allclose(big[1].K[0, 0], K_TEST[0, 0] * 2)
+    small = run("fp32", n_frames=2, image_hw=(128, 256), depth_at_input_resolution=False)
+    assert small[1].depth.shape == (64, 128)
+    np.testing.assert_allclose(small[1].K, K_TEST)  # rescaled back to the network resolution
+    # Same network input either way: the downsampled big depth matches the model-resolution one.
+    np.testing.assert_allclose(big[1].depth[::2, ::2].mean(), small[1].depth.mean(), rtol=0.02)
+
+
+@pytest.mark.skipif(not cpu_has_fast_bf16(), reason="bf16 path is only fast (and auto) on AMX/avx512_bf16 CPUs")
+def test_bf16_path_close_to_fp32(fp32_results: list[EstimatorResult]) -> None:
+    bf16 = run("bf16")
+    for a, b in zip(fp32_results, bf16, strict=True):
+        rel = np.abs(b.depth - a.depth) / a.depth
+        # fp32 output heads (inference.keep_heads_fp32) keep this ~1e-5; without them it is ~1.5e-2.
+        assert rel.mean() < 2e-3  # issue #9 bounds the AbsRel change by 0.005 on a trained model
+        assert np.isfinite(b.cov_pose).all()
+    est = Estimator(EstimatorConfig(checkpoint="random", input_size=(64, 128), precision="auto"))
+    assert est.precision == "bf16"
