@@ -7,7 +7,8 @@ Without ``--bag`` it writes toy bags (``dynadepth_core.data.toy_bag``: mcap + Im
 Image, mcap + PNG CompressedImage) into a temp directory. For each bag it reports the index time
 (one pass + interval checks + batched preintegration), random-access ``ds[i]`` samples/s, and
 ``DataLoader`` samples/s per worker count. The reference is a plain sequential read + decode of
-every image of the bag (``frames/s``, the I/O + decode ceiling): a sample holds 3 images, so
+every image of the bag (``frames/s``, the I/O + decode ceiling; DataLoader timings start after
+the first batch, so worker start-up is excluded): a sample holds 3 images, so
 ``ratio = 3 * samples/s / frames/s`` near 1 means the dataset adds little over decoding.
 Prints a table and writes JSON atomically.
 """
@@ -62,13 +63,15 @@ def bench_bag(bag: Path, out_hw: tuple[int, int], samples: int, workers: list[in
     loader_sps: dict[str, float] = {}
     for w in workers:
         loader = DataLoader(ds, batch_size=4, shuffle=True, num_workers=w, persistent_workers=False)
-        t = time.perf_counter()
-        n = 0
-        for batch in loader:
+        n, t = 0, 0.0
+        for i, batch in enumerate(loader):
+            if i == 0:  # worker start-up and the first batch are not timed
+                t = time.perf_counter()
+                continue
             n += batch["images"].shape[0]
             if n >= samples:
                 break
-        loader_sps[str(w)] = n / (time.perf_counter() - t)  # includes worker start-up
+        loader_sps[str(w)] = n / max(time.perf_counter() - t, 1e-9)
     fps = sequential_decode_fps(bag)
     return {
         "bag": str(bag), "samples_in_dataset": len(ds), "index_s": index_s, "getitem_samples_per_s": getitem_sps,
