@@ -101,8 +101,10 @@ class Shader:
         n[kind == _KIND_GROUND] = torch.tensor([0.0, 0.0, 1.0])
         dn = ds.norm(dim=1)
         dist = t * dn
-        cos_i = ((ds * n).sum(1).abs() / dn).clamp(min=0.08)
-        fp = dist / fx_px / cos_i  # footprint of one supersample on the surface [m]
+        cos_i = ((ds * n).sum(1).abs() / dn).clamp(min=0.02)
+        # Footprint of one sample on the surface [m]: the geometric mean of its two axes (the
+        # footprint is stretched by 1/cos along the view direction only).
+        fp = dist / fx_px / cos_i.sqrt()
         vertical = n[:, 2].abs() < 0.5
         # Vertical box faces: sidewalk slabs show a kerb, cars' cabins show glass, ...
         is_box = kind == _KIND_BOX
@@ -162,7 +164,13 @@ class Shader:
         self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
     ) -> torch.Tensor:
         x, y = p[:, 0], p[:, 1]
-        g = 0.30 + 0.07 * self._grain(x, y, fp, 6.0, 3) + 0.09 * self._grain(x + 91, y, fp, 0.35, 4)
+        # Patches (metres), grain (decimetres) and aggregate speckle (centimetres).
+        g = (
+            0.30
+            + 0.07 * self._grain(x, y, fp, 6.0, 3)
+            + 0.10 * self._grain(x + 91, y, fp, 0.4, 3)
+            + 0.14 * self.noise.fbm(x * 1.3 + 17, y * 1.3, 0.15, 4, fp, gain=0.8)
+        )
         alb = torch.stack((g, g * 0.99, g * 1.02), 1)
         st = self.scene.style
         rh = st.road_half_m
@@ -191,7 +199,13 @@ class Shader:
         slab = 0.6
         joint = torch.maximum(stripe(x, slab, 0.025, fp), stripe(y, slab, 0.025, fp))
         tint = 0.06 * self.noise.sample(torch.floor(x / slab) * 1.37, torch.floor(y / slab) * 1.91)
-        g = 0.58 + tint + 0.06 * self._grain(x, y, fp, 0.4, 3) + 0.04 * self._grain(x, y, fp, 5.0, 2)
+        g = (
+            0.58
+            + tint
+            + 0.06 * self._grain(x, y, fp, 0.4, 3)
+            + 0.04 * self._grain(x, y, fp, 5.0, 2)
+            + 0.08 * self.noise.fbm(x + 5, y * 1.1, 0.06, 3, fp, gain=0.8)
+        )
         paving = torch.stack((g, g * 0.98, g * 0.95), 1) * (1.0 - 0.35 * joint)[:, None]
         # Behind the sidewalk: lawn and soil patches.
         grass_n = self._grain(x + 13, y, fp, 1.5, 4)
@@ -205,7 +219,7 @@ class Shader:
         self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
     ) -> torch.Tensor:
         u, v = self._facade_uv(p, n)
-        g = 0.66 + 0.07 * self._grain(u, v, fp, 0.3, 3) - 0.15 * stripe(u, 1.0, 0.02, fp)
+        g = 0.66 + 0.1 * self._grain(u, v, fp, 0.3, 3) - 0.15 * stripe(u, 1.0, 0.02, fp)
         return torch.stack((g, g, g * 0.97), 1)
 
     def _facade(
@@ -213,7 +227,10 @@ class Shader:
     ) -> torch.Tensor:
         u, v = self._facade_uv(p, n)
         floor_h, spacing, brick, variant = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-        wall = c * (1.0 + 0.12 * self._grain(u, v, fp, 4.0, 3) + 0.05 * self._grain(u, v, fp, 0.25, 3))[:, None]
+        # Plaster: large stains, streaks running down from the windows, fine roughness.
+        stains = 0.12 * self._grain(u, v, fp, 4.0, 3) + 0.06 * self.noise.fbm(u * 4.0, v * 0.5, 2.0, 2, fp)
+        rough = 0.12 * self.noise.fbm(u + 3.3, v, 0.08, 3, fp, gain=0.8)
+        wall = c * (1.0 + stains + rough)[:, None]
         # Bricks: 0.24 x 0.09 m with 1.2 cm mortar, every other course offset by half a brick.
         course = torch.floor(v / 0.09)
         off = 0.12 * torch.remainder(course, 2.0)
@@ -262,7 +279,10 @@ class Shader:
         u, v = self._facade_uv(p, n)
         seam = stripe(u, 1.15, 0.02, fp) * box_coverage(v, 0.35, 0.9, fp)
         trim = box_coverage(v, 0.3, 0.42, fp) * (n[:, 2].abs() < 0.5).float()
-        out = c * (0.95 + 0.05 * self._grain(p[:, 0], p[:, 1] + v, fp, 0.8, 2))[:, None]
+        # Paint with a soft sky reflection band and dirt towards the sills.
+        refl = 0.18 * torch.exp(-(((v - 0.75) / 0.12) ** 2)) - 0.15 * ((0.55 - v) / 0.25).clamp(0, 1)
+        dirt = 0.08 * self.noise.fbm(u, v * 2.0, 0.3, 3, fp, gain=0.7)
+        out = c * (0.92 + refl + dirt)[:, None] + 0.05 * refl[:, None]
         out = torch.lerp(out, torch.full_like(out, 0.08), torch.maximum(seam, trim)[:, None])
         return out
 
@@ -270,7 +290,7 @@ class Shader:
         self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
     ) -> torch.Tensor:
         u, v = self._facade_uv(p, n)
-        g = 0.08 + 0.25 * ((v - 0.9) / 0.55).clamp(0, 1) + 0.04 * self._grain(u, v, fp, 0.5, 2)
+        g = 0.08 + 0.25 * ((v - 0.9) / 0.55).clamp(0, 1) + 0.08 * self._grain(u, v, fp, 0.5, 3)
         glass = torch.stack((g * 0.9, g, g * 1.1), 1)
         pillar = stripe(u, 1.1, 0.12, fp)[:, None]
         glass = torch.lerp(glass, c, pillar * 0.8)
@@ -279,7 +299,7 @@ class Shader:
     def _tyre(
         self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
     ) -> torch.Tensor:
-        g = 0.05 + 0.03 * self._grain(p[:, 0], p[:, 2], fp, 0.2, 2)
+        g = 0.06 + 0.05 * self._grain(p[:, 0] + p[:, 1], p[:, 2], fp, 0.2, 3)
         return torch.stack((g, g, g), 1)
 
     def _pole(
