@@ -26,16 +26,15 @@ from typing import Any
 import numpy as np
 
 from dynadepth_core.data.schema import DEFAULT_TOPICS, BagTopics
+from dynadepth_core.evaluation.bag_context import BagContext
 from dynadepth_core.evaluation.degrade import DEGRADATIONS, degrade_image
 from dynadepth_core.evaluation.errors import EvaluationError
 from dynadepth_core.evaluation.gt import GroundTruthTrajectory, StampMatcher
 from dynadepth_core.evaluation.metrics import DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M, DepthAccumulator
-from dynadepth_core.evaluation.tf_tree import StaticTfTree
 from dynadepth_core.evaluation.velodyne import pointcloud2_xyz, project_velodyne
 
 __all__ = ["EvalOptions", "EvalRun", "SampleFrame", "run_evaluation"]
 
-POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
 MOTION_SOURCES = ("fused", "vision", "imu")
 _LOG = logging.getLogger("dynadepth.eval")
 
@@ -56,6 +55,7 @@ class EvalOptions:
     max_depth: float = DEFAULT_MAX_DEPTH_M
     device: str = "auto"
     topics: BagTopics = DEFAULT_TOPICS
+    mapping: str | None = None
     gt_tolerance_s: float = 0.02
     report_samples: int = 4
     estimator_options: dict[str, Any] = field(default_factory=dict)
@@ -122,106 +122,7 @@ def _as_list(out: Any) -> list[Any]:
     return [out]
 
 
-IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/Image")
-COMPRESSED_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage")
-CAMERA_INFO_TYPES = ("sensor_msgs/msg/CameraInfo", "sensor_msgs/CameraInfo")
-
-
-def _of_type(available: dict[str, tuple[str, int]], types: tuple[str, ...]) -> list[str]:
-    return sorted(t for t, (msgtype, _) in available.items() if msgtype in types)
-
-
-def _pick_image_topic(available: dict[str, tuple[str, int]], topics: BagTopics, run: EvalRun) -> str:
-    """The configured camera topic, else the first colour Image topic (KITTI bags: /camera_02/image_raw)."""
-    for name in (topics.image, topics.image_compressed):
-        if name in available:
-            return name
-    candidates = [t for t in _of_type(available, IMAGE_TYPES) if "depth" not in t.lower()]
-    candidates += [t for t in _of_type(available, COMPRESSED_TYPES) if "depth" not in t.lower()]
-    if not candidates:
-        raise EvaluationError(
-            f"no camera topic {topics.image} or {topics.image_compressed} in the bag; available: "
-            f"{', '.join(sorted(available))} (pass the camera topic with --image-topic)"
-        )
-    run.warn(f"no {topics.image} in the bag: using the camera topic {candidates[0]} (set --image-topic to change)")
-    return candidates[0]
-
-
-def _pick_info_topic(available: dict[str, tuple[str, int]], topics: BagTopics, image_topic: str) -> str | None:
-    """The configured CameraInfo topic, else the image topic's sibling ``.../camera_info``."""
-    if topics.camera_info in available:
-        return topics.camera_info
-    base = image_topic.removesuffix("/compressed").rsplit("/", 1)[0]
-    sibling = f"{base}/camera_info"
-    if sibling in available:
-        return sibling
-    infos = _of_type(available, CAMERA_INFO_TYPES)
-    return infos[0] if len(infos) == 1 else None
-
-
-class _BagContext:
-    """Static facts read up front: topics, intrinsics, image frame, extrinsics."""
-
-    def __init__(self, reader: Any, options: EvalOptions, run: EvalRun) -> None:
-        from dynadepth_core.data.convert import camera_info_K, camera_info_size, tf_static_to_transforms
-
-        topics = options.topics
-        self.available: dict[str, tuple[str, int]] = reader.topics()
-        self.image_topic = _pick_image_topic(self.available, topics, run)
-        self.compressed = self.available[self.image_topic][0] in COMPRESSED_TYPES
-        self.image_count = self.available[self.image_topic][1]
-        self.tree = StaticTfTree()
-        if topics.tf_static in self.available:
-            for _, _, msg in reader.messages([topics.tf_static]):
-                for parent, child, t_pc in tf_static_to_transforms(msg):
-                    self.tree.add(parent, child, t_pc)
-        self.K: np.ndarray | None = None
-        self.size: tuple[int, int] | None = None
-        self.camera_frame = ""
-        info_topic = _pick_info_topic(self.available, topics, self.image_topic)
-        if info_topic is not None:
-            for _, _, msg in reader.messages([info_topic]):
-                self.K, self.size = camera_info_K(msg), camera_info_size(msg)
-                self.camera_frame = str(msg.header.frame_id).lstrip("/")
-                break
-        if self.K is None:
-            raise EvaluationError(
-                f"no CameraInfo for {self.image_topic} (tried {topics.camera_info} and its sibling .../camera_info): "
-                "the evaluator needs the intrinsics K; pass --camera-info-topic"
-            )
-        self.imu_topic = topics.imu if topics.imu in self.available else None
-        self.imu_frame = ""
-        if self.imu_topic is not None:
-            for _, _, msg in reader.messages([self.imu_topic]):
-                self.imu_frame = str(msg.header.frame_id).lstrip("/")
-                break
-        else:
-            run.warn(f"no IMU topic {topics.imu} in the bag: the estimator runs vision-only")
-        self.T_cb = np.eye(4)
-        if self.imu_frame and self.camera_frame:
-            try:
-                self.T_cb = self.tree.lookup(self.camera_frame, self.imu_frame)
-            except EvaluationError as err:
-                run.warn(f"{err}; using T_cam_imu = identity, the IMU-only and fused motion will be wrong")
-        gt_topic = options.gt_topic or topics.gt_depth
-        self.gt_topic = gt_topic if gt_topic in self.available else None
-        clouds = _of_type(self.available, POINTCLOUD2)
-        if self.gt_topic is None and not options.gt_topic and len(clouds) == 1:
-            self.gt_topic = clouds[0]
-            run.warn(f"no {topics.gt_depth} in the bag: projecting the lidar scans of {clouds[0]} as ground truth")
-        if options.gt_topic and self.gt_topic is None:
-            raise EvaluationError(
-                f"--gt-topic {options.gt_topic} is not in the bag; available: {', '.join(sorted(self.available))}"
-            )
-        self.gt_is_cloud = self.gt_topic is not None and self.available[self.gt_topic][0] in POINTCLOUD2
-        self.odom_topic = topics.gt_odom if topics.gt_odom in self.available else None
-
-    def topics_to_read(self) -> list[str]:
-        names = [self.image_topic, self.imu_topic, self.gt_topic, self.odom_topic]
-        return [n for n in names if n is not None]
-
-
-def _make_estimator(options: EvalOptions, ctx: _BagContext) -> Any:
+def _make_estimator(options: EvalOptions, ctx: BagContext) -> Any:
     from dynadepth_core.estimator import Estimator, EstimatorConfig
 
     values: dict[str, Any] = {"checkpoint": options.checkpoint, "device": options.device, "T_cb": ctx.T_cb}
@@ -288,13 +189,14 @@ def _iter_progress(items: Iterable[Any], total: int, enabled: bool) -> Iterable[
 
 def run_evaluation(options: EvalOptions) -> EvalRun:
     """One pass of the estimator over ``options.bag``; returns the collected :class:`EvalRun`."""
-    from dynadepth_core.data.bag_reader import BagReader
+    from dynadepth_core.data.bag_reader import BagReader, header_stamp_ns
     from dynadepth_core.data.convert import (
         compressed_to_rgb,
         depth_msg_to_m,
         image_msg_to_rgb,
         imu_msg_arrays,
         odometry_msg_arrays,
+        tf_static_to_transforms,
     )
 
     options.validate()
@@ -305,7 +207,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
         baseline = _Baseline(options.baseline_checkpoint, options.device)
         run.baseline_depth = DepthAccumulator(options.min_depth, options.max_depth, options.crop)
     with BagReader(options.bag) as reader:
-        ctx = _BagContext(reader, options, run)
+        ctx = BagContext(reader, options.topics, options.gt_topic, options.mapping, run.warn)
         estimator = _make_estimator(options, ctx)
         total_frames = ctx.image_count if options.max_frames is None else min(ctx.image_count, options.max_frames)
         keep = _sample_indices(total_frames, options.report_samples)
@@ -362,6 +264,12 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
                 if not run.gt_trajectory.child_frame:
                     run.gt_trajectory.child_frame = str(msg.child_frame_id).lstrip("/")
                 run.gt_trajectory.add(t_ns, t_w_child)
+            elif topic == ctx.gt_tf_topic:
+                # TFMessage has no header: each TransformStamped carries its own stamp
+                for tr, (parent, child, t_pc) in zip(msg.transforms, tf_static_to_transforms(msg)):
+                    if parent == ctx.frames.odom.lstrip("/") and child == ctx.frames.base.lstrip("/"):
+                        run.gt_trajectory.child_frame = child
+                        run.gt_trajectory.add(header_stamp_ns(tr, stamp), t_pc)
             elif topic == ctx.gt_topic:
                 gt = _gt_depth(msg, ctx, depth_msg_to_m)
                 pair = matcher.add_gt(stamp, gt)
@@ -377,7 +285,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
     return run
 
 
-def _gt_depth(msg: Any, ctx: _BagContext, depth_msg_to_m: Any) -> np.ndarray:
+def _gt_depth(msg: Any, ctx: BagContext, depth_msg_to_m: Any) -> np.ndarray:
     if not ctx.gt_is_cloud:
         return np.asarray(depth_msg_to_m(msg), dtype=np.float32)
     assert ctx.K is not None and ctx.size is not None
@@ -386,7 +294,7 @@ def _gt_depth(msg: Any, ctx: _BagContext, depth_msg_to_m: Any) -> np.ndarray:
     return project_velodyne(pointcloud2_xyz(msg), t_cam_velo, ctx.K, ctx.size[0], ctx.size[1])
 
 
-def _set_child_to_camera(run: EvalRun, ctx: _BagContext) -> None:
+def _set_child_to_camera(run: EvalRun, ctx: BagContext) -> None:
     traj = run.gt_trajectory
     if not len(traj):
         return
