@@ -29,9 +29,9 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosbags.highlevel import AnyReader, AnyReaderError
 from rosgraph_msgs.msg import Clock
 
-from dynadepth_core.data.bag_reader import BagReader
 from dynadepth_core.errors import DynaDepthError
 from dynadepth_ros.conversions import ns_to_stamp
 from dynadepth_ros.errors import BagToolError
@@ -85,21 +85,30 @@ class BagPlayer:
         if rate <= 0:
             raise BagToolError(f"--rate must be > 0, got {rate}")
         self.node = node
-        self.reader = BagReader(bag).open()
-        if not getattr(self.reader.reader, "is2", True):
+        self.bag = Path(bag)
+        try:
+            # rosbags alone (no torch import): the player starts in about a second
+            self.reader = AnyReader([self.bag])
+            self.reader.open()
+        except (AnyReaderError, OSError, ValueError) as err:
+            raise BagToolError(f"cannot open bag {bag}: {err}") from err
+        if not self.reader.is2:
             raise BagToolError(f"{bag} is a ROS 1 bag: convert it to rosbag2 first (rosbags-convert)")
-        have = self.reader.topics()
+        have = {c.topic for c in self.reader.connections}
         chosen = list(topics) if topics else sorted(have)
-        self.reader.check_topics(chosen)
+        missing = [t for t in chosen if t not in have]
+        if missing:
+            raise BagToolError(f"topic(s) {', '.join(missing)} not in bag {bag}; available: {', '.join(sorted(have))}")
         self.rate = rate
         self.clock_period_ns = int(1e9 / clock_hz) if clock_hz > 0 else 0
         self.clock_pub: Publisher | None = node.create_publisher(Clock, "/clock", 10) if publish_clock else None
         self.publishers: dict[str, Publisher] = {}
         self.stats = PlayStats()
+        self._last_clock = -(1 << 62)
         remap = remap or {}
         log = node.get_logger()
-        for conn in self.reader.connections(chosen):
-            if conn.topic in self.publishers:
+        for conn in self.reader.connections:
+            if conn.topic not in chosen or conn.topic in self.publishers:
                 continue
             cls = message_class(conn.msgtype)
             if cls is None:
@@ -131,28 +140,37 @@ class BagPlayer:
             self.clock_pub.publish(Clock(clock=ns_to_stamp(bag_ns)))
 
     def play_once(self) -> int:
-        """Play the bag once in real time / ``rate``; returns the number of messages published."""
-        start_ns, _ = self.reader.start_end_ns()
+        """Play the bag once in real time / ``rate``; returns the number of messages published.
+
+        Messages are streamed from the bag (memory stays bounded whatever the bag's size).
+        """
+        start_ns = int(self.reader.start_time)
         wall0 = time.monotonic()
-        last_clock = -(1 << 62)
+        self._last_clock = -(1 << 62)
         count = 0
-        for topic, bag_ns, _msgtype, raw in self.reader.raw_messages(self.topics):
-            target = wall0 + (bag_ns - start_ns) * 1e-9 / self.rate
-            while (now := time.monotonic()) < target:
-                # Keep /clock ticking through gaps between messages.
-                clock_ns = start_ns + int((now - wall0) * self.rate * 1e9)
-                if self.clock_period_ns and clock_ns - last_clock >= self.clock_period_ns:
-                    last_clock = clock_ns
-                    self._publish_clock(clock_ns)
-                time.sleep(min(target - now, 0.005))
-            if self.clock_period_ns and bag_ns - last_clock >= self.clock_period_ns:
-                last_clock = bag_ns
-                self._publish_clock(bag_ns)
-            self.publishers[topic].publish(bytes(raw))
-            count += 1
+        conns = [c for c in self.reader.connections if c.topic in self.topics]
+        try:
+            for conn, bag_ns, raw in self.reader.messages(conns):
+                self._wait_until(wall0 + (int(bag_ns) - start_ns) * 1e-9 / self.rate, wall0, start_ns)
+                if self.clock_period_ns and bag_ns - self._last_clock >= self.clock_period_ns:
+                    self._last_clock = int(bag_ns)
+                    self._publish_clock(int(bag_ns))
+                self.publishers[conn.topic].publish(bytes(raw))
+                count += 1
+        except (AnyReaderError, OSError, ValueError) as err:
+            raise BagToolError(f"bag {self.bag} is damaged after {count} messages: {err}") from err
         self.stats.published += count
         self.stats.loops += 1
         return count
+
+    def _wait_until(self, target: float, wall0: float, start_ns: int) -> None:
+        """Sleep until the wall time ``target``, keeping /clock ticking through gaps between messages."""
+        while (now := time.monotonic()) < target:
+            clock_ns = start_ns + int((now - wall0) * self.rate * 1e9)
+            if self.clock_period_ns and clock_ns - self._last_clock >= self.clock_period_ns:
+                self._last_clock = clock_ns
+                self._publish_clock(clock_ns)
+            time.sleep(min(target - now, 0.005))
 
     def close(self) -> None:
         """Close the bag."""

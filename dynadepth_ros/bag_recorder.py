@@ -29,15 +29,35 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
-from dynadepth_core.data.bag_writer import DEFAULT_QOS, LATCHED_QOS, typestore_for
 from dynadepth_core.errors import DynaDepthError
 from dynadepth_ros.bag_player import message_class
 from dynadepth_ros.errors import BagToolError
 
 _STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+# Pinned typestores (DESIGN.md section 7), the same choice as dynadepth_core.data.bag_writer; rosbags
+# alone is imported here so the recorder starts without torch.
+_STORES = {"humble": Stores.ROS2_HUMBLE, "jazzy": Stores.ROS2_JAZZY, "kilted": Stores.ROS2_KILTED}
+_INFINITE = QosTime(sec=9223372036, nsec=854775807)
+
+
+def _offered_qos(latched: bool) -> Qos:
+    """The QoS written into metadata.yaml (what `ros2 bag play` will offer)."""
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=1 if latched else 10,
+        reliability=QosReliability.RELIABLE,
+        durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+        deadline=_INFINITE,
+        lifespan=_INFINITE,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=_INFINITE,
+        avoid_ros_namespace_conventions=False,
+    )
 
 
 class RawBagWriter:
@@ -50,7 +70,9 @@ class RawBagWriter:
         if self.out_dir.exists() and not overwrite:
             raise BagToolError(f"{self.out_dir} exists already: choose another --out or pass --overwrite")
         self.overwrite = overwrite
-        self.typestore: Typestore = typestore_for(distro)
+        if distro not in _STORES:
+            raise BagToolError(f"unknown --distro {distro!r}: use one of {', '.join(_STORES)}")
+        self.typestore: Typestore = get_typestore(_STORES[distro])
         self.out_dir.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.out_dir.name}.partial-", dir=self.out_dir.parent))
         self._writer = Writer(self._tmp / self.out_dir.name, version=8, storage_plugin=_STORAGES[storage])
@@ -64,7 +86,7 @@ class RawBagWriter:
             return
         try:
             self._connections[topic] = self._writer.add_connection(
-                topic, msgtype, typestore=self.typestore, offered_qos_profiles=[LATCHED_QOS if latched else DEFAULT_QOS]
+                topic, msgtype, typestore=self.typestore, offered_qos_profiles=[_offered_qos(latched)]
             )
         except Exception as err:
             raise BagToolError(f"cannot record {topic}: type {msgtype} unknown to the bag typestore ({err})") from err

@@ -18,14 +18,12 @@ from typing import Any
 
 import cv2
 import numpy as np
-import torch
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2, PointField
 from std_msgs.msg import Header
 
-from dynadepth_core.geometry.so3 import matrix_to_quat
 from dynadepth_ros.errors import ConversionError
 
 # encoding -> (channels, channel order giving RGB; None for mono)
@@ -313,12 +311,45 @@ def cov6_ros_to_core(flat: Any) -> np.ndarray:
     return ros[np.ix_(inv, inv)]
 
 
+def rotation_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) -> unit quaternion ``[x, y, z, w]`` with w >= 0 (Shepperd's method)."""
+    m = np.asarray(R, dtype=np.float64)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    # Pick the largest of (w, x, y, z) to divide by, for accuracy near 180 degrees.
+    i = int(np.argmax([tr, m[0, 0], m[1, 1], m[2, 2]]))
+    if i == 0:
+        s = 2.0 * np.sqrt(1.0 + tr)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif i == 1:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif i == 2:
+        s = 2.0 * np.sqrt(1.0 - m[0, 0] + m[1, 1] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 - m[0, 0] - m[1, 1] + m[2, 2])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    quat = np.asarray(q)
+    quat /= np.linalg.norm(quat)
+    return quat if quat[3] >= 0 else -quat
+
+
+def quat_to_rotation(q_xyzw: np.ndarray) -> np.ndarray:
+    """Quaternion ``[x, y, z, w]`` (normalised here) -> rotation matrix (3, 3)."""
+    x, y, z, w = np.asarray(q_xyzw, dtype=np.float64) / np.linalg.norm(q_xyzw)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
 def transform_to_pose(T_ab: np.ndarray) -> Pose:
     """A (4, 4) transform -> ``geometry_msgs/Pose`` (the pose of frame b in frame a)."""
     T_ab = np.asarray(T_ab, dtype=np.float64)
     if T_ab.shape != (4, 4) or not np.all(np.isfinite(T_ab)):
         raise ConversionError(f"expected a finite (4, 4) transform, got shape {T_ab.shape}")
-    q_xyzw = matrix_to_quat(torch.from_numpy(np.ascontiguousarray(T_ab[:3, :3]))).numpy()
+    q_xyzw = rotation_to_quat(T_ab[:3, :3])
     pose = Pose()
     pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T_ab[:3, 3])
     q = pose.orientation
@@ -328,12 +359,9 @@ def transform_to_pose(T_ab: np.ndarray) -> Pose:
 
 def pose_to_transform(pose: Pose) -> np.ndarray:
     """``geometry_msgs/Pose`` -> (4, 4) float64 transform."""
-    from dynadepth_core.geometry.so3 import quat_to_matrix
-
     q = pose.orientation
-    R = quat_to_matrix(torch.tensor([q.x, q.y, q.z, q.w], dtype=torch.float64)).numpy()
     out = np.eye(4)
-    out[:3, :3] = R
+    out[:3, :3] = quat_to_rotation(np.array([q.x, q.y, q.z, q.w]))
     out[:3, 3] = [pose.position.x, pose.position.y, pose.position.z]
     return out
 

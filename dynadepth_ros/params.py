@@ -33,6 +33,7 @@ from dynadepth_core.estimator.config import (
     EstimatorConfig,
 )
 from dynadepth_core.imu.types import ImuNoise
+from dynadepth_ros.conversions import quat_to_rotation
 from dynadepth_ros.errors import ParameterError
 
 
@@ -203,18 +204,11 @@ def extrinsics_matrix(values: list[float], name: str = "T_cam_imu") -> np.ndarra
             raise ParameterError(f"{name} (16 values) must be a rigid transform: orthonormal R, last row 0 0 0 1")
         return T_cb
     if arr.size == 7:
-        q = arr[3:]
-        norm = float(np.linalg.norm(q))
+        norm = float(np.linalg.norm(arr[3:]))
         if abs(norm - 1.0) > 1e-3:
             raise ParameterError(f"{name} quaternion [qx, qy, qz, qw] has norm {norm:.4f}; it must be unit")
-        x, y, z, w = q / norm
-        R = np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ])
         T_cb = np.eye(4)
-        T_cb[:3, :3] = R
+        T_cb[:3, :3] = quat_to_rotation(arr[3:])
         T_cb[:3, 3] = arr[:3]
         return T_cb
     raise ParameterError(f"{name} needs 16 values (row-major 4x4) or 7 ([x y z qx qy qz qw]), got {arr.size}")
