@@ -10,6 +10,7 @@ loss assumes. Sky is a gradient with clouds, a function of the ray direction onl
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import torch
@@ -35,6 +36,9 @@ from dynadepth_core.data.synthetic.world import (
 
 if TYPE_CHECKING:
     from dynadepth_core.data.synthetic.renderer import Hits
+
+MaterialFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+"""(points (M, 3), normals (M, 3), footprints (M,), base colours (M, 3), params (M, 4)) -> albedo (M, 3)."""
 
 _KIND_GROUND, _KIND_BOX, _KIND_CYL, _KIND_SPH = 1, 2, 3, 4
 _FACE_NORMALS = torch.tensor(
@@ -123,7 +127,7 @@ class Shader:
         out[solid] = torch.lerp(rgb, self.horizon.expand_as(rgb), haze[:, None])
         return out
 
-    def _materials(self) -> dict[int, object]:
+    def _materials(self) -> dict[int, MaterialFn]:
         return {
             ROAD: self._road,
             SIDEWALK: self._sidewalk,
