@@ -38,6 +38,7 @@ from dynadepth_core.data.errors import DatasetError
 from dynadepth_core.data.ground_truth import camera_motion_gt, interpolate_odometry, relative_pose
 from dynadepth_core.data.rig import Rig, load_rig_yaml, rig_from_tf
 from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
+from dynadepth_core.geometry.camera import resize_intrinsics
 from dynadepth_core.imu.interval import slice_interval, stack_intervals
 from dynadepth_core.imu.preintegration import preintegrate_interval
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
@@ -61,18 +62,11 @@ class Rejection:
 def resize_K(K: np.ndarray, size_from: tuple[int, int], size_to: tuple[int, int]) -> np.ndarray:
     """Intrinsics ``K (3, 3)`` of an ``(h0, w0)`` image for the image resized to ``(h1, w1)``.
 
-    Pixel centres map as in ``cv2.resize``: ``u1 + 0.5 = (u0 + 0.5) * w1 / w0``, so
+    Pixel centres map as in ``cv2.resize`` (``geometry.camera.resize_intrinsics``, half-pixel):
     ``fx1 = fx0 sx`` and ``cx1 = (cx0 + 0.5) sx - 0.5`` (likewise y).
     """
-    (h0, w0), (h1, w1) = size_from, size_to
-    sx, sy = w1 / w0, h1 / h0
-    out = np.array(K, dtype=np.float64, copy=True)
-    out[0, 0] *= sx
-    out[0, 1] *= sx
-    out[1, 1] *= sy
-    out[0, 2] = (out[0, 2] + 0.5) * sx - 0.5
-    out[1, 2] = (out[1, 2] + 0.5) * sy - 0.5
-    return out
+    k = torch.from_numpy(np.asarray(K, dtype=np.float64).copy())
+    return resize_intrinsics(k, tuple(size_from), tuple(size_to)).numpy()  # type: ignore[arg-type]
 
 
 @dataclass
