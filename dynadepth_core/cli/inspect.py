@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     for bag in args.bags:
         rep = inspect_bag(
             bag, topics=topics, max_imu_gap_s=args.max_imu_gap_s, min_imu_samples=args.min_imu_samples,
-            time_offset_ns=args.time_offset_ns, default_typestore=args.typestore,
+            time_offset_ns=args.time_offset_ns, default_typestore=args.typestore, progress=sys.stderr.isatty(),
         )
         print(format_report(rep, show_intervals=args.intervals))
         reports.append(rep)

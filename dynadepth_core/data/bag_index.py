@@ -98,13 +98,16 @@ def _pick_image_topic(topics: dict[str, tuple[str, int]], names: BagTopics, path
 
 
 def read_streams(
-    reader: BagReader, names: BagTopics = DEFAULT_TOPICS, tolerate_damage: bool = False
+    reader: BagReader, names: BagTopics = DEFAULT_TOPICS, tolerate_damage: bool = False, progress: bool = False
 ) -> BagStreams:
     """Read everything but the pixels from ``reader`` in one pass (see :class:`BagStreams`).
 
     A bag that is truncated or damaged mid-way raises :class:`BagError` naming where reading
     stopped, unless ``tolerate_damage`` (``inspect``): then what was read is returned with ``damage``.
+    ``progress`` shows a tqdm bar over the messages read.
     """
+    from tqdm import tqdm
+
     topics = reader.topics()
     image_topic, image_type = _pick_image_topic(topics, names, reader.name)
     wanted = [image_topic] + [
@@ -121,8 +124,11 @@ def read_streams(
     damage: str | None = None
     count, last_bag_ns = 0, None
     bag_times: dict[str, list[int]] = {t: [] for t in wanted}
+    bar = tqdm(total=sum(topics[t][1] for t in wanted), desc=f"indexing {reader.name}", unit="msg",
+               disable=not progress, mininterval=1.0)
     try:
         for topic, bag_ns, msgtype, raw in reader.raw_messages(wanted):
+            bar.update()
             msg: Any = reader.deserialize(raw, msgtype)
             count, last_bag_ns = count + 1, bag_ns
             bag_times[topic].append(bag_ns)
@@ -146,6 +152,8 @@ def read_streams(
         if not tolerate_damage:
             raise BagError(f"{err}; {where}. Re-record or repair the bag (e.g. `mcap recover`)") from err
         damage = f"{err} -- {where}"
+    finally:
+        bar.close()
     frames.sort()
     f_stamps = np.array([f[0] for f in frames], dtype=np.int64)
     f_bag = np.array([f[1] for f in frames], dtype=np.int64)

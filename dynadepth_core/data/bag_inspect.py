@@ -95,6 +95,7 @@ def inspect_bag(
     min_imu_samples: int | None = None,
     time_offset_ns: int = 0,
     default_typestore: str | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """The report of one bag (see the module docstring). Raises :class:`BagError` on unreadable paths."""
     p = check_bag_paths(path)[0]
@@ -115,7 +116,7 @@ def inspect_bag(
         all_topics = reader.topics()
         report.update(start_ns=start, end_ns=end, duration_s=duration_s,
                       messages=sum(n for _, n in all_topics.values()))
-        streams = read_streams(reader, topics, tolerate_damage=True)
+        streams = read_streams(reader, topics, tolerate_damage=True, progress=progress)
     report["damage"] = streams.damage
     if streams.damage:
         problems.append("the bag is damaged part-way: only the messages before the damage were used")

@@ -103,6 +103,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         noise: IMU noise densities for the preintegration covariance (default ``ImuNoise()``).
         dtype: float dtype of the non-image outputs (K, T_cb, IMU, preintegration, GT).
         default_typestore: typestore for bags without embedded message definitions.
+        progress: show a tqdm bar while indexing (long bags).
     """
 
     def __init__(
@@ -122,6 +123,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         noise: ImuNoise | None = None,
         dtype: torch.dtype = torch.float32,
         default_typestore: str | None = None,
+        progress: bool = False,
     ) -> None:
         paths = [bags] if isinstance(bags, str | os.PathLike) else list(bags)
         if not paths:
@@ -138,7 +140,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         streams = []
         for p in paths:
             with BagReader(p, default_typestore=default_typestore) as reader:
-                streams.append(read_streams(reader, topics))
+                streams.append(read_streams(reader, topics, progress=progress))
         self.pad_to = int(max_imu_samples) if max_imu_samples is not None else max(
             default_pad_to(median_period_ns(s.frame_stamps_ns), median_period_ns(s.imu_stamps_ns)) for s in streams
         )
