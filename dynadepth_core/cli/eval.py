@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--random-preset", default=None, help="model preset of --checkpoint random (cpu, paper)")
     parser.add_argument("--input-size", type=int, nargs=2, metavar=("H", "W"), default=None,
                         help="network input size (multiples of 32); default: the checkpoint's")
+    parser.add_argument("--topics", default=None, metavar="MAPPING",
+                        help="topic/frame mapping of bags from other tools: kitti2bag, kitti2mcap, dynadepth_kitti "
+                             "(config/mappings/) or a YAML path; default: detected from the bag's topics")
     parser.add_argument("--image-topic", default=None, help=f"camera topic (default {DEFAULT_TOPICS.image})")
     parser.add_argument("--camera-info-topic", default=None, help=f"default {DEFAULT_TOPICS.camera_info}")
     parser.add_argument("--imu-topic", default=None, help=f"default {DEFAULT_TOPICS.imu}")
@@ -69,6 +72,7 @@ def _options(args: argparse.Namespace) -> Any:
         bag=Path(args.bag), checkpoint=args.checkpoint, baseline_checkpoint=args.baseline_checkpoint,
         max_frames=args.max_frames, degrade=args.degrade, degrade_seed=args.degrade_seed, gt_topic=args.gt_topic,
         crop=args.crop, min_depth=args.min_depth, max_depth=args.max_depth, device=args.device, topics=topics,
+        mapping=args.topics,
         report_samples=args.samples, estimator_options=estimator, progress=not args.no_progress,
     )
 

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import torch
 
 from dynadepth_core.cli.main import main
 from dynadepth_core.data.toy_bag import write_toy_bag
@@ -16,6 +17,8 @@ from dynadepth_core.evaluation.errors import EvaluationError
 from dynadepth_core.evaluation.metrics import DEPTH_KEYS
 from dynadepth_core.evaluation.runner import EvalOptions, run_evaluation
 from dynadepth_core.evaluation.summary import summarize
+from dynadepth_core.nets import build_model, preset_config
+from dynadepth_core.training.checkpoint import save_checkpoint
 from tests.core.evaluation.oracle import SPEC, OracleEstimator
 
 
@@ -81,15 +84,20 @@ def test_cli_eval_json_and_report(toy_bag: Path, tmp_path: Path, capsys: pytest.
     (run_dir / "metrics.csv").write_text(
         "step,loss,ego_var_rot,ego_var_trans,val_abs_rel\n0,1.0,1e-3,0.3,0.5\n100,0.8,5e-4,0.2,\n200,0.6,2e-4,0.1,0.2\n"
     )
+    baseline = tmp_path / "baseline.pt"
+    torch.manual_seed(0)
+    save_checkpoint(baseline, build_model(preset_config("cpu", height=64, width=128)), meta={"note": "test"})
     code = main([
         "eval", "--bag", str(toy_bag), "--checkpoint", "random", "--random-preset", "cpu", "--input-size", "64", "128",
         "--json", str(out_json), "--report", str(report), "--run-dir", str(run_dir), "--crop", "none",
-        "--degrade", "moving-objects", "--no-progress",
+        "--degrade", "moving-objects", "--baseline-checkpoint", str(baseline), "--no-progress",
     ])
     assert code == 0
     data = json.loads(out_json.read_text())
     _contract_keys(data)
     assert data["frames"] == SPEC.frames and data["degrade"] == "moving-objects"
+    assert data["baseline"]["depth"]["images"] == SPEC.frames
+    assert data["baseline"]["depth"]["scale_ratio"]["mean"] > 0
     assert "scale ratio" in capsys.readouterr().out
     html = (report / "index.html").read_text()
     assert "data:image/png;base64," in html and "AbsRel" in html
