@@ -1,0 +1,194 @@
+"""Benchmark: per-frame cost of the estimator, split into nets vs IMU/EKF, fp32 vs bf16 (vs fp16).
+
+Usage: ``.venv/bin/python -m benchmarks.bench_estimator [--frames 10] [--warmup 3]
+[--presets paper cpu] [--precisions fp32 bf16] [--checkpoint CKPT] [--device cpu|cuda]
+[--imu-hz 1000] [--cam-hz 30] [--out out/bench/estimator.json]``
+
+Sections (one run, side by side):
+1. ``nets``: the full ``Estimator`` on a synthetic camera + IMU stream, per preset (paper 640x192,
+   cpu 320x96) and precision: mean / p50 / p95 of preprocess, nets, imu_ekf, postprocess and total
+   per frame, frames/s, and the speed-up against fp32 eager of the same model in the same run.
+   Models are randomly initialised (``checkpoint="random"``: same architecture and FLOPs as a
+   trained one) unless ``--checkpoint`` is given.
+2. ``imu_ekf``: the IMU/EKF part alone at ``--imu-hz`` with the camera at ``--cam-hz`` (a stub
+   model that costs nothing), numpy hot path vs the reference torch filter, with the ratio; plus
+   ``feed_imu`` cost per sample. Issue #9's budget: well under 5 ms per frame.
+Writes JSON atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from dynadepth_core.estimator import Estimator, EstimatorConfig
+from dynadepth_core.estimator.inference import cpu_has_fast_bf16
+from dynadepth_core.imu import SinusoidTrajectory, imu_from_trajectory, sample_stamps_ns
+from dynadepth_core.nets import PoseOutput, preset_config
+
+# FLU body -> optical camera, 5 cm ahead of the IMU.
+T_CB = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, -0.05], [0.0, 0.0, 0.0, 1.0]])
+
+
+def stream(frames: int, cam_hz: float, imu_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Frame stamps (F,), IMU stamps (M,), gyro, accel (M, 3) of a car-like drive."""
+    t0 = 1_000_000_000
+    frame_ns = t0 + np.round(np.arange(frames) * 1e9 / cam_hz).astype(np.int64)
+    imu_ns = sample_stamps_ns(t0 - 50_000_000, int(frame_ns[-1]) + 50_000_000, imu_hz)
+    s = imu_from_trajectory(SinusoidTrajectory().state((imu_ns - t0) * 1e-9), stamp_offset_ns=t0)
+    return frame_ns, s.stamps_ns, s.gyro, s.accel
+
+
+def images(n: int, h: int, w: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 256, (h, w + 8 * n, 3), dtype=np.uint8)
+    return [np.ascontiguousarray(base[:, 8 * k : 8 * k + w]) for k in range(n)]
+
+
+def run_stream(est: Estimator, frames: int, cam_hz: float, imu_hz: float, hw: tuple[int, int]) -> list[Any]:
+    frame_ns, imu_ns, gyro, accel = stream(frames, cam_hz, imu_hz)
+    h, w = hw
+    K = np.array([[0.58 * w, 0.0, w / 2], [0.0, 1.92 * h, h / 2], [0.0, 0.0, 1.0]])
+    imgs = images(frames, h, w)
+    events = sorted([(int(t), 0, i) for i, t in enumerate(imu_ns)] + [(int(t), 1, k) for k, t in enumerate(frame_ns)])
+    results = []
+    for t, kind, i in events:
+        if kind == 0:
+            est.feed_imu(t, gyro[i], accel[i])
+            results += est.poll()
+        else:
+            results += est.feed_image(t, imgs[i], K)
+    return results + est.flush()
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values) * 1e3
+    return {"mean_ms": float(a.mean()), "p50_ms": float(np.percentile(a, 50)), "p95_ms": float(np.percentile(a, 95))}
+
+
+def bench_nets(args: argparse.Namespace) -> list[dict[str, Any]]:
+    rows = []
+    for preset in args.presets:
+        h, w = preset_config(preset).height, preset_config(preset).width
+        base_total = None
+        for precision in args.precisions:
+            if precision == "fp16" and args.device != "cuda":
+                continue
+            cfg = EstimatorConfig(
+                checkpoint=args.checkpoint or "random", random_preset=preset, precision=precision,
+                device=args.device, T_cb=T_CB, vg_init="static",
+            )
+            est = Estimator(cfg)
+            res = run_stream(est, args.warmup + args.frames, args.cam_hz, args.imu_hz, (h, w))[1 + args.warmup :]
+            row: dict[str, Any] = {"preset": preset, "size": f"{w}x{h}", "precision": est.precision,
+                                   "frames": len(res)}
+            for stage in ("preprocess", "nets", "imu_ekf", "postprocess"):
+                row[stage] = _stats([r.timing_s[stage] for r in res])
+            row["total"] = _stats([sum(r.timing_s.values()) for r in res])
+            row["fps"] = 1e3 / row["total"]["mean_ms"]
+            if precision == "fp32":
+                base_total = row["total"]["mean_ms"]
+            row["speedup_vs_fp32"] = base_total / row["total"]["mean_ms"] if base_total else None
+            rows.append(row)
+    return rows
+
+
+class _FreeModel(nn.Module):
+    """Costs nothing: constant depth, a fixed plausible pose with covariance, v/g."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.input_size = (64, 64)
+        self.w = nn.Parameter(torch.zeros(1))
+
+    def predict_depth(self, img: torch.Tensor) -> torch.Tensor:
+        return torch.full((1, 1, *img.shape[-2:]), 5.0)
+
+    def pose(self, a: torch.Tensor, b: torch.Tensor) -> PoseOutput:
+        cov = torch.diag(torch.tensor([1e-4] * 3 + [1e-2] * 3))[None]
+        return PoseOutput(torch.zeros(1, 3), torch.tensor([[0.0, 0.0, 0.3]]), cov)
+
+    def velocity_gravity(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return torch.tensor([[0.0, 0.0, 10.0]]), torch.tensor([[0.0, -9.81, 0.0]])
+
+
+def bench_imu_ekf(args: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {"imu_hz": args.imu_hz, "cam_hz": args.cam_hz}
+    n = max(args.frames * 3, 30)
+    for backend in ("numpy", "torch"):
+        est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", ekf_backend=backend), model=_FreeModel())
+        res = run_stream(est, n + 3, args.cam_hz, args.imu_hz, (64, 64))[4:]
+        out[backend] = _stats([r.timing_s["imu_ekf"] for r in res])
+    out["ratio_torch_over_numpy"] = out["torch"]["mean_ms"] / out["numpy"]["mean_ms"]
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32"), model=_FreeModel())
+    gyro, accel = np.zeros(3), np.array([0.0, 0.0, 9.81])
+    m = 20000
+    t = time.perf_counter()
+    for i in range(m):
+        est.feed_imu(i * 1_000_000, gyro, accel)
+    out["feed_imu_us"] = (time.perf_counter() - t) / m * 1e6
+    return out
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2)
+    os.replace(tmp, path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=10, help="measured frames per configuration")
+    parser.add_argument("--warmup", type=int, default=3, help="frames discarded first (after the first frame)")
+    parser.add_argument("--presets", nargs="+", default=["paper", "cpu"], choices=["paper", "cpu"])
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16", "fp16"])
+    parser.add_argument("--checkpoint", default=None, help="a trained checkpoint instead of random weights")
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--imu-hz", type=float, default=1000.0)
+    parser.add_argument("--cam-hz", type=float, default=30.0)
+    parser.add_argument("--skip-nets", action="store_true", help="only the IMU/EKF section")
+    parser.add_argument("--out", type=Path, default=Path("out/bench/estimator.json"))
+    args = parser.parse_args()
+
+    machine = {"platform": platform.platform(), "processor": platform.processor(), "torch": torch.__version__,
+               "threads": torch.get_num_threads(), "cpu_fast_bf16": cpu_has_fast_bf16(),
+               "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+    imu = bench_imu_ekf(args)
+    rows = [] if args.skip_nets else bench_nets(args)
+    print(f"machine: {machine}")
+    print(f"\nIMU/EKF per frame at {args.imu_hz:.0f} Hz IMU, {args.cam_hz:.0f} Hz camera "
+          f"(~{args.imu_hz / args.cam_hz:.0f} samples/frame):")
+    print(f"  numpy hot path  mean {imu['numpy']['mean_ms']:.2f} ms  p95 {imu['numpy']['p95_ms']:.2f} ms")
+    print(f"  torch reference mean {imu['torch']['mean_ms']:.2f} ms  p95 {imu['torch']['p95_ms']:.2f} ms  "
+          f"(x{imu['ratio_torch_over_numpy']:.1f} slower)")
+    print(f"  feed_imu: {imu['feed_imu_us']:.1f} us/sample")
+    if rows:
+        print("\nper-frame cost (ms, mean / p95) and speed-up vs fp32 eager of the same preset:")
+        print(f"  {'preset':<6} {'size':>8} {'prec':>5} {'nets':>15} {'imu_ekf':>13} {'pre+post':>9} "
+              f"{'total':>15} {'fps':>6} {'x fp32':>7}")
+        for r in rows:
+            pp = r["preprocess"]["mean_ms"] + r["postprocess"]["mean_ms"]
+            print(f"  {r['preset']:<6} {r['size']:>8} {r['precision']:>5} "
+                  f"{r['nets']['mean_ms']:7.1f} / {r['nets']['p95_ms']:5.1f} "
+                  f"{r['imu_ekf']['mean_ms']:5.2f} / {r['imu_ekf']['p95_ms']:5.2f} {pp:9.2f} "
+                  f"{r['total']['mean_ms']:7.1f} / {r['total']['p95_ms']:5.1f} {r['fps']:6.1f} "
+                  f"{r['speedup_vs_fp32'] or float('nan'):7.2f}")
+    run_args = vars(args) | {"out": str(args.out)}
+    _write_json(args.out, {"machine": machine, "imu_ekf": imu, "nets": rows, "args": run_args})
+    print(f"\nwrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
