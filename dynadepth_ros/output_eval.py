@@ -159,3 +159,25 @@ def score(
             rel_est = relative_pose(T_est[:-1], T_est[1:])[pairs]
             result["odometry"] = rpe(rel_gt, rel_est)
     return result
+
+
+def replay_outputs(bag: Path, out: Path, node_values: dict[str, Any]) -> NodeOutputs:
+    """Run ``dynadepth replay`` on ``bag`` with the estimator config the node builds from ``node_values``.
+
+    ``node_values``: node parameters by dotted name (as given to the node's params file). The
+    replay takes the extrinsics from the bag's ``/tf_static`` as the node's parameters should.
+    Returns the decoded output bag written to ``out``.
+    """
+    import yaml
+
+    from dynadepth_core.cli.main import main as dynadepth_main
+    from dynadepth_ros.params import params_from_values
+
+    config = params_from_values(node_values).estimator
+    config_file = out.parent / f"{out.name}.estimator.yaml"
+    config_file.write_text(yaml.safe_dump(config.to_dict()))
+    code = dynadepth_main(["replay", "--bag", str(bag), "--out", str(out), "--config", str(config_file),
+                           "--no-progress", "--overwrite"])
+    if code != 0:
+        raise RuntimeError(f"dynadepth replay exited with {code} on {bag}")
+    return read_outputs(out)

@@ -18,7 +18,14 @@ import pytest
 
 from dynadepth_core.data.schema import DEFAULT_TOPICS
 from dynadepth_core.data.toy_bag import ToyBagSpec, write_toy_bag
-from dynadepth_ros.output_eval import GroundTruth, NodeOutputs, read_ground_truth, read_outputs, score
+from dynadepth_ros.output_eval import (
+    GroundTruth,
+    NodeOutputs,
+    read_ground_truth,
+    read_outputs,
+    replay_outputs,
+    score,
+)
 from dynadepth_ros.pipeline import (
     NODE_OUTPUT_TOPICS,
     node_command,
@@ -156,8 +163,6 @@ def test_stream_without_imu_publishes_depth_and_reports_vision_only(run: Run) ->
 
 def test_recorded_depth_scores_like_replay(run: Run, tmp_path: Path) -> None:
     """The node over DDS and `dynadepth replay` offline give the same depth metrics (within 1e-3)."""
-    from dynadepth_ros.replay_compare import replay_outputs
-
     replayed = replay_outputs(run.bag, tmp_path / "replay", run.params)
     common = sorted(set(run.with_imu.depth) & set(replayed.depth) & set(run.gt.depth))
     assert len(common) >= 0.9 * FRAMES
