@@ -32,6 +32,7 @@ __all__ = [
     "right_jacobian_inv",
     "skew",
     "so3_exp",
+    "so3_exp_and_right_jacobian",
     "so3_log",
     "transform_compose",
     "transform_inverse",
@@ -162,6 +163,36 @@ def left_jacobian_inv(phi: torch.Tensor) -> torch.Tensor:
 def right_jacobian(phi: torch.Tensor) -> torch.Tensor:
     """``J_r(phi) = J_l(-phi)``."""
     return left_jacobian(-phi)
+
+
+def so3_exp_and_right_jacobian(phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(Exp(phi), J_r(phi))`` in one pass (the preintegration hot path).
+
+    ``phi (..., 3)`` -> two ``(..., 3, 3)``; equal to :func:`so3_exp` and :func:`right_jacobian`.
+    Written entry by entry with ``(phi^)^2 = phi phi^T - theta^2 I``, which avoids batched 3x3
+    products (slow for large batches of tiny matrices on CPU).
+    """
+    _check_last(phi, (3,), "phi")
+    a, b, c = _coeffs(phi)
+    x, y, z = phi.unbind(-1)
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    t2 = xx + yy + zz
+    ax, ay, az, bx, by, bz = a * x, a * y, a * z, b * x, b * y, b * z
+    bxy, bxz, byz, cxy, cxz, cyz = b * xy, b * xz, b * yz, c * xy, c * xz, c * yz
+    rot = torch.stack(
+        (1 - b * (yy + zz), bxy - az, bxz + ay,
+         bxy + az, 1 - b * (xx + zz), byz - ax,
+         bxz - ay, byz + ax, 1 - b * (xx + yy)),
+        -1,
+    )
+    jr = torch.stack(
+        (1 + c * (xx - t2), bz + cxy, cxz - by,
+         cxy - bz, 1 + c * (yy - t2), bx + cyz,
+         by + cxz, cyz - bx, 1 + c * (zz - t2)),
+        -1,
+    )
+    shape = (*phi.shape[:-1], 3, 3)
+    return rot.reshape(shape), jr.reshape(shape)
 
 
 def right_jacobian_inv(phi: torch.Tensor) -> torch.Tensor:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import torch
 
-from dynadepth_core.geometry.so3 import right_jacobian, skew, so3_exp
+from dynadepth_core.geometry.so3 import so3_exp, so3_exp_and_right_jacobian
 from dynadepth_core.imu.errors import ImuError
 from dynadepth_core.imu.interval import ArrayLike, as_stream, slice_interval, stack_intervals
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
@@ -90,6 +90,35 @@ def _bias(b: torch.Tensor | None, batch: tuple[int, ...], like: torch.Tensor, na
         raise ImuError(f"{name} of shape {tuple(b.shape)} does not broadcast to the batch {batch}") from err
 
 
+def _check_interval(interval: ImuInterval) -> None:
+    gyro, accel = interval.gyro, interval.accel
+    if (
+        gyro.ndim < 2
+        or gyro.shape[-1] != 3
+        or accel.shape != gyro.shape
+        or interval.stamps_ns.shape != gyro.shape[:-1]
+        or interval.mask.shape != gyro.shape[:-1]
+    ):
+        raise ImuError(
+            "ImuInterval shapes must be stamps_ns (..., N), gyro (..., N, 3), accel (..., N, 3), mask (..., N); "
+            f"got {tuple(interval.stamps_ns.shape)}, {tuple(gyro.shape)}, {tuple(accel.shape)}, "
+            f"{tuple(interval.mask.shape)}"
+        )
+    if not bool(torch.isfinite(gyro).all() & torch.isfinite(accel).all()):
+        raise ImuError("ImuInterval holds NaN/inf gyro or accel samples; drop or repair them first")
+
+
+def _mv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Batched matrix-vector product ``(..., 3, 3) x (..., 3) -> (..., 3)``."""
+    return (m @ v[..., None])[..., 0]
+
+
+def _cross_cols(v: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """``skew(v) @ m`` as column-wise cross products (cheaper than a batched 3x3 product).
+    ``v (..., 3)``, ``m (..., 3, 3)`` -> ``(..., 3, 3)``."""
+    return torch.linalg.cross(v[..., :, None].expand_as(m), m, dim=-2)
+
+
 def preintegrate_interval(
     interval: ImuInterval,
     bias_gyro: torch.Tensor | None = None,
@@ -97,7 +126,7 @@ def preintegrate_interval(
     noise: ImuNoise | None = None,
     scheme: str = "midpoint",
 ) -> Preintegration:
-    """Preintegrate padded intervals, vectorised over the batch (loop over the N samples only).
+    """Preintegrate padded intervals, vectorised over the batch and the samples.
 
     Args:
         interval: stamps_ns (..., N) int64, gyro/accel (..., N, 3), mask (..., N); the first valid
@@ -108,95 +137,121 @@ def preintegrate_interval(
 
     Returns:
         :class:`Preintegration` with batch shape ``(...)``; dtype/device follow ``interval.gyro``.
+
+    Only the running rotation product is sequential (N-1 small matrix products). The covariance
+    and bias Jacobians use the closed-form transition of the error state in *start-frame*
+    coordinates (rotation error ``dtheta = delta_R_k dphi_k``), where step k's transition is
+    ``[[I, 0, 0], [-[a_k]^ dt^2/2, I, dt I], [-[a_k]^ dt, 0, I]]`` with ``a_k`` the step's mean
+    acceleration rotated into b0 (``[R a]^ R = R [a]^``). Their product from step k+1 to the end is
+    ``[[I, 0, 0], [-[d_alpha]^, I, T I], [-[d_beta]^, 0, I]]`` with ``d_beta = beta_N - beta_k+1``,
+    ``T = t_N - t_k+1`` and ``d_alpha = alpha_N - alpha_k+1 - beta_k+1 T``, so
+    ``cov = sum_k Phi_k B_k Q_k B_k^T Phi_k^T`` and ``J = -sum_k Phi_k B_k`` are one batched
+    product each (equal to the step-by-step recursion of Forster Eq. 63/69-70, see docs/MATHS.md).
     """
     if scheme not in SCHEMES:
         raise ImuError(f"unknown preintegration scheme {scheme!r}; use one of {SCHEMES}")
-    gyro, accel = interval.gyro, interval.accel
-    if gyro.ndim < 2 or gyro.shape[-1] != 3 or accel.shape != gyro.shape or interval.stamps_ns.shape != gyro.shape[:-1]:
-        raise ImuError(
-            "ImuInterval shapes must be stamps_ns (..., N), gyro (..., N, 3), accel (..., N, 3); got "
-            f"{tuple(interval.stamps_ns.shape)}, {tuple(gyro.shape)}, {tuple(accel.shape)}"
-        )
-    if not bool(torch.isfinite(gyro).all() & torch.isfinite(accel).all()):
-        raise ImuError("ImuInterval holds NaN/inf gyro or accel samples; drop or repair them first")
+    _check_interval(interval)
     dts_all = interval.dt()
     if bool((dts_all < 0).any()):
         raise ImuError("ImuInterval stamps are not sorted within an interval; sort each interval by stamp")
     noise = ImuNoise() if noise is None else noise
+    gyro, accel = interval.gyro, interval.accel
     batch = tuple(gyro.shape[:-2])
     n = gyro.shape[-2]
     dtype, device = gyro.dtype, gyro.device
     bg = _bias(bias_gyro, batch, gyro, "bias_gyro")
     ba = _bias(bias_accel, batch, gyro, "bias_accel")
-    dts = dts_all.to(device=device, dtype=dtype)
-
-    eye3 = torch.eye(3, dtype=dtype, device=device).expand(*batch, 3, 3)
-    zeros3 = torch.zeros_like(eye3)
-    delta_R = eye3
-    alpha = torch.zeros(*batch, 3, dtype=dtype, device=device)
-    beta = torch.zeros_like(alpha)
-    cov = torch.zeros(*batch, 9, 9, dtype=dtype, device=device)
-    jac = torch.zeros(*batch, 9, 6, dtype=dtype, device=device)  # d[phi, alpha, beta] / d[b_g, b_a]
-    var_g, var_a = noise.gyro_noise**2, noise.accel_noise**2
-    euler = scheme == "euler"
-
-    for i in range(1, n):
-        dt = dts[..., i - 1, None]  # (..., 1)
-        dt_m = dt[..., None]  # (..., 1, 1)
-        a0 = accel[..., i - 1, :] - ba
-        if euler:
-            w = gyro[..., i - 1, :] - bg
-        else:
-            w = 0.5 * (gyro[..., i - 1, :] + gyro[..., i, :]) - bg
-        step = so3_exp(w * dt)
-        jr = right_jacobian(w * dt)
-        R_next = delta_R @ step
-        Ra0 = (delta_R @ a0[..., None])[..., 0]
-        if euler:
-            acc = Ra0
-            m_phi = -delta_R @ skew(a0)
-            m_w = zeros3
-            m_a = delta_R
-        else:
-            a1 = accel[..., i, :] - ba
-            acc = 0.5 * (Ra0 + (R_next @ a1[..., None])[..., 0])
-            r1_a1x = R_next @ skew(a1)
-            # d acc / d phi (through R_{i-1} and R_i = R_{i-1} E): -(R a0^ + R_i a1^ E^T) / 2
-            m_phi = -0.5 * (delta_R @ skew(a0) + r1_a1x @ step.transpose(-1, -2))
-            # d acc / d w (through R_i's right perturbation J_r dt)
-            m_w = -0.5 * r1_a1x @ jr * dt_m
-            m_a = 0.5 * (delta_R + R_next)
-        # Paper Sec. 3.1 / DESIGN §5: alpha uses the previous beta and the step's mean acceleration
-        # (pitfall 1: the original code dropped the beta*dt term).
-        alpha = alpha + beta * dt + 0.5 * acc * dt * dt
-        beta = beta + acc * dt
-
-        half_dt2 = 0.5 * dt_m * dt_m
-        row_phi = torch.cat((step.transpose(-1, -2), zeros3, zeros3), -1)
-        row_alpha = torch.cat((half_dt2 * m_phi, eye3, dt_m * eye3), -1)
-        row_beta = torch.cat((dt_m * m_phi, zeros3, eye3), -1)
-        A = torch.cat((row_phi, row_alpha, row_beta), -2)
-        # Noise input matrices divided by dt (so dt = 0 steps stay finite): B = dt * B_over_dt.
-        b_w = torch.cat((jr, 0.5 * dt_m * m_w, m_w), -2)
-        b_a = torch.cat((zeros3, 0.5 * dt_m * m_a, m_a), -2)
-        cov = A @ cov @ A.transpose(-1, -2) + dt_m * (
-            var_g * b_w @ b_w.transpose(-1, -2) + var_a * b_a @ b_a.transpose(-1, -2)
+    eye3 = torch.eye(3, dtype=dtype, device=device)
+    if n < 2:  # a single sample: nothing to integrate
+        zeros = torch.zeros(*batch, 3, 3, dtype=dtype, device=device)
+        zvec = torch.zeros(*batch, 3, dtype=dtype, device=device)
+        return Preintegration(
+            eye3.expand(*batch, 3, 3), zvec, zvec, torch.zeros(batch, dtype=dtype, device=device),
+            torch.zeros(*batch, 9, 9, dtype=dtype, device=device), zeros, zeros, zeros, zeros, zeros, bg, ba,
         )
-        jac = A @ jac - dt_m * torch.cat((b_w, b_a), -1)
-        delta_R = R_next
+    dt = dts_all.to(device=device, dtype=dtype)  # (..., K), K = N - 1 steps
+    dt_v = dt[..., None]
+    dt_m = dt[..., None, None]
+    bg_k, ba_k = bg[..., None, :], ba[..., None, :]
+    a0 = accel[..., :-1, :] - ba_k  # (..., K, 3)
+    a1 = accel[..., 1:, :] - ba_k
+    if scheme == "euler":
+        w = gyro[..., :-1, :] - bg_k
+    else:
+        w = 0.5 * (gyro[..., :-1, :] + gyro[..., 1:, :]) - bg_k
+    step, jr = so3_exp_and_right_jacobian(w * dt_v)  # (..., K, 3, 3) each
 
-    total_dt = dts.sum(-1) if n > 1 else torch.zeros(batch, dtype=dtype, device=device)
+    # The only sequential part: R_k+1 = R_k Exp(w_k dt_k).
+    rots = [eye3.expand(*batch, 3, 3)]
+    for k in range(n - 1):
+        rots.append(rots[-1] @ step[..., k, :, :])
+    R_all = torch.stack(rots, -3)  # (..., N, 3, 3)
+    R_k, R_k1 = R_all[..., :-1, :, :], R_all[..., 1:, :, :]
+    Ra0 = _mv(R_k, a0)
+    if scheme == "euler":
+        acc = Ra0
+    else:
+        Ra1 = _mv(R_k1, a1)
+        acc = 0.5 * (Ra0 + Ra1)
+
+    # Paper Sec. 3.1 / DESIGN §5: beta_k+1 = beta_k + a dt, alpha_k+1 = alpha_k + beta_k dt + a dt^2/2
+    # (pitfall 1: alpha is the double integral, the beta_k dt term included).
+    dbeta = acc * dt_v
+    beta_nodes = torch.cat((torch.zeros_like(acc[..., :1, :]), torch.cumsum(dbeta, -2)), -2)  # (..., N, 3)
+    dalpha = beta_nodes[..., :-1, :] * dt_v + 0.5 * dbeta * dt_v
+    alpha_nodes = torch.cat((torch.zeros_like(acc[..., :1, :]), torch.cumsum(dalpha, -2)), -2)
+    alpha, beta = alpha_nodes[..., -1, :], beta_nodes[..., -1, :]
+    delta_R = R_all[..., -1, :, :]
+
+    # Noise inputs per step in start-frame coordinates, divided by dt (so dt = 0 steps are finite):
+    # gyro noise -> rotation R_k+1 J_r dt and (midpoint) velocity v_g through R_k+1 a1;
+    # accel noise -> velocity v_a = R_k (euler) or (R_k + R_k+1) / 2 (midpoint); position dt/2 x velocity.
+    g_rot = R_k1 @ jr
+    euler = scheme == "euler"
+    v_a = R_k if euler else 0.5 * (R_k + R_k1)
+    # Transition from after step k to the end (closed form above).
+    t_rest = (dt.sum(-1, keepdim=True) - torch.cumsum(dt, -1))[..., None]  # (..., K, 1)
+    d_beta = beta[..., None, :] - beta_nodes[..., 1:, :]
+    d_alpha = alpha[..., None, :] - alpha_nodes[..., 1:, :] - beta_nodes[..., 1:, :] * t_rest
+    c = (0.5 * dt_v + t_rest)[..., None]  # (..., K, 1, 1): position gain of a velocity input
+    R_N_T = delta_R.transpose(-1, -2)
+    m_ag = -_cross_cols(d_alpha, g_rot)
+    m_bg = -_cross_cols(d_beta, g_rot)
+    if not euler:
+        v_g = -0.5 * _cross_cols(Ra1, g_rot) * dt_m
+        m_ag = m_ag + c * v_g
+        m_bg = m_bg + v_g
+    # Bias errors act as constant negative measurement errors (Forster Eq. 69-70): J = -sum_k dt_k M_k.
+    jac = torch.zeros(*batch, 9, 6, dtype=dtype, device=device)
+    jac[..., 0:3, 0:3] = -(R_N_T @ (g_rot * dt_m).sum(-3))  # rotation rows back to the right tangent
+    jac[..., 3:6, 0:3] = -(m_ag * dt_m).sum(-3)
+    jac[..., 6:9, 0:3] = -(m_bg * dt_m).sum(-3)
+    jac[..., 3:6, 3:6] = -(v_a * (c * dt_m)).sum(-3)
+    jac[..., 6:9, 3:6] = -(v_a * dt_m).sum(-3)
+    # Discrete noise variance sigma^2 / dt on inputs B = dt M: cov = sum_k dt_k sigma^2 M_k M_k^T
+    # (Forster Eq. 63), one product of the (9, 6K) stack [sqrt(dt_k) sigma M_k]_k with its transpose.
+    sg = torch.sqrt(dt_m) * noise.gyro_noise
+    sa = torch.sqrt(dt_m) * noise.accel_noise
+    k = n - 1
+    # Gyro inputs reach all 9 rows; accel inputs only position and velocity (rows 3:9).
+    flat_g = torch.cat(((R_N_T[..., None, :, :] @ g_rot) * sg, m_ag * sg, m_bg * sg), -2)  # (..., K, 9, 3)
+    flat_a = torch.cat((v_a * (c * sa), v_a * sa), -2)  # (..., K, 6, 3)
+    flat_g = flat_g.transpose(-3, -2).reshape(*batch, 9, 3 * k)
+    flat_a = flat_a.transpose(-3, -2).reshape(*batch, 6, 3 * k)
+    cov_a = flat_a @ flat_a.transpose(-1, -2)
+    cov = flat_g @ flat_g.transpose(-1, -2) + torch.nn.functional.pad(cov_a, (3, 0, 3, 0))
+    jac_g, jac_a = jac[..., 0:3], jac[..., 3:6]
     return Preintegration(
         delta_R=delta_R,
         alpha=alpha,
         beta=beta,
-        dt=total_dt,
-        cov=0.5 * (cov + cov.transpose(-1, -2)),
-        dR_dbg=jac[..., 0:3, 0:3],
-        dalpha_dbg=jac[..., 3:6, 0:3],
-        dalpha_dba=jac[..., 3:6, 3:6],
-        dbeta_dbg=jac[..., 6:9, 0:3],
-        dbeta_dba=jac[..., 6:9, 3:6],
+        dt=dt.sum(-1),
+        cov=cov,
+        dR_dbg=jac_g[..., 0:3, :],
+        dalpha_dbg=jac_g[..., 3:6, :],
+        dalpha_dba=jac_a[..., 3:6, :],
+        dbeta_dbg=jac_g[..., 6:9, :],
+        dbeta_dba=jac_a[..., 6:9, :],
         bias_gyro=bg,
         bias_accel=ba,
     )

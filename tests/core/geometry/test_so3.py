@@ -18,6 +18,7 @@ from dynadepth_core.geometry import (
     right_jacobian_inv,
     skew,
     so3_exp,
+    so3_exp_and_right_jacobian,
     so3_log,
     transform_compose,
     transform_inverse,
@@ -78,6 +79,9 @@ def test_jacobian_identities() -> None:
     assert torch.allclose(left_jacobian_inv(phi) @ left_jacobian(phi), eye, atol=1e-12)
     assert torch.allclose(right_jacobian_inv(phi) @ right_jacobian(phi), eye, atol=1e-12)
     assert torch.allclose(right_jacobian(phi), left_jacobian(-phi))
+    both = torch.cat((phi, torch.zeros(1, 3, dtype=f64), torch.full((1, 3), 1e-5, dtype=f64)))
+    rot, jr = so3_exp_and_right_jacobian(both)
+    assert torch.allclose(rot, so3_exp(both), atol=1e-15) and torch.allclose(jr, right_jacobian(both), atol=1e-15)
     small = torch.tensor([1e-7, 0.0, -1e-7], dtype=f64)
     assert torch.allclose(left_jacobian(small), torch.eye(3, dtype=f64) + 0.5 * skew(small), atol=1e-14)
     v = torch.tensor([1.0, 2.0, 3.0], dtype=f64)

@@ -17,6 +17,7 @@ from dynadepth_core.imu import (
 )
 from dynadepth_core.imu.simulate import exact_preintegration
 from tests.core.imu.conftest import simulate
+from tests.core.imu.recursive_reference import recursive_cov_and_jacobians
 
 T0, T1 = 200_000_000, 300_000_000  # a 0.1 s frame interval, not aligned to every rate's samples
 
@@ -219,3 +220,25 @@ def test_cuda_matches_cpu(sinusoid) -> None:  # type: ignore[no-untyped-def]
         tol = 1e-12 if dtype == torch.float64 else 1e-5
         assert torch.allclose(gpu.alpha.cpu().double(), cpu.alpha, atol=tol)
         assert torch.allclose(gpu.cov.cpu().double(), cpu.cov, rtol=1e-3 if dtype == torch.float32 else 1e-9)
+
+
+@pytest.mark.parametrize("scheme", ["midpoint", "euler"])
+def test_closed_form_equals_step_recursion(sinusoid, scheme: str) -> None:  # type: ignore[no-untyped-def]
+    imu = simulate(sinusoid, 200.0)
+    iv = stack_intervals(
+        [slice_interval(imu.stamps_ns, imu.gyro, imu.accel, T0, T1),
+         slice_interval(imu.stamps_ns, imu.gyro, imu.accel, 401_000_000, 433_000_000, pad_to=21)]
+    )
+    noise = ImuNoise(gyro_noise=1e-3, accel_noise=1e-2)
+    pre = preintegrate_interval(iv, noise=noise, scheme=scheme)
+    cov_ref, jac_ref = recursive_cov_and_jacobians(iv, noise, scheme)
+    assert torch.allclose(pre.cov, cov_ref, rtol=1e-9, atol=1e-20)
+    jac = torch.cat(
+        (
+            torch.cat((pre.dR_dbg, torch.zeros_like(pre.dR_dbg)), -1),
+            torch.cat((pre.dalpha_dbg, pre.dalpha_dba), -1),
+            torch.cat((pre.dbeta_dbg, pre.dbeta_dba), -1),
+        ),
+        -2,
+    )
+    assert torch.allclose(jac, jac_ref, rtol=1e-9, atol=1e-15)
