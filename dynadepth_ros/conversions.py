@@ -223,13 +223,14 @@ def depth_to_image(depth: np.ndarray, header: Header) -> Image:
     msg.is_bigendian = int(_HOST_BIG_ENDIAN)
     msg.step = depth.shape[1] * 4
     data = array.array("B")
-    data.frombytes(memoryview(depth).cast("B"))
+    data.frombytes(depth.data.cast("B"))
     msg.data = data
     return msg
 
 
 def depth_image_to_array(msg: Image) -> np.ndarray:
     """32FC1 (metres) or 16UC1 (millimetres, 0 invalid) Image -> (H, W) float32 metres, NaN invalid."""
+    dtype: np.dtype[Any]
     if msg.encoding == "32FC1":
         dtype = np.dtype(">f4" if msg.is_bigendian else "<f4")
     elif msg.encoding in ("16UC1", "mono16"):
@@ -276,7 +277,7 @@ def depth_to_pointcloud(depth: np.ndarray, K: np.ndarray, header: Header, stride
     msg.row_step = 12 * int(xyz.shape[0])
     msg.is_dense = True
     data = array.array("B")
-    data.frombytes(memoryview(xyz).cast("B"))
+    data.frombytes(xyz.data.cast("B"))
     msg.data = data
     return msg
 

@@ -83,13 +83,13 @@ class DepthNode(Node):
         declare_parameters(self)
         self.params: NodeParams = read_parameters(self)
         self.stats = NodeStats()
-        self.bad = BadInput(lambda text: self.get_logger().warning(text))
+        self.bad = BadInput(self._warn)
         self._lock = threading.Lock()  # guards the mailbox, camera_info and pending params
         self._mailbox: tuple[Image | CompressedImage, float] | None = None
         self._camera_info: tuple[np.ndarray, tuple[int, int]] | None = None
         self._frame_headers: dict[int, tuple[Header, float]] = {}
         self._pending_params: NodeParams | None = None
-        self._estimator: Any = None
+        self._estimator: Any  # set by _build_estimator
         self._estimator_stats: EstimatorStats | None = None
         self._build_estimator(self.params)
 
@@ -122,7 +122,7 @@ class DepthNode(Node):
         self.pub_odom = self.create_publisher(Odometry, "~/odometry", out)
         self.pub_ego = self.create_publisher(PoseWithCovarianceStamped, "~/ego_motion", out)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._tf = None
+        self._tf: Any = None
         if p.publish_tf:
             if TransformBroadcaster is None:
                 self.get_logger().info("tf2_ros is not importable (PyPI wheels): TF odom->base_link is not broadcast; "
@@ -136,6 +136,9 @@ class DepthNode(Node):
             f"precision={self._estimator.precision} input_size={self._estimator.input_size} "
             f"compressed={p.compressed} frames {p.odom_frame}->{p.base_frame}"
         )
+
+    def _warn(self, text: str) -> None:
+        self.get_logger().warning(text)
 
     # ----------------------------------------------------------------------------- parameters
     def _build_estimator(self, params: NodeParams) -> None:
