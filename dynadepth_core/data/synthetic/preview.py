@@ -74,3 +74,29 @@ class PreviewCollector:
             Path(tmp).unlink(missing_ok=True)
             raise
         return out
+
+
+def style_sheet(
+    seeds: list[int], width: int = 640, height: int = 192, t_s: float = 3.0, columns: int = 2
+) -> np.ndarray:
+    """One frame (at drive time ``t_s``) of each seed with its GT depth below, in a grid (uint8)."""
+    from dynadepth_core.data.synthetic.drive import DriveConfig, SyntheticDrive
+
+    gap = 4
+    tiles = []
+    for seed in seeds:
+        drive = SyntheticDrive(DriveConfig(seed=seed, frames=int(t_s * 10) + 3, width=width, height=height))
+        fr = drive.render_frame(0, 0, t_s)
+        tiles.append(np.concatenate((fr.rgb, np.full((gap, width, 3), 255, np.uint8), colorize_depth(fr.depth)), 0))
+    rows = []
+    for i in range(0, len(tiles), columns):
+        row = tiles[i : i + columns]
+        row += [np.full_like(tiles[0], 255)] * (columns - len(row))
+        parts: list[np.ndarray] = []
+        for t in row:
+            parts += [t, np.full((t.shape[0], gap, 3), 255, np.uint8)]
+        rows += [
+            np.concatenate(parts[:-1], 1),
+            np.full((gap, parts[0].shape[1] * columns + gap * (columns - 1), 3), 255, np.uint8),
+        ]
+    return np.concatenate(rows[:-1], 0)

@@ -1,0 +1,100 @@
+"""Benchmark: synthetic rendering speed (RGB + GT depth frames/s) and full `synth` bag writing.
+
+Usage: ``.venv/bin/python -m benchmarks.bench_synth [--width 640] [--height 192] [--frames 20]
+[--seeds 0 1] [--out out/bench/synth.json]``
+
+Rows: one process with 1 torch thread, one process with 2 threads, two single-thread worker
+processes (what ``dynadepth synth`` uses by default), the same without supersampling (reference:
+how much the silhouette supersampling costs), and the whole bag writer (render + IMU + CDR + mcap)
+with two workers. ``ratio`` is frames/s over the 15 frames/s target. The machine load at the start
+is printed because other processes on a shared 2-core machine change the numbers a lot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dynadepth_core.data.synthetic.drive import DriveConfig, SyntheticDrive, write_bag
+
+TARGET_FPS = 15.0
+
+
+def render_fps(cfg: DriveConfig, threads: int, workers: int) -> float:
+    """Frames/s of rendering every frame of ``cfg`` (after one warm-up frame)."""
+    torch.set_num_threads(threads)
+    drive = SyntheticDrive(cfg)
+    stamps, times = drive.frame_times()
+    drive.render_frame(0, int(stamps[0]), float(times[0]))
+    t = time.perf_counter()
+    n = sum(1 for _ in drive.frames(workers=workers))
+    return n / (time.perf_counter() - t)
+
+
+def bag_fps(cfg: DriveConfig, workers: int) -> float:
+    """Frames/s of the whole `synth` bag writing (render + IMU + serialisation + storage)."""
+    torch.set_num_threads(1)
+    drive = SyntheticDrive(cfg)
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        write_bag(drive, Path(tmp) / "bag", progress=False, workers=workers)
+        return cfg.frames / (time.perf_counter() - t)
+
+
+def main() -> None:
+    """Run the benchmark, print a table and write JSON atomically."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--height", type=int, default=192)
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--out", type=Path, default=Path("out/bench/synth.json"))
+    args = ap.parse_args()
+    load = os.getloadavg()[0]
+    rows: list[dict[str, Any]] = []
+    cases = [
+        ("1 process, 1 thread", 1, 1, 2),
+        ("1 process, 2 threads", 2, 1, 2),
+        ("2 workers x 1 thread", 1, 2, 2),
+        ("2 workers, no supersampling", 1, 2, 1),
+    ]
+    for seed in args.seeds:
+        base = {"seed": seed, "frames": args.frames, "width": args.width, "height": args.height}
+        for name, threads, workers, ss in cases:
+            cfg = DriveConfig(**base, supersample=ss)  # type: ignore[arg-type]
+            fps = render_fps(cfg, threads, workers)
+            rows.append({"case": f"render: {name}", "seed": seed, "fps": fps, "ratio": fps / TARGET_FPS})
+        fps = bag_fps(DriveConfig(**base), workers=2)  # type: ignore[arg-type]
+        rows.append({"case": "synth bag (mcap, 2 workers)", "seed": seed, "fps": fps, "ratio": fps / TARGET_FPS})
+    print(f"synthetic rendering at {args.width}x{args.height}, {args.frames} frames, load avg at start {load:.2f}")
+    print(f"{'case':<42} {'seed':>4} {'frames/s':>9} {'x target':>9}")
+    for r in rows:
+        print(f"{r['case']:<42} {r['seed']:>4} {r['fps']:>9.2f} {r['ratio']:>9.2f}")
+    result = {
+        "benchmark": "synth",
+        "target_fps": TARGET_FPS,
+        "size": [args.width, args.height],
+        "frames": args.frames,
+        "load_avg_start": load,
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "torch": torch.__version__,
+        "rows": rows,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
