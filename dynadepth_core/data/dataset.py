@@ -22,6 +22,7 @@ GT in the bags: ``gt_depth (1, H, W)`` metres (NaN invalid, nearest-neighbour re
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +37,7 @@ from dynadepth_core.data.bag_reader import BagReader, header_stamp_ns
 from dynadepth_core.data.convert import compressed_to_rgb, depth_msg_to_m, image_msg_to_rgb
 from dynadepth_core.data.errors import DatasetError
 from dynadepth_core.data.ground_truth import camera_motion_gt, interpolate_odometry, relative_pose
+from dynadepth_core.data.mcap_offsets import mcap_files, message_offsets, read_message
 from dynadepth_core.data.rig import Rig, load_rig_yaml, rig_from_tf
 from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
 from dynadepth_core.geometry.camera import resize_intrinsics
@@ -82,6 +84,11 @@ class _BagEntry:
     T_cb: np.ndarray
     interval_row: np.ndarray  # (F-1,) row into the cached IMU/preintegration tensors, -1 rejected
     gt: dict[str, np.ndarray] | None
+    # uncompressed mcap: (F, 2) [file index, record offset] of each frame's image / GT depth (-1: unknown)
+    mcap_paths: list[str] | None = None
+    image_loc: np.ndarray | None = None
+    depth_loc: np.ndarray | None = None
+    depth_type: str = "sensor_msgs/msg/Image"
 
 
 class BagDataset(Dataset[dict[str, torch.Tensor]]):
@@ -171,6 +178,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         self._has_depth = with_gt and any(e.depth_topic is not None for e in self._entries)
         self._has_odom = with_gt and any(e.gt is not None for e in self._entries)
         self._readers: dict[int, BagReader] = {}
+        self._fds: dict[tuple[int, int], int] = {}
         self._reader_pid = -1
 
     # ------------------------------------------------------------------ index
@@ -216,7 +224,29 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
             frame_stamps_ns=st.frame_stamps_ns, frame_bag_ns=st.frame_bag_ns, depth_bag_ns=st.depth_bag_ns,
             K=resize_K(k_raw, k_size, (self.height, self.width)), T_cb=bag_rig.T_cb, interval_row=row, gt=gt,
         )
+        self._locate_in_mcap(entry, st)
         return entry, ivs
+
+    def _locate_in_mcap(self, entry: _BagEntry, st: BagStreams) -> None:
+        """Record file offsets of the frames for direct reads (uncompressed mcap only)."""
+        topics = {entry.image_topic} | ({entry.depth_topic} if entry.depth_topic else set())
+        try:
+            offsets = message_offsets(Path(entry.path), topics)
+        except (OSError, ValueError, struct.error):
+            offsets = None
+        files = mcap_files(Path(entry.path))
+        if offsets is None or files is None:
+            return
+
+        def locate(topic: str | None, bag_ns: np.ndarray) -> np.ndarray:
+            table = offsets.get(topic, {}) if topic else {}
+            return np.array([table.get(int(t), (-1, -1)) for t in bag_ns], dtype=np.int64).reshape(-1, 2)
+
+        entry.mcap_paths = [str(f) for f in files]
+        entry.image_loc = locate(entry.image_topic, entry.frame_bag_ns)
+        entry.depth_loc = locate(entry.depth_topic, entry.depth_bag_ns)
+        if entry.depth_topic:
+            entry.depth_type = st.topics[entry.depth_topic][0]
 
     def _rig_from_bag(self, st: BagStreams) -> Rig:
         if not st.tf:
@@ -282,14 +312,64 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_readers"] = {}  # open files are not picklable; each worker opens its own
+        state["_fds"] = {}
         return state
 
     def _reader(self, b: int) -> BagReader:
         if self._reader_pid != os.getpid():  # forked DataLoader worker: do not share file handles
-            self._readers, self._reader_pid = {}, os.getpid()
+            self._readers, self._fds, self._reader_pid = {}, {}, os.getpid()
         if b not in self._readers:
             self._readers[b] = BagReader(self._entries[b].path, default_typestore=self._default_typestore).open()
         return self._readers[b]
+
+    def _fd(self, b: int, file_index: int) -> int:
+        self._reader(b)  # resets the per-process handles after a fork
+        key = (b, file_index)
+        if key not in self._fds:
+            paths = self._entries[b].mcap_paths
+            assert paths is not None
+            self._fds[key] = os.open(paths[file_index], os.O_RDONLY)
+        return self._fds[key]
+
+    def close(self) -> None:
+        """Close the bag files this process opened (reopened on the next access)."""
+        if self._reader_pid == os.getpid():
+            for reader in self._readers.values():
+                reader.close()
+            for fd in self._fds.values():
+                os.close(fd)
+        self._readers, self._fds = {}, {}
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: nothing left to release
+            pass
+
+    def _direct_read(self, b: int, ks: Sequence[int], k_mid: int) -> tuple[list[Any], Any] | None:
+        """Decoded image messages of ``ks`` and the depth message of ``k_mid`` by file offset, or None."""
+        e = self._entries[b]
+        if e.image_loc is None or e.depth_loc is None or e.mcap_paths is None:
+            return None
+        n_files = len(e.mcap_paths)
+        if not all(0 <= int(e.image_loc[k, 0]) < n_files for k in ks):
+            return None
+        reader = self._reader(b)
+        msgs = []
+        for k in ks:
+            fi, off = (int(x) for x in e.image_loc[k])
+            raw = read_message(self._fd(b, fi), off, int(e.frame_bag_ns[k])) if fi >= 0 else None
+            if raw is None:
+                return None
+            msgs.append(reader.deserialize(raw, e.image_type))
+        depth_msg = None
+        if self._has_depth and e.depth_topic is not None and e.depth_bag_ns[k_mid] >= 0:
+            fi, off = (int(x) for x in e.depth_loc[k_mid])
+            raw = read_message(self._fd(b, fi), off, int(e.depth_bag_ns[k_mid])) if 0 <= fi < n_files else None
+            if raw is None:
+                return None
+            depth_msg = reader.deserialize(raw, e.depth_type)
+        return msgs, depth_msg
 
     @staticmethod
     def _decode_rgb(msg: Any, msgtype: str) -> np.ndarray:
@@ -311,6 +391,12 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         e = self._entries[b]
         want = {int(e.frame_stamps_ns[k]): i for i, k in enumerate(ks)}
         k_mid = ks[len(ks) // 2]
+        direct = self._direct_read(b, ks, k_mid)
+        if direct is not None:
+            img_msgs, dmsg = direct
+            if all(header_stamp_ns(m, 0) == int(e.frame_stamps_ns[k]) for m, k in zip(img_msgs, ks)):
+                rgb_direct = [self._resize(self._decode_rgb(m, e.image_type)) for m in img_msgs]
+                return rgb_direct, (None if dmsg is None else self._resize(depth_msg_to_m(dmsg), nearest=True))
         bag_times = [int(e.frame_bag_ns[k]) for k in ks]
         topics = [e.image_topic]
         if self._has_depth and e.depth_topic is not None and e.depth_bag_ns[k_mid] >= 0:

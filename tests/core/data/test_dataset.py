@@ -149,3 +149,16 @@ def test_errors(tmp_path: Path, toy_bag: Path) -> None:
         BagDataset(toy_bag, 16, 32, topics=BagTopics(imu="/imu/other"))
     with pytest.raises(DatasetError, match="2 x too many IMU samples"):
         BagDataset(write_toy_bag(tmp_path / "b3", ToyBagSpec(frames=3)), 16, 32, max_imu_samples=5)
+
+
+def test_direct_mcap_reads_match_range_reads(toy_bag: Path) -> None:
+    ds = BagDataset(toy_bag, 32, 64)
+    entry = ds._entries[0]
+    assert entry.image_loc is not None and (entry.image_loc[:, 1] > 0).all()  # uncompressed mcap: by offset
+    direct = ds[3]
+    entry.image_loc = entry.image_loc + 1  # wrong offsets are detected and fall back to range reads
+    assert ds._direct_read(0, [2, 3, 4], 3) is None
+    fallback = ds[3]
+    for key in ("images", "gt_depth"):
+        assert torch.allclose(direct[key], fallback[key], equal_nan=True, rtol=0, atol=0)
+    ds.close()
