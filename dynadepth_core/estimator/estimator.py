@@ -27,7 +27,13 @@ from dynadepth_core.estimator import filter_state as fs
 from dynadepth_core.estimator.config import EstimatorConfig
 from dynadepth_core.estimator.errors import EstimatorConfigError, EstimatorInputError
 from dynadepth_core.estimator.imu_buffer import ImuBuffer, PushStatus
-from dynadepth_core.estimator.inference import ModelRunner, load_estimator_model, resolve_device, resolve_precision
+from dynadepth_core.estimator.inference import (
+    ModelRunner,
+    load_estimator_model,
+    resolve_device,
+    resolve_precision,
+    set_model_input_size,
+)
 from dynadepth_core.estimator.odometry import (
     OdometryChain,
     gravity_aligned_rotation,
@@ -74,6 +80,7 @@ class Estimator:
             if size is None:
                 raise EstimatorConfigError("set input_size (H, W): the given model does not declare one")
             input_size, self.meta = (int(size[0]), int(size[1])), {"checkpoint": "<in-memory model>"}
+            set_model_input_size(model, input_size)
         self.input_size: tuple[int, int] = input_size
         self.runner = ModelRunner(model, input_size, self.device, dtype, cfg.channels_last, cfg.backend)
         self._T_cb_np = cfg.T_cb.copy()

@@ -18,6 +18,7 @@ k+1 alternate, so the previous frame is kept for the pose net without copying).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -97,8 +98,25 @@ def load_estimator_model(
         meta = dict(meta or {})
         meta.setdefault("checkpoint", str(path))
     size = config.input_size or (int(model_cfg.height), int(model_cfg.width))
+    set_model_input_size(model, size)
     model = model.to(device).eval()
     return model, size, meta
+
+
+def set_model_input_size(model: nn.Module, size: tuple[int, int]) -> None:
+    """Run a DynaDepthModel's (fully convolutional) nets at ``size`` (H, W) instead of its trained size.
+
+    ``DynaDepthModel`` resizes any input to ``cfg.height x cfg.width``; without this a different
+    ``input_size`` would be resized twice. Depth then follows the new resolution (metric depth is
+    per pixel and the intrinsics are rescaled with the image, so the scale is preserved to the
+    extent the nets generalise across resolutions).
+    """
+    cfg: Any = getattr(model, "cfg", None)
+    if not (dataclasses.is_dataclass(cfg) and not isinstance(cfg, type) and hasattr(cfg, "height")):
+        return
+    height, width = getattr(cfg, "height", None), getattr(cfg, "width", None)
+    if (height, width) != tuple(size):
+        setattr(model, "cfg", dataclasses.replace(cfg, height=int(size[0]), width=int(size[1])))  # noqa: B010
 
 
 def _fp32_forward(module: torch.nn.Module) -> None:

@@ -3,10 +3,12 @@ finite outputs, SPD covariances, resolution/intrinsics handling, and the bf16 pa
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorResult
+from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorConfigError, EstimatorResult
 from dynadepth_core.estimator.inference import cpu_has_fast_bf16
 from tests.core.estimator.sim import K_TEST, T_CB, simulate
 from tests.core.estimator.test_replay import textured
@@ -79,3 +81,20 @@ def test_bf16_path_close_to_fp32(fp32_results: list[EstimatorResult]) -> None:
         assert np.isfinite(b.cov_pose).all()
     est = Estimator(EstimatorConfig(checkpoint="random", input_size=(64, 128), precision="auto"))
     assert est.precision == "bf16"
+
+
+def test_checkpoint_loading_and_input_size_override(tmp_path: Path) -> None:
+    from dynadepth_core.nets import build_model, preset_config
+    from dynadepth_core.training.checkpoint import save_checkpoint
+
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, build_model(preset_config("cpu", height=64, width=128)), half=True)
+    est = Estimator(EstimatorConfig(checkpoint=str(path), precision="fp32"))
+    assert est.input_size == (64, 128) and est.meta["checkpoint"] == str(path)
+    est2 = Estimator(EstimatorConfig(checkpoint=str(path), precision="fp32", input_size=(96, 192)))
+    assert est2.input_size == (96, 192)
+    assert est2.runner.model.input_size == (96, 192)  # the nets run at the new size: no double resize
+    (r,) = est2.feed_image(0, textured(0, 96, 192), K_TEST)
+    assert r.depth.shape == (96, 192) and np.isfinite(r.depth).all()
+    with pytest.raises(EstimatorConfigError, match="does not exist"):
+        Estimator(EstimatorConfig(checkpoint=str(tmp_path / "missing.pt")))
