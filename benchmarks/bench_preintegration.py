@@ -145,13 +145,17 @@ def main(argv: list[str] | None = None) -> int:
         "machine": platform.machine(),
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
+        "load_average_1min": os.getloadavg()[0],
+        "cpu_count": os.cpu_count(),
     }
     for name, section in SECTIONS.items():
         out = section(args)
         if out is not None:
             report[name] = out
     pre = report["preintegration"]
-    print(f"preintegration: {pre['intervals']} intervals x {pre['samples']} samples, device {pre['device']}")
+    print(f"preintegration: {pre['intervals']} intervals x {pre['samples']} samples, device {pre['device']}, "
+          f"{report['threads']} torch threads, load average {report['load_average_1min']:.1f} "
+          f"on {report['cpu_count']} cores")
     print(f"{'method':<38}{'time [ms]':>12}{'per interval [us]':>20}")
     rows = [
         ("ours, euler, float64 (batched)", pre["ours_euler_s"]),
