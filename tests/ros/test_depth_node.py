@@ -1,0 +1,164 @@
+"""depth_node in process (no DDS round trip): inputs, optional outputs, resolutions and diagnostics."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from sensor_msgs.msg import Image, Imu, PointCloud2
+from std_msgs.msg import Header
+
+from dynadepth_ros import conversions as conv
+
+W, H = 128, 64
+BASE = ["checkpoint:=random", "input_width:=128", "input_height:=64", "precision:=fp32"]
+
+
+class Captured:
+    """Replaces a publisher's publish() to keep what the node sends."""
+
+    def __init__(self, pub: Any) -> None:
+        self.messages: list[Any] = []
+        pub.publish = self.messages.append
+
+
+@pytest.fixture
+def make_node() -> Iterator[Any]:
+    made: list[tuple[Any, rclpy.Context]] = []
+
+    def factory(*params: str) -> Any:
+        from dynadepth_ros.depth_node import DepthNode
+
+        context = rclpy.Context()
+        args = ["--ros-args"] + [x for p in (*BASE, *params) for x in ("-p", p)]
+        rclpy.init(args=args, context=context)
+        node = DepthNode(context=context)
+        made.append((node, context))
+        return node
+
+    yield factory
+    for node, context in made:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def _K(width: int = W, height: int = H) -> np.ndarray:
+    return np.array([[0.6 * width, 0, (width - 1) / 2], [0, 0.6 * width, (height - 1) / 2], [0, 0, 1.0]])
+
+
+def _imu(node: Any, t_ns: int) -> None:
+    for i in range(11):
+        msg = Imu()
+        msg.header.stamp = conv.ns_to_stamp(t_ns - 50_000_000 + i * 10_000_000)
+        msg.linear_acceleration.y = -9.81
+        node._on_imu(msg)
+
+
+def _frames(node: Any, n: int, compressed: str | None = None, with_imu: bool = True, k0: int = 0) -> list[Any]:
+    rng = np.random.default_rng(1)
+    results = []
+    for k in range(k0, k0 + n):
+        t_ns = 2_000_000_000 + k * 100_000_000
+        if with_imu:
+            _imu(node, t_ns)
+        rgb = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+        header = Header(stamp=conv.ns_to_stamp(t_ns), frame_id="cam_optical")
+        msg = conv.rgb_to_compressed(rgb, header, compressed) if compressed else conv.rgb_to_image(rgb, header, "bgr8")
+        node._on_image(msg)
+        results += node.work_once()
+    return results
+
+
+def test_depth_keeps_header_and_resolution_and_odometry_frames(make_node: Any) -> None:
+    node = make_node()
+    node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header(frame_id="cam_optical")))
+    depth, info, odom, ego = (Captured(p) for p in (node.pub_depth, node.pub_depth_info, node.pub_odom, node.pub_ego))
+    _frames(node, 3)
+    assert len(depth.messages) == 3 and len(odom.messages) == 3
+    assert len(ego.messages) == 2  # no relative motion for the first frame
+    msg: Image = depth.messages[-1]
+    assert (msg.encoding, msg.width, msg.height, msg.header.frame_id) == ("32FC1", W, H, "cam_optical")
+    assert conv.stamp_to_ns(msg.header.stamp) == 2_200_000_000
+    arr = conv.depth_image_to_array(msg)
+    assert np.isfinite(arr).all() and arr.min() > 0
+    np.testing.assert_allclose(np.asarray(info.messages[-1].k).reshape(3, 3), _K())
+    assert (odom.messages[-1].header.frame_id, odom.messages[-1].child_frame_id) == ("odom", "base_link")
+    assert ego.messages[-1].header.frame_id == "cam_optical"
+
+
+def test_compressed_input_and_calibration_at_another_size(make_node: Any) -> None:
+    node = make_node("compressed:=true", "output_resolution:=model", "input_width:=96")
+    # calibrated at twice the image size: K must be halved for the image
+    node._on_camera_info(conv.K_to_camera_info(_K(2 * W, 2 * H), 2 * W, 2 * H, Header()))
+    depth, info = Captured(node.pub_depth), Captured(node.pub_depth_info)
+    results = _frames(node, 2, compressed="png")
+    assert len(results) == 2 and len(depth.messages) == 2
+    assert (depth.messages[-1].width, depth.messages[-1].height) == (96, 64)  # the network's resolution
+    K_out = np.asarray(info.messages[-1].k).reshape(3, 3)
+    assert K_out[0, 0] == pytest.approx(_K()[0, 0] * 96 / W) and K_out[1, 1] == pytest.approx(_K()[1, 1])
+
+
+def _wait_subscribed(pub: Any, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert pub.get_subscription_count() > 0
+
+
+def test_preview_and_points_only_while_subscribed(make_node: Any) -> None:
+    node = make_node("publish.points:=true", "publish.points_stride:=4")
+    node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
+    colored, points = Captured(node.pub_colored), Captured(node.pub_points)
+    _frames(node, 1)
+    assert colored.messages == [] and points.messages == []  # nobody listens: nothing computed
+    listener = rclpy.create_node("listener", context=node.context)
+    listener.create_subscription(Image, "/depth_node/depth/colored", lambda m: None, 10)
+    listener.create_subscription(PointCloud2, "/depth_node/points", lambda m: None, 10)
+    try:
+        _wait_subscribed(node.pub_colored)
+        _wait_subscribed(node.pub_points)
+        _frames(node, 1, k0=1)
+    finally:
+        listener.destroy_node()
+    assert len(colored.messages) == 1 and colored.messages[0].encoding == "rgb8"
+    cloud = points.messages[0]
+    assert cloud.width == (H // 4) * (W // 4)  # every valid pixel of the stride grid
+    assert conv.pointcloud_to_xyz(cloud)[:, 2].min() > 0
+
+
+def _status(node: Any) -> DiagnosticStatus:
+    msg = node.stats.diagnostics(Header(), "depth", node._estimator.stats, dict(node.bad.counts))
+    return msg.status[0]
+
+
+def test_diagnostics_report_fusion_then_vision_only(make_node: Any) -> None:
+    node = make_node()
+    node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
+    _frames(node, 3)
+    node._estimator_stats = node._estimator.stats
+    values = {kv.key: kv.value for kv in _status(node).values}
+    assert values["frames_published"] == "3" and values["vision_only"] == "false"
+    assert values["imu_received"] == "33" and values["filter_health"] == "ok"
+    assert _status(node).level == DiagnosticStatus.OK
+    fresh = make_node()
+    fresh._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
+    _frames(fresh, 3, with_imu=False)
+    status = _status(fresh)
+    values = {kv.key: kv.value for kv in status.values}
+    assert values["vision_only"] == "true" and status.level == DiagnosticStatus.WARN
+    assert "vision-only" in status.message
+
+
+def test_image_before_camera_info_is_skipped_and_counted(make_node: Any) -> None:
+    node = make_node()
+    assert _frames(node, 2) == []
+    assert node.stats.no_camera_info == 2 and node.bad.counts["no_camera_info"] == 2
+    node._on_camera_info(conv.K_to_camera_info(np.zeros((3, 3)), W, H, Header()))  # zero focal length
+    assert node.bad.counts["camera_info"] == 1
+    node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
+    assert len(_frames(node, 1, k0=2)) == 1
