@@ -47,7 +47,7 @@ ekf:                      # initial EKF variances per axis (original implementat
 optim:
   lr: 1.0e-4              # Adam learning rate (paper)
   batch_size: 6           # samples per step and process
-  max_steps: 3000         # step budget (--max-steps overrides)
+  max_steps: 1800         # step budget (--max-steps overrides)
   decay_at: 0.8           # lr x decay_factor from this fraction of max_steps (paper: 15 of 30 epochs = 0.5)
   decay_factor: 0.1       # paper: 1e-4 -> 1e-5
   weight_decay: 0.0
@@ -58,10 +58,10 @@ run:
   precision: bf16         # fp32, bf16 (autocast; CPU AMX) or fp16 (CUDA AMP)
   channels_last: true     # NHWC convolutions (faster with bf16 on CPU)
   num_threads: 1          # torch threads per process (0 = torch default); 2 cores are shared here
-  compile_losses: false   # torch.compile the photometric error (~2.5x faster loss, ~45 s compile)
+  compile_losses: true    # torch.compile the photometric error (~2.5x faster loss, ~45 s compile)
   log_every: 10           # CSV/TensorBoard row every N steps
   checkpoint_every: 100   # checkpoints/last.pt every N steps (atomic) and at the end
-  val_every: 250          # validation on --val-bag every N steps (0 = off)
+  val_every: 200          # validation on --val-bag every N steps (0 = off)
   val_max_samples: 48     # validation samples
   max_nonfinite_in_a_row: 20  # stop after this many consecutive NaN/inf losses
   imagenet_weights: null  # local torchvision ResNet state dict (width-1 encoders only)

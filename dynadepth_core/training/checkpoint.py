@@ -52,6 +52,17 @@ def atomic_torch_save(obj: dict[str, Any], path: str | Path) -> None:
             tmp.unlink()
 
 
+def plain(obj: Any) -> Any:
+    """Recursively convert ``obj`` to what ``torch.load(weights_only=True)`` accepts (others -> str)."""
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [plain(v) for v in obj]
+    if obj is None or isinstance(obj, bool | int | float | torch.Tensor) or type(obj) is str:
+        return obj
+    return str(obj)
+
+
 def save_checkpoint(
     path: str | Path,
     model: DynaDepthModel,
@@ -71,8 +82,8 @@ def save_checkpoint(
         "format": FORMAT,
         "model_config": model.cfg.to_dict(),
         "model_state": state,
-        "train_config": train_config or {},
-        "meta": dict(meta or {}),
+        "train_config": plain(train_config or {}),
+        "meta": plain(dict(meta or {})),
     }
     if resume_state:
         ckpt.update(resume_state)

@@ -301,7 +301,7 @@ class Trainer:
             "bags": list(self.req.bags),
             "val_bags": list(self.req.val_bags),
             "command": self.req.command,
-            "torch": torch.__version__,
+            "torch": str(torch.__version__),
             "input_size": [self.cfg.model.height, self.cfg.model.width],
         }
 

@@ -1,0 +1,80 @@
+"""Flip augmentation: forbidden with IMU terms (the IMU motion is not mirrored); the mirror rule is right.
+
+DESIGN.md section 6, pitfall 3: the original flipped images but kept the unflipped IMU motion. Here
+the trainer turns flips off whenever an IMU term is on, and :func:`mirror_motion` (``M T M``) is
+the motion that matches flipped images (used for the GT motions of flipped samples).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from dynadepth_core.geometry.so3 import make_transform, so3_exp
+from dynadepth_core.geometry.warp import inverse_warp
+from dynadepth_core.losses import photometric_term
+from dynadepth_core.training.config import config_from_dict
+from dynadepth_core.training.data import augment, flip_batch, mirror_motion
+
+H, W = 48, 96
+
+
+def _scene() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Source image, a target rendered from it with a lateral+yaw motion, target depth, K."""
+    g = torch.Generator().manual_seed(0)
+    src = F.interpolate(torch.rand(1, 3, H // 4, W // 4, generator=g), (H, W), mode="bicubic").clamp(0, 1)
+    depth = 6.0 + 4.0 * torch.linspace(0, 1, W).expand(1, 1, H, W)  # a slanted wall, not symmetric
+    K = torch.tensor([[[50.0, 0.0, 47.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]]])
+    T_src_tgt = make_transform(so3_exp(torch.tensor([[0.0, 0.03, 0.01]])), torch.tensor([[0.3, 0.0, 0.5]]))
+    tgt, _ = inverse_warp(src, depth, T_src_tgt, K)
+    return src, tgt, depth, K, T_src_tgt  # type: ignore[return-value]
+
+
+def _loss(src: torch.Tensor, tgt: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T: torch.Tensor) -> float:
+    warped, valid = inverse_warp(src, depth, T, K)
+    return float(photometric_term(tgt, [warped], [valid], None)[0])
+
+
+def test_mirrored_motion_matches_flipped_images_and_the_unmirrored_one_does_not() -> None:
+    src, tgt, depth, K, T = _scene()
+    assert _loss(src, tgt, depth, K, T) < 0.01
+    K_f = K.clone()
+    K_f[0, 0, 2] = (W - 1) - K[0, 0, 2]
+    src_f, tgt_f, depth_f = src.flip(-1), tgt.flip(-1), depth.flip(-1)
+    right = _loss(src_f, tgt_f, depth_f, K_f, mirror_motion(T))
+    wrong = _loss(src_f, tgt_f, depth_f, K_f, T)  # the original code's flipped images + unflipped motion
+    assert right < 0.01
+    assert wrong > 5 * right + 0.02
+    m = mirror_motion(T)
+    assert float(m[0, 0, 3]) == -float(T[0, 0, 3]) and float(m[0, 2, 3]) == float(T[0, 2, 3])
+
+
+def test_flips_are_off_while_imu_terms_are_on() -> None:
+    dynadepth = config_from_dict({"data": {"flip_prob": 1.0}})
+    assert dynadepth.effective_flip_prob() == 0.0
+    for one_term in ({"imu_photo": True, "consistency": False}, {"imu_photo": False, "consistency": True}):
+        cfg = config_from_dict({"data": {"flip_prob": 1.0}, "method": {**one_term, "vg": False}})
+        assert cfg.effective_flip_prob() == 0.0
+    vision = config_from_dict(
+        {
+            "data": {"flip_prob": 1.0},
+            "method": {"imu_photo": False, "consistency": False, "use_ekf": False, "vg": False},
+        }
+    )
+    assert vision.effective_flip_prob() == 1.0
+
+
+def test_augment_flips_images_intrinsics_and_gt_motion_together() -> None:
+    imgs = torch.rand(2, 3, 3, H, W)
+    K = torch.tensor([[50.0, 0.0, 40.0], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]]).expand(2, 3, 3).clone()
+    T = torch.eye(4).expand(2, 4, 4).clone()
+    T[:, 0, 3] = 1.0
+    batch = {"images": imgs, "K": K, "gt_T_ck_ck1": T}
+    out, net_in = augment(batch, torch.Generator().manual_seed(0), flip_prob=0.0, jitter=False)
+    assert torch.equal(out["images"], imgs) and torch.equal(net_in, imgs)
+    flipped = flip_batch(batch, torch.tensor([True, False]))
+    assert torch.equal(flipped["images"][0], imgs[0].flip(-1)) and torch.equal(flipped["images"][1], imgs[1])
+    assert float(flipped["K"][0, 0, 2]) == W - 1 - 40.0 and float(flipped["K"][1, 0, 2]) == 40.0
+    assert float(flipped["gt_T_ck_ck1"][0, 0, 3]) == -1.0 and float(flipped["gt_T_ck_ck1"][1, 0, 3]) == 1.0
+    _, jittered = augment(batch, torch.Generator().manual_seed(0), flip_prob=0.0, jitter=True)
+    assert not torch.equal(jittered, imgs) and float(jittered.min()) >= 0.0 and float(jittered.max()) <= 1.0

@@ -1,0 +1,134 @@
+"""The training loop on a tiny synthetic bag: the loss falls, resume is exact, NaN steps are skipped."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from dynadepth_core.cli.main import main as cli_main
+from dynadepth_core.training import step as step_module
+from dynadepth_core.training.config import config_from_dict
+from dynadepth_core.training.data import collate
+from dynadepth_core.training.errors import TrainingError
+from dynadepth_core.training.logger import read_metrics
+from dynadepth_core.training.step import TrainForward, compute_losses
+from dynadepth_core.training.trainer import Trainer, TrainRequest
+
+from .conftest import tiny_config_dict
+
+
+def make_trainer(tmp: Path, datasets: tuple[Any, Any], resume: bool = False, **sections: dict[str, Any]) -> Trainer:
+    cfg = config_from_dict(tiny_config_dict(**sections))
+    req = TrainRequest(bags=["tiny"], out_dir=tmp, resume=resume, device="cpu", quiet=True)
+    return Trainer(cfg, req, datasets=datasets)
+
+
+def fixed_batch_loss(trainer: Trainer, batch: dict[str, torch.Tensor]) -> float:
+    fwd = TrainForward(trainer.model, False)
+    trainer.model.train()
+    with torch.no_grad():
+        loss, _ = compute_losses(trainer.opts, trainer.model, batch, fwd(batch["images"]), trainer.noise)
+    return float(loss)
+
+
+def test_a_few_steps_reduce_the_loss(tmp_path: Path, tiny_datasets: tuple[Any, Any]) -> None:
+    trainer = make_trainer(
+        tmp_path / "run",
+        tiny_datasets,
+        optim={"max_steps": 25, "decay_at": 1.0},
+        run={"val_every": 25, "checkpoint_every": 25},
+    )
+    batch = collate([tiny_datasets[0][i] for i in range(4)])
+    before = fixed_batch_loss(trainer, batch)
+    summary = trainer.run()
+    after = fixed_batch_loss(trainer, batch)
+    assert after < 0.9 * before
+    rows = read_metrics(tmp_path / "run" / "metrics.csv")
+    assert len(rows) == 25 and rows[-1]["step"] == "25"
+    assert float(rows[-1]["loss_imu"]) > 0 and float(rows[-1]["ekf_gain"]) >= 0 and rows[-1]["val_abs_rel"]
+    assert summary["step"] == 25 and (tmp_path / "run" / "model.pt").exists()
+    assert list((tmp_path / "run" / "tensorboard").glob("events.out.tfevents.*"))
+    assert (tmp_path / "run" / "config.yaml").read_text().startswith("# resolved training config")
+
+
+class Killed(Exception):
+    pass
+
+
+def test_resume_after_a_kill_reproduces_the_uninterrupted_run(
+    tmp_path: Path, tiny_datasets: tuple[Any, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    straight = make_trainer(tmp_path / "a", tiny_datasets)
+    straight.run()
+    final_a = {k: v.clone() for k, v in straight.model.state_dict().items()}
+
+    interrupted = make_trainer(tmp_path / "b", tiny_datasets)
+    real_step = Trainer.train_step
+
+    def dying_step(self: Trainer, batch: dict[str, torch.Tensor]) -> tuple[bool, dict[str, float]]:
+        if self.step == 4:  # after the checkpoint at step 3, in the middle of step 5
+            raise Killed
+        return real_step(self, batch)
+
+    monkeypatch.setattr(Trainer, "train_step", dying_step)
+    with pytest.raises(Killed):
+        interrupted.run()
+    monkeypatch.setattr(Trainer, "train_step", real_step)
+    resumed = make_trainer(tmp_path / "b", tiny_datasets, resume=True)
+    assert resumed.step == 3
+    resumed.run()
+    for k, v in resumed.model.state_dict().items():
+        assert torch.equal(v, final_a[k]), k
+    rows_a = read_metrics(tmp_path / "a" / "metrics.csv")
+    rows_b = read_metrics(tmp_path / "b" / "metrics.csv")
+    assert [r["step"] for r in rows_b] == [str(i) for i in range(1, 7)]
+    assert [r["loss"] for r in rows_b] == [r["loss"] for r in rows_a]
+
+
+def test_a_second_run_into_the_same_directory_needs_resume(tmp_path: Path, tiny_datasets: tuple[Any, Any]) -> None:
+    make_trainer(tmp_path, tiny_datasets, optim={"max_steps": 1}).run()
+    with pytest.raises(TrainingError, match="--resume"):
+        make_trainer(tmp_path, tiny_datasets)
+
+
+def test_non_finite_losses_are_skipped_then_stop(
+    tmp_path: Path, tiny_datasets: tuple[Any, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    trainer = make_trainer(tmp_path, tiny_datasets, optim={"max_steps": 10}, run={"max_nonfinite_in_a_row": 3})
+    before = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    real = step_module.compute_losses
+
+    def nan_losses(*args: Any, **kw: Any) -> tuple[torch.Tensor, dict[str, float]]:
+        loss, logs = real(*args, **kw)
+        return loss * float("nan"), logs
+
+    monkeypatch.setattr("dynadepth_core.training.trainer.compute_losses", nan_losses)
+    with (
+        pytest.warns(UserWarning, match="non-finite"),
+        pytest.raises(TrainingError, match="3 non-finite losses in a row"),
+    ):
+        trainer.run()
+    for k, v in trainer.model.state_dict().items():
+        if v.is_floating_point() and "running" not in k:
+            assert torch.equal(v, before[k]), k
+
+
+def test_vision_only_and_no_ekf_variants_train(tmp_path: Path, tiny_datasets: tuple[Any, Any]) -> None:
+    off = {"imu_photo": False, "consistency": False, "use_ekf": False, "vg": False}
+    s = make_trainer(tmp_path / "v", tiny_datasets, method=off, optim={"max_steps": 2}).run()
+    assert s["step"] == 2
+    rows = read_metrics(tmp_path / "v" / "metrics.csv")
+    assert rows[-1]["loss_imu"] == "0" and rows[-1]["ekf_gain"] == ""
+    s = make_trainer(tmp_path / "n", tiny_datasets, method={"use_ekf": False}, optim={"max_steps": 2}).run()
+    assert float(read_metrics(tmp_path / "n" / "metrics.csv")[-1]["loss_imu"]) > 0
+
+
+def test_cli_names_a_bad_config_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("optim:\n  lerning_rate: 0.1\n")
+    code = cli_main(["train", "--config", str(cfg), "--bag", str(tmp_path), "--out", str(tmp_path / "run")])
+    assert code == 2
+    assert "unknown config key 'optim.lerning_rate'" in capsys.readouterr().err
