@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -91,3 +94,25 @@ def test_training_curves_are_read_tolerantly(tmp_path: Path) -> None:
     assert curves["abs_rel"] == ([0.0, 2.0], [0.5, 0.2])
     assert curves["variance"]["ego_cov_mean"] == ([0.0, 1.0], [3.0, 2.0])
     assert read_training_curves(tmp_path / "missing") is None
+
+
+def test_markdown_tables_from_result_files(tmp_path: Path) -> None:
+    from dynadepth_core.evaluation.tables import main
+
+    metrics = {k: 0.25 for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")}
+    block = {"rpe_trans_m": 0.05, "rpe_rot_deg": 0.1, "ate_m": 1.5, "nees": 6.2,
+             "within_sigma": {"1sigma": 0.7, "2sigma": 0.95, "3sigma": 1.0}}
+    depth = {"median_scaled": metrics, "metric": metrics, "scale_ratio": {"mean": 1.02, "std": 0.07}}
+    data = {"frames": 3, "depth": depth,
+            "ego_motion": {"fused": block, "vision": block, "imu": {**block, "nees": None, "within_sigma": None}},
+            "translation_uncertainty": {"vision": {"mean_abs_t_m": [0.02, 0.01, 0.8],
+                                                   "mean_var_t_m2": [7.5, 5.2, 0.1]}}}
+    (tmp_path / "dyna.json").write_text(json.dumps(data))
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main([str(tmp_path / "dyna.json")]) == 0
+    text = buf.getvalue()
+    assert "| dyna | median-scaled | 1.020 ± 0.070 | 0.250 |" in text
+    assert "| dyna | imu | 0.050 | 0.100 | 1.500 | – | – | – | – |" in text
+    assert "| dyna | mean var t [m²] | 7.500 | 5.200 | 0.100 |" in text
+    assert main([str(tmp_path / "missing.json")]) == 2
