@@ -1,7 +1,7 @@
 """Benchmark: per-frame cost of the estimator, split into nets vs IMU/EKF, fp32 vs bf16 (vs fp16).
 
 Usage: ``.venv/bin/python -m benchmarks.bench_estimator [--frames 10] [--warmup 3]
-[--presets paper cpu] [--precisions fp32 bf16] [--checkpoint CKPT] [--device cpu|cuda]
+[--presets paper cpu] [--precisions fp32 bf16] [--checkpoint CKPT] [--device cpu|cuda] [--backend eager|compile]
 [--imu-hz 1000] [--cam-hz 30] [--out out/bench/estimator.json]``
 
 Sections (one run, side by side):
@@ -86,7 +86,7 @@ def bench_nets(args: argparse.Namespace) -> list[dict[str, Any]]:
                 continue
             cfg = EstimatorConfig(
                 checkpoint=args.checkpoint or "random", random_preset=preset, precision=precision,
-                device=args.device, T_cb=T_CB, vg_init="static",
+                device=args.device, T_cb=T_CB, vg_init="static", backend=args.backend,
             )
             est = Estimator(cfg)
             res = run_stream(est, args.warmup + args.frames, args.cam_hz, args.imu_hz, (h, w))[1 + args.warmup :]
@@ -156,6 +156,8 @@ def main() -> None:
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16", "fp16"])
     parser.add_argument("--checkpoint", default=None, help="a trained checkpoint instead of random weights")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--backend", default="eager", choices=["eager", "compile"],
+                        help="torch.compile the nets (the first frames compile; raise --warmup)")
     parser.add_argument("--imu-hz", type=float, default=1000.0)
     parser.add_argument("--cam-hz", type=float, default=30.0)
     parser.add_argument("--skip-nets", action="store_true", help="only the IMU/EKF section")

@@ -262,13 +262,13 @@ class ModelRunner:
             if out_size is not None and tuple(out_size) != (self.height, self.width):
                 depth = F.interpolate(depth, size=tuple(out_size), mode="bilinear", align_corners=False)
             arr = depth[0, 0].to("cpu", torch.float32).numpy()
-        arr = np.ascontiguousarray(arr)
+        if not arr.flags.writeable or not arr.flags.c_contiguous:
+            arr = np.array(arr, dtype=np.float32, order="C")
         bad = ~np.isfinite(arr) | (arr <= 0)
         if max_depth_m is not None:
             bad |= arr > max_depth_m
         if bad.any():
-            arr = arr.copy()
-            arr[bad] = np.nan
+            arr[bad] = np.nan  # in place: the network output is a fresh tensor every frame
         return arr
 
 
