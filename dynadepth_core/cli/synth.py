@@ -72,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         supersample=args.supersample,
         style_index=args.style,
         rig=load_rig(args.rig),
+        render_right=args.kitti_raw is not None,  # KITTI layout has image_03 (right camera)
     )
     if args.workers < 1:
         raise SynthError(f"--workers {args.workers}: use 1 or more processes")

@@ -312,7 +312,8 @@ def _write_images(
         written = 0
         for index, stamp in frames[cam]:
             bar.update(1)
-            img = cv2.imread(str(opts.drive_dir / f"image_{cam}" / "data" / f"{index:010d}.png"), cv2.IMREAD_COLOR)
+            png = opts.drive_dir / f"image_{cam}" / "data" / f"{index:010d}.png"
+            img = cv2.imread(str(png), cv2.IMREAD_COLOR) if png.is_file() else None
             if img is None:
                 summary.skipped[f"image_{cam}: missing or unreadable png"] += 1
                 continue
