@@ -31,16 +31,16 @@ def test_unknown_key_is_named(tmp_path: Path) -> None:
     path.write_text(yaml.safe_dump({"optim": {"lerning_rate": 1e-4}}))
     with pytest.raises(TrainConfigError, match=r"bad\.yaml.*unknown config key 'optim\.lerning_rate'"):
         load_config(path)
-    with pytest.raises(TrainConfigError, match="unknown config key 'model.hieght'"):
+    with pytest.raises(TrainConfigError, match=r"unknown config key 'model\.hieght'"):
         config_from_dict({"model": {"hieght": 96}})
     with pytest.raises(TrainConfigError, match="unknown config key 'trainer'"):
         config_from_dict({"trainer": {}})
 
 
 def test_bad_values_are_named() -> None:
-    with pytest.raises(TrainConfigError, match="'optim.batch_size' must be an integer"):
+    with pytest.raises(TrainConfigError, match=r"'optim\.batch_size' must be an integer"):
         config_from_dict({"optim": {"batch_size": 2.5}})
-    with pytest.raises(TrainConfigError, match="method.velocity_source"):
+    with pytest.raises(TrainConfigError, match=r"method\.velocity_source"):
         config_from_dict({"method": {"velocity_source": "radar"}})
     with pytest.raises(TrainConfigError, match="vg_net"):
         config_from_dict({"model": {"vg_net": "none"}, "method": {"velocity_source": "net"}})
