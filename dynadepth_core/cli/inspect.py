@@ -15,7 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from dynadepth_core.data.schema import DEFAULT_TOPICS, BagTopics
+from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="camera-IMU clock offset, t_imu = t_cam + offset [ns] (default 0)")
     parser.add_argument("--typestore", default=None,
                         help="typestore for bags without message definitions: humble, jazzy, kilted, noetic")
+    parser.add_argument("--topics", default=None, metavar="MAPPING",
+                        help="topic/frame mapping of bags from other tools: kitti2bag, kitti2mcap, dynadepth_kitti "
+                             "(config/mappings/) or a YAML path; default: detected from the bag's topics")
     parser.add_argument("--intervals", action="store_true", help="print every frame interval, not only rejections")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the reports as JSON")
 
@@ -48,6 +51,26 @@ def _write_json_atomic(path: Path, data: object) -> None:
     with os.fdopen(fd, "w") as fh:
         json.dump(data, fh, indent=1)
     os.replace(tmp, path)
+
+
+def _topics_for(
+    bag: str, explicit: BagTopics, mapping: str | None, typestore: str | None
+) -> tuple[BagTopics, FrameIds]:
+    """Apply ``--topics`` (or a mapping detected from the bag's topic names) to the explicit options."""
+    from dynadepth_core.data.bag_reader import BagReader
+    from dynadepth_core.data.topic_mapping import resolve_topics
+
+    try:
+        with BagReader(bag, default_typestore=typestore) as reader:
+            available = list(reader.topics())
+    except Exception:  # a damaged bag: let inspect_bag report it with the explicit names
+        return explicit, DEFAULT_FRAMES
+    topics, found = resolve_topics(explicit, mapping, available)
+    if found is not None and found.name != "dynadepth":
+        print(f"dynadepth inspect: {bag}: reading with topic mapping {found.name!r}", file=sys.stderr)
+        if (warning := found.low_rate_warning()) is not None:
+            print(f"dynadepth inspect: warning: {warning}", file=sys.stderr)
+    return topics, (found.frames if found is not None else DEFAULT_FRAMES)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,8 +84,10 @@ def run(args: argparse.Namespace) -> int:
     reports = []
     status = 0
     for bag in args.bags:
+        bag_topics, bag_frames = _topics_for(bag, topics, args.topics, args.typestore)
         rep = inspect_bag(
-            bag, topics=topics, max_imu_gap_s=args.max_imu_gap_s, min_imu_samples=args.min_imu_samples,
+            bag, topics=bag_topics, frames=bag_frames, max_imu_gap_s=args.max_imu_gap_s,
+            min_imu_samples=args.min_imu_samples,
             time_offset_ns=args.time_offset_ns, default_typestore=args.typestore, progress=sys.stderr.isatty(),
         )
         print(format_report(rep, show_intervals=args.intervals))

@@ -139,3 +139,25 @@ def detect_mapping(topic_names: Iterable[str]) -> TopicMapping | None:
         if {mapping.topics.image, mapping.topics.imu} <= names:
             return mapping
     return None
+
+
+def merge_topics(explicit: BagTopics, mapping: TopicMapping | None) -> BagTopics:
+    """Per field: the explicit name where it differs from the schema default, else the mapping's."""
+    if mapping is None:
+        return explicit
+    values = {}
+    for f in dataclasses.fields(BagTopics):
+        mine = getattr(explicit, f.name)
+        values[f.name] = mine if mine != getattr(DEFAULT_TOPICS, f.name) else getattr(mapping.topics, f.name)
+    return BagTopics(**values)
+
+
+def resolve_topics(
+    explicit: BagTopics, mapping_spec: str | None, available: Iterable[str]
+) -> tuple[BagTopics, TopicMapping | None]:
+    """Topics to read from a bag with ``available`` topics: ``--topics`` if given, else a detected preset.
+
+    Explicit per-topic options (those not equal to the schema default) always win.
+    """
+    mapping = load_mapping(mapping_spec) if mapping_spec else detect_mapping(available)
+    return merge_topics(explicit, mapping), mapping
