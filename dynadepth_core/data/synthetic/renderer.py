@@ -80,17 +80,24 @@ def _wedge_cull(
 
 
 def _hit_boxes(o: torch.Tensor, d: torch.Tensor, geom: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Nearest entry ``t (R,)`` and box index ``(R,)`` of rays ``d (R, 3)`` from ``o (3,)``."""
+    """Nearest entry ``t (R,)`` and box index ``(R,)`` of rays ``d (R, 3)`` from ``o (3,)``.
+
+    Slab test per axis on (R, N) tensors (no (R, N, 3) stacking: reductions over a size-3 axis
+    are several times slower in torch than elementwise min/max).
+    """
     inv = 1.0 / d
-    lo = geom[:, 0::2] - o  # (N, 3): xmin, ymin, zmin
+    lo = geom[:, 0::2] - o  # (N, 3): xmin, ymin, zmin relative to the origin
     hi = geom[:, 1::2] - o
-    t0 = inv[:, None, :] * lo[None]
-    t1 = inv[:, None, :] * hi[None]
-    t_near = torch.minimum(t0, t1).amax(-1)
-    t_far = torch.maximum(t0, t1).amin(-1)
+    t_near = t_far = None
+    for a in range(3):
+        ia = inv[:, a : a + 1]
+        t0, t1 = ia * lo[:, a], ia * hi[:, a]
+        mn, mx = torch.minimum(t0, t1), torch.maximum(t0, t1)
+        t_near = mn if t_near is None else torch.maximum(t_near, mn)
+        t_far = mx if t_far is None else torch.minimum(t_far, mx)
+    assert t_near is not None and t_far is not None
     hit = (t_near <= t_far) & (t_near > _EPS_T)
-    t = torch.where(hit, t_near, _INF)
-    return t.min(1)
+    return torch.where(hit, t_near, _INF).min(1)
 
 
 def _hit_cylinders(o: torch.Tensor, d: torch.Tensor, geom: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -147,7 +154,7 @@ class Renderer:
         width: int,
         height: int,
         supersample: int = 2,
-        strip_px: int = 16,
+        strip_px: int = 32,
         max_dist_m: float = 400.0,
     ) -> None:
         if width < 8 or height < 8:
@@ -237,9 +244,11 @@ class Renderer:
         return out
 
     def _faces(self, o: torch.Tensor, d: torch.Tensor, hits: Hits, prims: dict[int, PrimitiveSet]) -> Hits:
-        is_box = hits.kind == KIND_BOX
-        if bool(is_box.any()):
-            hits.face[is_box] = _box_face(o, d[is_box], hits.t[is_box], prims[KIND_BOX].geom[hits.index[is_box]])
+        box = torch.nonzero(hits.kind == KIND_BOX).squeeze(1)
+        if box.numel():
+            geom = prims[KIND_BOX].geom.index_select(0, hits.index.index_select(0, box))
+            face = _box_face(o, d.index_select(0, box), geom)
+            hits.face.index_copy_(0, box, face)
         return hits
 
     def render(self, T_wc: np.ndarray, t_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -284,7 +293,7 @@ class Renderer:
         for j, (a, b) in enumerate(cols):
             sel = e_idx[(e_col >= a) & (e_col < b)]
             if sel.numel():
-                groups.append((j, _no_zero((d_flat[sel][:, None, :] + off[None]).reshape(-1, 3))))
+                groups.append((j, _no_zero((d_flat.index_select(0, sel)[:, None, :] + off[None]).reshape(-1, 3))))
                 order.append(sel)
         res2 = self._cast_groups(o, groups, masks, prims)
         if order:
@@ -313,11 +322,11 @@ class Renderer:
         # Shade interior pixels once (pixel footprint) and silhouette supersamples (sub-pixel footprint).
         interior = torch.nonzero(~edge.reshape(-1)).squeeze(1)
         rgb = torch.empty(H * W, 3)
-        c_int = self.shader.shade(_take(centre, interior), d_flat[interior], o, prims, self.fx)
-        rgb[interior] = c_int
+        c_int = self.shader.shade(_take(centre, interior), d_flat.index_select(0, interior), o, prims, self.fx)
+        rgb.index_copy_(0, interior, c_int)
         if e_sorted.numel():
             c_sub = self.shader.shade(sub, d2, o, prims, self.fx * self.ss)
-            rgb[e_sorted] = c_sub.view(-1, S, 3).mean(1)
+            rgb.index_copy_(0, e_sorted, c_sub.view(-1, S, 3).mean(1))
         # Depth: the centre ray's z-depth where the whole pixel sees one face.
         depth = centre.t.clone()
         if e_sorted.numel():
@@ -333,7 +342,7 @@ def _no_zero(d: torch.Tensor) -> torch.Tensor:
 
 
 def _take(h: Hits, i: torch.Tensor) -> Hits:
-    return Hits(h.t[i], h.kind[i], h.index[i], h.face[i])
+    return Hits(*(a.index_select(0, i) for a in (h.t, h.kind, h.index, h.face)))
 
 
 def _hit_key(h: Hits) -> torch.Tensor:
@@ -355,7 +364,7 @@ def _silhouettes(key: torch.Tensor) -> torch.Tensor:
     return edge
 
 
-def _box_face(o: torch.Tensor, d: torch.Tensor, t: torch.Tensor, geom: torch.Tensor) -> torch.Tensor:
+def _box_face(o: torch.Tensor, d: torch.Tensor, geom: torch.Tensor) -> torch.Tensor:
     """Face id (R,) 0..5 (-x, +x, -y, +y, -z, +z) through which each ray enters its box."""
     inv = 1.0 / d
     t0 = (geom[:, 0::2] - o) * inv

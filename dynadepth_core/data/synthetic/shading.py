@@ -41,6 +41,8 @@ MaterialFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, t
 """(points (M, 3), normals (M, 3), footprints (M,), base colours (M, 3), params (M, 4)) -> albedo (M, 3)."""
 
 _KIND_GROUND, _KIND_BOX, _KIND_CYL, _KIND_SPH = 1, 2, 3, 4
+_UP = torch.tensor([[0.0, 0.0, 1.0]])
+N_MATERIALS = 13
 _FACE_NORMALS = torch.tensor(
     [[-1.0, 0, 0], [1.0, 0, 0], [0, -1.0, 0], [0, 1.0, 0], [0, 0, -1.0], [0, 0, 1.0]], dtype=torch.float32
 )
@@ -61,6 +63,13 @@ class Shader:
         self.sun = sun / sun.norm()
         self.ambient = st.ambient
         self.horizon, self.zenith = _col(st.sky_horizon), _col(st.sky_zenith)
+        # Scene-wide tables: row 0 is the road plane, then boxes, cylinders, spheres.
+        sets = (scene.boxes, scene.cylinders, scene.spheres)
+        sizes = [len(ps) for ps in sets]
+        self.offsets = torch.tensor([0, 0, 1, 1 + sizes[0], 1 + sizes[0] + sizes[1]], dtype=torch.int64)
+        self.mat_table = torch.cat([torch.tensor([ROAD])] + [ps.material for ps in sets])
+        self.color_table = torch.cat([torch.zeros(1, 3)] + [ps.color for ps in sets])
+        self.param_table = torch.cat([torch.zeros(1, 4)] + [ps.param for ps in sets])
         rng = torch.Generator().manual_seed(scene.seed * 31 + 5)
         # Crosswalks at a few street positions.
         x0, x1 = scene.x_range
@@ -80,29 +89,24 @@ class Shader:
         solid = torch.nonzero(~sky).squeeze(1)
         if solid.numel() == 0:
             return out
-        t, kind, idx, face = hits.t[solid], hits.kind[solid], hits.index[solid], hits.face[solid]
-        ds = d[solid]
+        # index_select rather than x[idx]: several times faster on CPU for long index tensors.
+        t, kind, idx, face = (a.index_select(0, solid) for a in (hits.t, hits.kind, hits.index, hits.face))
+        ds = d.index_select(0, solid)
         p = o + t[:, None] * ds
-        n = torch.zeros_like(p)
-        mat = torch.full_like(kind, ROAD)
-        color = torch.zeros_like(p)
-        param = torch.zeros((p.shape[0], 4), dtype=torch.float32)
-        for k, ps in prims.items():
-            m = kind == k
-            if not bool(m.any()):
+        gid = self.offsets[kind] + idx  # row in the scene-wide material tables (0 = the road plane)
+        mat, color, param = (tab.index_select(0, gid) for tab in (self.mat_table, self.color_table, self.param_table))
+        n = _FACE_NORMALS.index_select(0, face)  # boxes; the ground has face 0 -> fixed below
+        n = torch.where((kind == _KIND_GROUND)[:, None], _UP, n)
+        for k in (_KIND_CYL, _KIND_SPH):
+            m = torch.nonzero(kind == k).squeeze(1)
+            if m.numel() == 0:
                 continue
-            i = idx[m]
-            mat[m], color[m], param[m] = ps.material[i], ps.color[i], ps.param[i]
-            if k == _KIND_BOX:
-                n[m] = _FACE_NORMALS[face[m]]
-            elif k == _KIND_CYL:
-                g = ps.geom[i]
+            g = prims[k].geom[idx[m]]
+            if k == _KIND_CYL:
                 rad = p[m, :2] - g[:, :2]
                 n[m] = torch.cat((rad / g[:, 2:3], torch.zeros_like(rad[:, :1])), 1)
             else:
-                g = ps.geom[i]
                 n[m] = (p[m] - g[:, :3]) / g[:, 3:4]
-        n[kind == _KIND_GROUND] = torch.tensor([0.0, 0.0, 1.0])
         dn = ds.norm(dim=1)
         dist = t * dn
         cos_i = ((ds * n).sum(1).abs() / dn).clamp(min=0.02)
@@ -110,21 +114,29 @@ class Shader:
         # footprint is stretched by 1/cos along the view direction only).
         fp = dist / fx_px / cos_i.sqrt()
         vertical = n[:, 2].abs() < 0.5
-        # Vertical box faces: sidewalk slabs show a kerb, cars' cabins show glass, ...
+        # Vertical faces of sidewalk slabs are kerbs; horizontal faces of buildings are roofs.
         is_box = kind == _KIND_BOX
         mat = torch.where(is_box & vertical & (mat == SIDEWALK), KERB, mat)
         mat = torch.where(is_box & ~vertical & (mat == FACADE), ROOF, mat)
-        alb = torch.empty_like(p)
-        for m_id, fn in self._materials().items():
-            sel = mat == m_id
-            if bool(sel.any()):
-                alb[sel] = fn(p[sel], n[sel], fp[sel], color[sel], param[sel])
+        # Evaluate each material on a contiguous slice (one sort instead of a mask per material).
+        order = torch.sort(mat.to(torch.int16), stable=True).indices
+        counts = torch.bincount(mat, minlength=N_MATERIALS).tolist()
+        ps_, ns_, fps_, cs_, qs_ = (a.index_select(0, order) for a in (p, n, fp, color, param))
+        parts, start = [], 0
+        fns = self._materials()
+        for m_id, cnt in enumerate(counts):
+            if cnt == 0:
+                continue
+            sl = slice(start, start + cnt)
+            parts.append(fns[m_id](ps_[sl], ns_[sl], fps_[sl], cs_[sl], qs_[sl]))
+            start += cnt
+        alb = torch.empty_like(p).index_copy_(0, order, torch.cat(parts))
         # Lambert sun + ambient + sky light (view independent).
         lam = (n @ self.sun).clamp(min=0.0)
         light = self.ambient + (1.0 - self.ambient) * lam + 0.08 * n[:, 2].clamp(min=0.0)
         rgb = alb * light[:, None]
         haze = 1.0 - torch.exp(-dist / 700.0)
-        out[solid] = torch.lerp(rgb, self.horizon.expand_as(rgb), haze[:, None])
+        out.index_copy_(0, solid, torch.lerp(rgb, self.horizon.expand_as(rgb), haze[:, None]))
         return out
 
     def _materials(self) -> dict[int, MaterialFn]:

@@ -45,7 +45,15 @@ class ValueNoise:
 
     def __init__(self, seed: int) -> None:
         g = torch.Generator().manual_seed(int(seed) & 0x7FFFFFFF)
-        self.table = (torch.rand(self.SIZE * self.SIZE, generator=g) * 2 - 1).contiguous()
+        n = self.SIZE
+        table = torch.rand(n, n, generator=g) * 2 - 1
+        # Each row holds the 4 lattice corners of a cell (v, u), (v, u+1), (v+1, u), (v+1, u+1):
+        # one gather per sample instead of four.
+        self.corners = (
+            torch.stack((table, table.roll(-1, 1), table.roll(-1, 0), table.roll((-1, -1), (0, 1))), -1)
+            .reshape(n * n, 4)
+            .contiguous()
+        )
 
     def sample(self, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """Noise at lattice coordinates (u, v) (N,) each -> (N,)."""
@@ -54,14 +62,10 @@ class ValueNoise:
         tu = tu * tu * (3 - 2 * tu)
         tv = tv * tv * (3 - 2 * tv)
         m = self.SIZE - 1
-        iu = fu.to(torch.int64) & m
-        iv = fv.to(torch.int64) & m
-        iu1 = (iu + 1) & m
-        row0 = iv * self.SIZE
-        row1 = ((iv + 1) & m) * self.SIZE
-        tab = self.table
-        a = torch.lerp(tab[row0 + iu], tab[row0 + iu1], tu)
-        b = torch.lerp(tab[row1 + iu], tab[row1 + iu1], tu)
+        cell = ((fv.to(torch.int64) & m) << 8) | (fu.to(torch.int64) & m)
+        c = self.corners.index_select(0, cell)  # (N, 4); index_select is ~3x faster than c[cell]
+        a = torch.lerp(c[:, 0], c[:, 1], tu)
+        b = torch.lerp(c[:, 2], c[:, 3], tu)
         return torch.lerp(a, b, tv)
 
     def fbm(
