@@ -6,7 +6,8 @@ Usage: ``.venv/bin/python -m benchmarks.bench_estimator [--frames 10] [--warmup 
 
 Sections (one run, side by side):
 1. ``nets``: the full ``Estimator`` on a synthetic camera + IMU stream, per preset (paper 640x192,
-   cpu 320x96) and precision: mean / p50 / p95 of preprocess, nets, imu_ekf, postprocess and total
+   cpu 320x96) and precision (all precisions fed frame by frame in lockstep, so background load
+   affects them alike): mean / p50 / p95 of preprocess, nets, imu_ekf, postprocess and total
    per frame, frames/s, and the speed-up against fp32 eager of the same model in the same run.
    Models are randomly initialised (``checkpoint="random"``: same architecture and FLOPs as a
    trained one) unless ``--checkpoint`` is given.
@@ -55,20 +56,30 @@ def images(n: int, h: int, w: int) -> list[np.ndarray]:
     return [np.ascontiguousarray(base[:, 8 * k : 8 * k + w]) for k in range(n)]
 
 
-def run_stream(est: Estimator, frames: int, cam_hz: float, imu_hz: float, hw: tuple[int, int]) -> list[Any]:
+def run_streams(ests: list[Estimator], frames: int, cam_hz: float, imu_hz: float,
+                hw: tuple[int, int]) -> list[list[Any]]:
+    """Feed the same stream to several estimators in lockstep (frame by frame, interleaved), so
+    that load from other processes hits every configuration alike; returns each one's results."""
     frame_ns, imu_ns, gyro, accel = stream(frames, cam_hz, imu_hz)
     h, w = hw
     K = np.array([[0.58 * w, 0.0, w / 2], [0.0, 1.92 * h, h / 2], [0.0, 0.0, 1.0]])
     imgs = images(frames, h, w)
     events = sorted([(int(t), 0, i) for i, t in enumerate(imu_ns)] + [(int(t), 1, k) for k, t in enumerate(frame_ns)])
-    results = []
+    results: list[list[Any]] = [[] for _ in ests]
     for t, kind, i in events:
-        if kind == 0:
-            est.feed_imu(t, gyro[i], accel[i])
-            results += est.poll()
-        else:
-            results += est.feed_image(t, imgs[i], K)
-    return results + est.flush()
+        for est, out in zip(ests, results):
+            if kind == 0:
+                est.feed_imu(t, gyro[i], accel[i])
+                out += est.poll()
+            else:
+                out += est.feed_image(t, imgs[i], K)
+    for est, out in zip(ests, results):
+        out += est.flush()
+    return results
+
+
+def run_stream(est: Estimator, frames: int, cam_hz: float, imu_hz: float, hw: tuple[int, int]) -> list[Any]:
+    return run_streams([est], frames, cam_hz, imu_hz, hw)[0]
 
 
 def _stats(values: list[float]) -> dict[str, float]:
@@ -80,23 +91,25 @@ def bench_nets(args: argparse.Namespace) -> list[dict[str, Any]]:
     rows = []
     for preset in args.presets:
         h, w = preset_config(preset).height, preset_config(preset).width
-        base_total = None
-        for precision in args.precisions:
-            if precision == "fp16" and args.device != "cuda":
-                continue
-            cfg = EstimatorConfig(
+        precisions = [p for p in args.precisions if p != "fp16" or args.device == "cuda"]
+        ests = [
+            Estimator(EstimatorConfig(
                 checkpoint=args.checkpoint or "random", random_preset=preset, precision=precision,
                 device=args.device, T_cb=T_CB, vg_init="static", backend=args.backend,
-            )
-            est = Estimator(cfg)
-            res = run_stream(est, args.warmup + args.frames, args.cam_hz, args.imu_hz, (h, w))[1 + args.warmup :]
+            ))
+            for precision in precisions
+        ]
+        all_res = run_streams(ests, args.warmup + args.frames, args.cam_hz, args.imu_hz, (h, w))
+        base_total = None
+        for est, res in zip(ests, all_res):
+            res = res[1 + args.warmup :]
             row: dict[str, Any] = {"preset": preset, "size": f"{w}x{h}", "precision": est.precision,
                                    "frames": len(res)}
             for stage in ("preprocess", "nets", "imu_ekf", "postprocess"):
                 row[stage] = _stats([r.timing_s[stage] for r in res])
             row["total"] = _stats([sum(r.timing_s.values()) for r in res])
             row["fps"] = 1e3 / row["total"]["mean_ms"]
-            if precision == "fp32":
+            if est.precision == "fp32":
                 base_total = row["total"]["mean_ms"]
             row["speedup_vs_fp32"] = base_total / row["total"]["mean_ms"] if base_total else None
             rows.append(row)
