@@ -75,6 +75,22 @@ def _as_results(out: Any) -> list[EstimatorResult]:
     return list(out)
 
 
+def _warm_up(estimator: Any, logger: Any) -> None:
+    """One depth + pose pass on a black frame, so the first real frame is not slowed by lazy init.
+
+    Uses the estimator's ModelRunner directly (two preprocess calls keep its buffer parity); the
+    filter and the counters are untouched. A failure only costs first-frame latency.
+    """
+    try:
+        runner = estimator.runner
+        blank = np.zeros((runner.height, runner.width, 3), np.uint8)
+        img_a, img_b = runner.preprocess(blank), runner.preprocess(blank)
+        runner.depth(img_b)
+        runner.pose(img_a, img_b, with_vg=True)
+    except Exception as err:
+        logger.info(f"inference warm-up skipped: {type(err).__name__}: {err}")
+
+
 class DepthNode(Node):
     """Metric depth and fused odometry node (see the module docstring for topics and threads)."""
 
@@ -153,6 +169,7 @@ class DepthNode(Node):
                 )
                 config = dataclasses.replace(config, checkpoint=RANDOM_CHECKPOINT)
         self._estimator = _make_estimator(config)
+        _warm_up(self._estimator, self.get_logger())
         self.model_description = str(self._estimator.meta.get("checkpoint", config.checkpoint))
         self._estimator_stats = None
 
