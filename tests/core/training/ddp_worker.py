@@ -18,7 +18,7 @@ from dynadepth_core.training.config import config_from_dict
 from dynadepth_core.training.trainer import Trainer, TrainRequest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from conftest import tiny_config_dict  # noqa: E402
+from conftest import tiny_config_dict
 
 
 def main() -> None:
