@@ -11,11 +11,13 @@ from dynadepth_core.cli.main import main
 from dynadepth_core.data.bag_reader import BagReader
 from dynadepth_core.data.bag_writer import (
     CAMERA_INFO,
+    COMPRESSED_IMAGE,
     IMAGE,
     IMU,
     TF_MESSAGE,
     BagWriter,
     camera_info_msg,
+    compressed_image_msg,
     image_msg,
     imu_msg,
     tf_static_msg,
@@ -33,7 +35,7 @@ def textured(k: int, h: int = 64, w: int = 128) -> np.ndarray:
     return img.astype(np.uint8)
 
 
-def write_bag(path: Path, with_tf: bool = True) -> Path:
+def write_bag(path: Path, with_tf: bool = True, compressed: bool = False) -> Path:
     sim = simulate(n_frames=N_FRAMES)
     with BagWriter(path) as bag:
         t0 = int(sim.imu_ns[0])
@@ -49,7 +51,11 @@ def write_bag(path: Path, with_tf: bool = True) -> Path:
             else:
                 bag.write("/camera/camera_info", CAMERA_INFO, t,
                           camera_info_msg(t, "camera_optical_frame", K_TEST, 128, 64))
-                bag.write("/camera/image_raw", IMAGE, t, image_msg(t, "camera_optical_frame", textured(i)))
+                if compressed:
+                    bag.write("/camera/image_raw/compressed", COMPRESSED_IMAGE, t,
+                              compressed_image_msg(t, "camera_optical_frame", textured(i), fmt="png"))
+                else:
+                    bag.write("/camera/image_raw", IMAGE, t, image_msg(t, "camera_optical_frame", textured(i)))
     return path
 
 
@@ -113,16 +119,25 @@ def test_replay_is_deterministic(replayed: tuple[Path, Path, Path]) -> None:
 
 
 def test_replay_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    bag = write_bag(tmp_path / "notf", with_tf=False)
+    bag = write_bag(tmp_path / "notf", with_tf=False, compressed=True)
     rc = main(["replay", "--bag", str(bag), "--out", str(tmp_path / "o"), "--checkpoint", "random",
                "--no-progress"])
     assert rc == 2
     err = capsys.readouterr().err
     assert "has no /tf_static" in err and "--rig" in err
-    rc = main(["replay", "--bag", str(bag), "--out", str(tmp_path / "o2"), "--checkpoint", "random",
-               "--input-size", "64", "128", "--no-imu", "--max-frames", "3", "--no-progress"])
+    bad_cfg = tmp_path / "bad.yaml"
+    bad_cfg.write_text("vg_int: static\n")
+    assert main(["replay", "--bag", str(bag), "--out", str(tmp_path / "o"), "--config", str(bad_cfg)]) == 2
+    assert "unknown estimator option(s) ['vg_int']" in capsys.readouterr().err
+    cfg = tmp_path / "est.yaml"
+    cfg.write_text("checkpoint: random\ninput_size: [64, 128]\nmax_output_depth_m: 1.0\n")
+    # compressed images, no IMU, a config file, --max-frames
+    rc = main(["replay", "--bag", str(bag), "--out", str(tmp_path / "o2"), "--config", str(cfg),
+               "--no-imu", "--max-frames", "3", "--no-progress"])
     assert rc == 0
-    counts = {t: len(v) for t, v in read_all(tmp_path / "o2").items()}
+    out = read_all(tmp_path / "o2")
+    counts = {t: len(v) for t, v in out.items()}
     assert counts["/depth_node/depth"] == 3 and counts["/depth_node/ego_motion"] == 2
+    assert np.isnan(depth_msg_to_m(out["/depth_node/depth"][0][1])).all()  # all beyond 1 m: invalid
     assert main(["replay", "--bag", str(bag), "--out", str(tmp_path / "o2"), "--checkpoint", "random"]) == 2
     assert "exists" in capsys.readouterr().err
