@@ -13,17 +13,16 @@ Ground-truth poses: ``nav_msgs/Odometry`` on ``gt_odom``, or, for bags from othe
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
+from dynadepth_core.data.schema import DEFAULT_FRAMES, BagTopics, FrameIds
 from dynadepth_core.evaluation.errors import EvaluationError
 from dynadepth_core.evaluation.tf_tree import StaticTfTree
 
-__all__ = ["COMPRESSED_TYPES", "POINTCLOUD2", "BagContext", "merge_topics"]
+__all__ = ["COMPRESSED_TYPES", "POINTCLOUD2", "BagContext"]
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/Image")
 COMPRESSED_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage")
@@ -31,15 +30,6 @@ CAMERA_INFO_TYPES = ("sensor_msgs/msg/CameraInfo", "sensor_msgs/CameraInfo")
 POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
 
 Available = dict[str, tuple[str, int]]
-
-
-def merge_topics(explicit: BagTopics, mapped: BagTopics) -> BagTopics:
-    """Per field: the explicit (command-line) name where it differs from the schema default, else the mapping's."""
-    values = {}
-    for f in dataclasses.fields(BagTopics):
-        mine = getattr(explicit, f.name)
-        values[f.name] = mine if mine != getattr(DEFAULT_TOPICS, f.name) else getattr(mapped, f.name)
-    return BagTopics(**values)
 
 
 def _of_type(available: Available, types: tuple[str, ...]) -> list[str]:
@@ -80,17 +70,15 @@ class BagContext:
         self, reader: Any, topics: BagTopics, gt_topic: str | None, mapping: str | None, warn: Callable[[str], None]
     ) -> None:
         from dynadepth_core.data.convert import camera_info_K, camera_info_size, tf_static_to_transforms
-        from dynadepth_core.data.topic_mapping import detect_mapping, load_mapping
+        from dynadepth_core.data.topic_mapping import resolve_topics
 
         self.available: Available = reader.topics()
-        found = load_mapping(mapping) if mapping else detect_mapping(self.available)
+        topics, found = resolve_topics(topics, mapping, self.available)
         self.mapping_name = found.name if found is not None else "none"
         self.frames: FrameIds = found.frames if found is not None else DEFAULT_FRAMES
-        if found is not None:
-            topics = merge_topics(topics, found.topics)
-            low_rate = found.low_rate_warning()
-            if low_rate:
-                warn(low_rate)
+        low_rate = found.low_rate_warning() if found is not None else None
+        if low_rate:
+            warn(low_rate)
         self.topics = topics
         self.image_topic = _pick_image_topic(self.available, topics, warn)
         self.compressed = self.available[self.image_topic][0] in COMPRESSED_TYPES
