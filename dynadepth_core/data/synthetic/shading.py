@@ -96,6 +96,10 @@ class Shader:
         gid = self.offsets[kind] + idx  # row in the scene-wide material tables (0 = the road plane)
         mat, color, param = (tab.index_select(0, gid) for tab in (self.mat_table, self.color_table, self.param_table))
         n = _FACE_NORMALS.index_select(0, face)  # boxes; the ground has face 0 -> fixed below
+        wheel = torch.nonzero((kind == _KIND_BOX) & (mat == TYRE) & (param[:, 0] > 0.5)).squeeze(1)
+        if wheel.numel():  # wheel centre from the current (possibly moving) box geometry
+            g = prims[_KIND_BOX].geom.index_select(0, idx.index_select(0, wheel))
+            param[wheel, 2] = 0.5 * (g[:, 0] + g[:, 1])
         n = torch.where((kind == _KIND_GROUND)[:, None], _UP, n)
         for k in (_KIND_CYL, _KIND_SPH):
             m = torch.nonzero(kind == k).squeeze(1)
@@ -300,6 +304,19 @@ class Shader:
         dirt = 0.08 * self.noise.fbm(u, v * 2.0, 0.3, 3, fp, gain=0.7)
         out = c * (0.92 + refl + dirt)[:, None] + 0.05 * refl[:, None]
         out = torch.lerp(out, torch.full_like(out, 0.08), torch.maximum(seam, trim)[:, None])
+        # Front/rear faces: lamps near the corners and a number plate (param[0] = heading sign).
+        ends = (n[:, 0].abs() > 0.5).float()
+        rear = (n[:, 0] * q[:, 0] < 0).float()
+        y_rel = torch.remainder(p[:, 1] + 50.0, 100.0)  # any smooth lateral coordinate
+        lamp_v = box_coverage(v, 0.65, 0.82, fp) * ends
+        lamp_u = torch.maximum(stripe(y_rel, 1.35, 0.3, fp), stripe(y_rel + 0.35, 1.35, 0.3, fp))
+        lamp = lamp_v * lamp_u
+        lamp_col = torch.lerp(
+            torch.tensor([0.95, 0.92, 0.8]).expand_as(out),
+            torch.tensor([0.75, 0.05, 0.05]).expand_as(out),
+            rear[:, None],
+        )
+        out = torch.lerp(out, lamp_col, lamp[:, None])
         return out
 
     def _car_glass(
@@ -316,7 +333,18 @@ class Shader:
         self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
     ) -> torch.Tensor:
         g = 0.06 + 0.05 * self._grain(p[:, 0] + p[:, 1], p[:, 2], fp, 0.2, 3)
-        return torch.stack((g, g, g), 1)
+        out = torch.stack((g, g, g), 1)
+        # Wheel side faces (param = (1, radius, centre x, -)): tyre disc with a light rim, dark arch.
+        r = q[:, 1].clamp(min=0.1)  # under-body boxes have no radius
+        rho = torch.sqrt((p[:, 0] - q[:, 2]) ** 2 + (p[:, 2] - r) ** 2)
+        side = ((n[:, 1].abs() > 0.5) & (q[:, 0] > 0.5)).float()
+        rim = box_coverage(rho, 0.0, 0.6 * r, fp) * side
+        hub = box_coverage(rho, 0.0, 0.15 * r, fp) * side
+        spokes = stripe(torch.atan2(p[:, 2] - r, p[:, 0] - q[:, 2]) * r * 0.5, 0.1 * r, 0.03 * r, fp) * rim
+        arch = (1.0 - box_coverage(rho, 0.0, r, fp)) * side
+        out = torch.lerp(out, torch.full_like(out, 0.62) + 0.05 * g[:, None], (rim - 0.5 * spokes)[:, None])
+        out = torch.lerp(out, torch.full_like(out, 0.3), hub[:, None])
+        return torch.lerp(out, torch.full_like(out, 0.02), arch[:, None])
 
     def _pole(
         self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor

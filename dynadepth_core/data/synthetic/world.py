@@ -180,7 +180,7 @@ def _jitter(rng: np.random.Generator, c: tuple[float, float, float], s: float) -
 
 
 def _car(b: _Builder, rng: np.random.Generator, x: float, y: float, heading_sign: float, vel_x: float = 0.0) -> None:
-    """A car as three boxes (dark under-body/tyres, painted body, glass cabin) centred at (x, y)."""
+    """A car as boxes (under-body, four wheels, painted body, glass cabin) centred at (x, y)."""
     length, width = rng.uniform(3.9, 4.8), rng.uniform(1.7, 1.9)
     color = rng.choice(
         np.array(
@@ -198,11 +198,22 @@ def _car(b: _Builder, rng: np.random.Generator, x: float, y: float, heading_sign
     )
     color = np.clip(color * rng.uniform(0.85, 1.15), 0, 1)
     hl, hw = length / 2, width / 2
+    # Dark under-body, four wheels (boxes whose side faces show a tyre + rim disc), painted body.
+    b.add([x - hl + 0.5, x + hl - 0.5, y - hw + 0.15, y + hw - 0.15, 0.12, 0.34], TYRE, (0.05, 0.05, 0.05), vel_x=vel_x)
+    r_wheel = rng.uniform(0.3, 0.34)
+    for wx in (x - hl + 0.8, x + hl - 0.8):
+        for side in (-1.0, 1.0):
+            y_out = y + side * (hw - 0.02)
+            y_in = y + side * (hw - 0.26)
+            b.add(
+                [wx - r_wheel, wx + r_wheel, min(y_in, y_out), max(y_in, y_out), 0.0, 2 * r_wheel],
+                TYRE,
+                (0.05, 0.05, 0.05),
+                (1.0, r_wheel, 0, 0),
+                vel_x=vel_x,
+            )
     b.add(
-        [x - hl + 0.35, x + hl - 0.35, y - hw + 0.08, y + hw - 0.08, 0.0, 0.34], TYRE, (0.05, 0.05, 0.05), vel_x=vel_x
-    )
-    b.add(
-        [x - hl, x + hl, y - hw, y + hw, 0.3, rng.uniform(0.9, 1.0)],
+        [x - hl, x + hl, y - hw, y + hw, 0.34 + 0.5 * r_wheel, rng.uniform(0.9, 1.0)],
         CAR_BODY,
         color,
         (heading_sign, 0, 0, 0),
@@ -263,7 +274,7 @@ def style_for_seed(seed: int, style_index: int | None = None) -> Style:
 def ego_lane(style: Style) -> tuple[float, float]:
     """(lane centre y, largest lateral excursion) [m] of the ego car in the right driving lane."""
     half = (style.road_half_m - PARKING_LANE_M) / 2.0
-    return -half, max(0.3, half - 0.8)
+    return -half, max(0.3, half - 1.2)
 
 
 def generate_scene(
