@@ -15,6 +15,7 @@ from dynadepth_core.ekf import EkfConfig
 from dynadepth_core.imu import ImuInterval, ImuNoise, SinusoidTrajectory, imu_from_trajectory
 from dynadepth_core.imu.simulate import GRAVITY_W
 
+FIELDS = ("stamps_ns", "gyro", "accel", "mask")
 FRAME_DT_NS = 100_000_000  # 10 Hz camera
 IMU_DT_NS = 10_000_000  # 100 Hz IMU
 
@@ -181,11 +182,11 @@ class SimDrive:
     T_cb: torch.Tensor
     v_ck0: torch.Tensor  # (1,3) given initial velocity
     g_ck0: torch.Tensor  # (1,3) given initial gravity
-    meas_phi: torch.Tensor  # (K,3)
-    meas_p: torch.Tensor  # (K,3)
-    meas_cov: torch.Tensor  # (K,6,6)
-    true_T_ck_ck1: np.ndarray  # (K,4,4)
-    true_v_ck1: np.ndarray  # (K,3) in c_k+1 axes
+    meas_phi: torch.Tensor  # (K,3) or (K,m,3) batched
+    meas_p: torch.Tensor  # (K,3) / (K,m,3)
+    meas_cov: torch.Tensor  # (K,6,6) / (K,m,6,6)
+    true_T_ck_ck1: np.ndarray  # (K,4,4) / (K,m,4,4)
+    true_v_ck1: np.ndarray  # (K,3) / (K,m,3) in c_k+1 axes
 
 
 def simulate_drive(
@@ -198,7 +199,7 @@ def simulate_drive(
 ) -> SimDrive:
     """``duration_s`` of the drive at 10 Hz camera / 100 Hz IMU, one noisy, bias-drifting stream."""
     traj, T_cb = drive(), rig_T_cb()
-    n_frames = int(round(duration_s * 1e9 / FRAME_DT_NS))
+    n_frames = round(duration_s * 1e9 / FRAME_DT_NS)
     per = FRAME_DT_NS // IMU_DT_NS
     stamps = np.arange(n_frames * per + 1, dtype=np.int64) * IMU_DT_NS + 1_000_000_000
     bg0 = rng.standard_normal(3) * np.sqrt(config.var_bias_gyro)
@@ -226,4 +227,32 @@ def simulate_drive(
     return SimDrive(
         intervals, torch.from_numpy(T_cb), torch.from_numpy(v0)[None], torch.from_numpy(g0)[None],
         phi, p, cov, true_T, v_c[1:],
+    )
+
+
+def simulate_drives(
+    m: int,
+    duration_s: float,
+    rng: np.random.Generator,
+    noise: ImuNoise,
+    config: EkfConfig,
+    std_rot: float,
+    std_pos: float,
+) -> SimDrive:
+    """m independent drives batched: intervals (m, N) per frame, truth (K, m, ...)."""
+    ds = [simulate_drive(duration_s, rng, noise, config, std_rot, std_pos) for _ in range(m)]
+    intervals = [
+        ImuInterval(*(torch.cat([getattr(d.intervals[k], f) for d in ds]) for f in FIELDS))
+        for k in range(len(ds[0].intervals))
+    ]
+    return SimDrive(
+        intervals,
+        ds[0].T_cb,
+        torch.cat([d.v_ck0 for d in ds]),
+        torch.cat([d.g_ck0 for d in ds]),
+        torch.stack([d.meas_phi for d in ds], 1),
+        torch.stack([d.meas_p for d in ds], 1),
+        torch.stack([d.meas_cov for d in ds], 1),
+        np.stack([d.true_T_ck_ck1 for d in ds], 1),
+        np.stack([d.true_v_ck1 for d in ds], 1),
     )

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dynadepth_core.ekf import EkfConfig, EkfError, carry_covariance, fuse_interval
+from dynadepth_core.ekf import EkfConfig, carry_covariance, fuse_interval
 from dynadepth_core.ekf.update import measurement_jacobian, measurement_model
 from dynadepth_core.geometry import so3_exp
 from dynadepth_core.imu import ImuInterval, ImuNoise, camera_centric_motion, preintegrate_interval, stack_intervals
