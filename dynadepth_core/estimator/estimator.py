@@ -13,7 +13,6 @@ methods serialise on their own lock.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import threading
 import time
@@ -25,8 +24,7 @@ import torch
 from dynadepth_core.ekf import EkfConfig
 from dynadepth_core.estimator import filter_state as fs
 from dynadepth_core.estimator.config import EstimatorConfig
-from dynadepth_core.estimator.errors import EstimatorConfigError, EstimatorInputError
-from dynadepth_core.estimator.imu_buffer import ImuBuffer, PushStatus
+from dynadepth_core.estimator.errors import EstimatorConfigError
 from dynadepth_core.estimator.inference import (
     ModelRunner,
     load_estimator_model,
@@ -34,6 +32,7 @@ from dynadepth_core.estimator.inference import (
     resolve_precision,
     set_model_input_size,
 )
+from dynadepth_core.estimator.intake import Frame, StreamIntake
 from dynadepth_core.estimator.odometry import (
     OdometryChain,
     gravity_aligned_rotation,
@@ -45,14 +44,6 @@ from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, Esti
 from dynadepth_core.geometry.so3 import so3_exp
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
-
-
-@dataclass
-class _Frame:
-    stamp_ns: int
-    image: np.ndarray
-    K: np.ndarray
-    t_in: float
 
 
 @dataclass
@@ -90,20 +81,14 @@ class Estimator:
         self._ekf_config = EkfConfig()
         self._p0 = fs.initial_state(np.zeros(3), np.zeros(3), cfg.p0_vel_var, cfg.p0_grav_var,
                                     cfg.p0_bias_gyro_var, cfg.p0_bias_accel_var)
-        jump_ns = int(cfg.backwards_jump_s * 1e9)
-        self._buffer = ImuBuffer(cfg.imu_buffer_len, jump_ns)
-        self._jump_ns = jump_ns
-        self._pending: collections.deque[_Frame] = collections.deque()
-        self._frame_lock = threading.Lock()
         self._process_lock = threading.Lock()
         self._stats_lock = threading.Lock()
         self._stats = EstimatorStats()
+        self._intake = StreamIntake(cfg, self._stats, self._stats_lock)
+        self._buffer = self._intake.buffer
         self._odom = OdometryChain()
         self._prev: _Previous | None = None
         self._state: fs.CarriedState | None = None
-        self._last_image_ns: int | None = None
-        self._newest_stream_ns: int | None = None
-        self._reset_request: str | None = None
         self._reset_flag: str | None = None
 
     # ----------------------------------------------------------------------------------- inputs
@@ -123,8 +108,7 @@ class Estimator:
     @property
     def pending_frames(self) -> int:
         """Frames queued and not processed yet (waiting for IMU coverage)."""
-        with self._frame_lock:
-            return len(self._pending)
+        return self._intake.pending
 
     def feed_imu(self, stamp_ns: int, gyro: np.ndarray, accel: np.ndarray) -> None:
         """Buffer one IMU sample: stamp int ns (IMU clock), gyro (3,) rad/s, accel (3,) m/s^2 (IMU frame).
@@ -133,68 +117,16 @@ class Estimator:
         back by more than ``backwards_jump_s`` (either stream, camera clock) clears the buffer and
         requests a reset. Never blocks behind inference.
         """
-        self._check_jump(int(stamp_ns) - self.config.time_offset_ns, "IMU")
-        status = self._buffer.push(stamp_ns, gyro, accel)
-        with self._stats_lock:
-            self._stats.imu_in += 1
-            if status is PushStatus.NONFINITE:
-                self._stats.imu_rejected_nonfinite += 1
-            elif status is PushStatus.DUPLICATE:
-                self._stats.imu_rejected_duplicate += 1
-            elif status is PushStatus.OUT_OF_ORDER:
-                self._stats.imu_rejected_out_of_order += 1
-
-    def _check_jump(self, t_cam_ns: int, source: str) -> None:
-        """Detect a backwards time jump on either stream (camera clock) once per jump.
-
-        Both streams jump on a bag loop; whichever arrives first triggers one reset: the IMU
-        buffer and pending frames are cleared right away (so new data is not rejected as out of
-        order), the filter restart happens on the processing thread at the next poll.
-        """
-        with self._frame_lock:
-            newest = self._newest_stream_ns
-            if newest is not None and t_cam_ns < newest - self._jump_ns:
-                self._newest_stream_ns = t_cam_ns
-                if not self.config.reset_on_backwards_jump:
-                    return
-                self._reset_request = (
-                    f"{source} time jumped backwards by {(newest - t_cam_ns) * 1e-9:.3f} s (bag loop or clock reset)"
-                )
-                self._buffer.clear()
-                self._count_dropped(len(self._pending))
-                self._pending.clear()
-                self._last_image_ns = None
-            elif newest is None or t_cam_ns > newest:
-                self._newest_stream_ns = t_cam_ns
+        self._intake.push_imu(stamp_ns, gyro, accel)
 
     def submit_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray) -> None:
         """Queue one frame without running the networks (cheap; pair with :meth:`poll`).
 
         stamp int ns (camera clock); image (H, W, 3) uint8 RGB (kept by reference until processed:
-        do not modify it); K (3, 3) intrinsics of ``image``.
+        do not modify it); K (3, 3) intrinsics of ``image``. A duplicate or out-of-order stamp is
+        dropped (counted); beyond ``max_pending_frames`` waiting frames the oldest is dropped.
         """
-        if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8):
-            got = f"{image.shape} {image.dtype}" if isinstance(image, np.ndarray) else type(image).__name__
-            raise EstimatorInputError(f"image must be an (H, W, 3) uint8 RGB array, got {got}; convert it first")
-        K_arr = np.asarray(K, dtype=np.float64)
-        if K_arr.shape != (3, 3) or not np.isfinite(K_arr).all() or K_arr[0, 0] <= 0 or K_arr[1, 1] <= 0:
-            raise EstimatorInputError(
-                f"K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K_arr.tolist()}"
-            )
-        stamp = int(stamp_ns)
-        with self._stats_lock:
-            self._stats.frames_in += 1
-        self._check_jump(stamp, "image")
-        with self._frame_lock:
-            last = self._last_image_ns
-            if last is not None and stamp <= last:  # duplicate or out of order (a jump was handled above)
-                self._count_dropped(1)
-                return
-            self._last_image_ns = stamp
-            self._pending.append(_Frame(stamp, image, K_arr, time.perf_counter()))
-            while len(self._pending) > self.config.max_pending_frames:
-                self._pending.popleft()
-                self._count_dropped(1)
+        self._intake.push_image(stamp_ns, image, K)
 
     def feed_image(
         self, stamp_ns: int, image: np.ndarray, K: np.ndarray, now_ns: int | None = None
@@ -209,9 +141,8 @@ class Estimator:
 
     def has_ready_frame(self, now_ns: int | None = None) -> bool:
         """True when :meth:`poll` would process a frame now (cheap: no networks)."""
-        with self._frame_lock:
-            frame = self._pending[0] if self._pending else None
-        return frame is not None and self._readiness(frame, now_ns) is not None
+        frame = self._intake.peek()
+        return frame is not None and self._intake.readiness(frame, now_ns, self._prev is None) is not None
 
     def poll(self, now_ns: int | None = None) -> list[EstimatorResult]:
         """Process every pending frame that is ready, oldest first; returns their results.
@@ -226,17 +157,14 @@ class Estimator:
         with self._process_lock:
             while True:
                 self._apply_reset_request()
-                with self._frame_lock:
-                    frame = self._pending[0] if self._pending else None
+                frame = self._intake.peek()
                 if frame is None:
                     break
-                mode = self._readiness(frame, now_ns)
+                mode = self._intake.readiness(frame, now_ns, self._prev is None)
                 if mode is None:
                     break
-                with self._frame_lock:
-                    if not self._pending or self._pending[0] is not frame:
-                        continue  # cleared by a reset meanwhile
-                    self._pending.popleft()
+                if not self._intake.pop(frame):
+                    continue  # cleared by a time jump meanwhile
                 results.append(self._process(frame, use_imu=mode == "imu"))
         return results
 
@@ -245,10 +173,7 @@ class Estimator:
         results: list[EstimatorResult] = []
         with self._process_lock:
             self._apply_reset_request()
-            with self._frame_lock:
-                frames = list(self._pending)
-                self._pending.clear()
-            for frame in frames:
+            for frame in self._intake.take_all():
                 covered = self._buffer.covers(frame.stamp_ns + self.config.time_offset_ns)
                 res = self._process(frame, use_imu=covered)
                 res.flags.flushed = True
@@ -265,24 +190,14 @@ class Estimator:
             self._do_reset(reason, odometry)
 
     # --------------------------------------------------------------------------------- internals
-    def _count_dropped(self, n: int) -> None:
-        with self._stats_lock:
-            self._stats.frames_dropped += n
-
     def _apply_reset_request(self) -> None:
-        with self._frame_lock:
-            reason, self._reset_request = self._reset_request, None
+        reason = self._intake.take_reset_request()
         if reason is not None:
             self._do_reset(reason, odometry=False, keep_pending=True)
 
     def _do_reset(self, reason: str, odometry: bool, keep_pending: bool = False) -> None:
         if not keep_pending:
-            self._buffer.clear()
-            with self._frame_lock:
-                self._count_dropped(len(self._pending))
-                self._pending.clear()
-                self._last_image_ns = None
-                self._newest_stream_ns = None
+            self._intake.clear()
         self._prev = None
         self._state = None
         if odometry:
@@ -292,25 +207,7 @@ class Estimator:
             self._stats.resets += 1
             self._stats.last_reset_reason = reason
 
-    def _readiness(self, frame: _Frame, now_ns: int | None) -> str | None:
-        """``imu`` (covered), ``absent`` / ``timeout`` (vision-only now) or None (keep waiting)."""
-        cfg = self.config
-        t_imu = frame.stamp_ns + cfg.time_offset_ns
-        newest = self._buffer.newest_ns
-        if newest is not None and newest >= t_imu:
-            return "imu"
-        if self._prev is None:
-            return "imu"  # a first frame needs no interval: never wait for it
-        if newest is None or newest < t_imu - int(cfg.imu_absent_s * 1e9):
-            return "absent"
-        candidates = [self._last_image_ns or frame.stamp_ns, newest - cfg.time_offset_ns]
-        if now_ns is not None:
-            candidates.append(int(now_ns))
-        if max(candidates) - frame.stamp_ns >= int(cfg.frame_wait_timeout_s * 1e9):
-            return "timeout"
-        return None
-
-    def _process(self, frame: _Frame, use_imu: bool) -> EstimatorResult:
+    def _process(self, frame: Frame, use_imu: bool) -> EstimatorResult:
         cfg = self.config
         flags = EstimatorFlags()
         prev = self._prev
@@ -352,14 +249,14 @@ class Estimator:
         self._account(result)
         return result
 
-    def _scaled_K(self, frame: _Frame) -> np.ndarray:
+    def _scaled_K(self, frame: Frame) -> np.ndarray:
         h0, w0 = frame.image.shape[:2]
         K = frame.K.copy()
         K[0] *= self.input_size[1] / w0
         K[1] *= self.input_size[0] / h0
         return K
 
-    def _first_frame(self, frame: _Frame, flags: EstimatorFlags) -> EstimatorResult:
+    def _first_frame(self, frame: Frame, flags: EstimatorFlags) -> EstimatorResult:
         """No pair yet: depth only; start the odometry (gravity-aligned from the accelerometer if any)."""
         flags.first_frame = True
         flags.vision_only = True
@@ -379,7 +276,7 @@ class Estimator:
         )
 
     def _pair(
-        self, frame: _Frame, flags: EstimatorFlags, dt_s: float, T_vis: np.ndarray, phi: np.ndarray,
+        self, frame: Frame, flags: EstimatorFlags, dt_s: float, T_vis: np.ndarray, phi: np.ndarray,
         trans: np.ndarray, cov_vis: np.ndarray, vg: tuple[np.ndarray, np.ndarray] | None, use_imu: bool,
     ) -> EstimatorResult:
         cfg = self.config
