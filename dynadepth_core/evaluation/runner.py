@@ -223,6 +223,11 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
             for result in results:
                 _record_result(run, result, previous_stamp)
                 previous_stamp = int(result.stamp_ns)
+                index = frame_index_of.get(previous_stamp)
+                if index in samples:
+                    samples[index].pred = result.depth  # shown even when this frame has no ground truth
+                if ctx.gt_topic is None:
+                    continue
                 pair = matcher.add_pred(int(result.stamp_ns), (int(result.stamp_ns), result.depth))
                 if pair is not None:
                     score(*pair)
@@ -249,8 +254,11 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
                 frame_index_of[stamp] = run.frames
                 if run.frames in keep:
                     samples[run.frames] = SampleFrame(run.frames, stamp, rgb)
-                if baseline is not None:
+                if baseline is not None and ctx.gt_topic is not None:
                     baseline_preds[stamp] = baseline.depth(rgb)
+                    # bounded memory: a baseline prediction without ground truth after 5 s is dropped
+                    for old in [s for s in baseline_preds if s < stamp - matcher.horizon_ns]:
+                        del baseline_preds[old]
                 run.frames += 1
                 handle_results(_as_list(estimator.feed_image(stamp, rgb, ctx.K)))
             elif topic == ctx.imu_topic:

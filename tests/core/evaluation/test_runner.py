@@ -115,3 +115,19 @@ def test_cli_reports_a_missing_bag_in_one_line(tmp_path: Path, capsys: pytest.Ca
     assert main(["eval", "--bag", str(tmp_path / "none"), "--checkpoint", "random"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "does not exist" in err[0]
+
+
+def test_bag_without_ground_truth_keeps_the_contract_keys(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from dataclasses import replace
+
+    bag = write_toy_bag(tmp_path / "nogt", replace(SPEC, frames=3, with_gt=False))
+    monkeypatch.setattr(runner_mod, "_make_estimator", lambda options, ctx: OracleEstimator())
+    run = run_evaluation(EvalOptions(bag=bag, progress=False))
+    summary = summarize(run)
+    assert summary["frames"] == 3 and summary["depth"]["metric"]["abs_rel"] is None
+    assert "no ground-truth depth" in summary["depth"]["note"]
+    fused = summary["ego_motion"]["fused"]
+    assert fused["rpe_trans_m"] is None and "odometry" in fused["note"]
+    assert any("ego-motion is not scored" in w for w in summary["warnings"])
+    assert run.samples and run.samples[0].pred is not None and run.samples[0].gt is None
+    json.dumps(summary, allow_nan=False)
