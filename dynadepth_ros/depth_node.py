@@ -26,11 +26,13 @@ once per kind every 10 s.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import rclpy
@@ -73,6 +75,25 @@ def _as_results(out: Any) -> list[EstimatorResult]:
     if isinstance(out, EstimatorResult):
         return [out]
     return list(out)
+
+
+_Callback = TypeVar("_Callback", bound=Callable[..., None])
+
+
+def _guarded(kind: str) -> Callable[[_Callback], _Callback]:
+    """Wrap a callback so no exception escapes into the executor (which would stop the node)."""
+
+    def wrap(fn: _Callback) -> _Callback:
+        @functools.wraps(fn)
+        def guarded(self: DepthNode, *args: Any) -> None:
+            try:
+                fn(self, *args)
+            except Exception as err:  # a bug or a library failure must not kill the node
+                self.bad.report(kind, f"{type(err).__name__}: {err}")
+
+        return guarded  # type: ignore[return-value]
+
+    return wrap
 
 
 def _warm_up(estimator: Any, logger: Any) -> None:
@@ -208,6 +229,7 @@ class DepthNode(Node):
         return SetParametersResult(successful=True)
 
     # ----------------------------------------------------------------------------- callbacks
+    @_guarded("internal")
     def _on_imu(self, msg: Imu) -> None:
         try:
             sample = conv.imu_to_arrays(msg)
@@ -227,6 +249,7 @@ class DepthNode(Node):
         except DynaDepthError as err:
             self.bad.report("imu", str(err))
 
+    @_guarded("internal")
     def _on_image(self, msg: Image | CompressedImage) -> None:
         self.stats.images.tick()
         with self._lock:
@@ -235,6 +258,7 @@ class DepthNode(Node):
             self._mailbox = (msg, time.monotonic())
         self._work_gc.trigger()
 
+    @_guarded("internal")
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:
             info = conv.camera_info_to_K(msg)
@@ -244,12 +268,10 @@ class DepthNode(Node):
         with self._lock:
             self._camera_info = info
 
+    @_guarded("internal")
     def _work(self) -> None:
         """Inference callback: never raises (a failure is counted and logged, the node goes on)."""
-        try:
-            self.work_once()
-        except Exception as err:  # a bug or a torch failure must not kill the node
-            self.bad.report("internal", f"{type(err).__name__}: {err}")
+        self.work_once()
 
     # ----------------------------------------------------------------------------- processing
     def work_once(self) -> list[EstimatorResult]:
@@ -339,14 +361,12 @@ class DepthNode(Node):
         tf.transform.rotation = pose.orientation
         self._tf.sendTransform(tf)
 
+    @_guarded("internal")
     def _publish_diagnostics(self) -> None:
-        try:
-            header = Header(stamp=self.get_clock().now().to_msg())
-            msg = self.stats.diagnostics(header, f"{self.get_name()}: depth and odometry", self._estimator_stats,
-                                         dict(self.bad.counts))
-            self.pub_diag.publish(msg)
-        except Exception as err:  # diagnostics must never take the node down
-            self.bad.report("internal", f"diagnostics: {type(err).__name__}: {err}")
+        header = Header(stamp=self.get_clock().now().to_msg())
+        msg = self.stats.diagnostics(header, f"{self.get_name()}: depth and odometry", self._estimator_stats,
+                                     dict(self.bad.counts))
+        self.pub_diag.publish(msg)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -162,3 +162,20 @@ def test_image_before_camera_info_is_skipped_and_counted(make_node: Any) -> None
     assert node.bad.counts["camera_info"] == 1
     node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
     assert len(_frames(node, 1, k0=2)) == 1
+
+
+def test_an_exception_inside_a_callback_is_counted_not_raised(make_node: Any) -> None:
+    node = make_node()
+    node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
+
+    def broken(*_args: Any) -> None:
+        raise RuntimeError("simulated inference failure")
+
+    real_poll, real_feed = node._estimator.poll, node._estimator.feed_imu
+    node._estimator.poll, node._estimator.feed_imu = broken, broken
+    node._on_image(conv.rgb_to_image(np.zeros((H, W, 3), np.uint8), Header(stamp=conv.ns_to_stamp(5))))
+    node._work()  # the executor's entry point: must not raise
+    node._on_imu(Imu())
+    assert node.bad.counts["internal"] == 2
+    node._estimator.poll, node._estimator.feed_imu = real_poll, real_feed
+    assert len(_frames(node, 1, k0=3)) >= 1  # recovers
