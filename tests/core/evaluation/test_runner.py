@@ -90,7 +90,7 @@ def test_cli_eval_json_and_report(toy_bag: Path, tmp_path: Path, capsys: pytest.
     code = main([
         "eval", "--bag", str(toy_bag), "--checkpoint", "random", "--random-preset", "cpu", "--input-size", "64", "128",
         "--json", str(out_json), "--report", str(report), "--run-dir", str(run_dir), "--crop", "none",
-        "--degrade", "moving-objects", "--baseline-checkpoint", str(baseline), "--no-progress",
+        "--degrade", "moving-objects", "--baseline-checkpoint", str(baseline), "--samples", "2", "--no-progress",
     ])
     assert code == 0
     data = json.loads(out_json.read_text())
