@@ -4,7 +4,7 @@
 
 model:
   preset: cpu             # cpu: ResNet-18 at width 0.5 (widths 32-256), 320x96 input; paper: R18, 640x192
-  scales: [0, 1]          # decoder scales with a loss (0 = full resolution); the paper uses [0, 1, 2, 3]
+  scales: [0]             # decoder scales with a loss (0 = full resolution); the paper uses [0, 1, 2, 3]
   min_depth: 0.1          # [m] disparity range of the sigmoid head
   max_depth: 100.0        # [m]
   init_depth: 10.0        # [m] first depth output everywhere (DESIGN.md 6b: 0.2 m collapsed)
