@@ -44,6 +44,7 @@ from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, Esti
 from dynadepth_core.geometry.so3 import so3_exp
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
+_NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
 
 
 @dataclass
@@ -228,6 +229,13 @@ class Estimator:
         else:
             need_vg = self._state is None and use_imu and cfg.vg_init == "nets"
             phi, trans, cov_vis, vg = self.runner.pose(prev.img, img, with_vg=need_vg)
+            if not (np.isfinite(phi).all() and np.isfinite(trans).all() and np.isfinite(cov_vis).all()):
+                # A broken pose-net output must not poison the odometry: a zero-information
+                # measurement (the EKF then keeps its IMU prior; vision-only gives a standstill).
+                phi, trans, cov_vis = np.zeros(3), np.zeros(3), np.eye(6) * _NO_INFO_VAR
+                flags.bad_measurement = True
+            if vg is not None and not (np.isfinite(vg[0]).all() and np.isfinite(vg[1]).all()):
+                vg = None
             t2 = time.perf_counter()
             dt_s = (frame.stamp_ns - prev.stamp_ns) * 1e-9
             T_vis = np.eye(4)
@@ -313,6 +321,13 @@ class Estimator:
             T_rel, cov_rel, T_imu = fused.T_ck_ck1, fused.cov_ck_ck1, fused.T_ck_ck1_prior
             self._state = fused.next_state
             gain, nis = fused.gain_norm, fused.nis
+            if not (np.isfinite(T_rel).all() and np.isfinite(cov_rel).all()):
+                flags.vision_only, T_rel, cov_rel, gain, nis = True, T_vis, cov_vis, float("nan"), float("nan")
+                self._state = None  # re-initialised on the next fused pair
+                flags.reset, flags.reset_reason = True, "filter diverged (non-finite state); restarted"
+                with self._stats_lock:
+                    self._stats.resets += 1
+                    self._stats.last_reset_reason = flags.reset_reason
         T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_c_base)
         T_ob, cov_ob = self._odom.step(T_b, cov_b)
         twist, cov_twist = twist_from_relative(T_b, cov_b, dt_s)

@@ -42,6 +42,7 @@ class EstimatorFlags:
     reset: the filter was (re)initialised at this frame; ``reset_reason`` says why.
     first_frame: no previous frame: depth only; relative motion is identity, twist unknown.
     flushed: processed by :meth:`Estimator.flush` (end of stream) rather than on coverage.
+    bad_measurement: the pose net returned NaN/inf; a zero-information measurement was used.
     """
 
     vision_only: bool = False
@@ -50,6 +51,7 @@ class EstimatorFlags:
     reset: bool = False
     first_frame: bool = False
     flushed: bool = False
+    bad_measurement: bool = False
     reset_reason: str = ""
 
 

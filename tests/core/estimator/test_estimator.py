@@ -180,3 +180,23 @@ def test_public_reset_can_restart_odometry() -> None:
     (r,) = est.feed_image(int(sim.frame_ns[3]), index_image(3), K_TEST)
     assert r.flags.reset and r.flags.reset_reason == "operator request"
     np.testing.assert_allclose(r.T_odom_base[:3, 3], 0.0)
+
+
+class _NanAtFrame(StubModel):
+    def pose(self, img_a, img_b):  # type: ignore[no-untyped-def]
+        out = super().pose(img_a, img_b)
+        if self._index(img_b) == 3:
+            out.trans[:] = float("nan")
+        return out
+
+
+def test_nan_pose_net_output_keeps_imu_prior() -> None:
+    sim = simulate(n_frames=5)
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32"), model=_NanAtFrame(sim))
+    res = feed_stream(est, sim)
+    bad = res[3]
+    assert bad.flags.bad_measurement and not bad.flags.vision_only
+    assert bad.gain_norm < 1e-3  # a zero-information measurement is (almost) ignored
+    np.testing.assert_allclose(bad.T_ck_ck1, sim.T_ck_ck1[3], atol=1e-5)  # the IMU prior carries it
+    assert all(np.isfinite(r.T_odom_base).all() and np.isfinite(r.cov_pose).all() for r in res)
+    np.testing.assert_allclose(rel_odom(res, 4), inv(sim.T_w_b[0]) @ sim.T_w_b[4], atol=1e-4)
