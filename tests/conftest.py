@@ -35,6 +35,14 @@ def make_ros_env(extra: dict[str, str] | None = None) -> dict[str, str]:
 
 
 @pytest.fixture(scope="session", autouse=True)
+def _one_torch_thread_per_worker() -> None:
+    """Two xdist workers on two cores: more torch threads only oversubscribe (tiny bmm calls slow 50x)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session", autouse=True)
 def _isolated_dds() -> None:
     """In-process rclpy use in tests gets the same isolation as subprocesses."""
     os.environ.update({k: v for k, v in make_ros_env().items() if k.startswith(("ROS_", "RMW_", "AMENT"))})
