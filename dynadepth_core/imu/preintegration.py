@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import torch
 
-from dynadepth_core.geometry.so3 import so3_exp, so3_exp_and_right_jacobian
+from dynadepth_core.geometry.so3 import so3_exp
 from dynadepth_core.imu.errors import ImuError
 from dynadepth_core.imu.interval import ArrayLike, as_stream, slice_interval, stack_intervals
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
@@ -108,15 +108,149 @@ def _check_interval(interval: ImuInterval) -> None:
         raise ImuError("ImuInterval holds NaN/inf gyro or accel samples; drop or repair them first")
 
 
-def _mv(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Batched matrix-vector product ``(..., 3, 3) x (..., 3) -> (..., 3)``."""
-    return (m @ v[..., None])[..., 0]
+# Structure-of-arrays layout: a vector is (3, C, K), a matrix (3, 3, C, K) [row, col, interval, step],
+# so every operation below is one elementwise pass over long contiguous rows (C*K values) instead of
+# a batched product of tiny 3x3 matrices; C intervals are processed per chunk to keep the
+# temporaries in the L2 cache.
+_P1 = [1, 2, 0]  # cross(u, v)_r = u_P1[r] v_P2[r] - u_P2[r] v_P1[r]
+_P2 = [2, 0, 1]
+_SKEW_IDX = torch.tensor([[0, 2, 1], [2, 1, 0], [1, 0, 2]])
+_SKEW_SIGN = ((0.0, -1.0, 1.0), (1.0, 0.0, -1.0), (-1.0, 1.0, 0.0))
 
 
-def _cross_cols(v: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-    """``skew(v) @ m`` as column-wise cross products (cheaper than a batched 3x3 product).
-    ``v (..., 3)``, ``m (..., 3, 3)`` -> ``(..., 3, 3)``."""
-    return torch.linalg.cross(v[..., :, None].expand_as(m), m, dim=-2)
+def _soa_mm(m1: torch.Tensor, m2: torch.Tensor) -> torch.Tensor:
+    """``m1 @ m2`` for SoA matrices ``(3, 3, ...)`` (a broadcast product summed over the inner index)."""
+    return (m1[:, :, None] * m2[None]).sum(1)
+
+
+def _soa_exp_and_jr(phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``Exp(phi)`` and ``J_r(phi)`` for SoA ``phi (3, ...)`` -> two ``(3, 3, ...)``.
+
+    Rodrigues with ``(phi^)^2 = phi phi^T - theta^2 I``: ``Exp = I + A phi^ + B (phi^)^2``,
+    ``J_r = I - B phi^ + C (phi^)^2`` (A, B, C as in geometry.so3, Taylor series for small angles).
+    """
+    theta2 = (phi * phi).sum(0)
+    small = theta2 < (1e-4 if phi.dtype == torch.float64 else 1e-2)
+    t4 = theta2 * theta2
+    n_small = int(small.sum())
+    if n_small == small.numel():  # the usual case at IMU rates: Taylor series only, no sin/cos
+        ca = 1 - theta2 / 6 + t4 / 120
+        cb = 0.5 - theta2 / 24 + t4 / 720
+        cc = 1.0 / 6 - theta2 / 120 + t4 / 5040
+    else:
+        theta = torch.sqrt(torch.where(small, torch.ones_like(theta2), theta2))
+        s, c = torch.sin(theta), torch.cos(theta)
+        ca, cb, cc = s / theta, (1 - c) / (theta * theta), (theta - s) / (theta * theta * theta)
+        if n_small:
+            ca = torch.where(small, 1 - theta2 / 6 + t4 / 120, ca)
+            cb = torch.where(small, 0.5 - theta2 / 24 + t4 / 720, cb)
+            cc = torch.where(small, 1.0 / 6 - theta2 / 120 + t4 / 5040, cc)
+    outer = phi[:, None] * phi[None]
+    sign = torch.tensor(_SKEW_SIGN, dtype=phi.dtype, device=phi.device).reshape(3, 3, *([1] * (phi.ndim - 1)))
+    skew = phi[_SKEW_IDX.to(phi.device)] * sign
+    rot = cb * outer + ca * skew
+    rot.diagonal(dim1=0, dim2=1).add_((1 - cb * theta2)[..., None])
+    jr = cc * outer - cb * skew
+    jr.diagonal(dim1=0, dim2=1).add_((1 - cc * theta2)[..., None])
+    return rot, jr
+
+def _chunk(
+    g: torch.Tensor, a: torch.Tensor, dt: torch.Tensor, bg: torch.Tensor, ba: torch.Tensor,
+    noise: ImuNoise, euler: bool,
+) -> tuple[torch.Tensor, ...]:
+    """Preintegrate C intervals given in SoA layout.
+
+    g, a: (3, C, N) samples; dt: (C, K) step lengths, K = N - 1; bg, ba: (3, C) biases.
+    Returns delta_R (C, 3, 3), alpha, beta (C, 3), cov (C, 9, 9) with the rotation rows/columns in
+    start-frame axes (see :func:`_rotate_cov`), jac (C, 9, 6).
+    """
+    n_int, k = dt.shape
+    dtype, device = g.dtype, g.device
+    a0 = a[..., :-1] - ba[..., None]  # (3, C, K)
+    a1 = a[..., 1:] - ba[..., None]
+    w = g[..., :-1] - bg[..., None] if euler else 0.5 * (g[..., :-1] + g[..., 1:]) - bg[..., None]
+    step, jr = _soa_exp_and_jr(w * dt)  # (3, 3, C, K)
+
+    # The only sequential part: R_k+1 = R_k Exp(w_k dt_k), R_0 = I.
+    rots = [torch.eye(3, dtype=dtype, device=device)[:, :, None].expand(3, 3, n_int), step[..., 0]]
+    for i in range(1, k):
+        rots.append(_soa_mm(rots[-1], step[..., i]))
+    R_all = torch.stack(rots, -1)  # (3, 3, C, N)
+    R_k, R_k1 = R_all[..., :-1], R_all[..., 1:]
+    Ra0 = (R_k * a0[None]).sum(1)  # (3, C, K): accelerations in the start frame b0
+    Ra1 = (R_k1 * a1[None]).sum(1)
+    acc = Ra0 if euler else 0.5 * (Ra0 + Ra1)
+
+    # Paper Sec. 3.1 / DESIGN §5: beta_k+1 = beta_k + a dt, alpha_k+1 = alpha_k + beta_k dt + a dt^2/2
+    # (pitfall 1: alpha is the double integral, the beta_k dt term included).
+    zero = torch.zeros(3, n_int, 1, dtype=dtype, device=device)
+    dbeta = acc * dt
+    beta_nodes = torch.cat((zero, torch.cumsum(dbeta, -1)), -1)  # (3, C, N)
+    dalpha = (beta_nodes[..., :-1] + 0.5 * dbeta) * dt
+    alpha_nodes = torch.cat((zero, torch.cumsum(dalpha, -1)), -1)
+    alpha, beta = alpha_nodes[..., -1], beta_nodes[..., -1]  # (3, C)
+    R_N = R_all[..., -1]  # (3, 3, C)
+
+    # Noise inputs per step in start-frame coordinates (divided by dt, so dt = 0 steps are finite):
+    # gyro noise -> rotation G = R_k+1 J_r and, through the transition to the end, position/velocity
+    # rows -[x]^ G, -[y]^ G; accel noise -> velocity v_a = R_k (euler) or (R_k + R_k+1)/2 (midpoint)
+    # and position c v_a.
+    G = _soa_mm(R_k1, jr)  # (3, 3, C, K)
+    v_a = R_k if euler else 0.5 * (R_k + R_k1)
+    t_rest = dt.sum(-1, keepdim=True) - torch.cumsum(dt, -1)  # (C, K): time from node k+1 to the end
+    cst = 0.5 * dt + t_rest  # position gain of a velocity input
+    b_next = beta_nodes[..., 1:]
+    x = alpha[..., None] - alpha_nodes[..., 1:] - b_next * t_rest  # d_alpha of the closed form
+    y = beta[..., None] - b_next  # d_beta
+    if not euler:  # the midpoint's gyro noise also moves R_k+1 a1: v_g = -[R_k+1 a1]^ G dt / 2
+        h = (0.5 * dt) * Ra1
+        x = x + cst * h
+        y = y + h
+    xy = torch.stack((x, y))  # (2, 3, C, K)
+    # m = -[xy]^ G column by column: rows 3:6 (position) and 6:9 (velocity) of the gyro input.
+    m = xy[:, _P2, None] * G[_P1, :][None] - xy[:, _P1, None] * G[_P2, :][None]  # (2, 3, 3, C, K)
+
+    # Bias errors act as constant negative measurement errors (Forster Eq. 69-70): J = -sum_k dt_k M_k;
+    # the rotation rows go back to the right tangent at the end with R_N^T.
+    R_N_T = R_N.transpose(0, 1)
+    jac_rg = -_soa_mm(R_N_T, (G * dt).sum(-1))  # (3, 3, C)
+    jac_xg = -(m * dt).sum(-1)  # (2, 3, 3, C)
+    jac_aa = -(v_a * (cst * dt)).sum(-1)
+    jac_ba = -(v_a * dt).sum(-1)
+    jac_g = torch.cat((jac_rg, jac_xg.reshape(6, 3, n_int)))  # (9, 3, C)
+    jac_a = torch.cat((torch.zeros_like(jac_aa), jac_aa, jac_ba))
+    jac = torch.cat((jac_g, jac_a), 1).permute(2, 0, 1)  # (C, 9, 6)
+
+    # Discrete noise variance sigma^2 / dt on inputs B = dt M: cov = sum_k dt_k sigma^2 M_k M_k^T
+    # (Forster Eq. 63) = one batched product of the (9, 6K) stack [sqrt(dt_k) sigma M_k]_k with its
+    # transpose. The stack is written straight into the (C, 9, 6, K) layout the product wants.
+    sg = torch.sqrt(dt) * noise.gyro_noise  # (C, K)
+    sa = torch.sqrt(dt) * noise.accel_noise
+    stack = torch.empty(n_int, 9, 6, k, dtype=dtype, device=device)
+    view = stack.permute(1, 2, 0, 3)  # (9, 6, C, K)
+    view[0:3, 3:6] = 0.0  # accel noise does not reach the rotation
+    view[0:3, 0:3] = G * sg
+    view[3:9, 0:3] = m.reshape(6, 3, n_int, k) * sg
+    va_s = v_a * sa
+    view[3:6, 3:6] = va_s * cst
+    view[6:9, 3:6] = va_s
+    flat = stack.reshape(n_int, 9, 6 * k)
+    p = flat @ flat.transpose(1, 2)  # (C, 9, 9), rotation rows still in start-frame axes
+    return R_N.permute(2, 0, 1), alpha.T, beta.T, p, jac
+
+
+def _rotate_cov(p: torch.Tensor, delta_R: torch.Tensor) -> torch.Tensor:
+    """Rotation rows/columns of ``p (B, 9, 9)`` from start-frame axes to the right tangent at the
+    end: ``D p D^T`` with ``D = diag(R_N^T, I, I)``, ``delta_R = R_N (B, 3, 3)``; symmetrised."""
+    rt = delta_R.transpose(1, 2)
+    p = torch.cat((rt @ p[:, 0:3], p[:, 3:]), 1)
+    p = torch.cat((p[:, :, 0:3] @ delta_R, p[:, :, 3:]), 2)
+    return 0.5 * (p + p.transpose(1, 2))
+
+
+# Intervals per chunk: the largest temporaries are ~54 values per step, so C * K ~ 4096 steps keeps
+# a chunk's working set around the L2 cache size (2 MB per core on the benchmark machine).
+_CHUNK_STEPS = 4096
 
 
 def preintegrate_interval(
@@ -137,6 +271,7 @@ def preintegrate_interval(
 
     Returns:
         :class:`Preintegration` with batch shape ``(...)``; dtype/device follow ``interval.gyro``.
+        Differentiable w.r.t. the biases and the samples (plain torch operations).
 
     Only the running rotation product is sequential (N-1 small matrix products). The covariance
     and bias Jacobians use the closed-form transition of the error state in *start-frame*
@@ -147,6 +282,8 @@ def preintegrate_interval(
     ``T = t_N - t_k+1`` and ``d_alpha = alpha_N - alpha_k+1 - beta_k+1 T``, so
     ``cov = sum_k Phi_k B_k Q_k B_k^T Phi_k^T`` and ``J = -sum_k Phi_k B_k`` are one batched
     product each (equal to the step-by-step recursion of Forster Eq. 63/69-70, see docs/MATHS.md).
+    Internally the samples are laid out component-major (structure of arrays) and processed in
+    chunks of intervals (docs/PERFORMANCE.md).
     """
     if scheme not in SCHEMES:
         raise ImuError(f"unknown preintegration scheme {scheme!r}; use one of {SCHEMES}")
@@ -161,91 +298,35 @@ def preintegrate_interval(
     dtype, device = gyro.dtype, gyro.device
     bg = _bias(bias_gyro, batch, gyro, "bias_gyro")
     ba = _bias(bias_accel, batch, gyro, "bias_accel")
-    eye3 = torch.eye(3, dtype=dtype, device=device)
     if n < 2:  # a single sample: nothing to integrate
+        eye3 = torch.eye(3, dtype=dtype, device=device)
         zeros = torch.zeros(*batch, 3, 3, dtype=dtype, device=device)
         zvec = torch.zeros(*batch, 3, dtype=dtype, device=device)
         return Preintegration(
             eye3.expand(*batch, 3, 3), zvec, zvec, torch.zeros(batch, dtype=dtype, device=device),
             torch.zeros(*batch, 9, 9, dtype=dtype, device=device), zeros, zeros, zeros, zeros, zeros, bg, ba,
         )
-    dt = dts_all.to(device=device, dtype=dtype)  # (..., K), K = N - 1 steps
-    dt_v = dt[..., None]
-    dt_m = dt[..., None, None]
-    bg_k, ba_k = bg[..., None, :], ba[..., None, :]
-    a0 = accel[..., :-1, :] - ba_k  # (..., K, 3)
-    a1 = accel[..., 1:, :] - ba_k
-    if scheme == "euler":
-        w = gyro[..., :-1, :] - bg_k
-    else:
-        w = 0.5 * (gyro[..., :-1, :] + gyro[..., 1:, :]) - bg_k
-    step, jr = so3_exp_and_right_jacobian(w * dt_v)  # (..., K, 3, 3) each
-
-    # The only sequential part: R_k+1 = R_k Exp(w_k dt_k).
-    rots = [eye3.expand(*batch, 3, 3)]
-    for k in range(n - 1):
-        rots.append(rots[-1] @ step[..., k, :, :])
-    R_all = torch.stack(rots, -3)  # (..., N, 3, 3)
-    R_k, R_k1 = R_all[..., :-1, :, :], R_all[..., 1:, :, :]
-    Ra0 = _mv(R_k, a0)
-    if scheme == "euler":
-        acc = Ra0
-    else:
-        Ra1 = _mv(R_k1, a1)
-        acc = 0.5 * (Ra0 + Ra1)
-
-    # Paper Sec. 3.1 / DESIGN §5: beta_k+1 = beta_k + a dt, alpha_k+1 = alpha_k + beta_k dt + a dt^2/2
-    # (pitfall 1: alpha is the double integral, the beta_k dt term included).
-    dbeta = acc * dt_v
-    beta_nodes = torch.cat((torch.zeros_like(acc[..., :1, :]), torch.cumsum(dbeta, -2)), -2)  # (..., N, 3)
-    dalpha = beta_nodes[..., :-1, :] * dt_v + 0.5 * dbeta * dt_v
-    alpha_nodes = torch.cat((torch.zeros_like(acc[..., :1, :]), torch.cumsum(dalpha, -2)), -2)
-    alpha, beta = alpha_nodes[..., -1, :], beta_nodes[..., -1, :]
-    delta_R = R_all[..., -1, :, :]
-
-    # Noise inputs per step in start-frame coordinates, divided by dt (so dt = 0 steps are finite):
-    # gyro noise -> rotation R_k+1 J_r dt and (midpoint) velocity v_g through R_k+1 a1;
-    # accel noise -> velocity v_a = R_k (euler) or (R_k + R_k+1) / 2 (midpoint); position dt/2 x velocity.
-    g_rot = R_k1 @ jr
-    euler = scheme == "euler"
-    v_a = R_k if euler else 0.5 * (R_k + R_k1)
-    # Transition from after step k to the end (closed form above).
-    t_rest = (dt.sum(-1, keepdim=True) - torch.cumsum(dt, -1))[..., None]  # (..., K, 1)
-    d_beta = beta[..., None, :] - beta_nodes[..., 1:, :]
-    d_alpha = alpha[..., None, :] - alpha_nodes[..., 1:, :] - beta_nodes[..., 1:, :] * t_rest
-    c = (0.5 * dt_v + t_rest)[..., None]  # (..., K, 1, 1): position gain of a velocity input
-    R_N_T = delta_R.transpose(-1, -2)
-    m_ag = -_cross_cols(d_alpha, g_rot)
-    m_bg = -_cross_cols(d_beta, g_rot)
-    if not euler:
-        v_g = -0.5 * _cross_cols(Ra1, g_rot) * dt_m
-        m_ag = m_ag + c * v_g
-        m_bg = m_bg + v_g
-    # Bias errors act as constant negative measurement errors (Forster Eq. 69-70): J = -sum_k dt_k M_k.
-    jac = torch.zeros(*batch, 9, 6, dtype=dtype, device=device)
-    jac[..., 0:3, 0:3] = -(R_N_T @ (g_rot * dt_m).sum(-3))  # rotation rows back to the right tangent
-    jac[..., 3:6, 0:3] = -(m_ag * dt_m).sum(-3)
-    jac[..., 6:9, 0:3] = -(m_bg * dt_m).sum(-3)
-    jac[..., 3:6, 3:6] = -(v_a * (c * dt_m)).sum(-3)
-    jac[..., 6:9, 3:6] = -(v_a * dt_m).sum(-3)
-    # Discrete noise variance sigma^2 / dt on inputs B = dt M: cov = sum_k dt_k sigma^2 M_k M_k^T
-    # (Forster Eq. 63), one product of the (9, 6K) stack [sqrt(dt_k) sigma M_k]_k with its transpose.
-    sg = torch.sqrt(dt_m) * noise.gyro_noise
-    sa = torch.sqrt(dt_m) * noise.accel_noise
-    k = n - 1
-    # Gyro inputs reach all 9 rows; accel inputs only position and velocity (rows 3:9).
-    flat_g = torch.cat(((R_N_T[..., None, :, :] @ g_rot) * sg, m_ag * sg, m_bg * sg), -2)  # (..., K, 9, 3)
-    flat_a = torch.cat((v_a * (c * sa), v_a * sa), -2)  # (..., K, 6, 3)
-    flat_g = flat_g.transpose(-3, -2).reshape(*batch, 9, 3 * k)
-    flat_a = flat_a.transpose(-3, -2).reshape(*batch, 6, 3 * k)
-    cov_a = flat_a @ flat_a.transpose(-1, -2)
-    cov = flat_g @ flat_g.transpose(-1, -2) + torch.nn.functional.pad(cov_a, (3, 0, 3, 0))
+    dt = dts_all.to(device=device, dtype=dtype).reshape(-1, n - 1)  # (B, K), K = N - 1 steps
+    g_soa = gyro.reshape(-1, n, 3).permute(2, 0, 1)  # (3, B, N) views
+    a_soa = accel.reshape(-1, n, 3).permute(2, 0, 1)
+    bg_soa, ba_soa = bg.reshape(-1, 3).T, ba.reshape(-1, 3).T  # (3, B)
+    n_total = dt.shape[0]
+    size = max(1, _CHUNK_STEPS // (n - 1))
+    parts = [
+        _chunk(g_soa[:, s : s + size].contiguous(), a_soa[:, s : s + size].contiguous(), dt[s : s + size],
+               bg_soa[:, s : s + size], ba_soa[:, s : s + size], noise, scheme == "euler")
+        for s in range(0, n_total, size)
+    ]
+    delta_R, alpha, beta, cov, jac = (torch.cat(p) if len(parts) > 1 else p[0] for p in zip(*parts))
+    cov = _rotate_cov(cov, delta_R).reshape(*batch, 9, 9)
+    delta_R = delta_R.reshape(*batch, 3, 3)
+    jac = jac.reshape(*batch, 9, 6)
     jac_g, jac_a = jac[..., 0:3], jac[..., 3:6]
     return Preintegration(
         delta_R=delta_R,
-        alpha=alpha,
-        beta=beta,
-        dt=dt.sum(-1),
+        alpha=alpha.reshape(*batch, 3),
+        beta=beta.reshape(*batch, 3),
+        dt=dt.sum(-1).reshape(batch),
         cov=cov,
         dR_dbg=jac_g[..., 0:3, :],
         dalpha_dbg=jac_g[..., 3:6, :],
