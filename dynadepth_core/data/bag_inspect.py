@@ -33,8 +33,13 @@ def _storage_of(path: Path) -> str:
     if path.is_dir():
         import yaml
 
-        meta = yaml.safe_load((path / "metadata.yaml").read_text()) or {}
-        info = meta.get("rosbag2_bagfile_information", {})
+        try:
+            meta = yaml.safe_load((path / "metadata.yaml").read_text()) or {}
+            info = meta.get("rosbag2_bagfile_information", {}) if isinstance(meta, dict) else {}
+        except (OSError, UnicodeDecodeError, yaml.YAMLError):  # opening the bag then names the problem
+            return "rosbag2 (unreadable metadata.yaml)"
+        if not isinstance(info, dict):
+            info = {}
         return f"rosbag2 v{info.get('version', '?')} {info.get('storage_identifier', '?')}"
     return {".mcap": "mcap file", ".db3": "sqlite3 file", ".bag": "ROS 1 bag"}.get(path.suffix, path.suffix)
 
@@ -52,8 +57,10 @@ def scan_mcap_damage(path: Path) -> dict[str, Any]:
     last_ns = None
     error = "no damage found by the stream scan"
     with files[0].open("rb") as fh:
+        offset = 0  # end of the last complete record: where the damage starts
         try:
             for rec in StreamReader(fh, skip_magic=False).records:
+                offset = fh.tell()
                 if isinstance(rec, Channel):
                     topics[rec.id] = rec.topic
                 elif isinstance(rec, Message):
@@ -62,7 +69,8 @@ def scan_mcap_damage(path: Path) -> dict[str, Any]:
                     last_ns = rec.log_time if last_ns is None else max(last_ns, rec.log_time)
         except Exception as err:  # the stream reader raises its own EndOfFile and struct errors
             error = f"{type(err).__name__} {err}".strip()
-        offset = fh.tell()
+        else:
+            offset = fh.tell()
     return {"scanned": True, "file": str(files[0]), "intact_messages": counts, "last_good_log_time_ns": last_ns,
             "stopped_at_byte": offset, "file_bytes": files[0].stat().st_size, "error": error}
 

@@ -77,6 +77,12 @@ def check_bag_paths(paths: PathLike | Sequence[PathLike]) -> list[Path]:
     return out
 
 
+def _one_line(err: BaseException) -> str:
+    """A third-party error as one line (YAML parser errors span several), with its type if bare."""
+    text = " ".join(str(err).split())
+    return text or type(err).__name__
+
+
 class BagReader:
     """Read one bag (or several ROS 1 bag files as one recording).
 
@@ -111,9 +117,9 @@ class BagReader:
             reader = AnyReader(self.paths, default_typestore=self._default_typestore)
             reader.open()
         except (AnyReaderError, FileNotFoundError, OSError) as err:
-            raise BagError(f"cannot open bag {self.name}: {err}") from err
+            raise BagError(f"cannot open bag {self.name}: {_one_line(err)}") from err
         except Exception as err:  # rosbags raises a few bare errors on damaged files
-            raise BagError(f"cannot open bag {self.name} (damaged or truncated?): {err}") from err
+            raise BagError(f"cannot open bag {self.name} (damaged or truncated?): {_one_line(err)}") from err
         self._reader = reader
         return self
 
@@ -179,8 +185,10 @@ class BagReader:
         """Decode one raw message of ``msgtype``."""
         try:
             return self.reader.deserialize(bytes(raw), msgtype)
-        except AnyReaderError as err:
-            raise BagError(f"cannot decode a {msgtype} message in {self.name}: {err}") from err
+        except BagError:
+            raise
+        except Exception as err:  # corrupt CDR raises struct/index/unicode errors, not only AnyReaderError
+            raise BagError(f"cannot decode a {msgtype} message in {self.name}: {_one_line(err)}") from err
 
     def raw_messages(
         self, topics: Iterable[str], start_ns: int | None = None, stop_ns: int | None = None
@@ -193,7 +201,9 @@ class BagReader:
         except BagError:
             raise
         except Exception as err:
-            raise BagError(f"bag {self.name} is damaged or truncated: reading stopped with: {err}") from err
+            raise BagError(
+                f"bag {self.name} is damaged or truncated: reading stopped with: {_one_line(err)}"
+            ) from err
 
     def messages(
         self,
