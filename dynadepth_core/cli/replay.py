@@ -7,6 +7,7 @@ as the model runs. Output topics: see :mod:`dynadepth_core.estimator.replay`.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import yaml
@@ -37,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-topic", default=None, help="image topic (default /camera/image_raw[/compressed])")
     parser.add_argument("--camera-info-topic", default=None, help="camera_info topic (default /camera/camera_info)")
     parser.add_argument("--imu-topic", default=None, help="IMU topic (default /imu/data)")
+    parser.add_argument("--topics", default=None, metavar="MAPPING",
+                        help="topic/frame mapping of bags from other tools: kitti2bag, kitti2mcap, dynadepth_kitti "
+                             "(config/mappings/) or a YAML path; default: detected from the bag's topics")
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="output storage (mcap)")
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -66,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from dynadepth_core.data.bag_reader import BagReader
-    from dynadepth_core.data.schema import DEFAULT_TOPICS, BagTopics
+    from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics
+    from dynadepth_core.data.topic_mapping import resolve_topics
     from dynadepth_core.estimator import EstimatorConfig
     from dynadepth_core.estimator.replay import replay_bag
 
@@ -83,12 +88,18 @@ def run(args: argparse.Namespace) -> int:
     )
     with BagReader(args.bag) as reader:
         have = reader.topics()
+    topics, mapping = resolve_topics(topics, args.topics, have)
+    frames = mapping.frames if mapping is not None else DEFAULT_FRAMES
+    if mapping is not None and mapping.name != "dynadepth":
+        print(f"replay: reading {args.bag} with topic mapping {mapping.name!r}", file=sys.stderr)
+        if (warning := mapping.low_rate_warning()) is not None:
+            print(f"replay: warning: {warning}", file=sys.stderr)
     total = have.get(topics.image, have.get(topics.image_compressed, ("", 0)))[1]
     if args.max_frames is not None:
         total = min(total, args.max_frames)
     with tqdm(total=total, unit="frame", desc="replay", disable=args.no_progress) as bar:
         summary = replay_bag(
-            args.bag, args.out, config, topics=topics, rig_yaml=args.rig, use_imu=not args.no_imu,
+            args.bag, args.out, config, topics=topics, frames=frames, rig_yaml=args.rig, use_imu=not args.no_imu,
             max_frames=args.max_frames, storage=args.storage, overwrite=args.overwrite, progress=bar.update,
         )
     h, w = summary.input_size
