@@ -6,7 +6,9 @@ Usage: ``.venv/bin/python -m benchmarks.bench_synth [--width 640] [--height 192]
 Rows: one process with 1 torch thread, one process with 2 threads, two single-thread worker
 processes (what ``dynadepth synth`` uses by default), the same without supersampling (reference:
 how much the silhouette supersampling costs), and the whole bag writer (render + IMU + CDR + mcap)
-with two workers. ``ratio`` is frames/s over the 15 frames/s target. The machine load at the start
+with two workers. The row "2 idle cores" is an estimate, 2 x the frames per CPU-second of the
+single-thread process (what two workers give when nothing else runs); the wall-clock rows depend on
+the machine load. ``ratio`` is frames/s over the 15 frames/s target. The machine load at the start
 is printed because other processes on a shared 2-core machine change the numbers a lot.
 """
 
@@ -28,15 +30,17 @@ from dynadepth_core.data.synthetic.drive import DriveConfig, SyntheticDrive, wri
 TARGET_FPS = 15.0
 
 
-def render_fps(cfg: DriveConfig, threads: int, workers: int) -> float:
-    """Frames/s of rendering every frame of ``cfg`` (after one warm-up frame)."""
+def render_fps(cfg: DriveConfig, threads: int, workers: int) -> tuple[float, float]:
+    """(wall-clock frames/s, frames per CPU-second of this process) rendering every frame of
+    ``cfg`` after one warm-up frame. The CPU figure is only meaningful without workers: it is what
+    one core delivers when nothing else runs on it."""
     torch.set_num_threads(threads)
     drive = SyntheticDrive(cfg)
     stamps, times = drive.frame_times()
     drive.render_frame(0, int(stamps[0]), float(times[0]))
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     n = sum(1 for _ in drive.frames(workers=workers))
-    return n / (time.perf_counter() - t)
+    return n / (time.perf_counter() - t), n / max(time.process_time() - c, 1e-9)
 
 
 def bag_fps(cfg: DriveConfig, workers: int) -> float:
@@ -70,8 +74,19 @@ def main() -> None:
         base = {"seed": seed, "frames": args.frames, "width": args.width, "height": args.height}
         for name, threads, workers, ss in cases:
             cfg = DriveConfig(**base, supersample=ss)  # type: ignore[arg-type]
-            fps = render_fps(cfg, threads, workers)
+            fps, cpu_fps = render_fps(cfg, threads, workers)
             rows.append({"case": f"render: {name}", "seed": seed, "fps": fps, "ratio": fps / TARGET_FPS})
+            if threads == 1 and workers == 1:
+                est = 2 * cpu_fps  # two single-thread workers on two otherwise idle cores
+                rows.append(
+                    {
+                        "case": "render: 2 idle cores (2 x frames/CPU-s)",
+                        "seed": seed,
+                        "fps": est,
+                        "ratio": est / TARGET_FPS,
+                        "estimate": True,
+                    }
+                )
         fps = bag_fps(DriveConfig(**base), workers=2)  # type: ignore[arg-type]
         rows.append({"case": "synth bag (mcap, 2 workers)", "seed": seed, "fps": fps, "ratio": fps / TARGET_FPS})
     print(f"synthetic rendering at {args.width}x{args.height}, {args.frames} frames, load avg at start {load:.2f}")
