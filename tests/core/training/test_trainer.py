@@ -10,10 +10,12 @@ import torch
 
 from dynadepth_core.cli.main import main as cli_main
 from dynadepth_core.training import step as step_module
+from dynadepth_core.training.checkpoint import load_model
 from dynadepth_core.training.config import config_from_dict
 from dynadepth_core.training.data import collate
 from dynadepth_core.training.errors import TrainingError
 from dynadepth_core.training.logger import read_metrics
+from dynadepth_core.training.ship import ship_run
 from dynadepth_core.training.step import TrainForward, compute_losses
 from dynadepth_core.training.trainer import Trainer, TrainRequest
 
@@ -52,6 +54,11 @@ def test_a_few_steps_reduce_the_loss(tmp_path: Path, tiny_datasets: tuple[Any, A
     assert summary["step"] == 25 and (tmp_path / "run" / "model.pt").exists()
     assert list((tmp_path / "run" / "tensorboard").glob("events.out.tfevents.*"))
     assert (tmp_path / "run" / "config.yaml").read_text().startswith("# resolved training config")
+    record = ship_run(tmp_path / "run", "shipped", {"train_seeds": [3]}, models_dir=tmp_path / "models")
+    _, cfg, meta = load_model(tmp_path / "models" / "shipped.pt")
+    assert record["steps"] == 25 and record["velocity_source"] == "gt_odom" and record["data"]["train_seeds"] == [3]
+    assert (cfg.height, cfg.width) == (64, 128) and meta["shipped_as"] == "shipped"
+    assert record["last_validation_row"]["val_abs_rel"] == rows[-1]["val_abs_rel"]
 
 
 class Killed(Exception):
