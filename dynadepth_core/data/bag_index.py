@@ -97,6 +97,26 @@ def _pick_image_topic(topics: dict[str, tuple[str, int]], names: BagTopics, path
     )
 
 
+def check_topic_types(
+    topics: dict[str, tuple[str, int]], expected: dict[str, tuple[str, ...]], bag: str
+) -> None:
+    """Raise :class:`BagError` if a present topic has a type other than expected.
+
+    ``expected``: topic -> accepted full type names or bare type names (``"Imu"`` accepts
+    ``sensor_msgs/msg/Imu`` and ROS 1 ``sensor_msgs/Imu``). Absent topics are not checked here.
+    """
+    for topic, accepted in expected.items():
+        if topic not in topics:
+            continue
+        msgtype = topics[topic][0]
+        if msgtype in accepted or msgtype.rsplit("/", 1)[-1] in accepted:
+            continue
+        raise BagError(
+            f"topic {topic} in bag {bag} has type {msgtype}, expected {' or '.join(accepted)}: "
+            "the bag uses other topic names (set the topic options, e.g. --imu-topic) or is not a camera+IMU bag"
+        )
+
+
 def read_streams(
     reader: BagReader, names: BagTopics = DEFAULT_TOPICS, tolerate_damage: bool = False, progress: bool = False
 ) -> BagStreams:
@@ -113,6 +133,14 @@ def read_streams(
     wanted = [image_topic] + [
         t for t in (names.camera_info, names.imu, names.tf_static, names.gt_depth, names.gt_odom) if t in topics
     ]
+    check_topic_types(topics, {
+        image_topic: IMAGE_TYPES + COMPRESSED_TYPES,
+        names.camera_info: ("CameraInfo",),
+        names.imu: ("Imu",),
+        names.tf_static: ("TFMessage",),
+        names.gt_depth: IMAGE_TYPES,
+        names.gt_odom: ("Odometry",),
+    }, reader.name)
     frames: list[tuple[int, int]] = []
     depth: dict[int, int] = {}
     imu: list[tuple[int, np.ndarray, np.ndarray]] = []

@@ -222,6 +222,12 @@ class BagReader:
         seq = 0
         for topic, bag_ns, msgtype, raw in self.raw_messages(topics, start_ns, stop_ns):
             msg = self.deserialize(raw, msgtype)
+            if not hasattr(msg, "header") and not hasattr(msg, "transforms"):
+                # callers read header.stamp / frame_id: a header-less type here means a mislabelled topic
+                raise BagError(
+                    f"topic {topic} in bag {self.name} has type {msgtype}, which has no header: dynadepth reads "
+                    "sensor_msgs / nav_msgs / tf2_msgs messages there; set the topic names to match the bag"
+                )
             heapq.heappush(heap, (header_stamp_ns(msg, bag_ns), seq, topic, msg))
             seq += 1
             while heap and heap[0][0] <= bag_ns - reorder_window_ns:

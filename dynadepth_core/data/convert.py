@@ -7,7 +7,9 @@ array views, no Python loops over pixels.
 
 from __future__ import annotations
 
-from typing import Any
+import functools
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -15,6 +17,27 @@ import torch
 from dynadepth_core.data.bag_reader import header_stamp_ns
 from dynadepth_core.data.errors import ConvertError
 from dynadepth_core.geometry.so3 import quat_to_matrix
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _expects(kind: str) -> Callable[[_F], _F]:
+    """Turn the AttributeError/TypeError of a message of the wrong type into a ConvertError naming it."""
+
+    def wrap(fn: _F) -> _F:
+        @functools.wraps(fn)
+        def inner(msg: Any, *args: Any, **kwargs: Any) -> Any:
+            try:
+                return fn(msg, *args, **kwargs)
+            except (AttributeError, TypeError) as err:
+                raise ConvertError(
+                    f"expected a {kind} message, got {type(msg).__name__} ({err}); check the topic names"
+                ) from err
+
+        return inner  # type: ignore[return-value]
+
+    return wrap
+
 
 # encoding -> (channels, numpy dtype of one channel)
 _ENCODINGS: dict[str, tuple[int, str]] = {
@@ -31,6 +54,7 @@ _ENCODINGS: dict[str, tuple[int, str]] = {
 }
 
 
+@_expects("sensor_msgs/Image")
 def image_array(msg: Any) -> np.ndarray:
     """The pixels of a sensor_msgs/Image as ``(H, W, C)`` in the message's own encoding and dtype."""
     enc = str(msg.encoding)
@@ -51,6 +75,7 @@ def image_array(msg: Any) -> np.ndarray:
     return pix.astype(dtype.newbyteorder("="), copy=False)
 
 
+@_expects("sensor_msgs/Image")
 def image_msg_to_rgb(msg: Any) -> np.ndarray:
     """sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8, mono16/16UC1) -> ``(H, W, 3) uint8`` RGB.
 
@@ -69,6 +94,7 @@ def image_msg_to_rgb(msg: Any) -> np.ndarray:
     return np.ascontiguousarray(pix[..., :3])
 
 
+@_expects("sensor_msgs/CompressedImage")
 def compressed_to_rgb(msg: Any) -> np.ndarray:
     """sensor_msgs/CompressedImage (png/jpeg, colour or grey, 8/16 bit) -> ``(H, W, 3) uint8`` RGB."""
     import cv2
@@ -92,6 +118,7 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
     return np.ascontiguousarray(img[..., 2::-1])
 
 
+@_expects("sensor_msgs/Image depth")
 def depth_msg_to_m(msg: Any) -> np.ndarray:
     """Depth image (32FC1 metres or 16UC1 millimetres) -> ``(H, W) float32`` metres, NaN invalid.
 
@@ -110,6 +137,7 @@ def depth_msg_to_m(msg: Any) -> np.ndarray:
     return depth
 
 
+@_expects("sensor_msgs/CameraInfo")
 def camera_info_K(msg: Any) -> np.ndarray:
     """sensor_msgs/CameraInfo -> intrinsics ``K (3, 3) float64`` (ROS 2 ``k`` or ROS 1 ``K``)."""
     k = getattr(msg, "k", None)
@@ -121,11 +149,13 @@ def camera_info_K(msg: Any) -> np.ndarray:
     return arr.reshape(3, 3).copy()
 
 
+@_expects("sensor_msgs/CameraInfo")
 def camera_info_size(msg: Any) -> tuple[int, int]:
     """``(height, width)`` of a sensor_msgs/CameraInfo."""
     return int(msg.height), int(msg.width)
 
 
+@_expects("sensor_msgs/Imu")
 def imu_msg_arrays(msg: Any) -> tuple[int, np.ndarray, np.ndarray]:
     """sensor_msgs/Imu -> ``(stamp_ns, gyro (3,) rad/s, accel (3,) m/s^2)`` in the IMU frame."""
     w, a = msg.angular_velocity, msg.linear_acceleration
@@ -146,6 +176,7 @@ def _transform_matrix(translation: Any, rotation: Any) -> np.ndarray:
     return m
 
 
+@_expects("tf2_msgs/TFMessage")
 def tf_static_to_transforms(msg: Any) -> list[tuple[str, str, np.ndarray]]:
     """tf2_msgs/TFMessage -> ``[(parent, child, T_parent_child (4, 4) float64), ...]``.
 
@@ -160,6 +191,7 @@ def tf_static_to_transforms(msg: Any) -> list[tuple[str, str, np.ndarray]]:
     return out
 
 
+@_expects("nav_msgs/Odometry")
 def odometry_msg_arrays(msg: Any) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """nav_msgs/Odometry -> ``(stamp_ns, T_parent_child (4, 4), v_lin (3,), v_ang (3,))``.
 

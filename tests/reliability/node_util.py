@@ -81,7 +81,7 @@ def image_msg(t_ns: int, seed: int = 0, frame_id: str = "cam", width: int = W, h
 
 def feed_imu_span(node: Any, t_start_ns: int, t_end_ns: int, rate_hz: float = 200.0) -> int:
     """IMU samples at ``rate_hz`` covering [t_start, t_end]; returns how many were fed."""
-    step = int(round(1e9 / rate_hz))
+    step = round(1e9 / rate_hz)
     last = getattr(node, "last_imu_fed_ns", None)
     if last is not None and last < t_end_ns and t_start_ns <= last:
         t_start_ns = last + step  # continue the stream: no duplicate stamps from overlapping spans

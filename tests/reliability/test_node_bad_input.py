@@ -17,8 +17,8 @@ from std_msgs.msg import Header
 
 from dynadepth_ros import conversions as conv
 from tests.reliability.node_util import (
-    H,
     T0_NS,
+    H,
     W,
     camera_info,
     diag,
@@ -31,7 +31,6 @@ from tests.reliability.node_util import (
 
 def _bad_images(t_ns: int) -> list[tuple[str, Image | CompressedImage]]:
     """(what, message) for every kind of broken image we try."""
-    header = Header(stamp=conv.ns_to_stamp(t_ns), frame_id="cam")
     out: list[tuple[str, Image | CompressedImage]] = []
     m = image_msg(t_ns)
     m.encoding = "yuv422_yuy2_unknown"
