@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import ast
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -139,43 +138,41 @@ def _dotted(node: ast.AST) -> str:
     return "?"
 
 
-def _calls() -> list[tuple[str, ast.Call]]:
-    out = []
-    for path in _python_files():
-        tree = ast.parse(path.read_text(), str(path))
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Call):
-                out.append((f"{path.relative_to(REPO)}:{node.lineno}", node))
-    return out
-
-
-def test_source_scan_torch_load_yaml_and_shell() -> None:
-    calls = _calls()
-    assert len(calls) > 1000  # the scan sees the code
+def scan_source(text: str, name: str) -> list[str]:
+    """Unsafe calls in one Python source: un-safe torch.load / YAML loading, shells, eval/exec, pickle."""
     problems = []
-    for where, call in calls:
-        name = _dotted(call.func)
+    for call in (n for n in ast.walk(ast.parse(text, name)) if isinstance(n, ast.Call)):
+        where, func = f"{name}:{call.lineno}", _dotted(call.func)
         kw = {k.arg: k.value for k in call.keywords}
-        if name in ("torch.load",):
+        if func == "torch.load":
             wo = kw.get("weights_only")
             if not (isinstance(wo, ast.Constant) and wo.value is True):
                 problems.append(f"{where}: torch.load without weights_only=True")
-        if name in ("yaml.load", "yaml.unsafe_load", "yaml.full_load", "yaml.load_all", "yaml.unsafe_load_all"):
-            problems.append(f"{where}: {name} (use yaml.safe_load)")
-        if name in ("os.system", "os.popen", "subprocess.getoutput", "subprocess.getstatusoutput", "os.execl"):
-            problems.append(f"{where}: {name} runs a shell")
+        if func in ("yaml.load", "yaml.unsafe_load", "yaml.full_load", "yaml.load_all", "yaml.unsafe_load_all"):
+            problems.append(f"{where}: {func} (use yaml.safe_load)")
+        if func in ("os.system", "os.popen", "subprocess.getoutput", "subprocess.getstatusoutput"):
+            problems.append(f"{where}: {func} runs a shell")
         shell = kw.get("shell")
         if shell is not None and not (isinstance(shell, ast.Constant) and shell.value is False):
-            problems.append(f"{where}: {name}(shell=...)")
-        if name in ("eval", "exec", "pickle.load", "pickle.loads"):
-            problems.append(f"{where}: {name}")
+            problems.append(f"{where}: {func}(shell=...)")
+        if func in ("eval", "exec", "pickle.load", "pickle.loads"):
+            problems.append(f"{where}: {func}")
+    return problems
+
+
+def test_source_scan_torch_load_yaml_and_shell() -> None:
+    files = _python_files()
+    assert len(files) > 50  # the scan sees the code
+    problems = [p for path in files for p in scan_source(path.read_text(), str(path.relative_to(REPO)))]
     assert problems == []
 
 
-def test_scan_catches_what_it_should(tmp_path: Path) -> None:
+def test_scan_catches_what_it_should() -> None:
     """The scanner flags the patterns (a scan that never fires proves nothing)."""
-    src = "import os, torch, yaml, subprocess\ntorch.load(p)\nyaml.load(s)\nos.system(c)\nsubprocess.run(c, shell=True)\n"
-    tree = ast.parse(src)
-    names = [_dotted(n.func) for n in ast.walk(tree) if isinstance(n, ast.Call)]
-    assert {"torch.load", "yaml.load", "os.system", "subprocess.run"} <= set(names)
-    assert os.sep  # keep os imported for the payload class's sake
+    src = (
+        "import os, torch, yaml, subprocess\n"
+        "torch.load(p)\ntorch.load(p, weights_only=False)\ntorch.load(p, weights_only=True)\n"
+        "yaml.load(s)\nyaml.safe_load(s)\nos.system(c)\nsubprocess.run(c, shell=True)\nsubprocess.run([c])\n"
+    )
+    problems = scan_source(src, "x.py")
+    assert [p.split(":")[1] for p in problems] == ["2", "3", "5", "7", "8"], problems
