@@ -218,6 +218,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ros_args = rclpy.utilities.remove_ros_args(["bag_player", *argv])[1:]
     args = build_parser().parse_args(ros_args)
     rclpy.init(args=["bag_player", *argv], signal_handler_options=SignalHandlerOptions.NO)
+    # Explicit handlers: a shell starts background jobs with SIGINT ignored, and Python keeps that.
+    signal.signal(signal.SIGINT, _raise_interrupt)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     node = Node("bag_player")
     player: BagPlayer | None = None
