@@ -93,6 +93,9 @@ depth_node:
       points_stride: 2
       # broadcast TF odom -> base_link (only where tf2_ros is importable); read only
       tf: true
+    # images waiting for inference: 1 = only the newest (stale frames dropped, lowest latency); more = bursts
+    #   processed in order, oldest dropped beyond it (bag tests, offline-like use); range 1..1000; read only
+    frame_queue: 1
     # period of /diagnostics [s]; range 0.1..60; read only
     diagnostics_period_s: 1.0
     # qos.*: see the keys below

@@ -7,9 +7,9 @@ every computation to the estimator, and publishes.
 Threads (MultiThreadedExecutor, one callback group each):
   * ``imu``: the IMU callback converts and hands the sample to ``Estimator.feed_imu`` (a bounded
     ring buffer behind a lock held for microseconds); it never waits behind the network.
-  * ``input``: image and camera_info callbacks store the newest message in a one-slot mailbox (an
-    unprocessed older frame is dropped and counted: stale frames are never queued) and trigger the
-    inference guard condition.
+  * ``input``: image and camera_info callbacks put the image into a queue of ``frame_queue`` slots
+    (default 1: only the newest frame waits; an older unprocessed one is dropped and counted, so
+    stale frames are never queued) and trigger the inference guard condition.
   * ``inference``: submits the newest frame, runs every frame that became ready (IMU coverage, or
     vision-only after the timeout), publishes. One at a time; also polled by a 10 Hz timer.
   * default group: the /diagnostics timer.
@@ -30,6 +30,7 @@ import functools
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -122,7 +123,7 @@ class DepthNode(Node):
         self.stats = NodeStats()
         self.bad = BadInput(self._warn)
         self._lock = threading.Lock()  # guards the mailbox, camera_info and pending params
-        self._mailbox: tuple[Image | CompressedImage, float] | None = None
+        self._frames: deque[tuple[Image | CompressedImage, float]] = deque()  # bounded by frame_queue
         self._camera_info: tuple[np.ndarray, tuple[int, int]] | None = None
         self._frame_headers: dict[int, tuple[Header, float]] = {}
         self._pending_params: NodeParams | None = None
@@ -253,9 +254,10 @@ class DepthNode(Node):
     def _on_image(self, msg: Image | CompressedImage) -> None:
         self.stats.images.tick()
         with self._lock:
-            if self._mailbox is not None:
+            while len(self._frames) >= self.params.frame_queue:
+                self._frames.popleft()  # stale: the network is slower than the camera
                 self.stats.frames_dropped_stale += 1
-            self._mailbox = (msg, time.monotonic())
+            self._frames.append((msg, time.monotonic()))
         self._work_gc.trigger()
 
     @_guarded("internal")
@@ -275,20 +277,26 @@ class DepthNode(Node):
 
     # ----------------------------------------------------------------------------- processing
     def work_once(self) -> list[EstimatorResult]:
-        """Apply pending parameters, submit the newest frame, run ready frames, publish; return the results."""
+        """Apply pending parameters; submit the waiting frames one by one (oldest first), running and
+        publishing every frame that becomes ready; return the results."""
         with self._lock:
             pending, self._pending_params = self._pending_params, None
-            item, self._mailbox = self._mailbox, None
-            info = self._camera_info
         if pending is not None:
             self._apply_params(pending)
-        if item is not None:
-            self._submit_frame(item[0], item[1], info)
-        results = self._call(self._estimator.poll, "estimator")
-        self._estimator_stats = self._estimator.stats
-        for result in results:
-            self._publish(result)
-        return results
+        results: list[EstimatorResult] = []
+        while True:
+            with self._lock:
+                item = self._frames.popleft() if self._frames else None
+                info = self._camera_info
+            if item is not None:
+                self._submit_frame(item[0], item[1], info)
+            ready = self._call(self._estimator.poll, "estimator")
+            self._estimator_stats = self._estimator.stats
+            for result in ready:
+                self._publish(result)
+            results += ready
+            if item is None:
+                return results
 
     def _call(self, call: Any, kind: str, *args: Any) -> list[EstimatorResult]:
         try:

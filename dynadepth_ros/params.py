@@ -136,6 +136,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("publish.points_stride", 2, "use every n-th pixel (both directions) for ~/points",
               int_range=(1, 64, 1)),
     ParamSpec("publish.tf", True, "broadcast TF odom -> base_link (only where tf2_ros is importable)"),
+    ParamSpec(
+        "frame_queue", 1,
+        "images waiting for inference: 1 = only the newest (stale frames dropped, lowest latency); more = "
+        "bursts processed in order, oldest dropped beyond it (bag tests, offline-like use)",
+        int_range=(1, 1000, 1),
+    ),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics [s]", float_range=(0.1, 60.0)),
     *(
         spec
@@ -240,6 +246,7 @@ class NodeParams:
     points_stride: int = 2
     publish_tf: bool = True
     diagnostics_period_s: float = 1.0
+    frame_queue: int = 1
     qos: dict[str, QosSettings] = field(default_factory=dict)
 
 
@@ -304,6 +311,7 @@ def params_from_values(values: dict[str, Any]) -> NodeParams:
         points_stride=int(merged["publish.points_stride"]),
         publish_tf=bool(merged["publish.tf"]),
         diagnostics_period_s=float(merged["diagnostics_period_s"]),
+        frame_queue=int(merged["frame_queue"]),
         qos={
             topic: QosSettings(str(merged[f"qos.{topic}.reliability"]), int(merged[f"qos.{topic}.depth"]))
             for topic in _QOS_TOPICS

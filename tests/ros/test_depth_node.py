@@ -179,3 +179,31 @@ def test_an_exception_inside_a_callback_is_counted_not_raised(make_node: Any) ->
     assert node.bad.counts["internal"] == 2
     node._estimator.poll, node._estimator.feed_imu = real_poll, real_feed
     assert len(_frames(node, 1, k0=3)) >= 1  # recovers
+
+
+def _image_at(k: int) -> Image:
+    rgb = np.random.default_rng(k).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    return conv.rgb_to_image(rgb, Header(stamp=conv.ns_to_stamp(2_000_000_000 + k * 100_000_000), frame_id="c"))
+
+
+def test_stale_frames_are_dropped_keeping_the_newest(make_node: Any) -> None:
+    node = make_node()  # frame_queue 1 (default)
+    node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
+    _imu(node, 2_300_000_000)
+    for k in range(3):  # three frames arrive while inference is busy
+        node._on_image(_image_at(k))
+    results = node.work_once()
+    assert [r.stamp_ns for r in results] == [2_200_000_000]  # only the newest ran
+    assert node.stats.frames_dropped_stale == 2
+
+
+def test_a_frame_queue_processes_bursts_in_order(make_node: Any) -> None:
+    node = make_node("frame_queue:=2")
+    node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
+    for k in range(4):
+        _imu(node, 2_000_000_000 + k * 100_000_000)
+    for k in range(3):
+        node._on_image(_image_at(k))
+    results = node.work_once()
+    assert [r.stamp_ns for r in results] == [2_100_000_000, 2_200_000_000]  # bounded: the oldest dropped
+    assert node.stats.frames_dropped_stale == 1

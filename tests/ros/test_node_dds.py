@@ -49,6 +49,13 @@ NODE_PARAMS = {
     "precision": "fp32",
     "use_sim_time": True,
     "diagnostics_period_s": 0.25,
+    # Reliable inputs and a frame queue: on a loaded CI machine a slow frame is processed late
+    # instead of dropped, so the frame counts below test the node, not the machine's load.
+    "frame_queue": 32,
+    "qos.image.reliability": "reliable",
+    "qos.image.depth": 32,
+    "qos.camera_info.reliability": "reliable",
+    "qos.imu.reliability": "reliable",
 }
 
 
@@ -79,7 +86,7 @@ def _record_phase(env: dict[str, str], cwd: Path, out: Path, player_cmd: list[st
         # Let the last frames through the network and a diagnostics period pass.
         import time
 
-        time.sleep(1.5)
+        time.sleep(2.5)
     finally:
         rec.proc.send_signal(signal.SIGINT)
         code = rec.finish(timeout=30)
