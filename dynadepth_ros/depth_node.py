@@ -122,7 +122,7 @@ class DepthNode(Node):
         self.params: NodeParams = read_parameters(self)
         self.stats = NodeStats()
         self.bad = BadInput(self._warn)
-        self._lock = threading.Lock()  # guards the mailbox, camera_info and pending params
+        self._lock = threading.Lock()  # guards the frame queue, camera_info and pending params
         self._frames: deque[tuple[Image | CompressedImage, float]] = deque()  # bounded by frame_queue
         self._camera_info: tuple[np.ndarray, tuple[int, int]] | None = None
         self._frame_headers: dict[int, tuple[Header, float]] = {}

@@ -207,3 +207,48 @@ def test_a_frame_queue_processes_bursts_in_order(make_node: Any) -> None:
     results = node.work_once()
     assert [r.stamp_ns for r in results] == [2_100_000_000, 2_200_000_000]  # bounded: the oldest dropped
     assert node.stats.frames_dropped_stale == 1
+
+
+def test_imu_callbacks_run_while_inference_is_busy(make_node: Any) -> None:
+    """The callback groups: IMU is taken while the inference callback is blocked (MultiThreadedExecutor)."""
+    import threading
+
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    node = make_node()
+    started, release = threading.Event(), threading.Event()
+
+    def blocked_poll(*_args: Any) -> list[Any]:
+        started.set()
+        release.wait(timeout=60)
+        return []
+
+    node._estimator.poll = blocked_poll
+    sender = rclpy.create_node("sender", context=node.context)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    pub_imu = sender.create_publisher(Imu, "/imu", qos)
+    pub_img = sender.create_publisher(Image, "/image", qos)
+    executor = MultiThreadedExecutor(num_threads=4, context=node.context)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        _wait_subscribed(pub_img)
+        _wait_subscribed(pub_imu)
+        pub_img.publish(_image_at(0))
+        assert started.wait(timeout=30), "the inference callback never ran"
+        for i in range(20):
+            msg = Imu()
+            msg.header.stamp = conv.ns_to_stamp(1_000_000_000 + i * 10_000_000)
+            pub_imu.publish(msg)
+        deadline = time.monotonic() + 30
+        while node.stats.imu.total < 20 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert not release.is_set()  # inference is still blocked ...
+        assert node.stats.imu.total == 20  # ... and every IMU message was taken meanwhile
+    finally:
+        release.set()
+        executor.shutdown()
+        spinner.join(timeout=10)
+        sender.destroy_node()
