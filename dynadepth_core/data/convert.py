@@ -143,9 +143,14 @@ def camera_info_K(msg: Any) -> np.ndarray:
     k = getattr(msg, "k", None)
     if k is None:
         k = msg.K
-    arr = np.asarray(k, dtype=np.float64)
-    if arr.size != 9 or arr[0] <= 0 or arr[4] <= 0:
-        raise ConvertError(f"CameraInfo K {arr.tolist()} is not a valid 3x3 intrinsic matrix (fx, fy must be > 0)")
+    arr = np.asarray(k, dtype=np.float64).ravel()
+    # NaN compares False with everything, so test "valid" positively: finite, fx, fy > 0, last row [0 0 1]
+    valid = arr.size == 9 and bool(np.isfinite(arr).all()) and arr[0] > 0 and arr[4] > 0
+    if not valid or arr[6] != 0 or arr[7] != 0 or arr[8] != 1:
+        raise ConvertError(
+            f"CameraInfo K {arr.tolist()} is not a valid 3x3 intrinsic matrix (finite, fx, fy > 0, last row 0 0 1): "
+            "the camera is not calibrated; pass a rig YAML or a bag with a calibrated camera_info"
+        )
     return arr.reshape(3, 3).copy()
 
 
