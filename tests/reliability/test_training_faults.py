@@ -185,3 +185,17 @@ def test_nan_losses_in_a_row_stop_with_a_clear_message(
     assert "3 non-finite losses in a row" in err[-1] and "diverged" in err[-1], err
     last = run / "checkpoints" / "last.pt"
     assert _step(last) == 2 and _finite_weights(last)  # skipped steps never write NaN weights
+
+
+@pytest.mark.xfail(strict=False, reason="training owner (report): model.height 32 is accepted, then the first step "
+                   "raises a raw RuntimeError from reflection padding (traceback instead of a config error)")
+def test_too_small_model_resolution_is_a_config_error(setup: dict[str, Path], tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "small.yaml"
+    small = tiny_config_dict(optim={"max_steps": 1, "batch_size": 1})
+    small["model"].update({"height": 32, "width": 64})
+    cfg.write_text(yaml.safe_dump(small))
+    bag = write_toy_bag(tmp_path / "bag", ToyBagSpec(frames=4, width=64, height=32))
+    rc = main(["train", "--config", str(cfg), "--bag", str(bag), "--out", str(tmp_path / "run"), "--quiet",
+               "--device", "cpu"])
+    assert rc == 2 and "height" in capsys.readouterr().err
