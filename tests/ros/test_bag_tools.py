@@ -13,8 +13,11 @@ from dynadepth_core.data.bag_reader import BagReader
 from dynadepth_core.data.schema import DEFAULT_TOPICS
 from dynadepth_core.data.toy_bag import ToyBagSpec, write_toy_bag
 from dynadepth_ros.pipeline import player_command, recorder_command
-from tests.conftest import REPO, make_ros_env
+from tests.conftest import REPO
 from tests.proc_util import OutputCollector
+from tests.ros.dds_env import private_ros_env
+
+pytestmark = pytest.mark.dds
 
 TOPICS = [DEFAULT_TOPICS.image, DEFAULT_TOPICS.camera_info, DEFAULT_TOPICS.imu]
 
@@ -29,7 +32,7 @@ def _raw(bag: Path, topics: list[str]) -> dict[str, list[bytes]]:
 
 def test_sqlite3_bag_replays_byte_identical_into_an_mcap_recording(tmp_path: Path) -> None:
     bag = write_toy_bag(tmp_path / "toy", ToyBagSpec(frames=6, width=32, height=32, storage="sqlite3"))
-    env = make_ros_env()
+    env = private_ros_env()
     rec_proc = subprocess.Popen(
         recorder_command(tmp_path / "rec", [*TOPICS, "/clock"]), env=env, cwd=REPO,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -64,7 +67,7 @@ def test_sqlite3_bag_replays_byte_identical_into_an_mcap_recording(tmp_path: Pat
 
 def test_recorder_refuses_existing_output_and_player_reports_missing_bag(tmp_path: Path) -> None:
     (tmp_path / "exists").mkdir()
-    env = make_ros_env()
+    env = private_ros_env()
     proc = subprocess.run(
         [sys.executable, "-m", "dynadepth_ros.bag_recorder", "--out", str(tmp_path / "exists"), "/x"],
         env=env, capture_output=True, text=True, timeout=60,
@@ -81,6 +84,6 @@ def test_recorder_refuses_existing_output_and_player_reports_missing_bag(tmp_pat
 def test_player_rejects_bad_rate(tmp_path: Path, rate: str) -> None:
     bag = write_toy_bag(tmp_path / "toy", ToyBagSpec(frames=2, width=32, height=32))
     proc = subprocess.run(
-        [*player_command(bag), "--rate", rate], env=make_ros_env(), capture_output=True, text=True, timeout=60
+        [*player_command(bag), "--rate", rate], env=private_ros_env(), capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 2 and "--rate must be > 0" in proc.stderr

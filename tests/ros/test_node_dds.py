@@ -34,8 +34,12 @@ from dynadepth_ros.pipeline import (
     rig_parameters,
     write_params_file,
 )
-from tests.conftest import REPO, make_ros_env
+from tests.conftest import REPO
 from tests.proc_util import OutputCollector
+from tests.ros.dds_env import private_ros_env
+
+# One worker runs the whole module, so the module fixture (one node process) runs once.
+pytestmark = [pytest.mark.dds, pytest.mark.xdist_group("node_dds")]
 
 FRAMES = 16
 WARMUP = 2
@@ -101,7 +105,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     bag = write_toy_bag(tmp / "toy", SPEC)
     params = {**NODE_PARAMS, **rig_parameters(bag)}
     params_file = write_params_file(tmp / "params.yaml", params)
-    env = make_ros_env()
+    env = private_ros_env()
     node = _popen(node_command(params_file), env, REPO)
     try:
         assert node.wait_for("depth_node started", timeout=120), node.text()
@@ -156,8 +160,9 @@ def test_time_jump_back_resets_filter_with_warning_and_keeps_publishing(run: Run
 def test_use_sim_time_stamps_diagnostics_with_bag_time(run: Run) -> None:
     t0, t1 = run.gt.image_stamps[0], run.gt.image_stamps[-1]
     assert run.with_imu.diagnostics_stamps, "no /diagnostics recorded"
-    for stamp in run.with_imu.diagnostics_stamps:
-        assert t0 - 1_000_000_000 <= stamp <= t1 + 1_000_000_000  # bag time, not the wall clock
+    stamps = run.with_imu.diagnostics_stamps
+    outside = [s for s in stamps if not t0 - 1_000_000_000 <= s <= t1 + 1_000_000_000]
+    assert not outside, f"diagnostics not in bag time [{t0}, {t1}]: {outside} of {stamps}\n{run.node_log[-3000:]}"
 
 
 def test_stream_without_imu_publishes_depth_and_reports_vision_only(run: Run) -> None:
