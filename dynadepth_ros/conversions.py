@@ -36,6 +36,11 @@ _ENCODINGS: dict[str, tuple[int, tuple[int, int, int] | None]] = {
 }
 SUPPORTED_ENCODINGS = tuple(_ENCODINGS)
 _HOST_BIG_ENDIAN = sys.byteorder == "big"
+MAX_FOCAL_PX = 1e6
+"""Largest focal length / principal point offset accepted in CameraInfo [px]."""
+MAX_GYRO_RAD_S = 1e3
+MAX_ACCEL_M_S2 = 1e5
+"""IMU readings beyond these (57,000 deg/s, 10,000 g) are not physical: the sample is rejected."""
 
 # core [rot(0..2), trans(3..5)] -> ROS [x, y, z, roll, pitch, yaw]
 _CORE_TO_ROS = np.array([3, 4, 5, 0, 1, 2])
@@ -159,12 +164,19 @@ def rgb_to_compressed(
 def camera_info_to_K(msg: CameraInfo) -> tuple[np.ndarray, tuple[int, int]]:
     """``sensor_msgs/CameraInfo`` -> (K (3, 3) float64, (width, height) of the calibration).
 
-    Raises ConversionError for a zero/negative/non-finite focal length or principal point.
+    Raises ConversionError unless K is a pinhole matrix: finite, fx and fy in (0, 1e6] px, the
+    principal point within 1e6 px, ``K[1, 0] = 0`` and last row ``[0, 0, 1]`` (a driver that fills
+    K with garbage must not reach the network with it).
     """
     K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3).copy()
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+    fx, fy = K[0, 0], K[1, 1]
+    if not np.all(np.isfinite(K)) or not (0 < fx <= MAX_FOCAL_PX and 0 < fy <= MAX_FOCAL_PX):
         raise ConversionError(
-            f"CameraInfo has an invalid K (fx={K[0, 0]}, fy={K[1, 1]}); publish a calibrated camera_info"
+            f"CameraInfo has an invalid K (fx={fx}, fy={fy}); publish a calibrated camera_info"
+        )
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0 or np.abs(K[:2, 2]).max() > MAX_FOCAL_PX:
+        raise ConversionError(
+            f"CameraInfo K {K.reshape(9).tolist()} is not a pinhole matrix [fx s cx; 0 fy cy; 0 0 1]"
         )
     return K, (int(msg.width), int(msg.height))
 
@@ -201,13 +213,18 @@ def K_to_camera_info(K: np.ndarray, width: int, height: int, header: Header | No
 def imu_to_arrays(msg: Imu) -> tuple[int, np.ndarray, np.ndarray]:
     """``sensor_msgs/Imu`` -> (stamp_ns, gyro (3,) rad/s, accel (3,) m/s^2 specific force), float64.
 
-    Raises ConversionError when a value is NaN/inf.
+    Raises ConversionError when a value is NaN/inf or beyond any physical IMU's range
+    (:data:`MAX_GYRO_RAD_S`, :data:`MAX_ACCEL_M_S2`).
     """
     w, a = msg.angular_velocity, msg.linear_acceleration
     gyro = np.array([w.x, w.y, w.z], dtype=np.float64)
     accel = np.array([a.x, a.y, a.z], dtype=np.float64)
     if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel))):
         raise ConversionError(f"IMU sample has non-finite values (gyro={gyro}, accel={accel}); sample dropped")
+    if np.abs(gyro).max() > MAX_GYRO_RAD_S or np.abs(accel).max() > MAX_ACCEL_M_S2:
+        raise ConversionError(
+            f"IMU sample out of physical range (gyro={gyro} rad/s, accel={accel} m/s^2); sample dropped"
+        )
     return stamp_to_ns(msg.header.stamp), gyro, accel
 
 

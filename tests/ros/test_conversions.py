@@ -117,6 +117,12 @@ def test_camera_info_K_and_zero_focal_length() -> None:
     bad = CameraInfo()
     with pytest.raises(ConversionError, match="invalid K"):
         conv.camera_info_to_K(bad)
+    absurd = conv.K_to_camera_info(np.diag([100.0, 4.7e305, 1.0]), 64, 32, Header())
+    with pytest.raises(ConversionError, match="invalid K"):
+        conv.camera_info_to_K(absurd)
+    not_pinhole = conv.K_to_camera_info(np.array([[100.0, 0, 31.5], [0, 90.0, 15.5], [0.1, 0, 2]]), 64, 32, Header())
+    with pytest.raises(ConversionError, match="is not a pinhole matrix"):
+        conv.camera_info_to_K(not_pinhole)
 
 
 def test_imu_arrays_and_non_finite() -> None:
@@ -128,6 +134,9 @@ def test_imu_arrays_and_non_finite() -> None:
     assert stamp == 12_000_000_345
     np.testing.assert_allclose(gyro, [0.1, 0.0, -0.2])
     np.testing.assert_allclose(accel, [0.0, 0.0, 9.81])
+    msg.linear_acceleration.y = 1e300
+    with pytest.raises(ConversionError, match="out of physical range"):
+        conv.imu_to_arrays(msg)
     msg.linear_acceleration.y = float("nan")
     with pytest.raises(ConversionError, match="non-finite"):
         conv.imu_to_arrays(msg)

@@ -56,6 +56,8 @@ def test_camera_info_fields(k: list[float], w: int, h: int) -> None:
     except ConversionError:
         return
     assert np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0
+    scaled = conv.K_for_image(K, (w, h), (640, 480))
+    assert np.isfinite(scaled).all() and scaled[0, 0] > 0 and scaled[2].tolist() == [0.0, 0.0, 1.0]
 
 
 @settings(max_examples=200, deadline=None)
@@ -69,7 +71,7 @@ def test_imu_fields(values: list[float], sec: int, nanosec: int) -> None:
     try:
         stamp, gyro, accel = conv.imu_to_arrays(msg)
     except ConversionError:
-        assert not np.isfinite(values).all()
+        assert not np.isfinite(values).all() or np.abs(values).max() > 1e3
         return
     assert stamp == sec * 1_000_000_000 + nanosec
     assert np.isfinite(gyro).all() and np.isfinite(accel).all()
