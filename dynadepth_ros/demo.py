@@ -184,6 +184,19 @@ def write_report(out_dir: Path, report: dict[str, Any]) -> None:
         f"| latency stamp->publish p50 / p95 [ms] | {s.get('latency_p50_ms')} / {s.get('latency_p95_ms')} |",
         f"| processing per frame (mean) [ms] | {s.get('processing_mean_ms')} |", "",
     ]
+    if "random" in str(report["model"]):
+        lines += ["**The model is UNTRAINED (random weights): the shipped checkpoint was not installed, so the "
+                  "numbers above only show that the pipeline runs.**", ""]
+    lines += [
+        "How it was made: `python -m dynadepth_ros.demo` started `depth_node` (use_sim_time, extrinsics from the "
+        "drive's /tf_static), `bag_recorder` on its outputs and `bag_player` on the drive at rate "
+        f"{report['rate']}, as separate processes over DDS (own ROS_DOMAIN_ID, localhost only). Depth is scored "
+        "per image against /ground_truth/depth (valid pixels 1e-3..80 m, no crop) and averaged over images; "
+        "RPE compares consecutive base_link poses of ~/odometry with /ground_truth/odom. Rate and latency "
+        "come from the node's last /diagnostics (latency: image stamp to publish on the node clock = bag "
+        "time; processing: receipt to publish, wall clock). Frames the node could not keep up with were "
+        "dropped as stale (it always works on the newest frame).", "",
+    ]
     lines += [f"![{name}]({name})" for name in report.get("pictures", [])]
     write_text_atomic(out_dir / "report.md", "\n".join(lines) + "\n")
 
