@@ -48,7 +48,7 @@ ekf:                      # initial EKF variances per axis (original implementat
 optim:
   lr: 1.0e-4              # Adam learning rate (paper)
   batch_size: 6           # samples per step and process
-  max_steps: 1800         # step budget (--max-steps overrides)
+  max_steps: 2000         # step budget (--max-steps overrides); the shipped models used 2000
   decay_at: 0.8           # lr x decay_factor from this fraction of max_steps (paper: 15 of 30 epochs = 0.5)
   decay_factor: 0.1       # paper: 1e-4 -> 1e-5
   weight_decay: 0.0

@@ -40,8 +40,8 @@ def test_a_few_steps_reduce_the_loss(tmp_path: Path, tiny_datasets: tuple[Any, A
     trainer = make_trainer(
         tmp_path / "run",
         tiny_datasets,
-        optim={"max_steps": 25, "decay_at": 1.0},
-        run={"val_every": 25, "checkpoint_every": 25},
+        optim={"max_steps": 15, "decay_at": 1.0},
+        run={"val_every": 15, "checkpoint_every": 15},
     )
     batch = collate([tiny_datasets[0][i] for i in range(4)])
     before = fixed_batch_loss(trainer, batch)
@@ -49,14 +49,14 @@ def test_a_few_steps_reduce_the_loss(tmp_path: Path, tiny_datasets: tuple[Any, A
     after = fixed_batch_loss(trainer, batch)
     assert after < 0.9 * before
     rows = read_metrics(tmp_path / "run" / "metrics.csv")
-    assert len(rows) == 25 and rows[-1]["step"] == "25"
+    assert len(rows) == 15 and rows[-1]["step"] == "15"
     assert float(rows[-1]["loss_imu"]) > 0 and float(rows[-1]["ekf_gain"]) >= 0 and rows[-1]["val_abs_rel"]
-    assert summary["step"] == 25 and (tmp_path / "run" / "model.pt").exists()
+    assert summary["step"] == 15 and (tmp_path / "run" / "model.pt").exists()
     assert list((tmp_path / "run" / "tensorboard").glob("events.out.tfevents.*"))
     assert (tmp_path / "run" / "config.yaml").read_text().startswith("# resolved training config")
     record = ship_run(tmp_path / "run", "shipped", {"train_seeds": [3]}, models_dir=tmp_path / "models")
     _, cfg, meta = load_model(tmp_path / "models" / "shipped.pt")
-    assert record["steps"] == 25 and record["velocity_source"] == "gt_odom" and record["data"]["train_seeds"] == [3]
+    assert record["steps"] == 15 and record["velocity_source"] == "gt_odom" and record["data"]["train_seeds"] == [3]
     assert (cfg.height, cfg.width) == (64, 128) and meta["shipped_as"] == "shipped"
     assert record["last_validation_row"]["val_abs_rel"] == rows[-1]["val_abs_rel"]
 
