@@ -48,6 +48,8 @@ class SoakResult:
     bad_imu_sent: int = 0
     imu_received: int = -1
     imu_lost: int = -1
+    imu_publish_blocked: int = 0
+    imu_behind_s: float = 0.0
     depth_received: int = 0
     diagnostics: dict[str, str] = field(default_factory=dict)
     rss_mb: list[float] = field(default_factory=list)
@@ -93,6 +95,7 @@ def run_soak(duration_s: float = 20.0, camera_hz: float = 30.0, imu_hz: float = 
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CameraInfo, Image, Imu
@@ -159,7 +162,13 @@ def run_soak(duration_s: float = 20.0, camera_hz: float = 30.0, imu_hz: float = 
                 if bad_every and n_imu % 1000 == 999:
                     msg.angular_velocity.x = float("nan")
                     res.bad_imu_sent += 1
-                pub_imu.publish(msg)
+                try:
+                    pub_imu.publish(msg)
+                except RCLError:  # reliable writer full for 100 ms: the node is behind; retry this sample
+                    res.imu_publish_blocked += 1
+                    if bad_every and n_imu % 1000 == 999:
+                        res.bad_imu_sent -= 1
+                    break
                 n_imu += 1
             while n_img <= now * camera_hz:
                 stamp = t0_ns + round(n_img * 1e9 / camera_hz)
@@ -180,6 +189,7 @@ def run_soak(duration_s: float = 20.0, camera_hz: float = 30.0, imu_hz: float = 
                 next_rss += 1.0
             time.sleep(0.0005)
         res.images_sent, res.imu_sent = n_img, n_imu
+        res.imu_behind_s = duration_s - n_imu / imu_hz
         # let the queues drain: wait while the node's IMU count still grows (a slow IMU callback
         # works off a backlog), at most drain_timeout_s
         good = res.imu_sent - res.bad_imu_sent
@@ -223,6 +233,9 @@ def _table(res: SoakResult) -> str:
         ("images sent (bad)", f"{res.images_sent} ({res.bad_images_sent})"),
         ("IMU sent (bad NaN)", f"{res.imu_sent} ({res.bad_imu_sent})"),
         ("IMU received by the node", str(res.imu_received)),
+        ("IMU publishes blocked (node behind, retried)", str(res.imu_publish_blocked)),
+        ("IMU schedule behind at the end [s]", f"{res.imu_behind_s:.2f}"),
+        ("node IMU callback rate at the end [Hz]", d.get("imu_rate_hz", "?")),
         ("IMU lost", str(res.imu_lost)),
         ("bad_image / bad_camera_info / bad_imu counted", f"{d.get('bad_image', '0')} / "
          f"{d.get('bad_camera_info', '0')} / {d.get('bad_imu', '0')}"),

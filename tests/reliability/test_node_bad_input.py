@@ -230,7 +230,5 @@ def test_wrong_frame_ids_do_not_stop_the_node(make_node: Any) -> None:
     n += good_frames(node, 3, 2, frame_id="left_camera_optical")
     assert n == 5
     # the depth keeps the image's own frame id (pixel aligned), whatever CameraInfo said
-    assert [m.header.frame_id for m in node.depth_out.messages] == ["", "", "", "left_camera_optical"] * 1 + [
-        "left_camera_optical"
-    ]
+    assert [m.header.frame_id for m in node.depth_out.messages] == [""] * 3 + ["left_camera_optical"] * 2
     assert "bad_internal" not in diag(node)
