@@ -131,26 +131,23 @@ def _soa_exp_and_jr(phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """
     theta2 = (phi * phi).sum(0)
     small = theta2 < (1e-4 if phi.dtype == torch.float64 else 1e-2)
-    t4 = theta2 * theta2
     n_small = int(small.sum())
-    if n_small == small.numel():  # the usual case at IMU rates: Taylor series only, no sin/cos
-        ca = 1 - theta2 / 6 + t4 / 120
-        cb = 0.5 - theta2 / 24 + t4 / 720
-        cc = 1.0 / 6 - theta2 / 120 + t4 / 5040
-    else:
+    # Taylor series of (A, B, C) in theta^2, all three at once: c0 + theta^2 (c1 + theta^2 c2).
+    c0, c1, c2 = (torch.tensor(c, dtype=phi.dtype, device=phi.device).reshape(3, *([1] * theta2.ndim))
+                  for c in ((1.0, 0.5, 1.0 / 6), (-1.0 / 6, -1.0 / 24, -1.0 / 120), (1.0 / 120, 1.0 / 720, 1.0 / 5040)))
+    ca, cb, cc = torch.addcmul(c1, theta2, c2).mul_(theta2).add_(c0).unbind(0)
+    if n_small != small.numel():  # large angles somewhere: the closed forms there
         theta = torch.sqrt(torch.where(small, torch.ones_like(theta2), theta2))
         s, c = torch.sin(theta), torch.cos(theta)
-        ca, cb, cc = s / theta, (1 - c) / (theta * theta), (theta - s) / (theta * theta * theta)
-        if n_small:
-            ca = torch.where(small, 1 - theta2 / 6 + t4 / 120, ca)
-            cb = torch.where(small, 0.5 - theta2 / 24 + t4 / 720, cb)
-            cc = torch.where(small, 1.0 / 6 - theta2 / 120 + t4 / 5040, cc)
+        ca = torch.where(small, ca, s / theta)
+        cb = torch.where(small, cb, (1 - c) / (theta * theta))
+        cc = torch.where(small, cc, (theta - s) / (theta * theta * theta))
     outer = phi[:, None] * phi[None]
     sign = torch.tensor(_SKEW_SIGN, dtype=phi.dtype, device=phi.device).reshape(3, 3, *([1] * (phi.ndim - 1)))
     skew = phi[_SKEW_IDX.to(phi.device)] * sign
-    rot = cb * outer + ca * skew
+    rot = torch.addcmul(ca * skew, cb, outer)
     rot.diagonal(dim1=0, dim2=1).add_((1 - cb * theta2)[..., None])
-    jr = cc * outer - cb * skew
+    jr = torch.addcmul(cc * outer, cb, skew, value=-1.0)
     jr.diagonal(dim1=0, dim2=1).add_((1 - cc * theta2)[..., None])
     return rot, jr
 
