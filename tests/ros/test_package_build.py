@@ -74,3 +74,7 @@ def test_installed_depth_node_runs_and_stops_on_sigint(colcon_install: Path, tmp
     code = out.finish(timeout=60)
     assert started, out.text()
     assert code == 0, out.text()
+    if (REPO / "dynadepth_core" / "models" / "dynadepth_default.pt").is_file():
+        # the installed package carries the shipped model and the node runs it (not the random fallback)
+        assert "model=random" not in out.text(), out.text()
+        assert "dynadepth_default.pt" in out.text().split("depth_node started", 1)[1], out.text()
