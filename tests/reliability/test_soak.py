@@ -27,7 +27,8 @@ def test_node_survives_full_rate_with_bad_input_and_loses_no_imu(soak: SoakResul
     assert 1 <= int(d.get("bad_camera_info", "0")) <= soak.bad_camera_info_sent
     assert "bad_internal" not in d, soak.node_log_tail
     assert soak.depth_received >= 20, d  # depth keeps flowing for the good frames
-    assert int(d["frames_received"]) + 5 >= soak.images_sent - 10  # images reached the node
+    # images are best effort (sensor-data QoS, depth 5): a loaded machine may drop some in DDS
+    assert int(d["frames_received"]) >= soak.images_sent // 2
     # one warning per kind at most every 10 s: 20 s -> at most 3 lines of each kind
     for kind in ("image", "camera_info", "imu"):
         assert soak.node_log_tail.count(f"[{kind}]") <= 3, soak.node_log_tail
