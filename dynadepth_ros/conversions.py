@@ -13,6 +13,7 @@ and are reordered here to the ``geometry_msgs`` / REP 103 order ``[x, y, z, roll
 from __future__ import annotations
 
 import array
+import math
 import sys
 from typing import Any
 
@@ -216,16 +217,16 @@ def imu_to_arrays(msg: Imu) -> tuple[int, np.ndarray, np.ndarray]:
     Raises ConversionError when a value is NaN/inf or beyond any physical IMU's range
     (:data:`MAX_GYRO_RAD_S`, :data:`MAX_ACCEL_M_S2`).
     """
+    # Plain float checks: this runs at the IMU rate (1 kHz and more), numpy reductions cost 10x more.
     w, a = msg.angular_velocity, msg.linear_acceleration
-    gyro = np.array([w.x, w.y, w.z], dtype=np.float64)
-    accel = np.array([a.x, a.y, a.z], dtype=np.float64)
-    if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel))):
-        raise ConversionError(f"IMU sample has non-finite values (gyro={gyro}, accel={accel}); sample dropped")
-    if np.abs(gyro).max() > MAX_GYRO_RAD_S or np.abs(accel).max() > MAX_ACCEL_M_S2:
+    g3, a3 = (w.x, w.y, w.z), (a.x, a.y, a.z)
+    if not all(math.isfinite(v) for v in g3 + a3):
+        raise ConversionError(f"IMU sample has non-finite values (gyro={g3}, accel={a3}); sample dropped")
+    if max(map(abs, g3)) > MAX_GYRO_RAD_S or max(map(abs, a3)) > MAX_ACCEL_M_S2:
         raise ConversionError(
-            f"IMU sample out of physical range (gyro={gyro} rad/s, accel={accel} m/s^2); sample dropped"
+            f"IMU sample out of physical range (gyro={g3} rad/s, accel={a3} m/s^2); sample dropped"
         )
-    return stamp_to_ns(msg.header.stamp), gyro, accel
+    return stamp_to_ns(msg.header.stamp), np.array(g3, dtype=np.float64), np.array(a3, dtype=np.float64)
 
 
 def depth_to_image(depth: np.ndarray, header: Header) -> Image:

@@ -78,6 +78,9 @@ def _as_results(out: Any) -> list[EstimatorResult]:
     return list(out)
 
 
+IMU_DRAIN_MAX = 2000
+"""At most this many queued IMU messages are taken in one callback (then the executor gets a turn)."""
+
 _Callback = TypeVar("_Callback", bound=Callable[..., None])
 
 
@@ -120,6 +123,7 @@ class DepthNode(Node):
         super().__init__(node_name, context=context)
         declare_parameters(self)
         self.params: NodeParams = read_parameters(self)
+        self._max_imu_gap_ns = int(self.params.estimator.max_imu_gap_s * 1e9)
         self.stats = NodeStats()
         self.bad = BadInput(self._warn)
         self._lock = threading.Lock()  # guards the frame queue, camera_info and pending params
@@ -150,7 +154,9 @@ class DepthNode(Node):
             CameraInfo, "camera_info", self._on_camera_info, p.qos["camera_info"].profile(),
             callback_group=self._input_group,
         )
-        self.create_subscription(Imu, "imu", self._on_imu, p.qos["imu"].profile(), callback_group=self._imu_group)
+        self._imu_sub: Any = self.create_subscription(
+            Imu, "imu", self._on_imu, p.qos["imu"].profile(), callback_group=self._imu_group
+        )
 
         out = p.qos["outputs"].profile()
         self.pub_depth = self.create_publisher(Image, "~/depth", out)
@@ -205,6 +211,7 @@ class DepthNode(Node):
             self.get_logger().error(f"new parameters not applied, keeping the running estimator: {err}")
             return
         self.params = params
+        self._max_imu_gap_ns = int(params.estimator.max_imu_gap_s * 1e9)
         self.get_logger().info(
             f"parameters applied: model={self.model_description} input_size={self._estimator.input_size} "
             f"precision={self._estimator.precision}"
@@ -232,6 +239,37 @@ class DepthNode(Node):
     # ----------------------------------------------------------------------------- callbacks
     @_guarded("internal")
     def _on_imu(self, msg: Imu) -> None:
+        estimator = self._estimator
+        self._ingest_imu(msg, estimator)
+        # One executor dispatch costs far more than a sample (~ms against ~50 us in rclpy's
+        # MultiThreadedExecutor): take every IMU message already queued right here, so the IMU path
+        # keeps up at kHz rates next to the networks.
+        for _ in range(IMU_DRAIN_MAX):
+            queued = self._take_queued_imu()
+            if queued is None:
+                break
+            self._ingest_imu(queued, estimator)
+        try:
+            if estimator.has_ready_frame():
+                self._work_gc.trigger()  # a frame waiting for IMU coverage can run now
+        except DynaDepthError as err:
+            self.bad.report("imu", str(err))
+
+    def _take_queued_imu(self) -> Imu | None:
+        """The next queued IMU message of the subscription, or None (rclpy's own take call)."""
+        sub = self._imu_sub
+        if sub is None:
+            return None
+        try:
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        except AttributeError as err:  # another rclpy: fall back to one message per callback
+            self.get_logger().info(f"IMU batch take unavailable ({err}); one IMU message per callback")
+            self._imu_sub = None
+            return None
+        return None if taken is None else taken[0]
+
+    def _ingest_imu(self, msg: Imu, estimator: Any) -> None:
         try:
             sample = conv.imu_to_arrays(msg)
         except DynaDepthError as err:
@@ -239,14 +277,11 @@ class DepthNode(Node):
             return
         stats = self.stats
         stats.imu.tick()
-        if stats.last_imu_ns is not None and sample[0] - stats.last_imu_ns > self.params.estimator.max_imu_gap_s * 1e9:
+        if stats.last_imu_ns is not None and sample[0] - stats.last_imu_ns > self._max_imu_gap_ns:
             stats.imu_gaps_seen += 1
         stats.last_imu_ns = sample[0]
-        estimator = self._estimator
         try:
             estimator.feed_imu(*sample)
-            if estimator.has_ready_frame():
-                self._work_gc.trigger()  # a frame waiting for IMU coverage can run now
         except DynaDepthError as err:
             self.bad.report("imu", str(err))
 

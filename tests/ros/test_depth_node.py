@@ -252,3 +252,37 @@ def test_imu_callbacks_run_while_inference_is_busy(make_node: Any) -> None:
         executor.shutdown()
         spinner.join(timeout=10)
         sender.destroy_node()
+
+
+def test_a_burst_of_imu_is_taken_completely_and_in_order(make_node: Any) -> None:
+    """The IMU callback drains the subscription queue: 3000 queued samples, none lost or reordered."""
+    import threading
+
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    n = 3000
+    node = make_node("qos.imu.reliability:=reliable", "qos.imu.depth:=5000", "estimator.imu_buffer_len:=5000")
+    sender = rclpy.create_node("imu_sender", context=node.context)
+    pub = sender.create_publisher(Imu, "/imu", QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+    executor = MultiThreadedExecutor(num_threads=4, context=node.context)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        _wait_subscribed(pub)
+        for i in range(n):
+            msg = Imu()
+            msg.header.stamp = conv.ns_to_stamp(1_000_000_000 + i * 1_000_000)
+            msg.linear_acceleration.z = 9.81
+            pub.publish(msg)
+        deadline = time.monotonic() + 60
+        while node.stats.imu.total < n and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        executor.shutdown()
+        spinner.join(timeout=10)
+        sender.destroy_node()
+    stats = node._estimator.stats
+    assert node.stats.imu.total == n
+    assert stats.imu_in == n and stats.imu_rejected == 0  # in order: no duplicate / out-of-order sample
