@@ -14,7 +14,6 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-import pytest
 from builtin_interfaces.msg import Time
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -120,8 +119,7 @@ def test_camera_info_conversion(k: list[float], width: int, height: int) -> None
         np.testing.assert_array_equal(core[2], [0.0, 0.0, 1.0])
 
 
-@pytest.mark.xfail(strict=False, reason="node owner (report): conversions.camera_info_to_K accepts a K whose last "
-                   "row is not [0 0 1] and absurd focal lengths (fy=4.7e305); K_for_image then overflows to inf")
+# fixed in c2ea2c8 (was: a last row other than [0 0 1] and fy=4.7e305 accepted, rescaling overflowed to inf)
 @FUZZ
 @given(_k_strategy(), st.integers(0, 4096), st.integers(0, 4096), st.integers(1, 4096), st.integers(1, 4096))
 def test_ros_camera_info_rescaled_K_is_a_valid_intrinsic_matrix(
@@ -194,3 +192,20 @@ def test_estimator_facade(imu: list[tuple[int, float, float, bool]], images: lis
             results.append(res)
     for res in results + (_clean(est.flush) or []):
         _check_result(res, res.depth.shape)
+
+
+def test_estimator_absurd_imu_keeps_outputs_finite() -> None:
+    """1e300 rad/s straight into the estimator (replay/eval read bags without the node's check)."""
+    est = _estimator()
+    est.reset("absurd", odometry=True)
+    K = np.array([[38.4, 0, 31.5], [0, 38.4, 15.5], [0, 0, 1.0]])
+    image = np.random.default_rng(0).integers(0, 256, (32, 64, 3), dtype=np.uint8)
+    t0, results = 2 * 10**12, []
+    for k in range(4):
+        for i in range(10):
+            gyro = np.array([1e300 if k == 2 else 0.0, 0.0, 0.0])
+            _clean(est.feed_imu, t0 + k * 100_000_000 + i * 10_000_000 - 50_000_000, gyro, np.array([0, -9.81, 0.0]))
+        results += _clean(est.feed_image, t0 + k * 100_000_000, image, K) or []
+    assert len(results) >= 3
+    for res in results:
+        _check_result(res, (32, 64))

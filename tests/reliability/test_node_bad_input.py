@@ -130,11 +130,7 @@ def test_camera_info_missing_then_zero_focal_then_valid(make_node: Any) -> None:
         math.nan,
         math.inf,
         -math.inf,
-        pytest.param(1e300, marks=pytest.mark.xfail(
-            strict=False,
-            reason="estimator bug (report): finite but absurd IMU values (1e300) are accepted by the IMU buffer; "
-            "the fused pose becomes non-finite and odometry.step's SVD raises numpy LinAlgError (bad_internal)",
-        )),
+        1e300,  # physically impossible: refused since c2ea2c8 (was: LinAlgError in odometry.step)
     ],
 )
 def test_imu_with_non_finite_or_absurd_values(make_node: Any, value: float) -> None:
