@@ -120,9 +120,10 @@ def _rows_node(d: dict[str, Any]) -> list[Row]:
     for r in d.get("rows", []):
         tag = f"{r['preset']} {r['size'][1]}x{r['size'][0]} {r['precision']}->{r.get('precision_used', '?')}"
         target = {"paper": ">= 10, p95 <= 150 ms", "cpu": ">= 25"}.get(r["preset"], "")
-        rows.append((tag, "frames/s", r["frames_per_s"], target if r["precision"] != "fp32" else "baseline"))
+        baseline = r["precision"] in ("fp32", "fp32:eager")
+        rows.append((tag, "frames/s", r["frames_per_s"], "baseline" if baseline else target))
         rows.append((tag, "latency p50 / p95 ms", f"{r['latency_p50_ms']:.0f} / {r['latency_p95_ms']:.0f}", ""))
-        if r.get("ratio_vs_fp32") is not None and r["precision"] != "fp32":
+        if r.get("ratio_vs_fp32") is not None and not baseline:
             rows.append((tag, "ratio vs fp32 eager", r["ratio_vs_fp32"], ">= 2 (paper)"))
         rows.append((tag, "IMU received / published", f"{r['imu_received_by_node']} / {r['imu_published']} "
                      f"at {r['imu_hz']:.0f} Hz", "0 lost"))
@@ -213,8 +214,9 @@ def _rows_cases(d: dict[str, Any]) -> list[Row]:
     """Benchmarks with ``rows`` of ``{case, fps, ratio, ...}`` (synth) or ``results`` (dataset)."""
     rows: list[Row] = []
     for r in d.get("rows", []):
-        label = f"{r.get('case', '')} (seed {r.get('seed', '')})"
-        for key in ("fps", "frames_per_s", "samples_per_s", "ratio"):
+        label = f"{r.get('case', r.get('variant', r.get('storage', '')))}" + (
+            f" (seed {r['seed']})" if "seed" in r else "")
+        for key in ("fps", "frames_per_s", "samples_per_s", "mb_per_s", "ratio", "ratio_vs_fp32"):
             if isinstance(r.get(key), (int, float)):
                 rows.append((label, key, r[key], ">= 15 fps" if key == "fps" and "target_fps" in d else ""))
     for r in d.get("results", []):
@@ -227,6 +229,27 @@ def _rows_cases(d: dict[str, Any]) -> list[Row]:
     return rows or _rows_generic(d)
 
 
+def _rows_fast_backends(d: dict[str, Any]) -> list[Row]:
+    rows: list[Row] = []
+    for preset, p in d.get("presets", {}).items():
+        for name, r in p.get("rows", {}).items():
+            rows.append((f"{preset} {name}", "ms per frame (depth + pose)", r["ms"], ""))
+            if r.get("speedup_vs_eager_fp32") is not None and not name.startswith("eager_fp32"):
+                rows.append((f"{preset} {name}", "x eager fp32", r["speedup_vs_eager_fp32"], ""))
+    return rows
+
+
+def _rows_soak(d: dict[str, Any]) -> list[Row]:
+    tag = f"{d.get('duration_s', 0):.0f} s, camera {d.get('camera_hz')} Hz, IMU {d.get('imu_hz')} Hz"
+    return [
+        (tag, "IMU sent / received / lost", f"{d.get('imu_sent')} / {d.get('imu_received')} / {d.get('imu_lost')}",
+         "0 lost"),
+        (tag, "RSS growth MB", d.get("rss_growth_mb", float("nan")), "< 50"),
+        (tag, "depth frames received", d.get("depth_received", float("nan")), ""),
+        (tag, "filter resets", _get(d, "diagnostics", "filter_resets") or "", ""),
+    ]
+
+
 EXTRACTORS: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "node": _rows_node,
     "node_imu_1khz": _rows_node,
@@ -236,6 +259,13 @@ EXTRACTORS: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "flops": _rows_flops,
     "synth": _rows_cases,
     "dataset": _rows_cases,
+    "training": _rows_cases,
+    "kitti2bag": _rows_cases,
+    "node_fast_backends": _rows_node,
+    "fast_backends": _rows_fast_backends,
+    "fast_backends_threads1": _rows_fast_backends,
+    "fast_backends_threads2": _rows_fast_backends,
+    "soak_node": _rows_soak,
 }
 
 
