@@ -13,7 +13,8 @@ node can follow, and subscribes ``~/depth``:
 * frames/s = depth images received per second after a warm-up (the node drops stale frames and
   always works on the newest, so this is its throughput);
 * latency = receive time - header stamp of the depth (= the image's), p50 / p95, in ms;
-* IMU: messages the node reports received vs published (none may be lost).
+* IMU (reliable on both sides, history 5000): messages the node reports received vs published
+  (none may be lost).
 
 Prints a table with the ratio of each optimised path to fp32 eager of the same preset, and writes
 JSON atomically (``--out``). Targets (issue #9): paper preset >= 10 frames/s and p95 <= 150 ms, >= 2x
@@ -62,6 +63,8 @@ def run_config(preset: str, precision: str, args: argparse.Namespace, domain: in
         "checkpoint": args.checkpoint or "random", "estimator.random_preset": preset, "precision": precision,
         "input_height": height if not args.checkpoint else 0, "input_width": width if not args.checkpoint else 0,
         "diagnostics_period_s": 1.0,
+        # reliable IMU end to end: a lost sample then means the node did not take it, not a dropped packet
+        "qos.imu.reliability": "reliable", "qos.imu.depth": 5000,
     }
     env = isolated_ros_env(domain)
     os.environ.update({k: v for k, v in env.items() if k.startswith(("ROS_", "RMW_", "AMENT"))})
@@ -85,7 +88,7 @@ def run_config(preset: str, precision: str, args: argparse.Namespace, domain: in
         best_effort = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
         pub_img = node.create_publisher(Image, "/image", best_effort)
         pub_info = node.create_publisher(CameraInfo, "/camera_info", best_effort)
-        pub_imu = node.create_publisher(Imu, "/imu", QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT))
+        pub_imu = node.create_publisher(Imu, "/imu", QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
         latencies: list[float] = []
         received: list[float] = []
         warm_until = [float("inf")]
@@ -170,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, config in enumerate(args.configs):
         preset, precision = config.split(":")
         print(f"bench_node: {preset} {precision} ...", flush=True)
-        rows.append(run_config(preset, precision, args, domain=90 + i))
+        rows.append(run_config(preset, precision, args, domain=150 + i))  # outside the tests' 20..119
     baseline = {r["preset"]: r["frames_per_s"] for r in rows if r["precision"] == "fp32"}
     print(f"\n{'preset':<7} {'size':<8} {'precision':<14} {'frames/s':>9} {'p50 ms':>8} {'p95 ms':>8} {'vs fp32':>8} "
           f"{'nets ms':>8} {'IMU in/out':>11}")
