@@ -262,6 +262,7 @@ def run_demo(args: argparse.Namespace) -> int:
         "latency_p95_ms": diag.get("latency_p95_ms"),
         "processing_mean_ms": diag.get("processing_mean_ms"),
         "vision_only": diag.get("vision_only"),
+        "frames_dropped_stale": diag.get("frames_dropped_stale"),
     }
     report = {"drive": str(drive), "model": model, "rate": args.rate, "summary": summary, "scores": scores,
               "diagnostics": diag}
@@ -270,7 +271,8 @@ def run_demo(args: argparse.Namespace) -> int:
     untrained = "random" in model
     print("")
     print("dynadepth demo summary" + (" (UNTRAINED random model: the shipped model is missing)" if untrained else ""))
-    print(f"  frames with depth      {summary['frames_published']} / {summary['frames_played']}")
+    print(f"  frames with depth      {summary['frames_published']} / {summary['frames_played']}"
+          f"   ({summary['frames_dropped_stale']} dropped as stale: the node always runs the newest frame)")
     print(f"  depth AbsRel (metric)  {_fmt(summary['abs_rel_metric'])}   median-scaled "
           f"{_fmt(summary['abs_rel_median_scaled'])}")
     print(f"  scale ratio            {_fmt(summary['scale_ratio_mean'])}   (1.0 = metric)")
