@@ -52,7 +52,9 @@ class StreamIntake:
         self._lock = threading.Lock()
         self._pending: collections.deque[Frame] = collections.deque()
         self._last_image_ns: int | None = None
-        self._newest_stream_ns: int | None = None
+        # Newest stamp per stream (camera clock): jumps are judged within a stream, so an IMU that lags
+        # the images by more than the jump threshold is not mistaken for a clock reset.
+        self._newest_by_stream: dict[str, int] = {}
         self._reset_request: str | None = None
 
     # ----------------------------------------------------------------------------------- inputs
@@ -96,11 +98,15 @@ class StreamIntake:
                 self.count_dropped(1)
 
     def _check_jump(self, t_cam_ns: int, source: str) -> None:
-        """Detect a backwards time jump on either stream (camera clock), once per jump."""
+        """Detect a backwards time jump of one stream (camera clock), one reset per jump.
+
+        After a reset the other stream's history is forgotten, so the same bag loop seen on the
+        second stream a moment later does not reset the filter again.
+        """
         with self._lock:
-            newest = self._newest_stream_ns
+            newest = self._newest_by_stream.get(source)
             if newest is not None and t_cam_ns < newest - self.jump_ns:
-                self._newest_stream_ns = t_cam_ns
+                self._newest_by_stream = {source: t_cam_ns}
                 if not self.config.reset_on_backwards_jump:
                     return
                 back_s = (newest - t_cam_ns) * 1e-9
@@ -110,7 +116,7 @@ class StreamIntake:
                 self._pending.clear()
                 self._last_image_ns = None
             elif newest is None or t_cam_ns > newest:
-                self._newest_stream_ns = t_cam_ns
+                self._newest_by_stream[source] = t_cam_ns
 
     # ---------------------------------------------------------------------------------- queries
     def count_dropped(self, n: int) -> None:
@@ -158,7 +164,7 @@ class StreamIntake:
             self.count_dropped(len(self._pending))
             self._pending.clear()
             self._last_image_ns = None
-            self._newest_stream_ns = None
+            self._newest_by_stream = {}
 
     def readiness(self, frame: Frame, now_ns: int | None, first_frame: bool) -> str | None:
         """``"imu"`` | ``"absent"`` | ``"timeout"`` | None (keep waiting); see the module docstring."""

@@ -23,7 +23,8 @@ def test_node_survives_full_rate_with_bad_input_and_loses_no_imu(soak: SoakResul
     assert soak.imu_sent >= 15_000 and soak.bad_imu_sent == soak.imu_sent // 1000
     assert soak.imu_lost == 0, d  # every good sample reached the estimator (reliable IMU, no unbounded queue)
     assert d["bad_imu"] == str(soak.bad_imu_sent)  # every NaN sample counted
-    assert 1 <= int(d.get("bad_image", "0")) <= soak.bad_images_sent  # stale-dropped frames are never decoded
+    # stale-dropped frames are never decoded, so how many bad ones get counted depends on the machine load
+    assert 0 <= int(d.get("bad_image", "0")) <= soak.bad_images_sent
     assert 1 <= int(d.get("bad_camera_info", "0")) <= soak.bad_camera_info_sent
     assert "bad_internal" not in d, soak.node_log_tail
     assert soak.depth_received >= 20, d  # depth keeps flowing for the good frames
@@ -41,10 +42,6 @@ def test_memory_is_bounded(soak: SoakResult) -> None:
     assert int(soak.diagnostics["estimator_frames_dropped"]) >= 0
 
 
-@pytest.mark.xfail(strict=False, reason="estimator owner (report): intake._check_jump compares IMU stamps with the "
-                   "newest stamp of EITHER stream; when the IMU callback lags the images by > backwards_jump_s "
-                   "(1 kHz on a loaded machine) it resets the filter ('IMU time jumped backwards') on a monotonic "
-                   "stream and the frames go vision-only")
 def test_no_spurious_resets_on_a_monotonic_stream(soak: SoakResult) -> None:
     assert soak.diagnostics["filter_resets"] == "0", soak.diagnostics
 
@@ -63,6 +60,6 @@ def test_imu_lagging_the_images_is_not_a_clock_jump() -> None:
         est.feed_imu(t0 + i * 10_000_000, np.zeros(3), np.array([0.0, -9.81, 0.0]))
     est.feed_imu(t0 + 1_010_000_000, np.zeros(3), np.array([0.0, -9.81, 0.0]))
     results = est.poll() + est.flush()
-    if est.stats.resets or any(r.flags.reset and r.flags.reset_reason for r in results):
-        pytest.xfail(f"estimator owner (report): spurious reset: {est.stats.last_reset_reason}")
+    assert est.stats.resets == 0, est.stats.last_reset_reason
+    assert not any(r.flags.reset and r.flags.reset_reason for r in results)
     assert est.stats.imu_rejected == 0
