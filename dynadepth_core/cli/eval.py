@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from dynadepth_core.data.schema import DEFAULT_TOPICS
+from dynadepth_core.evaluation.errors import EvaluationError
 from dynadepth_core.evaluation.metrics import DEPTH_KEYS
 
 _TOPIC_OPTIONS = {"image_topic": "image", "camera_info_topic": "camera_info", "imu_topic": "imu",
@@ -54,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-info-topic", default=None, help=f"default {DEFAULT_TOPICS.camera_info}")
     parser.add_argument("--imu-topic", default=None, help=f"default {DEFAULT_TOPICS.imu}")
     parser.add_argument("--odom-topic", default=None, help=f"ground-truth odometry (default {DEFAULT_TOPICS.gt_odom})")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing --json/--report outputs")
     parser.add_argument("--samples", type=int, default=4, help="frames shown in the report's depth strip")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -99,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
     from dynadepth_core.evaluation.report import write_report
     from dynadepth_core.evaluation.runner import run_evaluation
     from dynadepth_core.evaluation.summary import summarize, write_json_atomic
+
+    for out in (args.json, args.report):
+        if out and Path(out).exists() and not args.overwrite:
+            raise EvaluationError(f"output {out} exists: choose another path or pass --overwrite")
 
     evaluation = run_evaluation(_options(args))
     summary = summarize(evaluation)

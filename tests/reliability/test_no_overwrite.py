@@ -88,8 +88,6 @@ def test_train_out_on_an_existing_run_needs_resume(drive: dict[str, Path], tmp_p
     assert (run / "model.pt").read_bytes() == before
 
 
-@pytest.mark.xfail(strict=False, reason="evaluation owner (report): `dynadepth eval` has no --overwrite; --json and "
-                   "--report silently replace existing files/folders")
 def test_eval_json_and_report_refuse_existing_outputs(drive: dict[str, Path], tmp_path: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
     js = _existing(tmp_path / "metrics.json", as_dir=False)
@@ -98,3 +96,6 @@ def test_eval_json_and_report_refuse_existing_outputs(drive: dict[str, Path], tm
                "--no-progress", "--input-size", "64", "128", "--json", str(js), "--report", str(rep)])
     assert _untouched(js) and _untouched(rep)
     _refused(capsys, rc, js)
+    rc = main(["eval", "--bag", str(drive["bag"]), "--checkpoint", "random", "--random-preset", "cpu",
+               "--no-progress", "--input-size", "64", "128", "--json", str(js), "--overwrite"])
+    assert rc == 0 and not _untouched(js)
