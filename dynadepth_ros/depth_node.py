@@ -43,6 +43,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.context import Context
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -417,7 +418,8 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=args)
     try:
         node = DepthNode()
-    except DynaDepthError as err:
+    except (DynaDepthError, ParameterException) as err:
+        # a bad params file or -p value: one line naming the parameter, no traceback
         print(f"depth_node: error: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2

@@ -168,3 +168,35 @@ def test_bad_messages_are_counted_and_never_raise() -> None:
     finally:
         node.destroy_node()  # type: ignore[attr-defined]
         rclpy.shutdown(context=context)
+
+
+def test_bad_parameter_at_start_is_one_line_and_exit_2() -> None:
+    import subprocess
+    import sys
+
+    from tests.conftest import make_ros_env
+
+    proc = subprocess.run(  # the descriptor's range: multiples of 32
+        [sys.executable, "-m", "dynadepth_ros.depth_node", "--ros-args", "-p", "checkpoint:=random",
+         "-p", "input_width:=100"],
+        env=make_ros_env(), capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "not a valid step" in proc.stderr and "input_width" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_bad_parameter_types_and_choices_are_refused_at_declaration() -> None:
+    from rclpy.exceptions import ParameterException
+
+    from dynadepth_core.errors import DynaDepthError
+    from dynadepth_ros.depth_node import DepthNode
+
+    for arg in ("input_height:=abc", "device:=tpu"):
+        context = rclpy.Context()
+        rclpy.init(args=["--ros-args", "-p", "checkpoint:=random", "-p", arg], context=context)
+        try:
+            with pytest.raises((ParameterException, DynaDepthError), match=r"INTEGER|not one of"):
+                DepthNode(context=context)
+        finally:
+            rclpy.shutdown(context=context)
