@@ -266,6 +266,7 @@ EXTRACTORS: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "fast_backends_threads1": _rows_fast_backends,
     "fast_backends_threads2": _rows_fast_backends,
     "soak_node": _rows_soak,
+    "soak_node_after_fix": _rows_soak,
 }
 
 
