@@ -11,6 +11,8 @@ model:
   rot_var_center: 1.0e-4  # [rad^2] pose-net rotation variance at zero output (bounds x 10^(+-range))
   trans_var_center: 1.0e-2  # [m^2] pose-net translation variance at zero output
   var_log10_range: 2.0    # variance bounds: center x 10^(+-range)
+  pose_trans_gain: 10.0   # x the 0.01-scaled translation head (1 = original; metric translations are
+                          # ~5.4x the original's virtual-baseline units, see nets/pose_net.py)
 
 data:
   time_offset_ns: null    # camera-IMU clock offset t_imu = t_cam + offset [ns]; null = the rig's

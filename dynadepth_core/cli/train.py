@@ -40,6 +40,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="local torchvision ResNet state dict to initialise the encoders (width 1 only)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--init-from",
+        default=None,
+        metavar="CKPT",
+        help="start a new run from CKPT's weights (fresh optimizer; the step count continues)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         command=shlex.join(["dynadepth", "train", *sys.argv[2:]]),
         quiet=args.quiet,
+        init_from=Path(args.init_from) if args.init_from else None,
     )
     summary = train(cfg, req)
     if summary.get("world_size", 1) == 1 or summary.get("rank", 0) == 0:

@@ -38,7 +38,8 @@ class ModelConfig:
     velocity_scale / gravity_scale: multiply the 0.01-scaled v / g heads (so O(1) raw outputs
     mean O(1) m/s and m/s^2). gravity_prior_c: gravity (pointing up) in the camera frame that the
     gravity head predicts a residual on. rot_var_center [rad^2], trans_var_center [m^2],
-    var_log10_range: the pose-net covariance bounds (see ``nets.pose_net``).
+    var_log10_range: the pose-net covariance bounds (see ``nets.pose_net``). pose_trans_gain:
+    multiplies the 0.01-scaled translation head (1 = the original; see ``nets.pose_net``).
     """
 
     encoder_layers: int = 18
@@ -60,6 +61,7 @@ class ModelConfig:
     rot_var_center: float = 1e-4
     trans_var_center: float = 1e-2
     var_log10_range: float = 2.0
+    pose_trans_gain: float = 1.0
 
     def validate(self) -> None:
         """Raise :class:`NetError` naming the first invalid field."""
@@ -144,6 +146,7 @@ class DynaDepthModel(nn.Module):
             cfg.trans_var_center,
             cfg.var_log10_range,
             shared_vg=cfg.vg_net == "shared",
+            trans_gain=cfg.pose_trans_gain,
         )
         self.velocity_net = (
             VectorNet(cfg.pose_encoder_layers, cfg.pose_encoder_width) if cfg.vg_net == "separate" else None

@@ -19,6 +19,11 @@ Covariance mapping. The original maps ``x`` to ``c * 10^(3 tanh x)`` with ``c = 
 i.e. rotation std 1 mrad - 0.1 rad and translation std 1 cm - 1 m, starting (x = 0) at 10 mrad and
 10 cm. The bounds keep the EKF's innovation covariance well conditioned whatever the net outputs.
 
+Translation gain (``trans_gain``, ``ModelConfig.pose_trans_gain``): the original's 0.01 head scale
+acted on translations in its virtual-baseline units (metres / 5.4, ~0.2 per KITTI frame); in metres
+(~1 m per frame) the same head needs 5x larger raw outputs and learns the metric translation
+correspondingly slower. ``trans_gain`` multiplies the 0.01-scaled translation (1 = the original).
+
 Velocity and gravity nets (paper Sec. 3.1, 4.1): same structure as the pose net with 3 outputs each,
 ``velocity_gravity(img_a, img_b)`` -> ``v`` [m/s] and ``g`` [m/s^2, pointing up] in ``c_a``. The
 cheaper ``shared`` variant puts both 3-output heads on the pose encoder's features. Gravity is
@@ -97,8 +102,10 @@ class PoseNet(nn.Module):
         trans_var_center: float = 1e-2,
         var_log10_range: float = 2.0,
         shared_vg: bool = False,
+        trans_gain: float = 1.0,
     ) -> None:
         super().__init__()
+        self.trans_gain = trans_gain
         self.encoder = ResNetEncoder(num_layers, num_input_images=2, width=width)
         hidden = max(32, round(256 * width))
         self.decoder = RegressionDecoder(self.encoder.num_ch_enc[-1], 12, hidden)
@@ -120,7 +127,8 @@ class PoseNet(nn.Module):
             dim=1,
         )
         vg = self.vg_decoder(feat).float() if self.vg_decoder is not None else None
-        return PoseOutput(phi=out[:, :3], trans=out[:, 3:6], cov=torch.diag_embed(var)), vg
+        trans = out[:, 3:6] * self.trans_gain if self.trans_gain != 1.0 else out[:, 3:6]
+        return PoseOutput(phi=out[:, :3], trans=trans, cov=torch.diag_embed(var)), vg
 
 
 class VectorNet(nn.Module):

@@ -14,6 +14,7 @@ run would have drawn next.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import random
@@ -35,7 +36,8 @@ from tqdm import tqdm
 from dynadepth_core.ekf import EkfConfig, EkfError
 from dynadepth_core.imu.types import ImuNoise
 from dynadepth_core.losses import LossWeights, photometric_error
-from dynadepth_core.nets.model import DynaDepthModel, build_model
+from dynadepth_core.nets.errors import NetError
+from dynadepth_core.nets.model import DynaDepthModel, ModelConfig, build_model
 from dynadepth_core.nets.resnet import load_imagenet_weights
 from dynadepth_core.training.checkpoint import read_checkpoint, save_checkpoint
 from dynadepth_core.training.config import TrainConfig, save_config
@@ -59,6 +61,7 @@ class TrainRequest:
     device: str = "auto"
     command: str = ""
     quiet: bool = False
+    init_from: Path | None = None
 
 
 def step_options(cfg: TrainConfig) -> StepOptions:
@@ -170,9 +173,16 @@ class Trainer:
         np.random.seed(cfg.run.seed % (2**32))  # noqa: NPY002 (legacy global RNG, for user code)
         random.seed(cfg.run.seed)
         self.model: DynaDepthModel = build_model(cfg.model)
+        self.step = 0
         if cfg.run.imagenet_weights:
             load_imagenet_weights(self.model.depth_encoder, cfg.run.imagenet_weights)
             load_imagenet_weights(self.model.pose_net.encoder, cfg.run.imagenet_weights)
+        if req.init_from is not None:
+            if req.resume:
+                raise TrainingError(
+                    "--init-from starts a new run from a checkpoint's weights; do not combine it with --resume"
+                )
+            self._warm_start(Path(req.init_from))
         self.model.to(self.info.device)
         if cfg.run.channels_last:
             self.model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
@@ -183,7 +193,6 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
         use_scaler = cfg.run.precision == "fp16" and self.info.device.type == "cuda"
         self.scaler = torch.amp.GradScaler("cuda") if use_scaler else None
-        self.step = 0
         if req.resume:
             self._load_resume()
 
@@ -214,8 +223,11 @@ class Trainer:
 
     def _load_resume(self) -> None:
         ckpt = read_checkpoint(self.ckpt_path, map_location=self.info.device)
-        own = self.model.cfg.to_dict()
-        if ckpt["model_config"] != own:
+        try:
+            same = ModelConfig.from_dict(ckpt["model_config"]) == self.model.cfg
+        except NetError:
+            same = False
+        if not same:
             raise TrainingError(
                 f"--resume: {self.ckpt_path} holds a different model config than {self.run_dir}'s config; "
                 "resume with the same --config"
@@ -227,6 +239,28 @@ class Trainer:
         self.step = int(ckpt["meta"]["step"])
         set_rng_state(ckpt["rng"])
         self._wall_before = float(ckpt["meta"].get("wall_time_s", 0.0))
+
+    def _warm_start(self, path: Path) -> None:
+        """Weights (not optimizer/RNG) from ``path``; the step count continues from it.
+
+        The model config must match except ``pose_trans_gain``: the translation rows of the pose
+        head are rescaled by old/new gain, so the warm-started net computes the same function.
+        """
+        ckpt = read_checkpoint(path)
+        src = ModelConfig.from_dict(ckpt["model_config"])
+        own = self.model.cfg
+        if dataclasses.replace(src, pose_trans_gain=own.pose_trans_gain) != own:
+            raise TrainingError(
+                f"--init-from {path}: its model config differs from this config's (beyond pose_trans_gain)"
+            )
+        state = {k: v.float() if v.is_floating_point() else v for k, v in ckpt["model_state"].items()}
+        ratio = src.pose_trans_gain / own.pose_trans_gain
+        if ratio != 1.0:
+            for key in ("pose_net.decoder.conv2.weight", "pose_net.decoder.conv2.bias"):
+                state[key] = state[key].clone()
+                state[key][3:6] *= ratio
+        self.model.load_state_dict(state)
+        self.step = int(ckpt["meta"]["step"])
 
     def _autocast(self) -> AbstractContextManager[Any]:
         p, dev = self.cfg.run.precision, self.info.device.type

@@ -45,7 +45,8 @@ def test_pose_outputs_start_small_and_covariance_is_bounded() -> None:
     torch.manual_seed(0)
     model = build_model(tiny())
     a, b = torch.rand(3, 3, 64, 128), torch.rand(3, 3, 64, 128)
-    pose = model.pose(a, b)
+    with torch.no_grad():
+        pose = model.pose(a, b)
     assert pose.phi.shape == (3, 3) and pose.trans.shape == (3, 3) and pose.cov.shape == (3, 6, 6)
     assert float(pose.trans.abs().max()) < 0.05  # heads scaled by 0.01
     var = torch.diagonal(pose.cov, dim1=-2, dim2=-1)

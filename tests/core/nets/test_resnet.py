@@ -69,7 +69,7 @@ def test_imagenet_mismatch_is_a_clear_error(tmp_path: Path) -> None:
     torch.save(ResNetEncoder(50).state_dict(), path)
     with pytest.raises(NetError, match="does not match a ResNet-18"):
         load_imagenet_weights(ResNetEncoder(18), path)
-    with pytest.raises(NetError, match="width 1.0"):
+    with pytest.raises(NetError, match=r"width 1\.0"):
         load_imagenet_weights(ResNetEncoder(18, width=0.5), path)
     with pytest.raises(NetError, match="cannot read"):
         load_imagenet_weights(ResNetEncoder(18), tmp_path / "missing.pth")

@@ -139,3 +139,29 @@ def test_cli_names_a_bad_config_key(tmp_path: Path, capsys: pytest.CaptureFixtur
     code = cli_main(["train", "--config", str(cfg), "--bag", str(tmp_path), "--out", str(tmp_path / "run")])
     assert code == 2
     assert "unknown config key 'optim.lerning_rate'" in capsys.readouterr().err
+
+
+def test_init_from_rescales_the_translation_head_without_changing_the_net(
+    tmp_path: Path, tiny_datasets: tuple[Any, Any]
+) -> None:
+    make_trainer(tmp_path / "a", tiny_datasets, optim={"max_steps": 2}).run()
+    src, _, _ = load_model(tmp_path / "a" / "model.pt")
+    cfg = config_from_dict(tiny_config_dict(model={"pose_trans_gain": 10.0}))
+    req = TrainRequest(
+        bags=["tiny"], out_dir=tmp_path / "b", device="cpu", quiet=True, init_from=tmp_path / "a" / "model.pt"
+    )
+    warm = Trainer(cfg, req, datasets=tiny_datasets)
+    assert warm.step == 2 and warm.model.cfg.pose_trans_gain == 10.0
+    warm.model.eval()
+    x, y = torch.rand(1, 3, 64, 128), torch.rand(1, 3, 64, 128)
+    with torch.no_grad():
+        torch.testing.assert_close(warm.model.pose(x, y).trans, src.pose(x, y).trans)
+    bad = config_from_dict(tiny_config_dict(model={"encoder_width": 0.25}))
+    with pytest.raises(TrainingError, match="differs"):
+        Trainer(
+            bad,
+            TrainRequest(
+                bags=["t"], out_dir=tmp_path / "c", device="cpu", quiet=True, init_from=tmp_path / "a" / "model.pt"
+            ),
+            datasets=tiny_datasets,
+        )
