@@ -25,7 +25,7 @@ VgInit = Literal["nets", "static"]
 
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
-BACKENDS = ("eager", "compile")
+BACKENDS = ("eager", "compile", "jit", "onnxruntime")
 VG_INITS = ("nets", "static")
 EKF_BACKENDS = ("numpy", "torch")
 RANDOM_CHECKPOINT = "random"
@@ -47,7 +47,9 @@ class EstimatorConfig:
         device: ``auto`` (cuda if available, else cpu), ``cpu``, ``cuda``.
         precision: ``auto`` (bf16 on CPUs with AMX/avx512_bf16, fp16 on CUDA, else fp32),
             ``fp32``, ``bf16``, ``fp16`` (fp16 only on CUDA).
-        backend: ``eager`` or ``compile`` (``torch.compile``; needs a C++ compiler on CPU).
+        backend: ``eager``, ``compile`` (``torch.compile``; needs a C++ compiler on CPU), ``jit``
+            (TorchScript trace + freeze; with bf16 the weights are converted once, heads fp32) or
+            ``onnxruntime`` (ONNX Runtime CPU, float32; needs ``onnxruntime``). See fast_backends.
         channels_last: ``None`` = on for bf16/fp16, off for fp32; or force it.
         input_size: network input ``(H, W)`` in pixels; ``None`` = the checkpoint's.
         depth_at_input_resolution: output depth at the input image's resolution (pixel-aligned

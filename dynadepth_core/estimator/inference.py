@@ -7,6 +7,8 @@ Paths (``EstimatorConfig.precision`` / ``backend``):
   fp16         CUDA: ``torch.autocast("cuda", torch.float16)`` + channels_last.
   auto         bf16 on a CPU with AMX/avx512_bf16, fp16 on CUDA, fp32 otherwise.
   backend=compile  wraps the net calls in ``torch.compile`` (first frames are slow: compilation).
+  backend=jit      TorchScript trace + freeze (fp32, or bf16 weights converted once with fp32 heads).
+  backend=onnxruntime  ONNX Runtime, CPU, float32 (``estimator.fast_backends``; docs/PERFORMANCE.md).
 Outputs are always cast back to float32 (depth) / float64 (pose, covariance) so the filter and the
 published messages never see reduced precision.
 
@@ -171,9 +173,24 @@ class ModelRunner:
         self.dtype = dtype
         self.channels_last = (dtype != torch.float32) if channels_last is None else bool(channels_last)
         self.memory_format = torch.channels_last if self.channels_last else torch.contiguous_format
+        self.backend = backend
+        if backend == "onnxruntime":  # ONNX Runtime runs float32 (its CPU convolutions have no bf16)
+            self.dtype = dtype = torch.float32
+        fast = None
+        if backend in ("jit", "onnxruntime"):
+            from dynadepth_core.estimator.fast_backends import make_backend
+
+            if device.type != "cpu":
+                raise EstimatorError(f"backend {backend!r} runs on the CPU only; use backend 'eager' on {device}")
+            name = "ort_fp32" if backend == "onnxruntime" else ("jit_bf16_weights" if dtype == torch.bfloat16
+                                                               else "jit_fp32")
+            model.eval()
+            fast = make_backend(name, model, (self.height, self.width))  # type: ignore[arg-type]  # own copies, built before any patching
+            dtype = torch.float32  # no autocast around these graphs: they carry their own precision
         self.model.to(device=device, memory_format=self.memory_format)  # type: ignore[call-overload]
         self.model.eval()
         self.fp32_heads = keep_heads_fp32(model) if dtype != torch.float32 else 0
+        self._autocast = dtype != torch.float32
         self._resized = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self._slots = [
             torch.empty((1, 3, self.height, self.width), device=device).contiguous(memory_format=self.memory_format)
@@ -186,6 +203,10 @@ class ModelRunner:
         cfg = getattr(model, "cfg", None)
         self.has_vg = cfg is None or getattr(cfg, "vg_net", "separate") != "none"
         self.shared_vg = cfg is not None and getattr(cfg, "vg_net", "") == "shared"
+        if fast is not None:
+            depth_fast, pose_fast = fast
+            self._depth_fn = depth_fast
+            self._pose_fn = lambda a, b: _pose_output(*pose_fast(a, b))
         if backend == "compile":
             try:
                 self._depth_fn = torch.compile(self._depth_fn)
@@ -201,7 +222,7 @@ class ModelRunner:
     @contextlib.contextmanager
     def _context(self) -> Iterator[None]:
         with torch.inference_mode():
-            if self.dtype == torch.float32:
+            if not self._autocast:
                 yield
             else:
                 with torch.autocast(self.device.type, dtype=self.dtype):
@@ -270,6 +291,12 @@ class ModelRunner:
         if bad.any():
             arr[bad] = np.nan  # in place: the network output is a fresh tensor every frame
         return arr
+
+
+def _pose_output(phi: torch.Tensor, trans: torch.Tensor, cov: torch.Tensor) -> Any:
+    from dynadepth_core.nets import PoseOutput
+
+    return PoseOutput(phi=phi, trans=trans, cov=cov)
 
 
 def _np3(x: torch.Tensor) -> np.ndarray:
