@@ -75,7 +75,9 @@ class EstimatorConfig:
         reset_on_backwards_jump: reset filter and buffers when time jumps backwards (bag loop).
         backwards_jump_s: a stamp older than the newest by more than this is a time jump; a
             smaller step backwards is an out-of-order sample and is rejected (counted).
-        long_gap_s: frames further apart than this reset the filter (``flags.reset``).
+        long_gap_s: frames further apart than this reset the filter (``flags.reset``), unless the IMU
+            covers the whole gap without gaps (frames dropped while inference was slow): then the IMU
+            prior bridges it and that one pose-net measurement is ignored.
 
     Filter initialisation (recursive EKF, see docs/ESTIMATOR.md)
         vg_init: ``nets`` = v and g from the velocity/gravity nets on the first pair; ``static`` =

@@ -212,10 +212,16 @@ class Estimator:
         cfg = self.config
         flags = EstimatorFlags()
         prev = self._prev
+        bridged = False  # a long frame gap that the IMU covers without gaps (e.g. frames dropped as stale)
         if prev is not None and (frame.stamp_ns - prev.stamp_ns) * 1e-9 > cfg.long_gap_s:
             gap = (frame.stamp_ns - prev.stamp_ns) * 1e-9
-            self._do_reset(f"gap of {gap:.2f} s between frames > long_gap_s={cfg.long_gap_s}", False, keep_pending=True)
-            prev = None
+            window = self._buffer.window(prev.stamp_ns + cfg.time_offset_ns, frame.stamp_ns + cfg.time_offset_ns)
+            if use_imu and self._state is not None and window is not None and window.max_gap_s <= cfg.max_imu_gap_s:
+                bridged = True
+            else:
+                reason = f"gap of {gap:.2f} s between frames > long_gap_s={cfg.long_gap_s}"
+                self._do_reset(reason, False, keep_pending=True)
+                prev = None
         if self._reset_flag is not None:
             flags.reset, flags.reset_reason, self._reset_flag = True, self._reset_flag, None
         timing: dict[str, float] = {}
@@ -229,7 +235,11 @@ class Estimator:
         else:
             need_vg = self._state is None and use_imu and cfg.vg_init == "nets"
             phi, trans, cov_vis, vg = self.runner.pose(prev.img, img, with_vg=need_vg)
-            if not (np.isfinite(phi).all() and np.isfinite(trans).all() and np.isfinite(cov_vis).all()):
+            if bridged:
+                # The pose net was trained on consecutive frames: over a long bridged gap its output is
+                # not trusted (zero information), the IMU prior carries the motion.
+                phi, trans, cov_vis = np.zeros(3), np.zeros(3), np.eye(6) * _NO_INFO_VAR
+            elif not (np.isfinite(phi).all() and np.isfinite(trans).all() and np.isfinite(cov_vis).all()):
                 # A broken pose-net output must not poison the odometry: a zero-information
                 # measurement (the EKF then keeps its IMU prior; vision-only gives a standstill).
                 phi, trans, cov_vis = np.zeros(3), np.zeros(3), np.eye(6) * _NO_INFO_VAR

@@ -120,13 +120,25 @@ def test_backwards_jump_resets_once_and_keeps_publishing() -> None:
                                inv(sim.T_w_b[0]) @ sim.T_w_b[5], atol=1e-5)
 
 
-def test_long_gap_resets_filter() -> None:
+def test_long_gap_without_imu_resets_filter() -> None:
     sim = simulate(n_frames=8)
+    keep = ~((sim.imu_ns > sim.frame_ns[2] + 20_000_000) & (sim.imu_ns < sim.frame_ns[6] - 20_000_000))
+    sim.imu_ns, sim.gyro, sim.accel = sim.imu_ns[keep], sim.gyro[keep], sim.accel[keep]
     est = make(sim, long_gap_s=0.25)
     res = feed_stream(est, sim, frames=[0, 1, 2, 6, 7])
     assert [r.flags.reset for r in res] == [False, False, False, True, False]
     assert res[3].flags.first_frame and "gap of 0.40 s" in res[3].flags.reset_reason
     assert not res[4].flags.vision_only
+
+
+def test_long_frame_gap_bridged_by_imu_keeps_the_filter() -> None:
+    """Frames dropped (slow inference) while the IMU keeps flowing: no reset, the IMU carries the motion."""
+    sim = simulate(n_frames=8)
+    est = make(sim, long_gap_s=0.25)
+    res = feed_stream(est, sim, frames=[0, 1, 2, 6, 7])
+    assert [r.flags.reset for r in res] == [False] * 5
+    assert not res[3].flags.first_frame and not res[3].flags.vision_only
+    assert est.stats.resets == 0
 
 
 def test_imu_gap_inside_interval_is_not_fused() -> None:
