@@ -3,7 +3,7 @@
 With a full ROS 2 install use ``ros2 bag record``. Each topic is subscribed *raw* (the CDR bytes are
 written untouched) once it appears in the ROS graph, with a QoS compatible with its publishers.
 The bag is written atomically: into a hidden temp directory beside ``--out``, renamed onto it when
-recording stops (SIGINT, SIGTERM, ``--duration`` or ``--max-messages``), so a half-written bag never
+recording stops (SIGINT, SIGTERM, ``--duration``, ``--max-messages`` or ``--idle-stop``), so a half-written bag never
 appears under the final name. Receive times are stamped on the node clock (``--use-sim-time`` for
 ``/clock``), as ``ros2 bag record`` does.
 
@@ -38,6 +38,8 @@ from dynadepth_core.errors import DynaDepthError
 from dynadepth_ros.bag_player import message_class
 from dynadepth_ros.errors import BagToolError
 
+DRAIN_MAX = 2000
+"""At most this many queued messages of one topic are written per callback."""
 _STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 # Pinned typestores (DESIGN.md section 7), the same choice as dynadepth_core.data.bag_writer; rosbags
 # alone is imported here so the recorder starts without torch.
@@ -135,6 +137,7 @@ class BagRecorder:
         self.depth = depth
         self._subs: dict[str, Any] = {}
         self.total = 0
+        self.last_message = time.monotonic()  # when the newest message arrived (monotonic clock)
 
     @property
     def complete(self) -> bool:
@@ -161,8 +164,26 @@ class BagRecorder:
             print(f"bag_recorder: subscribed {topic} ({msgtype})", flush=True)
 
     def _on_message(self, topic: str, raw: bytes) -> None:
+        self._write(topic, raw)
+        # Take what else is queued on this topic right away: one executor turn per message would
+        # cost milliseconds each and fall behind a 1 kHz IMU.
+        sub = self._subs.get(topic)
+        if sub is None:  # the first message can arrive before create_subscription returned
+            return
+        for _ in range(DRAIN_MAX):
+            try:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+            except AttributeError:  # another rclpy: one message per executor turn
+                return
+            if taken is None:
+                return
+            self._write(topic, taken[0])
+
+    def _write(self, topic: str, raw: bytes) -> None:
         self.writer.write(topic, self.node.get_clock().now().nanoseconds, bytes(raw))
         self.total += 1
+        self.last_message = time.monotonic()
 
 
 _STOP = {"requested": False}
@@ -185,6 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--distro", default="humble", help="message definitions embedded (humble, jazzy, kilted)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out bag")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until SIGINT)")
+    parser.add_argument("--idle-stop", type=float, default=0.0,
+                        help="stop once no message arrived for this many seconds, after the first (0 = off); "
+                        "for scripts: record until the stream ends")
     parser.add_argument("--max-messages", type=int, default=0, help="stop after this many messages (0 = no limit)")
     parser.add_argument("--use-sim-time", action="store_true", help="stamp receive times with /clock")
     parser.add_argument("--queue-depth", type=int, default=1000, help="subscription history depth")
@@ -219,6 +243,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.duration and now - t0 >= args.duration:
                 break
             if args.max_messages and recorder.total >= args.max_messages:
+                break
+            if args.idle_stop and recorder.total and now - recorder.last_message >= args.idle_stop:
                 break
             rclpy.spin_once(node, timeout_sec=0.05)
         out = writer.close()

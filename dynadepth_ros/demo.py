@@ -224,20 +224,26 @@ def run_demo(args: argparse.Namespace) -> int:
             print(f"demo: error: depth_node did not start; its output:\n{node.text()[-3000:]}", file=sys.stderr)
             return 1
         model = node.text().split("model=", 1)[1].split(" ", 1)[0] if "model=" in node.text() else "?"
-        rec = Proc("bag_recorder", recorder_command(outputs_bag), env, out_dir / "bag_recorder.log", args.verbose)
+        # --idle-stop: the recorder ends once the node has published its last frame (use_sim_time: the
+        # node's diagnostics stop with /clock)
+        rec = Proc("bag_recorder", recorder_command(outputs_bag, extra=["--idle-stop", "4"]), env,
+                   out_dir / "bag_recorder.log", args.verbose)
         procs.append(rec)
         if not rec.wait_for(f"recording {len(NODE_OUTPUT_TOPICS)} topics", timeout=120):
             print(f"demo: error: the recorder did not see the node's topics:\n{rec.text()[-2000:]}", file=sys.stderr)
             return 1
         inputs = [DEFAULT_TOPICS.image, DEFAULT_TOPICS.camera_info, DEFAULT_TOPICS.imu]
         print(f"demo: playing {drive} at rate {args.rate} through DDS ...", flush=True)
-        player = subprocess.run(player_command(drive, rate=args.rate, wait_topics=inputs), env=env, cwd=REPO,
-                                capture_output=True, text=True, timeout=600)
+        play_cmd = player_command(drive, rate=args.rate, wait_topics=inputs, extra=["--wait-timeout", "120"])
+        player = subprocess.run(play_cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=600)
         (out_dir / "bag_player.log").write_text(player.stdout + player.stderr)
         if player.returncode != 0:
             print(f"demo: error: bag_player failed:\n{player.stdout}{player.stderr}", file=sys.stderr)
             return 1
-        time.sleep(1.5)  # the last frames and a diagnostics period
+        try:
+            rec.proc.wait(timeout=120)  # ends by itself (--idle-stop); stop() below is the fallback
+        except subprocess.TimeoutExpired:
+            pass
         if rec.stop() != 0 or not (outputs_bag / "metadata.yaml").is_file():
             print(f"demo: error: the recorder did not write {outputs_bag}:\n{rec.text()[-2000:]}", file=sys.stderr)
             return 1

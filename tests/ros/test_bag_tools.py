@@ -33,20 +33,24 @@ def _raw(bag: Path, topics: list[str]) -> dict[str, list[bytes]]:
 def test_sqlite3_bag_replays_byte_identical_into_an_mcap_recording(tmp_path: Path) -> None:
     bag = write_toy_bag(tmp_path / "toy", ToyBagSpec(frames=6, width=32, height=32, storage="sqlite3"))
     env = private_ros_env()
+    # --idle-stop: the recorder ends by itself once the stream stopped (no race with a SIGINT)
     rec_proc = subprocess.Popen(
-        recorder_command(tmp_path / "rec", [*TOPICS, "/clock"]), env=env, cwd=REPO,
+        recorder_command(tmp_path / "rec", [*TOPICS, "/clock"], extra=["--idle-stop", "3"]), env=env, cwd=REPO,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     rec = OutputCollector(rec_proc)
     player = OutputCollector(subprocess.Popen(
-        player_command(bag, rate=2.0, wait_topics=[*TOPICS, "/clock"]), env=env, cwd=REPO,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        player_command(bag, rate=2.0, wait_topics=[*TOPICS, "/clock"], extra=["--wait-timeout", "120"]),
+        env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     ))
     try:
-        assert player.finish(timeout=120) == 0, player.text()
+        assert player.finish(timeout=180) == 0, player.text()
+        assert "no subscriber" not in player.text(), player.text()
+        assert rec.finish(timeout=60) == 0, rec.text()
     finally:
-        rec_proc.send_signal(signal.SIGINT)
-        assert rec.finish(timeout=30) == 0, rec.text()
+        if rec_proc.poll() is None:
+            rec_proc.send_signal(signal.SIGINT)
+            rec.finish(timeout=30)
     assert "skipping /tf_static" in player.text()  # tf2_msgs is not in the wheel set: skipped, said once
     played, recorded = _raw(bag, TOPICS), _raw(tmp_path / "rec", TOPICS)
     for topic in TOPICS:

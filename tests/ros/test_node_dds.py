@@ -82,18 +82,20 @@ def _popen(cmd: list[str], env: dict[str, str], cwd: Path) -> OutputCollector:
 
 
 def _record_phase(env: dict[str, str], cwd: Path, out: Path, player_cmd: list[str]) -> tuple[NodeOutputs, str]:
-    rec = _popen(recorder_command(out), env, cwd)
+    # --idle-stop: the recorder ends once the node has published everything (under use_sim_time the
+    # node's timers, diagnostics included, stop with /clock), so a slow machine loses no last frame.
+    rec = _popen(recorder_command(out, extra=["--idle-stop", "4"]), env, cwd)
     try:
-        assert rec.wait_for(f"recording {len(NODE_OUTPUT_TOPICS)} topics", timeout=60), rec.text()
-        player = subprocess.run(player_cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=120)
+        assert rec.wait_for(f"recording {len(NODE_OUTPUT_TOPICS)} topics", timeout=120), rec.text()
+        player = subprocess.run([*player_cmd, "--wait-timeout", "120"], env=env, cwd=cwd, capture_output=True,
+                                text=True, timeout=300)
         assert player.returncode == 0, player.stdout + player.stderr
-        # Let the last frames through the network and a diagnostics period pass.
-        import time
-
-        time.sleep(2.5)
+        assert "no subscriber" not in player.stdout, player.stdout
+        code = rec.finish(timeout=120)
     finally:
-        rec.proc.send_signal(signal.SIGINT)
-        code = rec.finish(timeout=30)
+        if rec.proc.poll() is None:
+            rec.proc.send_signal(signal.SIGINT)
+            rec.finish(timeout=30)
     assert code == 0, rec.text()
     assert "bag_recorder: wrote" in rec.text(), rec.text()
     return read_outputs(out), player.stdout + player.stderr
