@@ -16,7 +16,8 @@ def ros_domain_id() -> int:
     """A ROS_DOMAIN_ID private to this test process (pytest-xdist workers differ too)."""
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
     index = int(worker[2:]) if worker[2:].isdigit() else 0
-    return 20 + (os.getpid() * 7 + index * 13) % 80
+    # Workers of one run share the parent pid: an even base per run plus the worker index never collide.
+    return 20 + (os.getppid() % 40) * 2 + index % 2
 
 
 def make_ros_env(extra: dict[str, str] | None = None) -> dict[str, str]:
