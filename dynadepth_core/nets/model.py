@@ -67,6 +67,9 @@ class ModelConfig:
         """Raise :class:`NetError` naming the first invalid field."""
         if self.height % 32 or self.width % 32 or self.height <= 0 or self.width <= 0:
             raise NetError(f"model input {self.width}x{self.height} must be positive multiples of 32 (e.g. 320x96)")
+        if self.height < 64 or self.width < 64:
+            # The encoder downsamples by 32; a 1-pixel deepest map breaks the decoder's reflection padding.
+            raise NetError(f"model input {self.width}x{self.height} is too small: height and width must be >= 64")
         if self.vg_net not in ("separate", "shared", "none"):
             raise NetError(f"vg_net must be 'separate', 'shared' or 'none', got {self.vg_net!r}")
         if not 0 < self.min_depth < self.init_depth < self.max_depth:

@@ -41,12 +41,18 @@ def atomic_torch_save(obj: dict[str, Any], path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    for stale in path.parent.glob(f".{path.name}.tmp*"):  # left by a writer that was killed mid-write
+        if stale != tmp:
+            stale.unlink(missing_ok=True)
     try:
         with open(tmp, "wb") as f:
             torch.save(obj, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as err:
+        reason = err.strerror or str(err)
+        raise CheckpointError(f"cannot write checkpoint {path}: {reason}; the previous checkpoint is kept") from err
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -100,7 +106,10 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # torch raises several types for corrupt / pickled-code files
-        raise CheckpointError(f"cannot load checkpoint {path}: {err}") from err
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise CheckpointError(
+            f"cannot load checkpoint {path}: {first} (only plain-tensor checkpoints load: weights_only=True)"
+        ) from err
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         found = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
         raise CheckpointError(

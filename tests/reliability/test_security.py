@@ -71,8 +71,6 @@ def test_malicious_checkpoint_is_refused_by_every_loader(tmp_path: Path, capsys:
     assert not marker.exists() and not (tmp_path / "replayed").exists()
 
 
-@pytest.mark.xfail(strict=False, reason="training owner (report): read_checkpoint embeds torch's multi-line "
-                   "UnpicklingError text, so the CLI error spans ~6 lines instead of one")
 def test_malicious_checkpoint_error_is_one_line(tmp_path: Path) -> None:
     from dynadepth_core.training.checkpoint import read_checkpoint
 

@@ -70,16 +70,21 @@ def test_sigkill_during_a_checkpoint_write_resumes_from_the_last_complete_one(
     assert len(partial) == 1 and partial[0].stat().st_size < last.stat().st_size  # the half-written temp
     assert main(["train", *_args(setup, run, "--resume")]) == 0, capsys.readouterr().err
     assert _step(last) == STEPS and _finite_weights(last)
+    assert [p.name for p in last.parent.iterdir() if p.name.startswith(".")] == []  # the killed temp is gone
     summary = json.loads((run / "run.json").read_text())
     assert summary["step"] == STEPS
 
 
-def test_stale_temp_files_of_killed_runs_do_not_accumulate(setup: dict[str, Path]) -> None:
-    """A killed write leaves ``.last.pt.tmp<pid>``; the next successful save should clean it up."""
-    run = setup["root"] / "killed"
-    leftovers = [p.name for p in (run / "checkpoints").iterdir() if p.name != "last.pt"]
-    if leftovers:
-        pytest.xfail(f"training owner (report): temp files of killed checkpoint writes stay forever: {leftovers}")
+def test_stale_temp_files_of_killed_runs_do_not_accumulate(tmp_path: Path) -> None:
+    """A killed write leaves ``.last.pt.tmp<pid>``; the next successful save cleans it up."""
+    from dynadepth_core.training.checkpoint import atomic_torch_save
+
+    ckpt_dir = tmp_path / "checkpoints"
+    ckpt_dir.mkdir()
+    stale = ckpt_dir / ".last.pt.tmp99999"
+    stale.write_bytes(b"half a checkpoint")
+    atomic_torch_save({"x": torch.zeros(2)}, ckpt_dir / "last.pt")
+    assert sorted(p.name for p in ckpt_dir.iterdir()) == ["last.pt"]
 
 
 def test_disk_full_during_a_write_keeps_the_previous_checkpoint(
@@ -110,8 +115,6 @@ def test_disk_full_during_a_write_keeps_the_previous_checkpoint(
     assert _step(last) == STEPS
 
 
-@pytest.mark.xfail(strict=False, reason="training owner (report): ENOSPC from write(2) carries no file name, so "
-                   "the one-line error does not say which file could not be written")
 def test_disk_full_message_names_the_file(setup: dict[str, Path], monkeypatch: pytest.MonkeyPatch,
                                           capsys: pytest.CaptureFixture[str]) -> None:
     def full(obj: Any, f: Any, *args: Any, **kwargs: Any) -> None:
@@ -187,8 +190,6 @@ def test_nan_losses_in_a_row_stop_with_a_clear_message(
     assert _step(last) == 2 and _finite_weights(last)  # skipped steps never write NaN weights
 
 
-@pytest.mark.xfail(strict=False, reason="training owner (report): model.height 32 is accepted, then the first step "
-                   "raises a raw RuntimeError from reflection padding (traceback instead of a config error)")
 def test_too_small_model_resolution_is_a_config_error(setup: dict[str, Path], tmp_path: Path,
                                                       capsys: pytest.CaptureFixture[str]) -> None:
     cfg = tmp_path / "small.yaml"
