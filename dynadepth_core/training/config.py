@@ -37,6 +37,7 @@ class DataConfig:
     saturation jitter of the network inputs (losses use the original images). flip_prob: horizontal
     flips; forced to 0 while IMU terms are on (DESIGN.md section 6, pitfall 3). imu_noise_file: YAML
     of IMU noise densities for the EKF (``config/imu_*.yaml``); null = ``ImuNoise()`` defaults.
+    topics: topic mapping of bags from other tools (``config/mappings`` preset or YAML); null = detected.
     """
 
     time_offset_ns: int | None = None
@@ -46,6 +47,7 @@ class DataConfig:
     color_jitter: bool = True
     flip_prob: float = 0.5
     imu_noise_file: str | None = None
+    topics: str | None = None
 
 
 @dataclass

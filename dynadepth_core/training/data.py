@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,8 @@ from dynadepth_core.training.errors import TrainingError
 IMU_KEYS = ("stamps_ns", "gyro", "accel", "mask")
 
 
+LOG = logging.getLogger("dynadepth.train")
+
 def open_bag_dataset(
     bags: Sequence[str | Path],
     height: int,
@@ -35,19 +38,33 @@ def open_bag_dataset(
     time_offset_ns: int | None = None,
     max_imu_gap_s: float = 0.05,
     with_gt: bool = True,
+    topics: str | None = None,
 ) -> Dataset:
-    """A ``BagDataset`` over ``bags`` at the model's input size (imported lazily)."""
+    """A ``BagDataset`` over ``bags`` at the model's input size (imported lazily).
+
+    ``topics``: a topic mapping (``config/mappings`` preset name or YAML path) for bags made by other
+    tools; None = detected from the first bag's topics (the project's schema when it matches).
+    """
+    from dynadepth_core.data.bag_reader import BagReader
     from dynadepth_core.data.dataset import BagDataset
+    from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS
+    from dynadepth_core.data.topic_mapping import resolve_topics
 
     for b in bags:
         if not Path(b).exists():
             raise TrainingError(
                 f"bag {b} does not exist; create one with `dynadepth synth --out DIR` or pass the right path"
             )
+    with BagReader(bags[0]) as reader:
+        bag_topics, mapping = resolve_topics(DEFAULT_TOPICS, topics, reader.topics())
+    if mapping is not None and (warning := mapping.low_rate_warning()) is not None:
+        LOG.warning(warning)
     ds = BagDataset(
         [str(b) for b in bags],
         height,
         width,
+        topics=bag_topics,
+        frames=mapping.frames if mapping is not None else DEFAULT_FRAMES,
         time_offset_ns=time_offset_ns,
         max_imu_gap_s=max_imu_gap_s,
         with_gt=with_gt,

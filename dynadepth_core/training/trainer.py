@@ -207,7 +207,9 @@ class Trainer:
     def _open_datasets(self) -> tuple[Dataset, Dataset | None]:
         cfg, h, w = self.cfg, self.cfg.model.height, self.cfg.model.width
         show = self.info.is_main and not self.req.quiet
-        base = open_bag_dataset(self.req.bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s)
+        base = open_bag_dataset(
+            self.req.bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s, topics=cfg.data.topics
+        )
         train: Dataset = (
             CachedDataset(base, drop=("gt_depth",), desc="caching training samples", show_progress=show)
             if cfg.data.cache_in_memory
@@ -215,7 +217,9 @@ class Trainer:
         )
         val: Dataset | None = None
         if self.req.val_bags:
-            vbase = open_bag_dataset(self.req.val_bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s)
+            vbase = open_bag_dataset(
+                self.req.val_bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s, topics=cfg.data.topics
+            )
             val = CachedDataset(
                 vbase, desc="caching validation samples", show_progress=show, limit=cfg.run.val_max_samples * 4
             )

@@ -217,3 +217,14 @@ def test_fatal_errors_are_one_line_and_leave_no_bag(drive: dict[str, Path], tmp_
     )
     assert proc.returncode == 2 and "camera '07' not in the calibration" in proc.stderr
     assert not out.exists() and not list(tmp_path.glob(".*never*"))
+
+
+def test_converted_bag_trains_through_the_detected_mapping(drive: dict[str, Path], converted: dict) -> None:
+    """BagDataset (via the trainer's loader) reads /camera_02/... of a kitti2bag output without options."""
+    from dynadepth_core.training.data import open_bag_dataset
+
+    ds = open_bag_dataset([drive["root"] / "conv"], 64, 160)
+    assert len(ds) == 6  # 8 frames -> 6 triplets, none rejected at 100 Hz
+    sample = ds[0]
+    assert tuple(sample["images"].shape) == (3, 3, 64, 160)
+    assert int(sample["imu_next_mask"].sum()) >= 10
