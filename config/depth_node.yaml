@@ -18,7 +18,7 @@ depth_node:
     # inference precision: auto = bf16 on CPUs with AMX/AVX-512 bf16, fp16 on CUDA, else fp32; one of: auto,
     #   fp32, bf16, fp16; dynamic
     precision: "auto"
-    # inference backend (compile = torch.compile); one of: eager, compile; dynamic
+    # inference backend (compile = torch.compile, jit = TorchScript freeze, onnxruntime = ONNX Runtime fp32 on CPU); one of: eager, compile, jit, onnxruntime; dynamic
     backend: "eager"
     # network input width [px], a multiple of 32; 0 = the checkpoint's; range 0..4096 step 32; dynamic
     input_width: 0

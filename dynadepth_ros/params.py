@@ -67,7 +67,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "precision", "auto", "inference precision: auto = bf16 on CPUs with AMX/AVX-512 bf16, fp16 on CUDA, else fp32",
         choices=PRECISIONS, dynamic=True,
     ),
-    ParamSpec("backend", "eager", "inference backend (compile = torch.compile)", choices=BACKENDS, dynamic=True),
+    ParamSpec("backend", "eager", "inference backend (compile = torch.compile, jit = TorchScript freeze, "
+              "onnxruntime = ONNX Runtime fp32 on CPU)", choices=BACKENDS, dynamic=True),
     ParamSpec("input_width", 0, "network input width [px], a multiple of 32; 0 = the checkpoint's",
               int_range=(0, 4096, 32), dynamic=True),
     ParamSpec("input_height", 0, "network input height [px], a multiple of 32; 0 = the checkpoint's",
