@@ -16,7 +16,6 @@ Prints a table and writes JSON atomically.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import tempfile
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from benchmarks.common import write_json as _write_json
 from dynadepth_core.data.bag_reader import BagReader
 from dynadepth_core.data.convert import compressed_to_rgb, image_msg_to_rgb
 from dynadepth_core.data.dataset import BagDataset
@@ -80,12 +80,6 @@ def bench_bag(bag: Path, out_hw: tuple[int, int], samples: int, workers: list[in
     }
 
 
-def _write_json(path: Path, data: object) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=1)
-    os.replace(tmp, path)
 
 
 def main() -> None:

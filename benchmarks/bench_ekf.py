@@ -15,10 +15,8 @@ Prints two tables and writes JSON atomically. :func:`bench_ekf_step` is the hook
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -27,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from benchmarks.common import write_json as _write_json
 from dynadepth_core.conventions import GRAVITY_M_S2
 from dynadepth_core.ekf import ORIGINAL_NOISE, EkfConfig, RecursiveEkf, fuse_interval
 from dynadepth_core.imu import ImuInterval, ImuNoise
@@ -152,12 +151,6 @@ def gain_statistics(samples: int = 11, batch: int = 64) -> list[dict[str, Any]]:
     return rows
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,10 +20,7 @@ Writes JSON atomically.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import platform
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -32,6 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from benchmarks.common import write_json as _write_json
 from dynadepth_core.estimator import Estimator, EstimatorConfig
 from dynadepth_core.estimator.inference import cpu_has_fast_bf16
 from dynadepth_core.imu import SinusoidTrajectory, imu_from_trajectory, sample_stamps_ns
@@ -153,12 +151,6 @@ def bench_imu_ekf(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-    os.replace(tmp, path)
 
 
 def main() -> None:

@@ -25,10 +25,8 @@ of bf16); not measured on the 2-core development machine (no GPU). Writes JSON a
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -40,6 +38,7 @@ import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from benchmarks.common import write_json as _write_json
 from dynadepth_core.nets import DynaDepthModel, build_model, preset_config
 
 
@@ -175,12 +174,6 @@ def bench_nets(presets: list[str], flops: dict[str, Any], device: torch.device, 
     return out
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> int:
