@@ -12,18 +12,11 @@ from sensor_msgs.msg import CameraInfo, Image, Imu
 from std_msgs.msg import Header
 
 from dynadepth_ros import conversions as conv
+from tests.ros.capture import Captured
 
 W, H = 64, 32
 BASE = ["checkpoint:=random", "input_width:=64", "input_height:=64", "precision:=fp32", "publish.colored:=false"]
 T0_NS = 100_000_000_000
-
-
-class Captured:
-    """Replaces a publisher's publish() to keep what the node sends."""
-
-    def __init__(self, pub: Any) -> None:
-        self.messages: list[Any] = []
-        pub.publish = self.messages.append
 
 
 @pytest.fixture

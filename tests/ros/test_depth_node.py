@@ -14,17 +14,10 @@ from sensor_msgs.msg import Image, Imu, PointCloud2
 from std_msgs.msg import Header
 
 from dynadepth_ros import conversions as conv
+from tests.ros.capture import Captured
 
 W, H = 128, 64
 BASE = ["checkpoint:=random", "input_width:=128", "input_height:=64", "precision:=fp32"]
-
-
-class Captured:
-    """Replaces a publisher's publish() to keep what the node sends."""
-
-    def __init__(self, pub: Any) -> None:
-        self.messages: list[Any] = []
-        pub.publish = self.messages.append
 
 
 @pytest.fixture
