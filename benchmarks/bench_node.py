@@ -45,7 +45,7 @@ def _percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def run_config(preset: str, precision: str, args: argparse.Namespace, domain: int) -> dict[str, Any]:
+def run_config(preset: str, precision: str, backend: str, args: argparse.Namespace, domain: int) -> dict[str, Any]:
     """Start a node for one configuration, drive it for ``args.seconds`` and measure."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -61,7 +61,7 @@ def run_config(preset: str, precision: str, args: argparse.Namespace, domain: in
     height, width = PRESET_SIZES[preset]
     params: dict[str, Any] = {
         "checkpoint": args.checkpoint or "random", "estimator.random_preset": preset, "precision": precision,
-        "input_height": height if not args.checkpoint else 0, "input_width": width if not args.checkpoint else 0,
+        "backend": backend, "input_height": height if not args.checkpoint else 0, "input_width": width if not args.checkpoint else 0,
         "diagnostics_period_s": 1.0,
         # reliable IMU end to end: a lost sample then means the node did not take it, not a dropped packet
         "qos.imu.reliability": "reliable", "qos.imu.depth": 5000,
@@ -147,7 +147,7 @@ def run_config(preset: str, precision: str, args: argparse.Namespace, domain: in
     text = "".join(lines)
     precision_used = text.split("precision=", 1)[1].split(" ", 1)[0] if "precision=" in text else precision
     return {
-        "preset": preset, "precision": precision, "precision_used": precision_used, "size": [height, width],
+        "preset": preset, "precision": precision, "backend": backend, "precision_used": precision_used, "size": [height, width],
         "frames_per_s": len(in_window) / args.seconds,
         "latency_p50_ms": _percentile(latencies, 50), "latency_p95_ms": _percentile(latencies, 95),
         "frames_received": len(in_window), "camera_hz": args.camera_hz, "imu_hz": args.imu_hz,
@@ -165,24 +165,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--camera-hz", type=float, default=30.0, help="camera rate published")
     parser.add_argument("--imu-hz", type=float, default=200.0, help="IMU rate published")
     parser.add_argument("--configs", nargs="+", default=["cpu:fp32", "cpu:auto", "paper:fp32", "paper:auto"],
-                        help="preset:precision pairs (precision fp32, bf16, auto, fp16 on CUDA)")
+                        help="preset:precision[:backend] (precision fp32, bf16, auto, fp16 on CUDA; backend eager (default), "
+                        "jit, onnxruntime, compile)")
     parser.add_argument("--checkpoint", default="", help="a real checkpoint instead of random weights")
     parser.add_argument("--out", type=Path, default=Path("out/bench/node.json"))
     args = parser.parse_args(argv)
     rows = []
     for i, config in enumerate(args.configs):
-        preset, precision = config.split(":")
-        print(f"bench_node: {preset} {precision} ...", flush=True)
-        rows.append(run_config(preset, precision, args, domain=150 + i))  # outside the tests' 20..119
-    baseline = {r["preset"]: r["frames_per_s"] for r in rows if r["precision"] == "fp32"}
-    print(f"\n{'preset':<7} {'size':<8} {'precision':<14} {'frames/s':>9} {'p50 ms':>8} {'p95 ms':>8} {'vs fp32':>8} "
+        preset, precision, backend = (config.split(":") + ["eager"])[:3]
+        print(f"bench_node: {preset} {precision} {backend} ...", flush=True)
+        rows.append(run_config(preset, precision, backend, args, domain=150 + i))  # outside the tests' 20..119
+    baseline = {r["preset"]: r["frames_per_s"] for r in rows if r["precision"] == "fp32" and r["backend"] == "eager"}
+    print(f"\n{'preset':<7} {'size':<8} {'precision:backend':<24} {'frames/s':>9} {'p50 ms':>8} {'p95 ms':>8} {'vs fp32':>8} "
           f"{'nets ms':>8} {'IMU in/out':>11}")
     for r in rows:
         base = baseline.get(r["preset"])
         r["ratio_vs_fp32"] = r["frames_per_s"] / base if base else float("nan")
         size = f"{r['size'][1]}x{r['size'][0]}"
-        prec = f"{r['precision']}->{r['precision_used']}"
-        print(f"{r['preset']:<7} {size:<8} {prec:<14} {r['frames_per_s']:9.2f} {r['latency_p50_ms']:8.1f} "
+        prec = f"{r['precision']}->{r['precision_used']}:{r['backend']}"
+        print(f"{r['preset']:<7} {size:<8} {prec:<24} {r['frames_per_s']:9.2f} {r['latency_p50_ms']:8.1f} "
               f"{r['latency_p95_ms']:8.1f} {r['ratio_vs_fp32']:8.2f} {r['nets_mean_ms']:8.1f} "
               f"{r['imu_received_by_node']:>5}/{r['imu_published']:<5}")
     out = {"benchmark": "node_end_to_end_dds", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),

@@ -4,15 +4,22 @@ A thin rclpy layer over :class:`dynadepth_core.estimator.Estimator`: it declares
 (:mod:`dynadepth_ros.params`), converts messages (:mod:`dynadepth_ros.conversions`), delegates
 every computation to the estimator, and publishes.
 
-Threads (MultiThreadedExecutor, one callback group each):
-  * ``imu``: the IMU callback converts and hands the sample to ``Estimator.feed_imu`` (a bounded
-    ring buffer behind a lock held for microseconds); it never waits behind the network.
-  * ``input``: image and camera_info callbacks put the image into a queue of ``frame_queue`` slots
-    (default 1: only the newest frame waits; an older unprocessed one is dropped and counted, so
-    stale frames are never queued) and trigger the inference guard condition.
-  * ``inference``: submits the newest frame, runs every frame that became ready (IMU coverage, or
-    vision-only after the timeout), publishes. One at a time; also polled by a 10 Hz timer.
-  * default group: the /diagnostics timer.
+Threads:
+  * the executor thread (``main`` spins a SingleThreadedExecutor) runs the short callbacks: the IMU
+    callback converts every queued IMU message and hands it to ``Estimator.feed_imu`` (a bounded
+    ring buffer behind a lock held for microseconds); image and camera_info callbacks put the image
+    into a queue of ``frame_queue`` slots (default 1: only the newest frame waits; an older
+    unprocessed one is dropped and counted, so stale frames are never queued) and wake the inference
+    thread; the /diagnostics timer.
+  * the inference thread (a plain ``threading.Thread``, not an executor callback) submits the newest
+    frame, runs every frame that became ready (IMU coverage, or vision-only after the timeout) and
+    publishes. It waits on an event (woken by images, IMU that completes a waiting frame and
+    parameter changes; otherwise every 0.1 s). Running the networks outside the executor matters:
+    rclpy's MultiThreadedExecutor busy-polls while a long callback holds its group, and that Python
+    loop took the GIL from the networks (measured: the cpu preset's nets 2.2 s per frame inside the
+    executor against 28 ms alone, docs/PERFORMANCE.md).
+  ``DepthNode(inference_thread=False)`` leaves the thread out: the caller then calls
+  :meth:`DepthNode.work_once` itself (the in-process tests do).
 
 Topics (relative names, remap with ``-r``): subscribes ``image`` (``sensor_msgs/Image``) or
 ``image/compressed`` (``compressed: true``), ``camera_info``, ``imu``; publishes ``~/depth``
@@ -44,7 +51,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
@@ -120,8 +127,14 @@ def _warm_up(estimator: Any, logger: Any) -> None:
 class DepthNode(Node):
     """Metric depth and fused odometry node (see the module docstring for topics and threads)."""
 
-    def __init__(self, context: Context | None = None, node_name: str = "depth_node") -> None:
+    def __init__(
+        self, context: Context | None = None, node_name: str = "depth_node", inference_thread: bool = True
+    ) -> None:
         super().__init__(node_name, context=context)
+        # first: destroy_node (also called by rclpy's context clean-up after a failed start) needs them
+        self._wake = threading.Event()  # set: the inference thread has work (or must stop)
+        self._stopping = threading.Event()
+        self._worker: threading.Thread | None = None
         declare_parameters(self)
         self.params: NodeParams = read_parameters(self)
         self._max_imu_gap_ns = int(self.params.estimator.max_imu_gap_s * 1e9)
@@ -139,9 +152,6 @@ class DepthNode(Node):
         p = self.params
         self._imu_group = MutuallyExclusiveCallbackGroup()
         self._input_group = MutuallyExclusiveCallbackGroup()
-        self._infer_group = MutuallyExclusiveCallbackGroup()
-        self._work_gc = self.create_guard_condition(self._work, callback_group=self._infer_group)
-        self.create_timer(0.1, self._work, callback_group=self._infer_group)
         if p.compressed:
             self.create_subscription(
                 CompressedImage, "image/compressed", self._on_image, p.qos["image"].profile(),
@@ -176,6 +186,9 @@ class DepthNode(Node):
                 self._tf = TransformBroadcaster(self)
         self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if inference_thread:
+            self._worker = threading.Thread(target=self._inference_loop, name="depth_node_inference", daemon=True)
+            self._worker.start()
         self.get_logger().info(
             f"depth_node started: model={self.model_description} device={self._estimator.device} "
             f"precision={self._estimator.precision} input_size={self._estimator.input_size} "
@@ -234,7 +247,7 @@ class DepthNode(Node):
         if any(c.name in SPECS for c in changes):
             with self._lock:
                 self._pending_params = new
-            self._work_gc.trigger()
+            self._wake.set()
         return SetParametersResult(successful=True)
 
     # ----------------------------------------------------------------------------- callbacks
@@ -252,7 +265,7 @@ class DepthNode(Node):
             self._ingest_imu(queued, estimator)
         try:
             if estimator.has_ready_frame():
-                self._work_gc.trigger()  # a frame waiting for IMU coverage can run now
+                self._wake.set()  # a frame waiting for IMU coverage can run now
         except DynaDepthError as err:
             self.bad.report("imu", str(err))
 
@@ -294,7 +307,7 @@ class DepthNode(Node):
                 self._frames.popleft()  # stale: the network is slower than the camera
                 self.stats.frames_dropped_stale += 1
             self._frames.append((msg, time.monotonic()))
-        self._work_gc.trigger()
+        self._wake.set()
 
     @_guarded("internal")
     def _on_camera_info(self, msg: CameraInfo) -> None:
@@ -308,8 +321,27 @@ class DepthNode(Node):
 
     @_guarded("internal")
     def _work(self) -> None:
-        """Inference callback: never raises (a failure is counted and logged, the node goes on)."""
+        """One round of inference work: never raises (a failure is counted and logged, the node goes on)."""
         self.work_once()
+
+    def _inference_loop(self) -> None:
+        """The inference thread: wait for work (at most 0.1 s: frames waiting for IMU time out), do it."""
+        while not self._stopping.is_set():
+            self._wake.wait(timeout=0.1)
+            self._wake.clear()  # before the work: a wake-up during it triggers another round
+            if self._stopping.is_set():
+                break
+            self._work()
+
+    def destroy_node(self) -> None:
+        """Stop the inference thread (it finishes the frame in hand), then destroy the node."""
+        self._stopping.set()
+        self._wake.set()
+        if self._worker is not None and self._worker is not threading.current_thread():
+            self._worker.join(timeout=30)
+            if self._worker.is_alive():
+                self.get_logger().warning("the inference thread did not stop within 30 s")
+        super().destroy_node()
 
     # ----------------------------------------------------------------------------- processing
     def work_once(self) -> list[EstimatorResult]:
@@ -423,7 +455,7 @@ def main(args: list[str] | None = None) -> int:
         print(f"depth_node: error: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = MultiThreadedExecutor(num_threads=4)
+    executor = SingleThreadedExecutor()  # the networks run on the node's own inference thread
     executor.add_node(node)
     try:
         executor.spin()

@@ -30,7 +30,7 @@ def make_node() -> Iterator[Any]:
         context = rclpy.Context()
         args = ["--ros-args"] + [x for p in (*BASE, *params) for x in ("-p", p)]
         rclpy.init(args=args, context=context)
-        node = DepthNode(context=context)
+        node = DepthNode(context=context, inference_thread=False)  # the tests call work_once
         node.warnings = []
         node.bad._warn = node.warnings.append
         node.depth_out = Captured(node.pub_depth)

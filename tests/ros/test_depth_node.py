@@ -24,13 +24,13 @@ BASE = ["checkpoint:=random", "input_width:=128", "input_height:=64", "precision
 def make_node() -> Iterator[Any]:
     made: list[tuple[Any, rclpy.Context]] = []
 
-    def factory(*params: str) -> Any:
+    def factory(*params: str, inference_thread: bool = False) -> Any:
         from dynadepth_ros.depth_node import DepthNode
 
         context = rclpy.Context()
         args = ["--ros-args"] + [x for p in (*BASE, *params) for x in ("-p", p)]
         rclpy.init(args=args, context=context)
-        node = DepthNode(context=context)
+        node = DepthNode(context=context, inference_thread=inference_thread)  # default: the tests call work_once
         made.append((node, context))
         return node
 
@@ -203,13 +203,13 @@ def test_a_frame_queue_processes_bursts_in_order(make_node: Any) -> None:
 
 
 def test_imu_callbacks_run_while_inference_is_busy(make_node: Any) -> None:
-    """The callback groups: IMU is taken while the inference callback is blocked (MultiThreadedExecutor)."""
+    """IMU is taken while the inference thread is blocked in the estimator (as main() spins the node)."""
     import threading
 
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    node = make_node()
+    node = make_node(inference_thread=True)
     started, release = threading.Event(), threading.Event()
 
     def blocked_poll(*_args: Any) -> list[Any]:
@@ -222,7 +222,7 @@ def test_imu_callbacks_run_while_inference_is_busy(make_node: Any) -> None:
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     pub_imu = sender.create_publisher(Imu, "/imu", qos)
     pub_img = sender.create_publisher(Image, "/image", qos)
-    executor = MultiThreadedExecutor(num_threads=4, context=node.context)
+    executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
@@ -230,7 +230,7 @@ def test_imu_callbacks_run_while_inference_is_busy(make_node: Any) -> None:
         _wait_subscribed(pub_img)
         _wait_subscribed(pub_imu)
         pub_img.publish(_image_at(0))
-        assert started.wait(timeout=30), "the inference callback never ran"
+        assert started.wait(timeout=30), "the inference thread never ran"
         for i in range(20):
             msg = Imu()
             msg.header.stamp = conv.ns_to_stamp(1_000_000_000 + i * 10_000_000)

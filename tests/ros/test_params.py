@@ -34,7 +34,7 @@ def _node(args: list[str]) -> tuple[object, rclpy.Context]:
 
     context = rclpy.Context()
     rclpy.init(args=["--ros-args", *args], context=context)
-    return DepthNode(context=context), context
+    return DepthNode(context=context, inference_thread=False), context  # the tests call work_once
 
 
 def test_yaml_documents_every_parameter_with_its_default() -> None:
