@@ -45,6 +45,13 @@ def _percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
+def _node_threads(log: str) -> int | None:
+    """The node's torch thread count from its start-up line (``threads=N``)."""
+    if "threads=" not in log:
+        return None
+    return int(log.split("threads=", 1)[1].split(" ", 1)[0])
+
+
 def run_config(preset: str, precision: str, backend: str, args: argparse.Namespace, domain: int) -> dict[str, Any]:
     """Start a node for one configuration, drive it for ``args.seconds`` and measure."""
     import rclpy
@@ -61,8 +68,9 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
     height, width = PRESET_SIZES[preset]
     params: dict[str, Any] = {
         "checkpoint": args.checkpoint or "random", "estimator.random_preset": preset, "precision": precision,
-        "backend": backend, "input_height": height if not args.checkpoint else 0, "input_width": width if not args.checkpoint else 0,
-        "diagnostics_period_s": 1.0,
+        **({"backend": backend} if backend else {}),
+        "input_height": height if not args.checkpoint else 0, "input_width": width if not args.checkpoint else 0,
+        "diagnostics_period_s": 1.0, "threads": args.threads,
         # reliable IMU end to end: a lost sample then means the node did not take it, not a dropped packet
         "qos.imu.reliability": "reliable", "qos.imu.depth": 5000,
     }
@@ -146,8 +154,10 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
     in_window = [t for t in received if t <= t_end]
     text = "".join(lines)
     precision_used = text.split("precision=", 1)[1].split(" ", 1)[0] if "precision=" in text else precision
+    backend_used = text.split("backend=", 1)[1].split(" ", 1)[0] if "backend=" in text else (backend or "?")
     return {
-        "preset": preset, "precision": precision, "backend": backend, "precision_used": precision_used, "size": [height, width],
+        "preset": preset, "precision": precision, "backend": backend, "precision_used": precision_used,
+        "backend_used": backend_used, "torch_threads": _node_threads(text), "size": [height, width],
         "frames_per_s": len(in_window) / args.seconds,
         "latency_p50_ms": _percentile(latencies, 50), "latency_p95_ms": _percentile(latencies, 95),
         "frames_received": len(in_window), "camera_hz": args.camera_hz, "imu_hz": args.imu_hz,
@@ -164,25 +174,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=float, default=5.0, help="seconds before measuring (first inferences)")
     parser.add_argument("--camera-hz", type=float, default=30.0, help="camera rate published")
     parser.add_argument("--imu-hz", type=float, default=200.0, help="IMU rate published")
-    parser.add_argument("--configs", nargs="+", default=["cpu:fp32", "cpu:auto", "paper:fp32", "paper:auto"],
-                        help="preset:precision[:backend] (precision fp32, bf16, auto, fp16 on CUDA; backend eager (default), "
-                        "jit, onnxruntime, compile)")
+    parser.add_argument("--configs", nargs="+",
+                        default=["cpu:fp32:eager", "cpu:auto", "paper:fp32:eager", "paper:auto"],
+                        help="preset:precision[:backend] (precision fp32, bf16, auto, fp16 on CUDA; backend auto "
+                        "(the node's default when left out), eager, jit, onnxruntime, compile); the baseline is "
+                        "fp32:eager")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="the node's torch threads (0 = its auto: cores - 1, at least 1)")
     parser.add_argument("--checkpoint", default="", help="a real checkpoint instead of random weights")
     parser.add_argument("--out", type=Path, default=Path("out/bench/node.json"))
     args = parser.parse_args(argv)
     rows = []
     for i, config in enumerate(args.configs):
-        preset, precision, backend = (config.split(":") + ["eager"])[:3]
+        preset, precision, backend = [*config.split(":"), ""][:3]  # no backend: the node's default (auto)
         print(f"bench_node: {preset} {precision} {backend} ...", flush=True)
         rows.append(run_config(preset, precision, backend, args, domain=150 + i))  # outside the tests' 20..119
     baseline = {r["preset"]: r["frames_per_s"] for r in rows if r["precision"] == "fp32" and r["backend"] == "eager"}
-    print(f"\n{'preset':<7} {'size':<8} {'precision:backend':<24} {'frames/s':>9} {'p50 ms':>8} {'p95 ms':>8} {'vs fp32':>8} "
-          f"{'nets ms':>8} {'IMU in/out':>11}")
+    print(f"\n{'preset':<7} {'size':<8} {'precision:backend':<24} {'frames/s':>9} {'p50 ms':>8} {'p95 ms':>8} "
+          f"{'vs fp32':>8} {'nets ms':>8} {'IMU in/out':>11}")
     for r in rows:
         base = baseline.get(r["preset"])
         r["ratio_vs_fp32"] = r["frames_per_s"] / base if base else float("nan")
         size = f"{r['size'][1]}x{r['size'][0]}"
-        prec = f"{r['precision']}->{r['precision_used']}:{r['backend']}"
+        prec = f"{r['precision']}->{r['precision_used']}:{r['backend_used']}"
         print(f"{r['preset']:<7} {size:<8} {prec:<24} {r['frames_per_s']:9.2f} {r['latency_p50_ms']:8.1f} "
               f"{r['latency_p95_ms']:8.1f} {r['ratio_vs_fp32']:8.2f} {r['nets_mean_ms']:8.1f} "
               f"{r['imu_received_by_node']:>5}/{r['imu_published']:<5}")

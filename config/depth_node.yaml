@@ -18,8 +18,13 @@ depth_node:
     # inference precision: auto = bf16 on CPUs with AMX/AVX-512 bf16, fp16 on CUDA, else fp32; one of: auto,
     #   fp32, bf16, fp16; dynamic
     precision: "auto"
-    # inference backend (compile = torch.compile, jit = TorchScript freeze, onnxruntime = ONNX Runtime fp32 on CPU); one of: eager, compile, jit, onnxruntime; dynamic
-    backend: "eager"
+    # inference backend: auto = jit on CPU, eager on CUDA; compile = torch.compile, jit = TorchScript freeze
+    #   (bf16 weights with precision bf16), onnxruntime = ONNX Runtime fp32 on CPU; one of: auto, eager,
+    #   compile, jit, onnxruntime; dynamic
+    backend: "auto"
+    # torch intra-op threads of the networks; 0 = auto: one core less than the machine has (at least 1),
+    #   which leaves a core to DDS, the IMU and the camera driver; range 0..256; dynamic
+    threads: 0
     # network input width [px], a multiple of 32; 0 = the checkpoint's; range 0..4096 step 32; dynamic
     input_width: 0
     # network input height [px], a multiple of 32; 0 = the checkpoint's; range 0..4096 step 32; dynamic
@@ -73,6 +78,9 @@ depth_node:
       vg_init: "nets"
       # start odom gravity-aligned (z up, yaw 0) instead of at the first base_link pose; dynamic
       gravity_align_odom: true
+      # run the pose net in a second thread beside the depth net: auto = on for the CPU when it has at least
+      #   twice the torch threads in cores; one of: auto, on, off; dynamic
+      parallel_nets: "auto"
       # model preset of checkpoint 'random' (cpu or paper); dynamic
       random_preset: "cpu"
       # seed of checkpoint 'random'; range 0..2147483647; dynamic

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import sys
 import threading
 import time
@@ -75,6 +76,21 @@ def _make_estimator(config: EstimatorConfig) -> Any:
     from dynadepth_core.estimator import Estimator
 
     return Estimator(config)
+
+
+def resolve_threads(threads: int) -> int:
+    """The ``threads`` parameter -> torch intra-op threads (0 = auto: the cores this process may use, less one).
+
+    On a 2-core machine one torch thread is faster than two next to the executor, DDS and the camera
+    driver (an OpenMP region waits for its slowest thread; docs/PERFORMANCE.md measures both).
+    """
+    if threads > 0:
+        return threads
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, cores - 1)
 
 
 def _as_results(out: Any) -> list[EstimatorResult]:
@@ -191,9 +207,18 @@ class DepthNode(Node):
             self._worker.start()
         self.get_logger().info(
             f"depth_node started: model={self.model_description} device={self._estimator.device} "
-            f"precision={self._estimator.precision} input_size={self._estimator.input_size} "
+            f"precision={self._estimator.precision} backend={self._estimator.runner.backend} "
+            f"threads={self._torch_threads()} input_size={self._estimator.input_size} "
             f"compressed={p.compressed} frames {p.odom_frame}->{p.base_frame}"
         )
+        if self._estimator.runner.backend_note.startswith("auto -> eager ("):
+            self.get_logger().warning(f"backend {self._estimator.runner.backend_note}")
+
+    @staticmethod
+    def _torch_threads() -> int:
+        import torch
+
+        return int(torch.get_num_threads())
 
     def _warn(self, text: str) -> None:
         self.get_logger().warning(text)
@@ -210,6 +235,11 @@ class DepthNode(Node):
                     "model (depth is meaningless); set the checkpoint parameter to a trained .pt file"
                 )
                 config = dataclasses.replace(config, checkpoint=RANDOM_CHECKPOINT)
+        torch_threads = resolve_threads(params.threads)
+        import torch
+
+        if torch.get_num_threads() != torch_threads:
+            torch.set_num_threads(torch_threads)  # process-wide: the node owns its process
         self._estimator = _make_estimator(config)
         _warm_up(self._estimator, self.get_logger())
         self.model_description = str(self._estimator.meta.get("checkpoint", config.checkpoint))
@@ -228,7 +258,8 @@ class DepthNode(Node):
         self._max_imu_gap_ns = int(params.estimator.max_imu_gap_s * 1e9)
         self.get_logger().info(
             f"parameters applied: model={self.model_description} input_size={self._estimator.input_size} "
-            f"precision={self._estimator.precision}"
+            f"precision={self._estimator.precision} backend={self._estimator.runner.backend} "
+            f"threads={self._torch_threads()}"
         )
 
     def _on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:

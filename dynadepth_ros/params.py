@@ -28,6 +28,7 @@ from dynadepth_core.errors import DynaDepthError
 from dynadepth_core.estimator.config import (
     BACKENDS,
     DEVICES,
+    PARALLEL_NETS,
     PRECISIONS,
     VG_INITS,
     EstimatorConfig,
@@ -67,8 +68,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "precision", "auto", "inference precision: auto = bf16 on CPUs with AMX/AVX-512 bf16, fp16 on CUDA, else fp32",
         choices=PRECISIONS, dynamic=True,
     ),
-    ParamSpec("backend", "eager", "inference backend (compile = torch.compile, jit = TorchScript freeze, "
-              "onnxruntime = ONNX Runtime fp32 on CPU)", choices=BACKENDS, dynamic=True),
+    ParamSpec("backend", "auto", "inference backend: auto = jit on CPU, eager on CUDA; compile = torch.compile, "
+              "jit = TorchScript freeze (bf16 weights with precision bf16), onnxruntime = ONNX Runtime fp32 on CPU",
+              choices=BACKENDS, dynamic=True),
+    ParamSpec("threads", 0, "torch intra-op threads of the networks; 0 = auto: one core less than the machine has "
+              "(at least 1), which leaves a core to DDS, the IMU and the camera driver",
+              int_range=(0, 256, 1), dynamic=True),
     ParamSpec("input_width", 0, "network input width [px], a multiple of 32; 0 = the checkpoint's",
               int_range=(0, 4096, 32), dynamic=True),
     ParamSpec("input_height", 0, "network input height [px], a multiple of 32; 0 = the checkpoint's",
@@ -126,6 +131,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               choices=VG_INITS, dynamic=True),
     ParamSpec("estimator.gravity_align_odom", _EST.gravity_align_odom,
               "start odom gravity-aligned (z up, yaw 0) instead of at the first base_link pose", dynamic=True),
+    ParamSpec("estimator.parallel_nets", _EST.parallel_nets,
+              "run the pose net in a second thread beside the depth net: auto = on for the CPU when it has at "
+              "least twice the torch threads in cores", choices=PARALLEL_NETS, dynamic=True),
     ParamSpec("estimator.random_preset", "cpu", "model preset of checkpoint 'random' (cpu or paper)",
               dynamic=True),
     ParamSpec("estimator.seed", _EST.seed, "seed of checkpoint 'random'", int_range=(0, 2**31 - 1, 1), dynamic=True),
@@ -248,6 +256,7 @@ class NodeParams:
     publish_tf: bool = True
     diagnostics_period_s: float = 1.0
     frame_queue: int = 1
+    threads: int = 0
     qos: dict[str, QosSettings] = field(default_factory=dict)
 
 
@@ -313,6 +322,7 @@ def params_from_values(values: dict[str, Any]) -> NodeParams:
         publish_tf=bool(merged["publish.tf"]),
         diagnostics_period_s=float(merged["diagnostics_period_s"]),
         frame_queue=int(merged["frame_queue"]),
+        threads=int(merged["threads"]),
         qos={
             topic: QosSettings(str(merged[f"qos.{topic}.reliability"]), int(merged[f"qos.{topic}.depth"]))
             for topic in _QOS_TOPICS

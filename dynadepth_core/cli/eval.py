@@ -45,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-depth", type=float, default=80.0, help="ground-truth cap in metres (default 80)")
     parser.add_argument("--min-depth", type=float, default=1e-3, help="ground-truth floor in metres (default 1e-3)")
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="inference device")
+    parser.add_argument("--precision", default=None, choices=["auto", "fp32", "bf16", "fp16"],
+                        help="inference precision (default auto: bf16 on AMX/avx512_bf16 CPUs, fp16 on CUDA)")
+    parser.add_argument("--backend", default=None, choices=["auto", "eager", "compile", "jit", "onnxruntime"],
+                        help="inference backend (default auto: jit on CPU, eager on CUDA; docs/PERFORMANCE.md)")
     parser.add_argument("--random-preset", default=None, help="model preset of --checkpoint random (cpu, paper)")
     parser.add_argument("--input-size", type=int, nargs=2, metavar=("H", "W"), default=None,
                         help="network input size (multiples of 32); default: the checkpoint's")
@@ -70,6 +74,9 @@ def _options(args: argparse.Namespace) -> Any:
         estimator["random_preset"] = args.random_preset
     if args.input_size:
         estimator["input_size"] = tuple(args.input_size)
+    for key in ("precision", "backend"):
+        if getattr(args, key):
+            estimator[key] = getattr(args, key)
     return EvalOptions(
         bag=Path(args.bag), checkpoint=args.checkpoint, baseline_checkpoint=args.baseline_checkpoint,
         max_frames=args.max_frames, degrade=args.degrade, degrade_seed=args.degrade_seed, gt_topic=args.gt_topic,

@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="YAML of EstimatorConfig fields (docs/ESTIMATOR.md); options below override it")
     parser.add_argument("--precision", choices=("auto", "fp32", "bf16", "fp16"), default=None,
                         help="inference precision (default auto: bf16 on AMX/avx512_bf16 CPUs, fp16 on CUDA)")
+    parser.add_argument("--backend", choices=("auto", "eager", "compile", "jit", "onnxruntime"), default=None,
+                        help="inference backend (default auto: jit on CPU, eager on CUDA; docs/PERFORMANCE.md)")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None, help="inference device")
     parser.add_argument("--input-size", type=int, nargs=2, metavar=("H", "W"), default=None,
                         help="network input size (default: the checkpoint's)")
@@ -56,7 +58,8 @@ def _config_values(args: argparse.Namespace) -> dict:
         if not isinstance(loaded, dict):
             raise ConfigError(f"{args.config} must hold a mapping of EstimatorConfig fields")
         values.update(loaded)
-    for key, value in (("checkpoint", args.checkpoint), ("precision", args.precision), ("device", args.device),
+    for key, value in (("checkpoint", args.checkpoint), ("precision", args.precision), ("backend", args.backend),
+                       ("device", args.device),
                        ("input_size", args.input_size), ("time_offset_ns", args.time_offset_ns)):
         if value is not None:
             values[key] = value

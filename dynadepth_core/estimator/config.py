@@ -25,7 +25,8 @@ VgInit = Literal["nets", "static"]
 
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
-BACKENDS = ("eager", "compile", "jit", "onnxruntime")
+BACKENDS = ("auto", "eager", "compile", "jit", "onnxruntime")
+PARALLEL_NETS = ("auto", "on", "off")
 VG_INITS = ("nets", "static")
 EKF_BACKENDS = ("numpy", "torch")
 RANDOM_CHECKPOINT = "random"
@@ -47,9 +48,14 @@ class EstimatorConfig:
         device: ``auto`` (cuda if available, else cpu), ``cpu``, ``cuda``.
         precision: ``auto`` (bf16 on CPUs with AMX/avx512_bf16, fp16 on CUDA, else fp32),
             ``fp32``, ``bf16``, ``fp16`` (fp16 only on CUDA).
-        backend: ``eager``, ``compile`` (``torch.compile``; needs a C++ compiler on CPU), ``jit``
+        backend: ``auto`` (default: ``jit`` on CPU, ``eager`` on CUDA; eager if tracing fails),
+            ``eager``, ``compile`` (``torch.compile``; needs a C++ compiler on CPU), ``jit``
             (TorchScript trace + freeze; with bf16 the weights are converted once, heads fp32) or
             ``onnxruntime`` (ONNX Runtime CPU, float32; needs ``onnxruntime``). See fast_backends.
+        parallel_nets: ``on``: the pose net runs in a second thread while the depth net runs
+            (CPU; two nets at once instead of one net on two cores: no OpenMP barrier per op, so
+            it degrades gracefully on a shared machine); ``auto`` (default) = on when the device is
+            the CPU and at least twice torch's intra-op threads cores are available; ``off``.
         channels_last: ``None`` = on for bf16/fp16, off for fp32; or force it.
         input_size: network input ``(H, W)`` in pixels; ``None`` = the checkpoint's.
         depth_at_input_resolution: output depth at the input image's resolution (pixel-aligned
@@ -95,7 +101,8 @@ class EstimatorConfig:
     checkpoint: str | None = None
     device: str = "auto"
     precision: str = "auto"
-    backend: str = "eager"
+    backend: str = "auto"
+    parallel_nets: str = "auto"
     channels_last: bool | None = None
     input_size: tuple[int, int] | None = None
     depth_at_input_resolution: bool = True
@@ -139,6 +146,7 @@ class EstimatorConfig:
         _choice("device", self.device, DEVICES)
         _choice("precision", self.precision, PRECISIONS)
         _choice("backend", self.backend, BACKENDS)
+        _choice("parallel_nets", self.parallel_nets, PARALLEL_NETS)
         _choice("vg_init", self.vg_init, VG_INITS)
         _choice("ekf_backend", self.ekf_backend, EKF_BACKENDS)
         _check_rigid("T_cb", self.T_cb)

@@ -74,7 +74,9 @@ class Estimator:
             input_size, self.meta = (int(size[0]), int(size[1])), {"checkpoint": "<in-memory model>"}
             set_model_input_size(model, input_size)
         self.input_size: tuple[int, int] = input_size
-        self.runner = ModelRunner(model, input_size, self.device, dtype, cfg.channels_last, cfg.backend)
+        self.runner = ModelRunner(
+            model, input_size, self.device, dtype, cfg.channels_last, cfg.backend, cfg.parallel_nets
+        )
         self._T_cb_np = cfg.T_cb.copy()
         # Odometry is of base_link: motion of the IMU moved to base_link with T_c_base = T_cb T_imu_base.
         self._T_c_base = self._T_cb_np @ transform_inverse_np(cfg.T_base_imu)
@@ -228,13 +230,16 @@ class Estimator:
         t0 = time.perf_counter()
         img = self.runner.preprocess(frame.image)
         t1 = time.perf_counter()
+        pose_result = None
+        if prev is not None:  # the pose net may run beside the depth net (parallel_nets)
+            need_vg = self._state is None and use_imu and cfg.vg_init == "nets"
+            pose_result = self.runner.pose_async(prev.img, img, with_vg=need_vg)
         depth_t = self.runner.depth(img)
-        if prev is None:
+        if prev is None or pose_result is None:
             t2 = time.perf_counter()
             result = self._first_frame(frame, flags)
         else:
-            need_vg = self._state is None and use_imu and cfg.vg_init == "nets"
-            phi, trans, cov_vis, vg = self.runner.pose(prev.img, img, with_vg=need_vg)
+            phi, trans, cov_vis, vg = pose_result()
             if bridged:
                 # The pose net was trained on consecutive frames: over a long bridged gap its output is
                 # not trusted (zero information), the IMU prior carries the motion.

@@ -6,6 +6,7 @@ Paths (``EstimatorConfig.precision`` / ``backend``):
                on CPUs with AMX or avx512_bf16 (oneDNN uses them), merely emulated elsewhere.
   fp16         CUDA: ``torch.autocast("cuda", torch.float16)`` + channels_last.
   auto         bf16 on a CPU with AMX/avx512_bf16, fp16 on CUDA, fp32 otherwise.
+  backend=auto     jit on CPU, eager on CUDA (the default; falls back to eager if tracing fails).
   backend=compile  wraps the net calls in ``torch.compile`` (first frames are slow: compilation).
   backend=jit      TorchScript trace + freeze (fp32, or bf16 weights converted once with fp32 heads).
   backend=onnxruntime  ONNX Runtime, CPU, float32 (``estimator.fast_backends``; docs/PERFORMANCE.md).
@@ -22,7 +23,10 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import os
+import weakref
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +62,24 @@ def resolve_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise EstimatorConfigError("device 'cuda' requested but torch sees no CUDA GPU; use device 'cpu' or 'auto'")
     return torch.device(name)
+
+
+def resolve_parallel_nets(name: str, device: torch.device) -> bool:
+    """``auto`` | ``on`` | ``off`` -> run the pose net in a second thread beside the depth net.
+
+    ``auto``: on the CPU when at least twice torch's intra-op threads cores are available (each net
+    then has its own cores: 2 cores with 1 torch thread, the node's default on a 2-core machine).
+    On CUDA the kernels are queued on one stream anyway: off.
+    """
+    if name == "off" or device.type != "cpu":
+        return False
+    if name == "on":
+        return True
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        cores = os.cpu_count() or 1
+    return 2 * torch.get_num_threads() <= cores
 
 
 def resolve_precision(name: str, device: torch.device) -> torch.dtype:
@@ -166,6 +188,7 @@ class ModelRunner:
         dtype: torch.dtype,
         channels_last: bool | None = None,
         backend: str = "eager",
+        parallel_nets: str = "off",
     ) -> None:
         self.model = model
         self.height, self.width = int(input_size[0]), int(input_size[1])
@@ -173,6 +196,10 @@ class ModelRunner:
         self.dtype = dtype
         self.channels_last = (dtype != torch.float32) if channels_last is None else bool(channels_last)
         self.memory_format = torch.channels_last if self.channels_last else torch.contiguous_format
+        self.backend_note = ""
+        if backend == "auto":  # the frozen graph on CPU (docs/PERFORMANCE.md), eager (autocast) on CUDA
+            backend = "jit" if device.type == "cpu" else "eager"
+            self.backend_note = f"auto -> {backend}"
         self.backend = backend
         if backend == "onnxruntime":  # ONNX Runtime runs float32 (its CPU convolutions have no bf16)
             self.dtype = dtype = torch.float32
@@ -185,8 +212,16 @@ class ModelRunner:
             name = "ort_fp32" if backend == "onnxruntime" else ("jit_bf16_weights" if dtype == torch.bfloat16
                                                                else "jit_fp32")
             model.eval()
-            fast = make_backend(name, model, (self.height, self.width))  # type: ignore[arg-type]  # own copies, built before any patching
-            dtype = torch.float32  # no autocast around these graphs: they carry their own precision
+            try:
+                fast = make_backend(name, model, (self.height, self.width))  # type: ignore[arg-type]  # own copies, built before any patching
+            except Exception as err:  # tracing/export can fail on a custom model: auto falls back, explicit says so
+                if not self.backend_note:
+                    raise EstimatorError(f"backend {backend!r} could not be built ({type(err).__name__}: {err}); "
+                                         "use backend 'eager'") from err
+                self.backend = backend = "eager"
+                self.backend_note = f"auto -> eager (jit failed: {type(err).__name__}: {str(err)[:200]})"
+            else:
+                dtype = torch.float32  # no autocast around these graphs: they carry their own precision
         self.model.to(device=device, memory_format=self.memory_format)  # type: ignore[call-overload]
         self.model.eval()
         self.fp32_heads = keep_heads_fp32(model) if dtype != torch.float32 else 0
@@ -207,6 +242,11 @@ class ModelRunner:
             depth_fast, pose_fast = fast
             self._depth_fn = depth_fast
             self._pose_fn = lambda a, b: _pose_output(*pose_fast(a, b))
+        self.parallel = resolve_parallel_nets(parallel_nets, device)
+        self._pool: ThreadPoolExecutor | None = None
+        if self.parallel:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pose_net")
+            weakref.finalize(self, self._pool.shutdown, wait=False)
         if backend == "compile":
             try:
                 self._depth_fn = torch.compile(self._depth_fn)
@@ -274,6 +314,18 @@ class ModelRunner:
                     vg = (_np3(v), _np3(g))
         cov = out.cov.float().reshape(6, 6).cpu().numpy().astype(np.float64)
         return _np3(out.phi), _np3(out.trans), 0.5 * (cov + cov.T), vg
+
+    def pose_async(
+        self, img_a: torch.Tensor, img_b: torch.Tensor, with_vg: bool = False
+    ) -> Callable[[], tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]]:
+        """Start :meth:`pose`; returns a function giving its result (its exception, if it failed).
+
+        With ``parallel`` the pose net runs now in the runner's second thread, so it overlaps the
+        depth net the caller runs next; otherwise it runs when the result is asked for.
+        """
+        if self._pool is None:
+            return functools.partial(self.pose, img_a, img_b, with_vg)
+        return self._pool.submit(self.pose, img_a, img_b, with_vg).result
 
     def depth_to_numpy(
         self, depth: torch.Tensor, out_size: tuple[int, int] | None, max_depth_m: float | None

@@ -279,3 +279,35 @@ def test_a_burst_of_imu_is_taken_completely_and_in_order(make_node: Any) -> None
     stats = node._estimator.stats
     assert node.stats.imu.total == n
     assert stats.imu_in == n and stats.imu_rejected == 0  # in order: no duplicate / out-of-order sample
+
+
+def test_the_inference_thread_processes_frames_by_itself_and_stops_with_the_node(make_node: Any) -> None:
+    import torch
+
+    node = make_node("threads:=1", inference_thread=True)
+    assert torch.get_num_threads() == 1
+    assert node._worker is not None and node._worker.is_alive()
+    depth = Captured(node.pub_depth)
+    node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
+    for k in range(3):
+        _imu(node, 2_000_000_000 + k * 100_000_000)
+        node._on_image(_image_at(k))  # no work_once here: the thread is woken and runs the frame
+        deadline = time.monotonic() + 30
+        while len(depth.messages) < k + 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert len(depth.messages) == 3
+    worker = node._worker
+    node.destroy_node()
+    assert not worker.is_alive()
+    node.destroy_node()  # the fixture's second call is harmless
+
+
+def test_threads_auto_leaves_one_core(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    from dynadepth_ros.depth_node import resolve_threads
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: set(range(8)))
+    assert (resolve_threads(0), resolve_threads(3)) == (7, 3)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0})
+    assert resolve_threads(0) == 1

@@ -33,3 +33,72 @@ def test_jit_bf16_matches_eager_fp32() -> None:
 def test_unknown_backend_is_refused() -> None:
     with pytest.raises((EstimatorError, ValueError), match="backend"):
         EstimatorConfig.from_dict({"backend": "tensorrt"})
+
+
+def test_auto_backend_is_jit_on_cpu_and_its_fallback_is_eager(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dynadepth_core.estimator import fast_backends
+
+    cfg = {"checkpoint": "random", "device": "cpu", "precision": "fp32", "input_size": (64, 128),
+           "random_preset": "cpu"}
+    est = Estimator(EstimatorConfig(**cfg))  # backend auto is the default
+    assert (est.runner.backend, est.runner.backend_note) == ("jit", "auto -> jit")
+
+    def broken(*_args: object, **_kw: object) -> None:
+        raise RuntimeError("tracing failed on purpose")
+
+    monkeypatch.setattr(fast_backends, "make_backend", broken)
+    est = Estimator(EstimatorConfig(**cfg))  # auto: falls back to eager and says why
+    assert est.runner.backend == "eager" and "tracing failed on purpose" in est.runner.backend_note
+    assert len(est.feed_image(10**9, np.zeros((48, 128, 3), np.uint8), K)) == 1
+    with pytest.raises(EstimatorError, match="backend 'jit' could not be built.*use backend 'eager'"):
+        Estimator(EstimatorConfig(**cfg, backend="jit"))  # explicit: an error naming the fix
+
+
+def test_parallel_nets_give_the_same_results_and_run_the_pose_net_beside_the_depth_net(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import threading
+
+    from dynadepth_core.estimator.inference import ModelRunner
+
+    pose_threads: list[str] = []
+    real_pose = ModelRunner.pose
+
+    def recording_pose(self: ModelRunner, *args: object, **kw: object) -> object:
+        pose_threads.append(threading.current_thread().name)
+        return real_pose(self, *args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(ModelRunner, "pose", recording_pose)
+    img = (np.random.default_rng(3).random((48, 128, 3)) * 255).astype(np.uint8)
+    outs = {}
+    for mode in ("off", "on"):
+        est = Estimator(EstimatorConfig(checkpoint="random", device="cpu", precision="fp32", backend="eager",
+                                        parallel_nets=mode, input_size=(64, 128), random_preset="cpu"))
+        assert est.runner.parallel == (mode == "on")
+        pose_threads.clear()
+        outs[mode] = [r for k in range(4) for r in est.feed_image(10**9 + k * 10**8, img, K)]
+        assert len(pose_threads) == 3  # one per pair
+        assert all(name.startswith("pose_net") for name in pose_threads) == (mode == "on")
+    for a, b in zip(outs["off"], outs["on"], strict=True):
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.T_ck_ck1, b.T_ck_ck1)
+        np.testing.assert_array_equal(a.cov_ck_ck1, b.cov_ck_ck1)
+
+
+def test_parallel_nets_auto_needs_twice_the_torch_threads_in_cores(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    import torch
+
+    from dynadepth_core.estimator.inference import resolve_parallel_nets
+
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: set(range(4)))
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    assert resolve_parallel_nets("auto", cpu) is True
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 3)
+    assert resolve_parallel_nets("auto", cpu) is False
+    assert resolve_parallel_nets("on", cpu) is True and resolve_parallel_nets("off", cpu) is False
+    assert resolve_parallel_nets("on", cuda) is False  # one stream on the GPU anyway
+    with pytest.raises((EstimatorError, ValueError), match="parallel_nets"):
+        EstimatorConfig.from_dict({"parallel_nets": "sometimes"})
