@@ -1,7 +1,8 @@
 """Benchmark: per-frame cost of the estimator, split into nets vs IMU/EKF, fp32 vs bf16 (vs fp16).
 
 Usage: ``.venv/bin/python -m benchmarks.bench_estimator [--frames 10] [--warmup 3]
-[--presets paper cpu] [--precisions fp32 bf16] [--checkpoint CKPT] [--device cpu|cuda] [--backend eager|compile]
+[--presets paper cpu] [--precisions fp32 bf16] [--checkpoint CKPT] [--device cpu|cuda]
+[--backend eager|jit|onnxruntime|compile|auto]
 [--imu-hz 1000] [--cam-hz 30] [--out out/bench/estimator.json]``
 
 Sections (one run, side by side):
@@ -137,11 +138,12 @@ def bench_imu_ekf(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"imu_hz": args.imu_hz, "cam_hz": args.cam_hz}
     n = max(args.frames * 3, 30)
     for backend in ("numpy", "torch"):
-        est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", ekf_backend=backend), model=_FreeModel())
+        est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", backend="eager", ekf_backend=backend),
+                        model=_FreeModel())
         res = run_stream(est, n + 3, args.cam_hz, args.imu_hz, (64, 64))[4:]
         out[backend] = _stats([r.timing_s["imu_ekf"] for r in res])
     out["ratio_torch_over_numpy"] = out["torch"]["mean_ms"] / out["numpy"]["mean_ms"]
-    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32"), model=_FreeModel())
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", backend="eager"), model=_FreeModel())
     gyro, accel = np.zeros(3), np.array([0.0, 0.0, 9.81])
     m = 20000
     t = time.perf_counter()
@@ -161,7 +163,7 @@ def main() -> None:
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16", "fp16"])
     parser.add_argument("--checkpoint", default=None, help="a trained checkpoint instead of random weights")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    parser.add_argument("--backend", default="eager", choices=["eager", "compile"],
+    parser.add_argument("--backend", default="eager", choices=["eager", "compile", "jit", "onnxruntime", "auto"],
                         help="torch.compile the nets (the first frames compile; raise --warmup)")
     parser.add_argument("--imu-hz", type=float, default=1000.0)
     parser.add_argument("--cam-hz", type=float, default=30.0)

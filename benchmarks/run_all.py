@@ -56,6 +56,10 @@ SECTIONS: tuple[Section, ...] = (
     Section("flops", "bench_flops", (), ("--repeats", "2"), device=True),
     Section("estimator", "bench_estimator", (), ("--frames", "4", "--warmup", "1"), device=True),
     Section("node", "bench_node", (), ("--seconds", "6", "--warmup", "4")),
+    Section("node_cpu_60hz", "bench_node",  # the CPU preset's capacity: a 30 Hz camera caps it at 30 frames/s
+            ("--configs", "cpu:fp32:eager", "cpu:auto", "--camera-hz", "60", "--out", "{out}/node_cpu_60hz.json"),
+            ("--configs", "cpu:auto", "--camera-hz", "60", "--seconds", "6", "--warmup", "4",
+             "--out", "{out}/node_cpu_60hz.json")),
     Section("node_imu_1khz", "bench_node",
             ("--configs", "cpu:auto", "--imu-hz", "1000", "--seconds", "30", "--out", "{out}/node_imu_1khz.json"),
             ("--configs", "cpu:auto", "--imu-hz", "1000", "--seconds", "8", "--out", "{out}/node_imu_1khz.json")),
@@ -118,9 +122,10 @@ def _get(d: Any, *path: Any) -> Any:
 def _rows_node(d: dict[str, Any]) -> list[Row]:
     rows: list[Row] = []
     for r in d.get("rows", []):
-        tag = f"{r['preset']} {r['size'][1]}x{r['size'][0]} {r['precision']}->{r.get('precision_used', '?')}"
+        tag = (f"{r['preset']} {r['size'][1]}x{r['size'][0]} {r['precision']}->{r.get('precision_used', '?')}"
+               f":{r.get('backend_used', r.get('backend', '?'))} camera {r.get('camera_hz', 0):.0f} Hz")
         target = {"paper": ">= 10, p95 <= 150 ms", "cpu": ">= 25"}.get(r["preset"], "")
-        baseline = r["precision"] in ("fp32", "fp32:eager")
+        baseline = r["precision"] == "fp32" and r.get("backend", "eager") == "eager"
         rows.append((tag, "frames/s", r["frames_per_s"], "baseline" if baseline else target))
         rows.append((tag, "latency p50 / p95 ms", f"{r['latency_p50_ms']:.0f} / {r['latency_p95_ms']:.0f}", ""))
         if r.get("ratio_vs_fp32") is not None and not baseline:
@@ -253,6 +258,7 @@ def _rows_soak(d: dict[str, Any]) -> list[Row]:
 EXTRACTORS: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "node": _rows_node,
     "node_imu_1khz": _rows_node,
+    "node_cpu_60hz": _rows_node,
     "estimator": _rows_estimator,
     "preintegration": _rows_preintegration,
     "preintegration_ab": _rows_preintegration_ab,

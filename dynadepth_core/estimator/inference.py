@@ -198,8 +198,13 @@ class ModelRunner:
         self.memory_format = torch.channels_last if self.channels_last else torch.contiguous_format
         self.backend_note = ""
         if backend == "auto":  # the frozen graph on CPU (docs/PERFORMANCE.md), eager (autocast) on CUDA
-            backend = "jit" if device.type == "cpu" else "eager"
-            self.backend_note = f"auto -> {backend}"
+            from dynadepth_core.nets import DynaDepthModel
+
+            # Only our own nets are traced: a trace silently freezes Python-side control flow, so an
+            # arbitrary module (a test stub, a user's model) stays eager.
+            traceable = isinstance(model, DynaDepthModel)
+            backend = "jit" if device.type == "cpu" and traceable else "eager"
+            self.backend_note = f"auto -> {backend}" + ("" if traceable else " (not a DynaDepthModel)")
         self.backend = backend
         if backend == "onnxruntime":  # ONNX Runtime runs float32 (its CPU convolutions have no bf16)
             self.dtype = dtype = torch.float32

@@ -50,7 +50,7 @@ def test_auto_backend_is_jit_on_cpu_and_its_fallback_is_eager(monkeypatch: pytes
     est = Estimator(EstimatorConfig(**cfg))  # auto: falls back to eager and says why
     assert est.runner.backend == "eager" and "tracing failed on purpose" in est.runner.backend_note
     assert len(est.feed_image(10**9, np.zeros((48, 128, 3), np.uint8), K)) == 1
-    with pytest.raises(EstimatorError, match="backend 'jit' could not be built.*use backend 'eager'"):
+    with pytest.raises(EstimatorError, match=r"backend 'jit' could not be built.*use backend 'eager'"):
         Estimator(EstimatorConfig(**cfg, backend="jit"))  # explicit: an error naming the fix
 
 
@@ -102,3 +102,14 @@ def test_parallel_nets_auto_needs_twice_the_torch_threads_in_cores(monkeypatch: 
     assert resolve_parallel_nets("on", cuda) is False  # one stream on the GPU anyway
     with pytest.raises((EstimatorError, ValueError), match="parallel_nets"):
         EstimatorConfig.from_dict({"parallel_nets": "sometimes"})
+
+
+def test_auto_backend_never_traces_a_foreign_module() -> None:
+    """A trace would freeze the stub's Python-side pose lookup into a constant: auto keeps it eager."""
+    from tests.core.estimator.sim import T_CB, StubModel, feed_stream, simulate
+
+    sim = simulate()
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32"), model=StubModel(sim))
+    assert est.runner.backend == "eager" and "not a DynaDepthModel" in est.runner.backend_note
+    feed_stream(est, sim, frames=[0, 1, 2])
+    assert est.runner.model.pose_calls == [(0, 1), (1, 2)]  # the stub itself ran, per pair
