@@ -165,6 +165,7 @@ def summarize(run: EvalRun) -> dict[str, Any]:
         "checkpoint": opts.checkpoint or "default",
         "degrade": opts.degrade,
         "degrade_seed": opts.degrade_seed,
+        "inference": dict(run.inference),
         "estimator": {
             "results": len(run.result_stamps_ns),
             "intervals": len(run.interval_stamps_ns),

@@ -91,11 +91,13 @@ def test_cli_eval_json_and_report(toy_bag: Path, tmp_path: Path, capsys: pytest.
         "eval", "--bag", str(toy_bag), "--checkpoint", "random", "--random-preset", "cpu", "--input-size", "64", "128",
         "--json", str(out_json), "--report", str(report), "--run-dir", str(run_dir), "--crop", "none",
         "--degrade", "moving-objects", "--baseline-checkpoint", str(baseline), "--samples", "2", "--no-progress",
+        "--precision", "fp32", "--backend", "eager",
     ])
     assert code == 0
     data = json.loads(out_json.read_text())
     _contract_keys(data)
     assert data["frames"] == SPEC.frames and data["degrade"] == "moving-objects"
+    assert (data["inference"]["precision"], data["inference"]["backend"]) == ("fp32", "eager")  # --precision, --backend
     assert data["baseline"]["depth"]["images"] == SPEC.frames
     assert data["baseline"]["depth"]["scale_ratio"]["mean"] > 0
     assert "scale ratio" in capsys.readouterr().out
