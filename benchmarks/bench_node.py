@@ -164,6 +164,9 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
         "imu_published": imu_sent, "imu_received_by_node": int(diag.get("imu_received", "0")),
         "frames_dropped_stale": int(diag.get("frames_dropped_stale", "0")),
         "nets_mean_ms": float(diag.get("nets_mean_ms", "nan")),
+        # image received by the node -> depth published (queue wait + estimator + publishing)
+        "node_processing_mean_ms": float(diag.get("processing_mean_ms", "nan")),
+        "imu_ekf_mean_ms": float(diag.get("imu_ekf_mean_ms", "nan")),
     }
 
 
@@ -191,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(run_config(preset, precision, backend, args, domain=150 + i))  # outside the tests' 20..119
     baseline = {r["preset"]: r["frames_per_s"] for r in rows if r["precision"] == "fp32" and r["backend"] == "eager"}
     print(f"\n{'preset':<7} {'size':<8} {'precision:backend':<24} {'frames/s':>9} {'p50 ms':>8} {'p95 ms':>8} "
-          f"{'vs fp32':>8} {'nets ms':>8} {'IMU in/out':>11}")
+          f"{'vs fp32':>8} {'nets ms':>8} {'node ms':>8} {'IMU in/out':>11}")
     for r in rows:
         base = baseline.get(r["preset"])
         r["ratio_vs_fp32"] = r["frames_per_s"] / base if base else float("nan")
@@ -199,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         prec = f"{r['precision']}->{r['precision_used']}:{r['backend_used']}"
         print(f"{r['preset']:<7} {size:<8} {prec:<24} {r['frames_per_s']:9.2f} {r['latency_p50_ms']:8.1f} "
               f"{r['latency_p95_ms']:8.1f} {r['ratio_vs_fp32']:8.2f} {r['nets_mean_ms']:8.1f} "
+              f"{r['node_processing_mean_ms']:8.1f} "
               f"{r['imu_received_by_node']:>5}/{r['imu_published']:<5}")
     out = {"benchmark": "node_end_to_end_dds", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                                                            "processor": platform.processor()},
