@@ -27,11 +27,9 @@ import argparse
 import json
 import os
 import platform
-import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -64,6 +62,7 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
 
     from dynadepth_ros import conversions as conv
     from dynadepth_ros.pipeline import isolated_ros_env, write_params_file
+    from dynadepth_ros.proc_output import OutputCollector
 
     height, width = PRESET_SIZES[preset]
     params: dict[str, Any] = {
@@ -81,13 +80,10 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
         # the node's relative inputs (image, camera_info, imu) resolve to /image, /camera_info, /imu
         cmd = [sys.executable, "-m", "dynadepth_ros.depth_node", "--ros-args", "--params-file", str(params_file)]
         node_proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        lines: list[str] = []
-        threading.Thread(target=lambda: lines.extend(iter(node_proc.stdout.readline, "")), daemon=True).start()  # type: ignore[union-attr]
-        deadline = time.monotonic() + 300
-        while not any("depth_node started" in line for line in lines):
-            if node_proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("depth_node did not start:\n" + "".join(lines[-30:]))
-            time.sleep(0.1)
+        node_out = OutputCollector(node_proc)
+        if not node_out.wait_for("depth_node started", timeout=300):
+            node_out.stop(timeout=10)
+            raise RuntimeError("depth_node did not start:\n" + "".join(node_out.lines[-30:]))
         context = rclpy.Context()
         rclpy.init(context=context)
         node = Node("bench_node_driver", context=context)
@@ -146,13 +142,9 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=context)
-        node_proc.send_signal(signal.SIGINT)
-        try:
-            node_proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            node_proc.kill()
+        node_out.stop(timeout=30)
     in_window = [t for t in received if t <= t_end]
-    text = "".join(lines)
+    text = node_out.text()
     precision_used = text.split("precision=", 1)[1].split(" ", 1)[0] if "precision=" in text else precision
     backend_used = text.split("backend=", 1)[1].split(" ", 1)[0] if "backend=" in text else (backend or "?")
     return {

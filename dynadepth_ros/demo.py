@@ -16,11 +16,8 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import threading
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -38,59 +35,37 @@ from dynadepth_ros.pipeline import (
     rig_parameters,
     write_params_file,
 )
+from dynadepth_ros.proc_output import OutputCollector
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 class Proc:
-    """A child process whose merged output is collected (and echoed with a prefix when verbose)."""
+    """A child process whose merged output is collected into a log (and echoed with a prefix when verbose)."""
 
     def __init__(self, name: str, cmd: list[str], env: dict[str, str], log: Path, verbose: bool) -> None:
         self.name = name
         self.log = log
-        self.lines: list[str] = []
         self.proc = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True)
-        self._verbose = verbose
-        self._thread = threading.Thread(target=self._pump, daemon=True)
-        self._thread.start()
+        self._out = OutputCollector(self.proc, log=log, echo_prefix=f"  [{name}] " if verbose else None)
 
-    def _pump(self) -> None:
-        assert self.proc.stdout is not None
-        with self.log.open("w") as fh:
-            for line in self.proc.stdout:
-                self.lines.append(line)
-                fh.write(line)
-                if self._verbose:
-                    print(f"  [{self.name}] {line}", end="", flush=True)
+    @property
+    def lines(self) -> list[str]:
+        """Output lines so far."""
+        return self._out.lines
 
     def text(self) -> str:
         """Output so far."""
-        return "".join(self.lines)
+        return self._out.text()
 
     def wait_for(self, needle: str, timeout: float) -> bool:
         """True once ``needle`` was printed; False on timeout or exit."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if needle in self.text():
-                return True
-            if self.proc.poll() is not None:
-                self._thread.join(timeout=5)
-                return needle in self.text()
-            time.sleep(0.1)
-        return False
+        return self._out.wait_for(needle, timeout)
 
     def stop(self, timeout: float = 30.0) -> int:
         """SIGINT, wait (SIGKILL after ``timeout``), return the exit status."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        self._thread.join(timeout=5)
-        return int(self.proc.returncode)
+        return self._out.stop(timeout)
 
 
 def _bag_complete(bag: Path) -> bool:
