@@ -43,6 +43,22 @@ def _percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
+def _process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _cores_used(marks: dict[str, tuple[float, float]]) -> float:
+    if "start" not in marks or "end" not in marks:
+        return float("nan")
+    (t0, c0), (t1, c1) = marks["start"], marks["end"]
+    return (c1 - c0) / (t1 - t0) if t1 > t0 else float("nan")
+
+
 def _node_threads(log: str) -> int | None:
     """The node's torch thread count from its start-up line (``threads=N``)."""
     if "threads=" not in log:
@@ -120,8 +136,11 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
         t_end = warm_until[0] + args.seconds
         next_img = next_imu = time.monotonic()
         k = imu_sent = 0
+        cpu_marks: dict[str, tuple[float, float]] = {}
         while time.monotonic() < t_end:
             now = time.monotonic()
+            if "start" not in cpu_marks and now >= warm_until[0]:
+                cpu_marks["start"] = (now, _process_cpu_s(node_proc.pid))
             if now >= next_imu:
                 msg = Imu(header=Header(stamp=conv.ns_to_stamp(time.time_ns()), frame_id="imu_link"))
                 msg.linear_acceleration.z = 9.81
@@ -136,6 +155,7 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
                 k += 1
                 next_img += 1.0 / args.camera_hz
             executor.spin_once(timeout_sec=max(0.0, min(next_img, next_imu) - time.monotonic()))
+        cpu_marks["end"] = (time.monotonic(), _process_cpu_s(node_proc.pid))
         t_drain = time.monotonic() + 2.5  # the last frames and one diagnostics period
         while time.monotonic() < t_drain:
             executor.spin_once(timeout_sec=0.05)
@@ -159,6 +179,8 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
         # image received by the node -> depth published (queue wait + estimator + publishing)
         "node_processing_mean_ms": float(diag.get("processing_mean_ms", "nan")),
         "imu_ekf_mean_ms": float(diag.get("imu_ekf_mean_ms", "nan")),
+        # CPU time of the node process over the measured window / wall time: 1.0 = one core busy
+        "node_cores_used": _cores_used(cpu_marks),
     }
 
 
@@ -186,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(run_config(preset, precision, backend, args, domain=150 + i))  # outside the tests' 20..119
     baseline = {r["preset"]: r["frames_per_s"] for r in rows if r["precision"] == "fp32" and r["backend"] == "eager"}
     print(f"\n{'preset':<7} {'size':<8} {'precision:backend':<24} {'frames/s':>9} {'p50 ms':>8} {'p95 ms':>8} "
-          f"{'vs fp32':>8} {'nets ms':>8} {'node ms':>8} {'IMU in/out':>11}")
+          f"{'vs fp32':>8} {'nets ms':>8} {'node ms':>8} {'cores':>6} {'IMU in/out':>11}")
     for r in rows:
         base = baseline.get(r["preset"])
         r["ratio_vs_fp32"] = r["frames_per_s"] / base if base else float("nan")
@@ -194,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         prec = f"{r['precision']}->{r['precision_used']}:{r['backend_used']}"
         print(f"{r['preset']:<7} {size:<8} {prec:<24} {r['frames_per_s']:9.2f} {r['latency_p50_ms']:8.1f} "
               f"{r['latency_p95_ms']:8.1f} {r['ratio_vs_fp32']:8.2f} {r['nets_mean_ms']:8.1f} "
-              f"{r['node_processing_mean_ms']:8.1f} "
+              f"{r['node_processing_mean_ms']:8.1f} {r['node_cores_used']:6.2f} "
               f"{r['imu_received_by_node']:>5}/{r['imu_published']:<5}")
     out = {"benchmark": "node_end_to_end_dds", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                                                            "processor": platform.processor()},

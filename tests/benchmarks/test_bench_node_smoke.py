@@ -33,6 +33,7 @@ def test_bench_node_short_run_and_summary(tmp_path: Path) -> None:
         assert row["frames_received"] > 0
         assert row["imu_received_by_node"] == row["imu_published"] > 0  # reliable IMU: nothing lost
         assert row["nets_mean_ms"] > 0 and row["latency_p50_ms"] > 0
+        assert 0 < row["node_cores_used"] <= 8  # CPU time of the node process / wall time
     assert base["ratio_vs_fp32"] == 1.0 and fast["ratio_vs_fp32"] > 0
     summary = subprocess.run([sys.executable, "-m", "benchmarks.run_all", "--collect-only", "--out-dir", str(tmp_path)],
                              cwd=REPO, capture_output=True, text=True, timeout=120)
