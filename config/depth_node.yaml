@@ -78,6 +78,9 @@ depth_node:
       vg_init: "nets"
       # start odom gravity-aligned (z up, yaw 0) instead of at the first base_link pose; dynamic
       gravity_align_odom: true
+      # [m/s^2/sqrt(Hz)] added in quadrature to noise.accel_noise in the filter: the correlated velocity errors a
+      #   white-noise IMU model leaves out (keeps the fused covariance honest); 0 = off; range 0..100; dynamic
+      unmodelled_accel: 1.0
       # run the pose net in a second thread beside the depth net: auto = on for the CPU when it has at least
       #   twice the torch threads in cores; one of: auto, on, off; dynamic
       parallel_nets: "auto"

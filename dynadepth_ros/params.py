@@ -131,6 +131,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               choices=VG_INITS, dynamic=True),
     ParamSpec("estimator.gravity_align_odom", _EST.gravity_align_odom,
               "start odom gravity-aligned (z up, yaw 0) instead of at the first base_link pose", dynamic=True),
+    ParamSpec("estimator.unmodelled_accel", _EST.unmodelled_accel,
+              "[m/s^2/sqrt(Hz)] added in quadrature to noise.accel_noise in the filter: the correlated "
+              "velocity errors a white-noise IMU model leaves out (keeps the fused covariance honest); 0 = off",
+              float_range=(0.0, 100.0), dynamic=True),
     ParamSpec("estimator.parallel_nets", _EST.parallel_nets,
               "run the pose net in a second thread beside the depth net: auto = on for the CPU when it has at "
               "least twice the torch threads in cores", choices=PARALLEL_NETS, dynamic=True),

@@ -49,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inference precision (default auto: bf16 on AMX/avx512_bf16 CPUs, fp16 on CUDA)")
     parser.add_argument("--backend", default=None, choices=["auto", "eager", "compile", "jit", "onnxruntime"],
                         help="inference backend (default auto: jit on CPU, eager on CUDA; docs/PERFORMANCE.md)")
+    parser.add_argument("--estimator-config", default=None, metavar="YAML",
+                        help="YAML of EstimatorConfig fields (docs/ESTIMATOR.md), e.g. p0_vel_var or imu_noise; "
+                        "--precision, --backend and --input-size override it")
     parser.add_argument("--random-preset", default=None, help="model preset of --checkpoint random (cpu, paper)")
     parser.add_argument("--input-size", type=int, nargs=2, metavar=("H", "W"), default=None,
                         help="network input size (multiples of 32); default: the checkpoint's")
@@ -70,6 +73,10 @@ def _options(args: argparse.Namespace) -> Any:
     topics = replace(DEFAULT_TOPICS, **{field: getattr(args, opt) for opt, field in _TOPIC_OPTIONS.items()
                                         if getattr(args, opt)})
     estimator: dict[str, Any] = {}
+    if args.estimator_config:
+        from dynadepth_core.estimator.config import read_estimator_yaml
+
+        estimator.update(read_estimator_yaml(args.estimator_config))
     if args.random_preset:
         estimator["random_preset"] = args.random_preset
     if args.input_size:

@@ -10,8 +10,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import yaml
-
 from dynadepth_core.errors import ConfigError
 
 
@@ -51,13 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _config_values(args: argparse.Namespace) -> dict:
     values: dict = {}
     if args.config is not None:
-        try:
-            loaded = yaml.safe_load(args.config.read_text()) or {}
-        except yaml.YAMLError as err:
-            raise ConfigError(f"{args.config} is not valid YAML: {err}") from err
-        if not isinstance(loaded, dict):
-            raise ConfigError(f"{args.config} must hold a mapping of EstimatorConfig fields")
-        values.update(loaded)
+        from dynadepth_core.estimator.config import read_estimator_yaml
+
+        values.update(read_estimator_yaml(args.config))
     for key, value in (("checkpoint", args.checkpoint), ("precision", args.precision), ("backend", args.backend),
                        ("device", args.device),
                        ("input_size", args.input_size), ("time_offset_ns", args.time_offset_ns)):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -90,7 +91,15 @@ class EstimatorConfig:
             the rig starts at rest (v = 0, g from the mean accelerometer reading).
         ekf_backend: ``numpy`` (the hot path, :mod:`.fast_ekf`) or ``torch`` (the reference
             ``ekf.run_filter``; same numbers, ~30x slower per frame).
-        p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis.
+        p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis
+            (p0_vel_var 1.0: the velocity head's error on the validation drive is ~1 m/s).
+        unmodelled_accel: [m/s^2/sqrt(Hz)] added in quadrature to ``imu_noise.accel_noise`` in the
+            runtime filter's process noise. It stands for what a white-noise IMU model leaves out: the
+            pose net's and the velocity head's errors are correlated over many frames, and without
+            this term the filter shrinks the velocity variance far below the real error (fused NEES
+            34-184 instead of 6). 1.0 was chosen on the validation drive (seed 50); on the unseen
+            test drives it brought NEES to 9-15 and the fused RPE from 0.110 to 0.093 m mean
+            (docs/EKF.md). 0 = the sensor noise alone.
         p0_bias_gyro_var, p0_bias_accel_var: initial bias variances per axis.
         gravity_align_odom: start ``odom`` gravity-aligned (z up, REP 103) from the first gravity
             estimate, yaw 0; otherwise ``odom`` = the first ``base_link`` pose.
@@ -124,10 +133,11 @@ class EstimatorConfig:
 
     vg_init: str = "nets"
     ekf_backend: str = "numpy"
-    p0_vel_var: float = 1e-2
+    p0_vel_var: float = 1.0
     p0_grav_var: float = 1e-4
     p0_bias_gyro_var: float = 1e-8
     p0_bias_accel_var: float = 1e-2
+    unmodelled_accel: float = 1.0
     gravity_align_odom: bool = True
     seed: int = 0
     random_preset: str = "cpu"
@@ -166,6 +176,8 @@ class EstimatorConfig:
             value = float(getattr(self, name))
             if not np.isfinite(value) or value <= 0:
                 raise EstimatorConfigError(f"{name} must be a positive finite number, got {value}")
+        if not (np.isfinite(self.unmodelled_accel) and self.unmodelled_accel >= 0):
+            raise EstimatorConfigError(f"unmodelled_accel must be >= 0 (m/s^2/sqrt(Hz)), got {self.unmodelled_accel}")
         if self.max_output_depth_m is not None and not self.max_output_depth_m > 0:
             raise EstimatorConfigError(f"max_output_depth_m must be > 0 or None, got {self.max_output_depth_m}")
 
@@ -225,3 +237,22 @@ def _check_rigid(name: str, T: np.ndarray) -> None:
 def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise EstimatorConfigError(f"{name} must be one of {list(allowed)}, got {value!r}")
+
+
+def read_estimator_yaml(path: str | Path) -> dict[str, Any]:
+    """The EstimatorConfig fields in a YAML file (``dynadepth replay --config``, ``eval --estimator-config``).
+
+    Only reads and type-checks the mapping; :meth:`EstimatorConfig.from_dict` validates the fields.
+    """
+    import yaml
+
+    p = Path(path)
+    try:
+        loaded = yaml.safe_load(p.read_text()) or {}
+    except OSError as err:
+        raise EstimatorConfigError(f"cannot read the estimator config {p}: {err.strerror or err}") from err
+    except yaml.YAMLError as err:
+        raise EstimatorConfigError(f"{p} is not valid YAML: {err}") from err
+    if not isinstance(loaded, dict):
+        raise EstimatorConfigError(f"{p} must hold a mapping of EstimatorConfig fields (docs/ESTIMATOR.md)")
+    return loaded

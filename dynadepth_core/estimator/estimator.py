@@ -82,6 +82,10 @@ class Estimator:
         self._T_c_base = self._T_cb_np @ transform_inverse_np(cfg.T_base_imu)
         self._T_cb_t = torch.from_numpy(self._T_cb_np.copy())
         self._ekf_config = EkfConfig()
+        # the runtime filter's IMU noise: the sensor's, plus the unmodelled acceleration (config docs)
+        self._filter_noise = dataclasses.replace(
+            cfg.imu_noise, accel_noise=float(np.hypot(cfg.imu_noise.accel_noise, cfg.unmodelled_accel))
+        )
         self._p0 = fs.initial_state(np.zeros(3), np.zeros(3), cfg.p0_vel_var, cfg.p0_grav_var,
                                     cfg.p0_bias_gyro_var, cfg.p0_bias_accel_var)
         self._process_lock = threading.Lock()
@@ -318,11 +322,11 @@ class Estimator:
                     self._state = self._init_state(vg, window.accel)
                 if cfg.ekf_backend == "numpy":
                     fused = fs.fuse_step_fast(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu,
-                                              t1_imu, self._T_cb_np, phi, trans, cov_vis, cfg.imu_noise,
+                                              t1_imu, self._T_cb_np, phi, trans, cov_vis, self._filter_noise,
                                               self._ekf_config)
                 else:
                     fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
-                                         self._T_cb_t, phi, trans, cov_vis, cfg.imu_noise, self._ekf_config)
+                                         self._T_cb_t, phi, trans, cov_vis, self._filter_noise, self._ekf_config)
             self._buffer.discard_before(t1_imu)
         else:
             flags.imu_timeout = True  # timed out waiting, or IMU absent

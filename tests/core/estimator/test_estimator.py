@@ -212,3 +212,18 @@ def test_nan_pose_net_output_keeps_imu_prior() -> None:
     np.testing.assert_allclose(bad.T_ck_ck1, sim.T_ck_ck1[3], atol=1e-5)  # the IMU prior carries it
     assert all(np.isfinite(r.T_odom_base).all() and np.isfinite(r.cov_pose).all() for r in res)
     np.testing.assert_allclose(rel_odom(res, 4), inv(sim.T_w_b[0]) @ sim.T_w_b[4], atol=1e-4)
+
+
+def test_unmodelled_accel_widens_the_fused_covariance_and_is_validated() -> None:
+    """The process-noise term for correlated velocity errors (docs/EKF.md): more of it, a wider fused covariance."""
+    import pytest
+
+    sim = simulate(n_frames=12)
+    trans_var = {}
+    for extra in (0.0, 1.0):
+        results = [r for r in feed_stream(make(sim, unmodelled_accel=extra), sim) if not r.flags.first_frame]
+        assert results and not any(r.flags.vision_only for r in results)
+        trans_var[extra] = float(np.mean([np.trace(r.cov_ck_ck1[3:, 3:]) for r in results[3:]]))
+    assert trans_var[1.0] > 2.0 * trans_var[0.0], trans_var
+    with pytest.raises(ValueError, match="unmodelled_accel must be >= 0"):
+        EstimatorConfig(unmodelled_accel=-0.1)

@@ -133,3 +133,27 @@ def test_bag_without_ground_truth_keeps_the_contract_keys(tmp_path: Path, monkey
     assert any("ego-motion is not scored" in w for w in summary["warnings"])
     assert run.samples and run.samples[0].pred is not None and run.samples[0].gt is None
     json.dumps(summary, allow_nan=False)
+
+
+def test_cli_estimator_config_is_applied_and_a_bad_one_is_one_line(
+    toy_bag: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    seen: list[dict[str, Any]] = []
+
+    def record(options: EvalOptions, ctx: Any) -> OracleEstimator:
+        seen.append(dict(options.estimator_options))
+        return OracleEstimator()
+
+    monkeypatch.setattr(runner_mod, "_make_estimator", record)
+    cfg = tmp_path / "est.yaml"
+    cfg.write_text("p0_vel_var: 1.0\nimu_noise: {accel_noise: 0.6}\nprecision: bf16\n")
+    code = main(["eval", "--bag", str(toy_bag), "--estimator-config", str(cfg), "--precision", "fp32",
+                 "--crop", "none", "--no-progress"])
+    assert code == 0
+    # the YAML is passed on; --precision overrides its precision
+    assert seen == [{"p0_vel_var": 1.0, "imu_noise": {"accel_noise": 0.6}, "precision": "fp32"}]
+    capsys.readouterr()
+    cfg.write_text("- not a mapping\n")
+    assert main(["eval", "--bag", str(toy_bag), "--estimator-config", str(cfg), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "must hold a mapping of EstimatorConfig fields" in err[0]
