@@ -18,9 +18,9 @@ depth_node:
     # inference precision: auto = bf16 on CPUs with AMX/AVX-512 bf16, fp16 on CUDA, else fp32; one of: auto,
     #   fp32, bf16, fp16; dynamic
     precision: "auto"
-    # inference backend: auto = jit on CPU, eager on CUDA; compile = torch.compile, jit = TorchScript freeze
-    #   (bf16 weights with precision bf16), onnxruntime = ONNX Runtime fp32 on CPU; one of: auto, eager,
-    #   compile, jit, onnxruntime; dynamic
+    # inference backend: auto = on CPU jit for bf16, onnxruntime for fp32; eager on CUDA; compile =
+    #   torch.compile, jit = TorchScript freeze (bf16 weights with precision bf16), onnxruntime = ONNX Runtime
+    #   fp32 on CPU; one of: auto, eager, compile, jit, onnxruntime; dynamic
     backend: "auto"
     # torch intra-op threads of the networks; 0 = auto: one core less than the machine has (at least 1),
     #   which leaves a core to DDS, the IMU and the camera driver; range 0..256; dynamic

@@ -211,7 +211,7 @@ class DepthNode(Node):
             f"threads={self._torch_threads()} input_size={self._estimator.input_size} "
             f"compressed={p.compressed} frames {p.odom_frame}->{p.base_frame}"
         )
-        if "jit failed" in self._estimator.runner.backend_note:
+        if " failed: " in self._estimator.runner.backend_note:
             self.get_logger().warning(f"backend {self._estimator.runner.backend_note}")
 
     @staticmethod

@@ -68,8 +68,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "precision", "auto", "inference precision: auto = bf16 on CPUs with AMX/AVX-512 bf16, fp16 on CUDA, else fp32",
         choices=PRECISIONS, dynamic=True,
     ),
-    ParamSpec("backend", "auto", "inference backend: auto = jit on CPU, eager on CUDA; compile = torch.compile, "
-              "jit = TorchScript freeze (bf16 weights with precision bf16), onnxruntime = ONNX Runtime fp32 on CPU",
+    ParamSpec("backend", "auto", "inference backend: auto = on CPU jit for bf16, onnxruntime for fp32; eager on CUDA; "
+              "compile = torch.compile, jit = TorchScript freeze (bf16 weights with precision bf16), onnxruntime = "
+              "ONNX Runtime fp32 on CPU",
               choices=BACKENDS, dynamic=True),
     ParamSpec("threads", 0, "torch intra-op threads of the networks; 0 = auto: one core less than the machine has "
               "(at least 1), which leaves a core to DDS, the IMU and the camera driver",

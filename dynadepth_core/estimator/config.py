@@ -49,7 +49,8 @@ class EstimatorConfig:
         device: ``auto`` (cuda if available, else cpu), ``cpu``, ``cuda``.
         precision: ``auto`` (bf16 on CPUs with AMX/avx512_bf16, fp16 on CUDA, else fp32),
             ``fp32``, ``bf16``, ``fp16`` (fp16 only on CUDA).
-        backend: ``auto`` (default: ``jit`` on CPU, ``eager`` on CUDA; eager if tracing fails),
+        backend: ``auto`` (default: on the CPU ``jit`` for bf16 and ``onnxruntime`` for fp32, the
+            fastest paths measured in the node; ``eager`` on CUDA; eager if building the graph fails),
             ``eager``, ``compile`` (``torch.compile``; needs a C++ compiler on CPU), ``jit``
             (TorchScript trace + freeze; with bf16 the weights are converted once, heads fp32) or
             ``onnxruntime`` (ONNX Runtime CPU, float32; needs ``onnxruntime``). See fast_backends.

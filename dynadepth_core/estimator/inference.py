@@ -6,7 +6,8 @@ Paths (``EstimatorConfig.precision`` / ``backend``):
                on CPUs with AMX or avx512_bf16 (oneDNN uses them), merely emulated elsewhere.
   fp16         CUDA: ``torch.autocast("cuda", torch.float16)`` + channels_last.
   auto         bf16 on a CPU with AMX/avx512_bf16, fp16 on CUDA, fp32 otherwise.
-  backend=auto     jit on CPU, eager on CUDA (the default; falls back to eager if tracing fails).
+  backend=auto     CPU: jit with bf16, onnxruntime with fp32; CUDA: eager (the default; eager if
+                   building the graph fails).
   backend=compile  wraps the net calls in ``torch.compile`` (first frames are slow: compilation).
   backend=jit      TorchScript trace + freeze (fp32, or bf16 weights converted once with fp32 heads).
   backend=onnxruntime  ONNX Runtime, CPU, float32 (``estimator.fast_backends``; docs/PERFORMANCE.md).
@@ -23,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import importlib.util
 import os
 import weakref
 from collections.abc import Callable, Iterator
@@ -80,6 +82,25 @@ def resolve_parallel_nets(name: str, device: torch.device) -> bool:
     except (AttributeError, OSError):  # not Linux
         cores = os.cpu_count() or 1
     return 2 * torch.get_num_threads() <= cores
+
+
+def _auto_backend(model: nn.Module, device: torch.device, dtype: torch.dtype) -> tuple[str, str]:
+    """``backend: auto`` -> (backend, note). Measured in the node (docs/PERFORMANCE.md): on the CPU the
+    frozen TorchScript graph with bf16 weights is the fastest bf16 path (AMX), ONNX Runtime the fastest
+    fp32 path (CPUs without fast bf16: 1.5-2x eager, 1.2-1.5x jit); eager (autocast fp16) on CUDA.
+
+    Only our own nets are traced or exported: a trace silently freezes Python-side control flow, so
+    any other module (a test stub, a user's model) stays eager.
+    """
+    from dynadepth_core.nets import DynaDepthModel
+
+    if device.type != "cpu":
+        return "eager", "auto -> eager"
+    if not isinstance(model, DynaDepthModel):
+        return "eager", "auto -> eager (not a DynaDepthModel)"
+    if dtype == torch.float32 and importlib.util.find_spec("onnxruntime") is not None:
+        return "onnxruntime", "auto -> onnxruntime"
+    return "jit", "auto -> jit"
 
 
 def resolve_precision(name: str, device: torch.device) -> torch.dtype:
@@ -197,14 +218,8 @@ class ModelRunner:
         self.channels_last = (dtype != torch.float32) if channels_last is None else bool(channels_last)
         self.memory_format = torch.channels_last if self.channels_last else torch.contiguous_format
         self.backend_note = ""
-        if backend == "auto":  # the frozen graph on CPU (docs/PERFORMANCE.md), eager (autocast) on CUDA
-            from dynadepth_core.nets import DynaDepthModel
-
-            # Only our own nets are traced: a trace silently freezes Python-side control flow, so an
-            # arbitrary module (a test stub, a user's model) stays eager.
-            traceable = isinstance(model, DynaDepthModel)
-            backend = "jit" if device.type == "cpu" and traceable else "eager"
-            self.backend_note = f"auto -> {backend}" + ("" if traceable else " (not a DynaDepthModel)")
+        if backend == "auto":
+            backend, self.backend_note = _auto_backend(model, device, dtype)
         self.backend = backend
         if backend == "onnxruntime":  # ONNX Runtime runs float32 (its CPU convolutions have no bf16)
             self.dtype = dtype = torch.float32
@@ -223,8 +238,8 @@ class ModelRunner:
                 if not self.backend_note:
                     raise EstimatorError(f"backend {backend!r} could not be built ({type(err).__name__}: {err}); "
                                          "use backend 'eager'") from err
+                self.backend_note = f"auto -> eager ({backend} failed: {type(err).__name__}: {str(err)[:200]})"
                 self.backend = backend = "eager"
-                self.backend_note = f"auto -> eager (jit failed: {type(err).__name__}: {str(err)[:200]})"
             else:
                 dtype = torch.float32  # no autocast around these graphs: they carry their own precision
         self.model.to(device=device, memory_format=self.memory_format)  # type: ignore[call-overload]

@@ -27,7 +27,8 @@ def test_bench_node_short_run_and_summary(tmp_path: Path) -> None:
     rows = json.loads(out.read_text())["rows"]
     base, fast = rows
     assert (base["precision_used"], base["backend_used"]) == ("fp32", "eager")
-    assert fast["backend_used"] == "jit"  # backend auto on the CPU
+    # backend auto on the CPU: the frozen graph for bf16 (AMX / avx512_bf16 CPUs), ONNX Runtime for fp32
+    assert fast["backend_used"] == {"bf16": "jit", "fp32": "onnxruntime"}[fast["precision_used"]]
     assert fast["torch_threads"] is not None and fast["torch_threads"] >= 1
     for row in rows:
         assert row["frames_received"] > 0
@@ -39,4 +40,4 @@ def test_bench_node_short_run_and_summary(tmp_path: Path) -> None:
                              cwd=REPO, capture_output=True, text=True, timeout=120)
     assert summary.returncode == 0, summary.stderr[-2000:]
     table = (tmp_path / "summary.md").read_text()
-    assert "cpu 320x96 auto->bf16:jit camera 30 Hz" in table or "auto->fp32:jit" in table
+    assert ("cpu 320x96 auto->bf16:jit camera 30 Hz" in table) or ("cpu 320x96 auto->fp32:onnxruntime" in table)

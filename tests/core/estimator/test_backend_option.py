@@ -35,23 +35,27 @@ def test_unknown_backend_is_refused() -> None:
         EstimatorConfig.from_dict({"backend": "tensorrt"})
 
 
-def test_auto_backend_is_jit_on_cpu_and_its_fallback_is_eager(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_auto_backend_is_jit_for_bf16_onnxruntime_for_fp32_and_falls_back_to_eager(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     from dynadepth_core.estimator import fast_backends
 
-    cfg = {"checkpoint": "random", "device": "cpu", "precision": "fp32", "input_size": (64, 128),
-           "random_preset": "cpu"}
-    est = Estimator(EstimatorConfig(**cfg))  # backend auto is the default
+    cfg = {"checkpoint": "random", "device": "cpu", "input_size": (64, 128), "random_preset": "cpu"}
+    est = Estimator(EstimatorConfig(**cfg, precision="bf16"))  # backend auto is the default
     assert (est.runner.backend, est.runner.backend_note) == ("jit", "auto -> jit")
+    est = Estimator(EstimatorConfig(**cfg, precision="fp32"))
+    assert (est.runner.backend, est.runner.backend_note) == ("onnxruntime", "auto -> onnxruntime")
 
     def broken(*_args: object, **_kw: object) -> None:
         raise RuntimeError("tracing failed on purpose")
 
     monkeypatch.setattr(fast_backends, "make_backend", broken)
-    est = Estimator(EstimatorConfig(**cfg))  # auto: falls back to eager and says why
-    assert est.runner.backend == "eager" and "tracing failed on purpose" in est.runner.backend_note
+    est = Estimator(EstimatorConfig(**cfg, precision="fp32"))  # auto: falls back to eager and says why
+    assert est.runner.backend == "eager"
+    assert est.runner.backend_note.startswith("auto -> eager (onnxruntime failed: RuntimeError: tracing failed")
     assert len(est.feed_image(10**9, np.zeros((48, 128, 3), np.uint8), K)) == 1
     with pytest.raises(EstimatorError, match=r"backend 'jit' could not be built.*use backend 'eager'"):
-        Estimator(EstimatorConfig(**cfg, backend="jit"))  # explicit: an error naming the fix
+        Estimator(EstimatorConfig(**cfg, precision="fp32", backend="jit"))  # explicit: an error naming the fix
 
 
 def test_parallel_nets_give_the_same_results_and_run_the_pose_net_beside_the_depth_net(
