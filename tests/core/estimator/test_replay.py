@@ -141,3 +141,16 @@ def test_replay_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert np.isnan(depth_msg_to_m(out["/depth_node/depth"][0][1])).all()  # all beyond 1 m: invalid
     assert main(["replay", "--bag", str(bag), "--out", str(tmp_path / "o2"), "--checkpoint", "random"]) == 2
     assert "exists" in capsys.readouterr().err
+
+
+def test_replay_backend_option_gives_the_same_depth(replayed: tuple[Path, Path, Path], tmp_path: Path) -> None:
+    """--backend eager (the baseline) against the default (auto: ONNX Runtime for fp32 on the CPU)."""
+    bag, a, _ = replayed
+    argv = ["replay", "--bag", str(bag), "--checkpoint", "random", "--input-size", "64", "128",
+            "--precision", "fp32", "--backend", "eager", "--no-progress", "--out", str(tmp_path / "eager")]
+    assert main(argv) == 0
+    fast, base = read_all(a)["/depth_node/depth"], read_all(tmp_path / "eager")["/depth_node/depth"]
+    assert len(fast) == len(base) == N_FRAMES
+    for (_, mf), (_, mb) in zip(fast, base, strict=True):
+        df, db = depth_msg_to_m(mf), depth_msg_to_m(mb)
+        assert float(np.mean(np.abs(df - db) / db)) < 1e-4
