@@ -286,9 +286,8 @@ class DepthNode(Node):
     def _on_imu(self, msg: Imu) -> None:
         estimator = self._estimator
         self._ingest_imu(msg, estimator)
-        # One executor dispatch costs far more than a sample (~ms against ~50 us in rclpy's
-        # MultiThreadedExecutor): take every IMU message already queued right here, so the IMU path
-        # keeps up at kHz rates next to the networks.
+        # One executor dispatch costs far more than a sample (rclpy's wait-set rebuild per callback):
+        # take every IMU message already queued right here, so the IMU path keeps up at kHz rates.
         for _ in range(IMU_DRAIN_MAX):
             queued = self._take_queued_imu()
             if queued is None:
