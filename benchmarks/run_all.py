@@ -85,6 +85,8 @@ def run_section(sec: Section, quick: bool, device: str, out_dir: Path, timeout: 
     if not (ROOT / "benchmarks" / f"{sec.module}.py").exists():
         return {"section": sec.name, "status": "missing", "module": sec.module}
     args = [a.replace("{out}", str(out_dir)) for a in (sec.quick if quick else sec.args)]
+    if "--out" not in args and "--json" not in args:  # every script's JSON goes to --out-dir
+        args += ["--out", str(out_dir / f"{sec.module.removeprefix('bench_')}.json")]
     if sec.device and device != "cpu":
         args += ["--device", device]
     cmd = [sys.executable, "-m", f"benchmarks.{sec.module}", *args]

@@ -41,3 +41,15 @@ def test_bench_node_short_run_and_summary(tmp_path: Path) -> None:
     assert summary.returncode == 0, summary.stderr[-2000:]
     table = (tmp_path / "summary.md").read_text()
     assert ("cpu 320x96 auto->bf16:jit camera 30 Hz" in table) or ("cpu 320x96 auto->fp32:onnxruntime" in table)
+
+
+def test_run_all_writes_every_json_into_its_out_dir(tmp_path: Path) -> None:
+    """``--out-dir`` holds each section's JSON (a quick run must not overwrite out/bench/)."""
+    default = REPO / "out" / "bench" / "ekf.json"
+    before = default.stat().st_mtime_ns if default.exists() else None
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run_all", "--quick", "--only", "ekf",
+                           "--out-dir", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert json.loads((tmp_path / "ekf.json").read_text())
+    assert (default.stat().st_mtime_ns if default.exists() else None) == before
+    assert "ekf.json" in (tmp_path / "summary.md").read_text()
