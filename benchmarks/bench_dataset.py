@@ -27,12 +27,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from benchmarks.common import write_json as _write_json
 from dynadepth_core.data.bag_reader import BagReader
 from dynadepth_core.data.convert import compressed_to_rgb, image_msg_to_rgb
 from dynadepth_core.data.dataset import BagDataset
 from dynadepth_core.data.schema import DEFAULT_TOPICS
 from dynadepth_core.data.toy_bag import ToyBagSpec, write_toy_bag
+from dynadepth_core.files import write_json_atomic
 
 
 def sequential_decode_fps(bag: Path) -> float:
@@ -117,7 +117,7 @@ def main() -> None:
         loaders = " ".join(f"{r['dataloader_samples_per_s'][str(w)]:>9.1f}" for w in args.workers)
         print(f"{Path(r['bag']).name:<16} {r['index_s']:>8.2f} {r['getitem_samples_per_s']:>9.1f} {loaders} "
               f"{r['sequential_decode_frames_per_s']:>12.1f} {r['ratio_getitem_vs_decode']:>6.2f}")
-    _write_json(args.out, {"out_hw": out_hw, "frames": args.frames, "results": results, "cores": os.cpu_count()})
+    write_json_atomic(args.out, {"out_hw": out_hw, "frames": args.frames, "results": results, "cores": os.cpu_count()})
     print(f"wrote {args.out}")
 
 

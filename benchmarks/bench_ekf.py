@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -25,9 +24,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import write_json as _write_json
+from benchmarks.common import call_times
 from dynadepth_core.conventions import GRAVITY_M_S2
 from dynadepth_core.ekf import ORIGINAL_NOISE, EkfConfig, RecursiveEkf, fuse_interval
+from dynadepth_core.files import write_json_atomic
 from dynadepth_core.imu import ImuInterval, ImuNoise
 
 KITTI_LIKE_NOISE = ImuNoise()  # the defaults of ImuNoise (an RT3003-class IMU)
@@ -54,21 +54,8 @@ def _inputs(batch: int, dtype: torch.dtype, device: str, var_rot: float, var_pos
     }
 
 
-def _sync(device: str) -> None:
-    if device == "cuda":
-        torch.cuda.synchronize()
-
-
 def _median_time(fn: Callable[[], object], repeats: int, device: str) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        _sync(device)
-        t = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append(time.perf_counter() - t)
-    return float(np.median(times))
+    return float(np.median(call_times(fn, repeats, device, warmup=True)))
 
 
 def bench_ekf_step(args: argparse.Namespace) -> dict[str, Any]:
@@ -187,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{row['scenario']:<58}{row['gain_median']:>9.2e}{row['gain_rot_median']:>9.1e}"
               f"{row['gain_trans_median']:>9.1e}"
               f"{row['prior_std_rot_rad']:>11.1e} rad {row['prior_std_pos_m']:>7.1e} m")
-    _write_json(args.out, report)
+    write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
     return 0
 

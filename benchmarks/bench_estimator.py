@@ -30,9 +30,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from benchmarks.common import write_json as _write_json
 from dynadepth_core.estimator import Estimator, EstimatorConfig
 from dynadepth_core.estimator.inference import cpu_has_fast_bf16
+from dynadepth_core.files import write_json_atomic
 from dynadepth_core.imu import SinusoidTrajectory, imu_from_trajectory, sample_stamps_ns
 from dynadepth_core.nets import PoseOutput, preset_config
 
@@ -195,7 +195,7 @@ def main() -> None:
                   f"{r['total']['mean_ms']:7.1f} / {r['total']['p95_ms']:5.1f} {r['fps']:6.1f} "
                   f"{r['speedup_vs_fp32'] or float('nan'):7.2f}")
     run_args = vars(args) | {"out": str(args.out)}
-    _write_json(args.out, {"machine": machine, "imu_ekf": imu, "nets": rows, "args": run_args})
+    write_json_atomic(args.out, {"machine": machine, "imu_ekf": imu, "nets": rows, "args": run_args})
     print(f"\nwrote {args.out}")
 
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import partial
@@ -38,26 +37,14 @@ import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
-from benchmarks.common import write_json as _write_json
+from benchmarks.common import call_times
+from dynadepth_core.files import write_json_atomic
 from dynadepth_core.nets import DynaDepthModel, build_model, preset_config
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize()
 
 
 def best_of(fn: Callable[[], object], repeats: int, device: torch.device) -> float:
     """Best wall time [s] of ``repeats`` calls after one warm-up call."""
-    fn()
-    _sync(device)
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        _sync(device)
-        best = min(best, time.perf_counter() - t)
-    return best
+    return min(call_times(fn, repeats, device, warmup=True))
 
 
 @contextmanager
@@ -227,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['speedup_low_over_fp32']:>10.2f}")
         print("floor = FLOPs per frame / best measured 3x3 conv throughput of that precision")
     report["load_average_1min_end"] = os.getloadavg()[0]
-    _write_json(args.out, report)
+    write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
     return 0
 

@@ -12,7 +12,6 @@ start is printed: the numbers are only comparable at similar load.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 import time
@@ -20,6 +19,7 @@ from pathlib import Path
 
 from dynadepth_core.cli.main import main as cli_main
 from dynadepth_core.data.kitti.converter import ConvertOptions, convert_drive
+from dynadepth_core.files import write_json_atomic
 
 
 def main() -> None:
@@ -93,10 +93,7 @@ def main() -> None:
             f"{r['mb']:>7.1f} {r['mb_per_s']:>7.1f}"
         )
     print(f"sqlite3 / mcap time ratio: {rows[1]['seconds'] / rows[0]['seconds']:.2f}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = args.out.with_suffix(".json.tmp")
-    tmp_out.write_text(json.dumps({"load_average": load, "rows": rows}, indent=2))
-    os.replace(tmp_out, args.out)
+    write_json_atomic(args.out, {"load_average": load, "rows": rows})
 
 
 if __name__ == "__main__":

@@ -24,7 +24,6 @@ fp32 eager; CPU preset >= 25 frames/s.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess
@@ -35,6 +34,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from dynadepth_core.files import write_json_atomic
 
 PRESET_SIZES = {"cpu": (96, 320), "paper": (192, 640)}
 
@@ -221,10 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     out = {"benchmark": "node_end_to_end_dds", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                                                            "processor": platform.processor()},
            "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, "rows": rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(out, indent=2))
-    os.replace(tmp, args.out)
+    write_json_atomic(args.out, out)
     print(f"\nwrote {args.out}")
     return 0
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import write_json as _write_json
+from benchmarks.common import call_times
+from dynadepth_core.files import write_json_atomic
 from dynadepth_core.imu import ImuInterval, ImuNoise, preintegrate_interval
 
 NOISE = ImuNoise()
@@ -40,20 +40,8 @@ def make_batch(intervals: int, samples: int, rate_hz: float = 100.0, seed: int =
     return ImuInterval(stamps.contiguous(), gyro, accel, mask)
 
 
-def _sync(device: str) -> None:
-    if device == "cuda":
-        torch.cuda.synchronize()
-
-
 def _best_of(fn: Callable[[], object], repeats: int, device: str) -> float:
-    times = []
-    for _ in range(repeats):
-        _sync(device)
-        t = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append(time.perf_counter() - t)
-    return min(times)
+    return min(call_times(fn, repeats, device))
 
 
 def bench_preintegration(args: argparse.Namespace) -> dict[str, Any]:
@@ -165,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, data in report.items():
         if name not in ("preintegration", "machine", "torch", "threads") and isinstance(data, dict):
             print(f"{name}: " + ", ".join(f"{k}={v}" for k, v in data.items()))
-    _write_json(args.out, report)
+    write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
     return 0
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import os
 import subprocess
 import tempfile
@@ -31,6 +30,7 @@ import numpy as np
 import torch
 
 from benchmarks.bench_preintegration import NOISE, make_batch
+from dynadepth_core.files import write_json_atomic
 from dynadepth_core.imu import preintegration as after_module
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -138,11 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     print("after/before speed-up: " + ", ".join(
         f"{s} {ratios[f'after_speedup_{s}_wall']:.2f}x wall, {ratios[f'after_speedup_{s}_cpu']:.2f}x cpu"
         for s in ("midpoint", "euler")))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, prefix=args.out.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(report, f, indent=2)
-    os.replace(tmp, args.out)
+    write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
     return 0
 

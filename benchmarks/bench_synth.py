@@ -15,7 +15,6 @@ is printed because other processes on a shared 2-core machine change the numbers
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import tempfile
@@ -26,6 +25,7 @@ from typing import Any
 import torch
 
 from dynadepth_core.data.synthetic.drive import DriveConfig, SyntheticDrive, write_bag
+from dynadepth_core.files import write_json_atomic
 
 TARGET_FPS = 15.0
 
@@ -104,10 +104,7 @@ def main() -> None:
         "torch": torch.__version__,
         "rows": rows,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, args.out)
+    write_json_atomic(args.out, result)
     print(f"wrote {args.out}")
 
 

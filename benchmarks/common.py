@@ -1,17 +1,29 @@
-"""Shared helpers of the benchmark scripts."""
+"""Shared helpers of the benchmark scripts (their JSON goes through ``dynadepth_core.files.write_json_atomic``)."""
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
-from pathlib import Path
+import time
+from collections.abc import Callable
+
+import torch
 
 
-def write_json(path: Path, data: object) -> None:
-    """Write ``data`` as indented JSON atomically (temp file in the same folder + ``os.replace``)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-    os.replace(tmp, path)
+def call_times(fn: Callable[[], object], repeats: int, device: str | torch.device = "cpu",
+               warmup: bool = False) -> list[float]:
+    """Wall seconds of each of ``repeats`` calls of ``fn``; CUDA work is synchronised around every call.
+
+    ``warmup``: one untimed call first (lazy initialisation, oneDNN primitive creation).
+    """
+    cuda = torch.device(device).type == "cuda"
+    if warmup:
+        fn()
+    times = []
+    for _ in range(repeats):
+        if cuda:
+            torch.cuda.synchronize()
+        t = time.perf_counter()
+        fn()
+        if cuda:
+            torch.cuda.synchronize()
+        times.append(time.perf_counter() - t)
+    return times

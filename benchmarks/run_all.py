@@ -25,12 +25,13 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from dynadepth_core.files import write_text_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -70,14 +71,6 @@ SECTIONS: tuple[Section, ...] = (
     Section("kitti2bag", "bench_kitti2bag", (), ("--frames", "10")),
     Section("training", "bench_training", (), ("--steps", "2")),
 )
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def run_section(sec: Section, quick: bool, device: str, out_dir: Path, timeout: float) -> dict[str, Any]:
@@ -344,14 +337,14 @@ def main(argv: list[str] | None = None) -> int:
         chosen = [s for s in SECTIONS if (args.only is None or s.name in args.only) and s.name not in args.skip]
         for sec in chosen:
             records.append(run_section(sec, args.quick, args.device, out_dir, args.timeout))
-        _write_atomic(out_dir / "run_all.json", json.dumps(
+        write_text_atomic(out_dir / "run_all.json", json.dumps(
             {"platform": platform.platform(), "cpu_count": os.cpu_count(), "quick": args.quick,
              "device": args.device, "sections": records}, indent=2))
     rows, table = collect(out_dir)
     status = "".join(f"- {r['section']}: {r['status']}{_status_detail(r)}\n" for r in records)
     md = "# Benchmark summary\n\n" + (f"## Sections run\n\n{status}\n" if status else "") + "## Results\n\n" + table
-    _write_atomic(out_dir / "summary.md", md)
-    _write_atomic(out_dir / "summary.json", json.dumps({"sections": records, "rows": rows}, indent=2, default=str))
+    write_text_atomic(out_dir / "summary.md", md)
+    write_text_atomic(out_dir / "summary.json", json.dumps({"sections": records, "rows": rows}, indent=2, default=str))
     print(md)
     print(f"wrote {out_dir / 'summary.md'} and {out_dir / 'summary.json'}")
     return 1 if any(r["status"] in ("failed", "timeout") for r in records) else 0

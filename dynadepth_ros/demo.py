@@ -106,8 +106,8 @@ def _strip_samples(bag: Path, outputs: NodeOutputs, gt: GroundTruth, count: int 
 
 
 def _pictures(out_dir: Path, bag: Path, outputs: NodeOutputs, gt: GroundTruth) -> list[str]:
-    from dynadepth_core.evaluation.files import write_bytes_atomic
     from dynadepth_core.evaluation.plots import depth_strip, trajectory_topview
+    from dynadepth_core.files import write_bytes_atomic
 
     written: list[str] = []
     samples = _strip_samples(bag, outputs, gt)
@@ -141,7 +141,7 @@ def _fmt(value: Any, spec: str = ".3f") -> str:
 
 def write_report(out_dir: Path, report: dict[str, Any]) -> None:
     """report.json and a short report.md (atomic writes)."""
-    from dynadepth_core.evaluation.files import json_safe, write_json_atomic, write_text_atomic
+    from dynadepth_core.files import json_safe, write_json_atomic, write_text_atomic
 
     write_json_atomic(out_dir / "report.json", json_safe(report))
     s = report["summary"]

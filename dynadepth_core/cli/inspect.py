@@ -9,10 +9,7 @@ Exit status: 0 when every bag is readable and yields at least one training tripl
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
@@ -43,14 +40,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(config/mappings/) or a YAML path; default: detected from the bag's topics")
     parser.add_argument("--intervals", action="store_true", help="print every frame interval, not only rejections")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the reports as JSON")
-
-
-def _write_json_atomic(path: Path, data: object) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=1)
-    os.replace(tmp, path)
 
 
 def _topics_for(
@@ -95,5 +84,7 @@ def run(args: argparse.Namespace) -> int:
         if rep.get("damage") or not rep.get("intervals", {}).get("triplets", {}).get("accepted"):
             status = 1
     if args.json is not None:
-        _write_json_atomic(args.json, reports if len(reports) > 1 else reports[0])
+        from dynadepth_core.files import write_json_atomic
+
+        write_json_atomic(args.json, reports if len(reports) > 1 else reports[0])
     return status

@@ -42,6 +42,7 @@ from torch import nn
 
 from dynadepth_core.estimator.errors import EstimatorError
 from dynadepth_core.estimator.inference import keep_heads_fp32
+from dynadepth_core.files import write_json_atomic
 from dynadepth_core.nets import DynaDepthModel, build_model, preset_config
 
 __all__ = ["BACKENDS", "FrameFns", "make_backend"]
@@ -333,11 +334,7 @@ def main(argv: list[str] | None = None) -> int:
                   + (f"{row.get('parallel_ms', float('nan')):>13.1f}" if args.parallel else ""))
         for name, err in r["errors"].items():
             print(f"{preset:<7}{name:<28} failed: {err}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, prefix=args.out.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(report, f, indent=2)
-    os.replace(tmp, args.out)
+    write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
     return 0
 

@@ -31,8 +31,8 @@ from typing import Any
 import yaml
 
 from dynadepth_core.evaluation.errors import EvaluationError
-from dynadepth_core.evaluation.files import write_json_atomic, write_text_atomic
 from dynadepth_core.evaluation.metrics import DEPTH_KEYS
+from dynadepth_core.files import write_json_atomic, write_text_atomic
 
 __all__ = ["VARIANTS", "AblationOptions", "Variant", "run_ablation", "select_variants", "write_tables"]
 

@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from dynadepth_core.evaluation import plots
-from dynadepth_core.evaluation.files import write_bytes_atomic, write_json_atomic
 from dynadepth_core.evaluation.metrics import DEPTH_KEYS
 from dynadepth_core.evaluation.runner import MOTION_SOURCES, EvalRun
 from dynadepth_core.evaluation.summary import motion_arrays
+from dynadepth_core.files import write_bytes_atomic, write_json_atomic
 
 __all__ = ["read_training_curves", "write_report"]
 

@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 
 from dynadepth_core.evaluation.errors import EvaluationError
-from dynadepth_core.evaluation.files import json_safe, write_json_atomic
 from dynadepth_core.evaluation.metrics import DEPTH_KEYS
 from dynadepth_core.evaluation.pose_metrics import ate, chain_motions, nees_summary, pose_error_vectors, rpe
 from dynadepth_core.evaluation.runner import MOTION_SOURCES, EvalRun
+from dynadepth_core.files import json_safe, write_json_atomic
 
 __all__ = ["MotionArrays", "motion_arrays", "summarize", "write_json_atomic"]
 

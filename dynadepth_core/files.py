@@ -56,6 +56,6 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def write_json_atomic(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
+def write_json_atomic(path: str | os.PathLike[str], data: Any) -> Path:
     """Indented JSON (NaN/inf as null) written atomically."""
     return write_text_atomic(path, json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n")
