@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import os
 import sys
 import threading
 import time
@@ -86,11 +85,9 @@ def resolve_threads(threads: int) -> int:
     """
     if threads > 0:
         return threads
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, cores - 1)
+    from dynadepth_core.estimator.inference import available_cores
+
+    return max(1, available_cores() - 1)
 
 
 def _as_results(out: Any) -> list[EstimatorResult]:

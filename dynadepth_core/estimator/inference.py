@@ -66,6 +66,14 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def available_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask on Linux, else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
 def resolve_parallel_nets(name: str, device: torch.device) -> bool:
     """``auto`` | ``on`` | ``off`` -> run the pose net in a second thread beside the depth net.
 
@@ -77,11 +85,7 @@ def resolve_parallel_nets(name: str, device: torch.device) -> bool:
         return False
     if name == "on":
         return True
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # not Linux
-        cores = os.cpu_count() or 1
-    return 2 * torch.get_num_threads() <= cores
+    return 2 * torch.get_num_threads() <= available_cores()
 
 
 def _auto_backend(model: nn.Module, device: torch.device, dtype: torch.dtype) -> tuple[str, str]:
@@ -262,9 +266,8 @@ class ModelRunner:
             depth_fast, pose_fast = fast
             self._depth_fn = depth_fast
             self._pose_fn = lambda a, b: _pose_output(*pose_fast(a, b))
-        self.parallel = resolve_parallel_nets(parallel_nets, device)
         self._pool: ThreadPoolExecutor | None = None
-        if self.parallel:
+        if resolve_parallel_nets(parallel_nets, device):
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pose_net")
             weakref.finalize(self, self._pool.shutdown, wait=False)
         if backend == "compile":
@@ -273,6 +276,11 @@ class ModelRunner:
                 self._pose_fn = torch.compile(self._pose_fn)
             except Exception as err:  # torch.compile raises many types (missing compiler, ...)
                 raise EstimatorError(f"torch.compile failed ({err}); use backend 'eager'") from err
+
+    @property
+    def parallel(self) -> bool:
+        """True when the pose net runs in a second thread beside the depth net (``parallel_nets``)."""
+        return self._pool is not None
 
     @property
     def precision_name(self) -> str:
