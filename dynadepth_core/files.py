@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["json_safe", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+__all__ = ["json_safe", "read_yaml_mapping", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
 
 
 def _umask() -> int:
@@ -59,3 +59,27 @@ def json_safe(value: Any) -> Any:
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> Path:
     """Indented JSON (NaN/inf as null) written atomically."""
     return write_text_atomic(path, json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n")
+
+
+def read_yaml_mapping(
+    path: str | os.PathLike[str], what: str, error: type[Exception], expect: str = "", empty_ok: bool = True
+) -> dict[str, Any]:
+    """The top-level mapping of the YAML file ``path``; problems raise ``error`` naming ``what`` and the file.
+
+    what: e.g. ``"rig file"``; expect: what the mapping should hold (for the message); empty_ok: an
+    empty file is ``{}`` (else it is an error like any non-mapping).
+    """
+    import yaml
+
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except OSError as err:
+        raise error(f"cannot read {what} {p}: {err.strerror or err}") from err
+    except yaml.YAMLError as err:
+        raise error(f"{what} {p} is not valid YAML: {err}") from err
+    if data is None and empty_ok:
+        return {}
+    if not isinstance(data, dict):
+        raise error(f"{what} {p} must hold a mapping{' ' + expect if expect else ''}, got {type(data).__name__}")
+    return data

@@ -130,17 +130,10 @@ def rig_from_tf(transforms: Sequence[tuple[str, str, np.ndarray]], frames: Frame
 
 def load_rig_yaml(path: str | os.PathLike[str]) -> Rig:
     """Read a rig YAML (format in the module docstring)."""
-    import yaml
+    from dynadepth_core.files import read_yaml_mapping
 
     p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except OSError as err:
-        raise RigError(f"cannot read rig file {p}: {err.strerror}") from err
-    except yaml.YAMLError as err:
-        raise RigError(f"rig file {p} is not valid YAML: {err}") from err
-    if not isinstance(data, dict):
-        raise RigError(f"rig file {p} must hold a mapping with T_cb or T_base_imu + T_base_camera")
+    data = read_yaml_mapping(p, "rig file", RigError, "with T_cb or T_base_imu + T_base_camera", empty_ok=False)
     unknown = set(data) - _RIG_KEYS
     if unknown:
         raise RigError(f"rig file {p}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_RIG_KEYS)}")

@@ -245,15 +245,7 @@ def read_estimator_yaml(path: str | Path) -> dict[str, Any]:
 
     Only reads and type-checks the mapping; :meth:`EstimatorConfig.from_dict` validates the fields.
     """
-    import yaml
+    from dynadepth_core.files import read_yaml_mapping
 
-    p = Path(path)
-    try:
-        loaded = yaml.safe_load(p.read_text()) or {}
-    except OSError as err:
-        raise EstimatorConfigError(f"cannot read the estimator config {p}: {err.strerror or err}") from err
-    except yaml.YAMLError as err:
-        raise EstimatorConfigError(f"{p} is not valid YAML: {err}") from err
-    if not isinstance(loaded, dict):
-        raise EstimatorConfigError(f"{p} must hold a mapping of EstimatorConfig fields (docs/ESTIMATOR.md)")
-    return loaded
+    return read_yaml_mapping(path, "estimator config", EstimatorConfigError,
+                             "of EstimatorConfig fields (docs/ESTIMATOR.md)")

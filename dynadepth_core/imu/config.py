@@ -8,9 +8,8 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from dynadepth_core.errors import ConfigError
+from dynadepth_core.files import read_yaml_mapping
 from dynadepth_core.imu.types import ImuNoise
 
 __all__ = ["imu_noise_from_dict", "load_imu_noise"]
@@ -40,13 +39,5 @@ def imu_noise_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> ImuN
 
 def load_imu_noise(path: str | Path) -> ImuNoise:
     """Read ``path`` (YAML) into :class:`ImuNoise`; raises :class:`ConfigError` with the file name."""
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise ConfigError(f"cannot read IMU noise file {path}: {err.strerror}") from err
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML ({err})") from err
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{path}: expected a mapping of IMU noise densities, got {type(data).__name__}")
+    data = read_yaml_mapping(path, "IMU noise file", ConfigError, "of IMU noise densities", empty_ok=False)
     return imu_noise_from_dict(data, str(path))

@@ -18,6 +18,7 @@ from typing import Any
 
 import yaml
 
+from dynadepth_core.files import read_yaml_mapping
 from dynadepth_core.nets.errors import NetError
 from dynadepth_core.nets.model import PRESETS, ModelConfig, preset_config
 from dynadepth_core.training.errors import TrainConfigError
@@ -293,13 +294,7 @@ def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> TrainConfi
 def load_config(path: str | Path) -> TrainConfig:
     """Read a YAML training config; errors name the file and the key."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise TrainConfigError(f"cannot read training config {path}: {err.strerror}") from err
-    except yaml.YAMLError as err:
-        raise TrainConfigError(f"{path}: not valid YAML ({err})") from err
-    return config_from_dict(data or {}, str(path))
+    return config_from_dict(read_yaml_mapping(path, "training config", TrainConfigError), str(path))
 
 
 def save_config(cfg: TrainConfig, path: str | Path) -> None:

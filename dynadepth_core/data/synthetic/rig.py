@@ -13,10 +13,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from dynadepth_core.data.synthetic.errors import SynthError
 from dynadepth_core.data.synthetic.trajectory import euler_zyx_to_matrix
+from dynadepth_core.files import read_yaml_mapping
 from dynadepth_core.imu.types import ImuNoise
 
 # KITTI raw 2011_09_26 P_rect_02 at 1242 x 375: fx = fy = 721.5377, cx = 609.5593, cy = 172.854.
@@ -87,12 +87,7 @@ def load_rig(path: str | Path | None = None) -> SyntheticRig:
         if path is None:
             return SyntheticRig()
         raise SynthError(f"rig file {p} does not exist: pass an existing YAML (see config/rig_synthetic.yaml)")
-    try:
-        data: Any = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as err:
-        raise SynthError(f"rig file {p} is not valid YAML: {err}") from err
-    if not isinstance(data, dict):
-        raise SynthError(f"rig file {p} must hold a mapping of keys, got {type(data).__name__}")
+    data = read_yaml_mapping(p, "rig file", SynthError, "of keys")
     known = {f.name for f in fields(SyntheticRig)}
     unknown = sorted(set(data) - known)
     if unknown:
