@@ -7,12 +7,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-import rclpy
 from sensor_msgs.msg import CameraInfo, Image, Imu
 from std_msgs.msg import Header
 
 from dynadepth_ros import conversions as conv
 from tests.ros.capture import Captured
+from tests.ros.node_factory import depth_node_factory
 
 W, H = 64, 32
 BASE = ["checkpoint:=random", "input_width:=64", "input_height:=64", "precision:=fp32", "publish.colored:=false"]
@@ -22,26 +22,17 @@ T0_NS = 100_000_000_000
 @pytest.fixture
 def make_node() -> Iterator[Any]:
     """Factory of in-process DepthNodes (own rclpy context each); warnings collected in ``node.warnings``."""
-    made: list[tuple[Any, rclpy.Context]] = []
+    with depth_node_factory(BASE) as make:  # no inference thread: the tests call work_once
 
-    def factory(*params: str) -> Any:
-        from dynadepth_ros.depth_node import DepthNode
+        def factory(*params: str) -> Any:
+            node = make(*params)
+            node.warnings = []
+            node.bad._warn = node.warnings.append
+            node.depth_out = Captured(node.pub_depth)
+            node.odom_out = Captured(node.pub_odom)
+            return node
 
-        context = rclpy.Context()
-        args = ["--ros-args"] + [x for p in (*BASE, *params) for x in ("-p", p)]
-        rclpy.init(args=args, context=context)
-        node = DepthNode(context=context, inference_thread=False)  # the tests call work_once
-        node.warnings = []
-        node.bad._warn = node.warnings.append
-        node.depth_out = Captured(node.pub_depth)
-        node.odom_out = Captured(node.pub_odom)
-        made.append((node, context))
-        return node
-
-    yield factory
-    for node, context in made:
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+        yield factory
 
 
 def K_of(width: int = W, height: int = H, f: float | None = None) -> np.ndarray:

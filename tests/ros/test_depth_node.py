@@ -15,6 +15,7 @@ from std_msgs.msg import Header
 
 from dynadepth_ros import conversions as conv
 from tests.ros.capture import Captured
+from tests.ros.node_factory import depth_node_factory
 
 W, H = 128, 64
 BASE = ["checkpoint:=random", "input_width:=128", "input_height:=64", "precision:=fp32"]
@@ -22,22 +23,8 @@ BASE = ["checkpoint:=random", "input_width:=128", "input_height:=64", "precision
 
 @pytest.fixture
 def make_node() -> Iterator[Any]:
-    made: list[tuple[Any, rclpy.Context]] = []
-
-    def factory(*params: str, inference_thread: bool = False) -> Any:
-        from dynadepth_ros.depth_node import DepthNode
-
-        context = rclpy.Context()
-        args = ["--ros-args"] + [x for p in (*BASE, *params) for x in ("-p", p)]
-        rclpy.init(args=args, context=context)
-        node = DepthNode(context=context, inference_thread=inference_thread)  # default: the tests call work_once
-        made.append((node, context))
-        return node
-
-    yield factory
-    for node, context in made:
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+    with depth_node_factory(BASE) as factory:  # default: no inference thread, the tests call work_once
+        yield factory
 
 
 def _K(width: int = W, height: int = H) -> np.ndarray:
