@@ -4,10 +4,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from dynadepth_core.data.toy_bag import T_BASE_CAMERA, ToyBagSpec, toy_depth, toy_pose
+from dynadepth_core.data.toy_bag import T_BASE_CAMERA, ToyBagSpec, toy_depth, toy_K, toy_pose
 from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult
 
 SPEC = ToyBagSpec(frames=6, width=64, height=32)
+# a lidar 0.3 m above and 0.2 m behind the camera's origin in base_link, axes x forward, z up
+T_BASE_VELO = np.array([[1.0, 0, 0, 0.6], [0, 1.0, 0, 0.0], [0, 0, 1.0, 1.95], [0, 0, 0, 1.0]])
+
+
+def toy_scan(spec: ToyBagSpec) -> np.ndarray:
+    """The toy depth back-projected from its pixel centres into the lidar frame (T_BASE_VELO), (N, 3)."""
+    depth = toy_depth(spec)
+    v, u = np.nonzero(np.isfinite(depth))
+    rays = np.linalg.inv(toy_K(spec.width, spec.height)) @ np.stack([u, v, np.ones_like(u)]).astype(np.float64)
+    x_cam = (rays * depth[v, u]).T
+    t_velo_cam = np.linalg.inv(T_BASE_VELO) @ T_BASE_CAMERA
+    return x_cam @ t_velo_cam[:3, :3].T + t_velo_cam[:3, 3]
 
 
 def _gt_motion(t0_ns: int, t1_ns: int) -> np.ndarray:

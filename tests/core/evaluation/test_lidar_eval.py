@@ -24,21 +24,12 @@ from dynadepth_core.data.toy_bag import T_BASE_CAMERA, ToyBagSpec, toy_depth, to
 from dynadepth_core.evaluation import runner as runner_mod
 from dynadepth_core.evaluation.runner import EvalOptions, run_evaluation
 from dynadepth_core.evaluation.summary import summarize
-from tests.core.evaluation.oracle import OracleEstimator
+from tests.core.evaluation.oracle import T_BASE_VELO, OracleEstimator, toy_scan
 
 SPEC = ToyBagSpec(frames=4, width=64, height=32)
-# lidar 0.3 m above and 0.2 m behind the camera's origin in base_link, axes x forward, z up
-T_BASE_VELO = np.array([[1.0, 0, 0, 0.6], [0, 1.0, 0, 0.0], [0, 0, 1.0, 1.95], [0, 0, 0, 1.0]])
-
-
 def _scan() -> np.ndarray:
-    """The toy depth back-projected from its pixel centres, in the lidar frame, (N, 4)."""
-    depth = toy_depth(SPEC)
-    v, u = np.nonzero(np.isfinite(depth))
-    rays = np.linalg.inv(toy_K(SPEC.width, SPEC.height)) @ np.stack([u, v, np.ones_like(u)]).astype(np.float64)
-    x_cam = (rays * depth[v, u]).T
-    t_velo_cam = np.linalg.inv(T_BASE_VELO) @ T_BASE_CAMERA
-    x_velo = x_cam @ t_velo_cam[:3, :3].T + t_velo_cam[:3, 3]
+    """The toy depth in the lidar frame with intensity 0.5, (N, 4)."""
+    x_velo = toy_scan(SPEC)
     return np.concatenate([x_velo, np.full((len(x_velo), 1), 0.5)], axis=1)
 
 

@@ -12,16 +12,15 @@ from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from scipy.spatial.transform import Rotation
 
-from dynadepth_core.data.toy_bag import T_BASE_CAMERA, toy_depth, toy_image, toy_K, toy_pose
+from dynadepth_core.data.toy_bag import T_BASE_CAMERA, toy_image, toy_K, toy_pose
 from dynadepth_core.evaluation import runner as runner_mod
 from dynadepth_core.evaluation.runner import EvalOptions, run_evaluation
 from dynadepth_core.evaluation.summary import summarize
-from tests.core.evaluation.oracle import SPEC, OracleEstimator
+from tests.core.evaluation.oracle import SPEC, T_BASE_VELO, OracleEstimator, toy_scan
 
 TS = get_typestore(Stores.ROS1_NOETIC)
 # the Noetic store lacks tf2_msgs; kitti2bag bags carry its definition
 TS.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
-T_BASE_VELO = np.array([[1.0, 0, 0, 0.6], [0, 1.0, 0, 0.0], [0, 0, 1.0, 1.95], [0, 0, 0, 1.0]])
 CAMERA = "camera_color_left"
 
 
@@ -46,12 +45,7 @@ def _tf_msg(transforms: list[Any]) -> Any:
 
 
 def _scan() -> np.ndarray:
-    depth = toy_depth(SPEC)
-    v, u = np.nonzero(np.isfinite(depth))
-    rays = np.linalg.inv(toy_K(SPEC.width, SPEC.height)) @ np.stack([u, v, np.ones_like(u)]).astype(np.float64)
-    x_cam = (rays * depth[v, u]).T
-    t_velo_cam = np.linalg.inv(T_BASE_VELO) @ T_BASE_CAMERA
-    return (x_cam @ t_velo_cam[:3, :3].T + t_velo_cam[:3, 3]).astype(np.float32)
+    return toy_scan(SPEC).astype(np.float32)
 
 
 def _cloud(stamp: int) -> Any:
