@@ -60,6 +60,16 @@ def _cores_used(marks: dict[str, tuple[float, float]]) -> float:
     return (c1 - c0) / (t1 - t0) if t1 > t0 else float("nan")
 
 
+def _parse_param(text: str) -> tuple[str, Any]:
+    """``name:=value`` (as ``ros2 run ... -p``) -> (name, value parsed as YAML)."""
+    import yaml
+
+    name, sep, value = text.partition(":=")
+    if not sep or not name:
+        raise SystemExit(f"bench_node: --param {text!r}: use name:=value, e.g. estimator.parallel_nets:=serial")
+    return name, yaml.safe_load(value)
+
+
 def _node_threads(log: str) -> int | None:
     """The node's torch thread count from its start-up line (``threads=N``)."""
     if "threads=" not in log:
@@ -89,6 +99,7 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
         "diagnostics_period_s": 1.0, "threads": args.threads,
         # reliable IMU end to end: a lost sample then means the node did not take it, not a dropped packet
         "qos.imu.reliability": "reliable", "qos.imu.depth": 5000,
+        **dict(_parse_param(p) for p in args.param),
     }
     env = isolated_ros_env(domain)
     os.environ.update({k: v for k, v in env.items() if k.startswith(("ROS_", "RMW_", "AMENT"))})
@@ -199,6 +210,9 @@ def main(argv: list[str] | None = None) -> int:
                         "fp32:eager")
     parser.add_argument("--threads", type=int, default=0,
                         help="the node's torch threads (0 = its auto: cores - 1, at least 1)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="another node parameter for every configuration (repeatable), e.g. "
+                        "estimator.parallel_nets:=serial")
     parser.add_argument("--checkpoint", default="", help="a real checkpoint instead of random weights")
     parser.add_argument("--out", type=Path, default=Path("out/bench/node.json"))
     args = parser.parse_args(argv)

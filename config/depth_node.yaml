@@ -82,7 +82,7 @@ depth_node:
       #   white-noise IMU model leaves out (keeps the fused covariance honest); 0 = off; range 0..100; dynamic
       unmodelled_accel: 1.0
       # run the pose net in a second thread beside the depth net: auto = on for the CPU when it has at least
-      #   twice the torch threads in cores; one of: auto, on, off; dynamic
+      #   twice the torch threads in cores; one of: auto, parallel, serial; dynamic
       parallel_nets: "auto"
       # model preset of checkpoint 'random' (cpu or paper); dynamic
       random_preset: "cpu"

@@ -27,7 +27,7 @@ VgInit = Literal["nets", "static"]
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 BACKENDS = ("auto", "eager", "compile", "jit", "onnxruntime")
-PARALLEL_NETS = ("auto", "on", "off")
+PARALLEL_NETS = ("auto", "parallel", "serial")  # not on/off: YAML and ROS -p would read those as booleans
 VG_INITS = ("nets", "static")
 EKF_BACKENDS = ("numpy", "torch")
 RANDOM_CHECKPOINT = "random"
@@ -54,10 +54,11 @@ class EstimatorConfig:
             ``eager``, ``compile`` (``torch.compile``; needs a C++ compiler on CPU), ``jit``
             (TorchScript trace + freeze; with bf16 the weights are converted once, heads fp32) or
             ``onnxruntime`` (ONNX Runtime CPU, float32; needs ``onnxruntime``). See fast_backends.
-        parallel_nets: ``on``: the pose net runs in a second thread while the depth net runs
+        parallel_nets: ``parallel``: the pose net runs in a second thread while the depth net runs
             (CPU; two nets at once instead of one net on two cores: no OpenMP barrier per op, so
-            it degrades gracefully on a shared machine); ``auto`` (default) = on when the device is
-            the CPU and at least twice torch's intra-op threads cores are available; ``off``.
+            it degrades gracefully on a shared machine); ``auto`` (default) = parallel when the
+            device is the CPU and at least twice torch's intra-op threads cores are available;
+            ``serial``: one after the other.
         channels_last: ``None`` = on for bf16/fp16, off for fp32; or force it.
         input_size: network input ``(H, W)`` in pixels; ``None`` = the checkpoint's.
         depth_at_input_resolution: output depth at the input image's resolution (pixel-aligned

@@ -75,15 +75,15 @@ def available_cores() -> int:
 
 
 def resolve_parallel_nets(name: str, device: torch.device) -> bool:
-    """``auto`` | ``on`` | ``off`` -> run the pose net in a second thread beside the depth net.
+    """``auto`` | ``parallel`` | ``serial`` -> run the pose net in a second thread beside the depth net.
 
     ``auto``: on the CPU when at least twice torch's intra-op threads cores are available (each net
     then has its own cores: 2 cores with 1 torch thread, the node's default on a 2-core machine).
     On CUDA the kernels are queued on one stream anyway: off.
     """
-    if name == "off" or device.type != "cpu":
+    if name == "serial" or device.type != "cpu":
         return False
-    if name == "on":
+    if name == "parallel":
         return True
     return 2 * torch.get_num_threads() <= available_cores()
 
@@ -213,7 +213,7 @@ class ModelRunner:
         dtype: torch.dtype,
         channels_last: bool | None = None,
         backend: str = "eager",
-        parallel_nets: str = "off",
+        parallel_nets: str = "serial",
     ) -> None:
         self.model = model
         self.height, self.width = int(input_size[0]), int(input_size[1])

@@ -75,15 +75,15 @@ def test_parallel_nets_give_the_same_results_and_run_the_pose_net_beside_the_dep
     monkeypatch.setattr(ModelRunner, "pose", recording_pose)
     img = (np.random.default_rng(3).random((48, 128, 3)) * 255).astype(np.uint8)
     outs = {}
-    for mode in ("off", "on"):
+    for mode in ("serial", "parallel"):
         est = Estimator(EstimatorConfig(checkpoint="random", device="cpu", precision="fp32", backend="eager",
                                         parallel_nets=mode, input_size=(64, 128), random_preset="cpu"))
-        assert est.runner.parallel == (mode == "on")
+        assert est.runner.parallel == (mode == "parallel")
         pose_threads.clear()
         outs[mode] = [r for k in range(4) for r in est.feed_image(10**9 + k * 10**8, img, K)]
         assert len(pose_threads) == 3  # one per pair
-        assert all(name.startswith("pose_net") for name in pose_threads) == (mode == "on")
-    for a, b in zip(outs["off"], outs["on"], strict=True):
+        assert all(name.startswith("pose_net") for name in pose_threads) == (mode == "parallel")
+    for a, b in zip(outs["serial"], outs["parallel"], strict=True):
         np.testing.assert_array_equal(a.depth, b.depth)
         np.testing.assert_array_equal(a.T_ck_ck1, b.T_ck_ck1)
         np.testing.assert_array_equal(a.cov_ck_ck1, b.cov_ck_ck1)
@@ -102,8 +102,8 @@ def test_parallel_nets_auto_needs_twice_the_torch_threads_in_cores(monkeypatch: 
     assert resolve_parallel_nets("auto", cpu) is True
     monkeypatch.setattr(torch, "get_num_threads", lambda: 3)
     assert resolve_parallel_nets("auto", cpu) is False
-    assert resolve_parallel_nets("on", cpu) is True and resolve_parallel_nets("off", cpu) is False
-    assert resolve_parallel_nets("on", cuda) is False  # one stream on the GPU anyway
+    assert resolve_parallel_nets("parallel", cpu) is True and resolve_parallel_nets("serial", cpu) is False
+    assert resolve_parallel_nets("parallel", cuda) is False  # one stream on the GPU anyway
     with pytest.raises((EstimatorError, ValueError), match="parallel_nets"):
         EstimatorConfig.from_dict({"parallel_nets": "sometimes"})
 
