@@ -105,6 +105,14 @@ class Estimator:
         return self.runner.precision_name
 
     @property
+    def inference_info(self) -> dict[str, object]:
+        """The inference path in use (device, precision, backend and why, parallel nets, input size)."""
+        runner = self.runner
+        return {"device": str(self.device), "precision": self.precision, "backend": runner.backend,
+                "backend_note": runner.backend_note, "parallel_nets": runner.parallel,
+                "input_size": list(self.input_size)}
+
+    @property
     def stats(self) -> EstimatorStats:
         """A snapshot copy of the diagnostics counters."""
         with self._stats_lock:

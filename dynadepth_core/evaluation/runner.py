@@ -210,11 +210,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
     with BagReader(options.bag) as reader:
         ctx = BagContext(reader, options.topics, options.gt_topic, options.mapping, run.warn)
         estimator = _make_estimator(options, ctx)
-        runner = getattr(estimator, "runner", None)  # None: a stand-in estimator (tests)
-        if runner is not None:
-            run.inference = {"device": str(estimator.device), "precision": estimator.precision,
-                             "backend": runner.backend, "backend_note": runner.backend_note,
-                             "parallel_nets": runner.parallel, "input_size": list(estimator.input_size)}
+        run.inference = estimator.inference_info
         total_frames = ctx.image_count if options.max_frames is None else min(ctx.image_count, options.max_frames)
         keep = _sample_indices(total_frames, options.report_samples)
         samples: dict[int, SampleFrame] = {}

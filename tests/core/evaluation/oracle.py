@@ -36,6 +36,8 @@ class OracleEstimator:
         self.prev: int | None = None
         self.count = 0
 
+    inference_info: dict[str, object] = {}  # no networks
+
     def feed_imu(self, stamp_ns: int, gyro: np.ndarray, accel: np.ndarray) -> None:
         assert gyro.shape == (3,) and accel.shape == (3,)
 
