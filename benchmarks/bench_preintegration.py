@@ -1,4 +1,4 @@
-"""Benchmark: batched preintegration vs a Python loop over GTSAM, plus an EKF-step hook.
+"""Benchmark: batched preintegration vs a Python loop over GTSAM (the EKF step: ``bench_ekf``).
 
 Usage: ``.venv/bin/python -m benchmarks.bench_preintegration [--intervals 10000] [--samples 11]
 [--device cpu|cuda] [--repeats 3] [--gtsam-intervals N] [--out out/bench/preintegration.json]``
@@ -7,7 +7,6 @@ Prints a table and writes JSON (atomically) with the timings and the ratio GTSAM
 Ours: one ``preintegrate_interval`` call on a (B, N) batch (deltas, 9x9 covariance, bias
 Jacobians), float64. GTSAM: ``PreintegratedImuMeasurements`` with ``integrateMeasurement`` per
 sample in a Python loop over the intervals (also computes its covariance and Jacobians).
-The EKF engineer adds their section in :func:`bench_ekf_step` (registered in ``SECTIONS``).
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import call_times
+from benchmarks.common import call_times, gtsam_preintegration_loop
 from dynadepth_core.files import write_json_atomic
 from dynadepth_core.imu import ImuInterval, ImuNoise, preintegrate_interval
 
@@ -64,48 +63,18 @@ def bench_preintegration(args: argparse.Namespace) -> dict[str, Any]:
 
     ours32()
     results["ours_midpoint_float32_s"] = _best_of(ours32, args.repeats, args.device)
-    try:
-        import gtsam
-    except ImportError:
+    n_gtsam = min(args.gtsam_intervals or args.intervals, args.intervals)
+    loop = gtsam_preintegration_loop(batch, args.samples, NOISE, n_gtsam)
+    if loop is None:
         results["gtsam_s"] = None
         results["ratio_gtsam_over_ours_euler"] = None
         return results
-    params = gtsam.PreintegrationParams.MakeSharedU(0.0)
-    params.setGyroscopeCovariance(NOISE.gyro_noise**2 * np.eye(3))
-    params.setAccelerometerCovariance(NOISE.accel_noise**2 * np.eye(3))
-    params.setIntegrationCovariance(np.zeros((3, 3)))
-    bias = gtsam.imuBias.ConstantBias(np.full(3, 1e-3), np.full(3, 1e-3))
-    n_gtsam = min(args.gtsam_intervals or args.intervals, args.intervals)
-    gyro, accel = batch.gyro.numpy(), batch.accel.numpy()
-    dts = batch.dt().numpy()
-
-    def loop() -> None:
-        for b in range(n_gtsam):
-            pim = gtsam.PreintegratedImuMeasurements(params, bias)
-            for i in range(args.samples - 1):
-                pim.integrateMeasurement(accel[b, i], gyro[b, i], dts[b, i])
-            pim.deltaRij(), pim.deltaPij(), pim.deltaVij(), pim.preintMeasCov()
-
     t = _best_of(loop, 1, "cpu") * args.intervals / n_gtsam
     results["gtsam_s"] = t
     results["gtsam_timed_intervals"] = n_gtsam
     results["ratio_gtsam_over_ours_euler"] = t / results["ours_euler_s"]
     results["ratio_gtsam_over_ours_midpoint"] = t / results["ours_midpoint_s"]
     return results
-
-
-def bench_ekf_step(args: argparse.Namespace) -> dict[str, Any] | None:
-    """Hook for the EKF engineer: time one EKF interval step (propagate + update); return a dict
-    of numbers, or None to skip. Left empty by the preintegration benchmark."""
-    return None
-
-
-SECTIONS: dict[str, Callable[[argparse.Namespace], dict[str, Any] | None]] = {
-    "preintegration": bench_preintegration,
-    "ekf_step": bench_ekf_step,
-}
-
-
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -129,11 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         "load_average_1min": os.getloadavg()[0],
         "cpu_count": os.cpu_count(),
     }
-    for name, section in SECTIONS.items():
-        out = section(args)
-        if out is not None:
-            report[name] = out
-    pre = report["preintegration"]
+    pre = report["preintegration"] = bench_preintegration(args)
     print(f"preintegration: {pre['intervals']} intervals x {pre['samples']} samples, device {pre['device']}, "
           f"{report['threads']} torch threads, load average {report['load_average_1min']:.1f} "
           f"on {report['cpu_count']} cores")
@@ -150,9 +115,6 @@ def main(argv: list[str] | None = None) -> int:
     if pre.get("gtsam_s") is not None:
         print(f"ratio GTSAM / ours: euler {pre['ratio_gtsam_over_ours_euler']:.1f}x, "
               f"midpoint {pre['ratio_gtsam_over_ours_midpoint']:.1f}x")
-    for name, data in report.items():
-        if name not in ("preintegration", "machine", "torch", "threads") and isinstance(data, dict):
-            print(f"{name}: " + ", ".join(f"{k}={v}" for k, v in data.items()))
     write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
     return 0

@@ -26,10 +26,10 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-import numpy as np
 import torch
 
 from benchmarks.bench_preintegration import NOISE, make_batch
+from benchmarks.common import gtsam_preintegration_loop
 from dynadepth_core.files import write_json_atomic
 from dynadepth_core.imu import preintegration as after_module
 
@@ -54,29 +54,6 @@ def load_before(rev: str) -> ModuleType:
     return module
 
 
-def gtsam_loop(batch: Any, samples: int) -> Callable[[], None] | None:
-    """A Python loop over GTSAM's preintegration on the same samples, or None without gtsam."""
-    try:
-        import gtsam
-    except ImportError:
-        return None
-    params = gtsam.PreintegrationParams.MakeSharedU(0.0)
-    params.setGyroscopeCovariance(NOISE.gyro_noise**2 * np.eye(3))
-    params.setAccelerometerCovariance(NOISE.accel_noise**2 * np.eye(3))
-    params.setIntegrationCovariance(np.zeros((3, 3)))
-    bias = gtsam.imuBias.ConstantBias(np.full(3, 1e-3), np.full(3, 1e-3))
-    gyro, accel, dts = batch.gyro.numpy(), batch.accel.numpy(), batch.dt().numpy()
-
-    def loop() -> None:
-        for b in range(gyro.shape[0]):
-            pim = gtsam.PreintegratedImuMeasurements(params, bias)
-            for i in range(samples - 1):
-                pim.integrateMeasurement(accel[b, i], gyro[b, i], dts[b, i])
-            pim.deltaRij(), pim.deltaPij(), pim.deltaVij(), pim.preintMeasCov()
-
-    return loop
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--intervals", type=int, default=10_000)
@@ -94,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     for scheme in ("midpoint", "euler"):
         for label, mod in (("before", before), ("after", after_module)):
             cases[f"{label}_{scheme}"] = partial(mod.preintegrate_interval, batch, bg, bg, NOISE, scheme)
-    loop = gtsam_loop(batch, args.samples)
+    loop = gtsam_preintegration_loop(batch, args.samples, NOISE)
     if loop is not None:
         cases["gtsam_loop"] = loop
     # Same numbers before and after (the rewrite must not change results).
