@@ -118,6 +118,7 @@ def run_soak(duration_s: float = 20.0, camera_hz: float = 30.0, imu_hz: float = 
     node = rclpy.create_node("soak_driver", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
+    spin: threading.Thread | None = None
     try:
         if not node_out.wait_for("depth_node started", timeout=start_timeout_s):
             raise RuntimeError(f"depth_node did not start:\n{node_out.text()[-3000:]}")
@@ -216,6 +217,10 @@ def run_soak(duration_s: float = 20.0, camera_hz: float = 30.0, imu_hz: float = 
         res.rss_growth_mb = res.rss_end_mb - res.rss_warm_mb
     finally:
         executor.shutdown()
+        if spin is not None:
+            # Join before destroying the node and the context: a spin thread left running across
+            # rclpy.shutdown was seen busy-looping with the GIL and starving this thread for minutes.
+            spin.join(timeout=10)
         node.destroy_node()
         rclpy.shutdown(context=context)
         if proc.poll() is None:
