@@ -45,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="write /camera/image_raw/compressed instead of raw rgb8 images",
     )
+    parser.add_argument("--no-gnss", action="store_true", help="no /gnss/velocity topic (a robot without GNSS)")
+    parser.add_argument(
+        "--gnss-noise", type=float, default=0.05,
+        help="GNSS velocity white noise per axis [m/s] (default 0.05; plus a 0.03 m/s Gauss-Markov bias)",
+    )
     parser.add_argument("--noise-free-imu", action="store_true", help="exact IMU (no white noise, zero biases)")
     parser.add_argument("--rig", type=Path, default=None, help="rig YAML (default config/rig_synthetic.yaml)")
     parser.add_argument("--supersample", type=int, default=2, help="supersamples per pixel and axis (default 2)")
@@ -56,6 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run `dynadepth synth`."""
     from dynadepth_core.data.synthetic.drive import DriveConfig, Frame, SyntheticDrive, write_bag
+    from dynadepth_core.data.synthetic.gnss import GnssModel
     from dynadepth_core.data.synthetic.rig import load_rig
 
     if args.out.exists() and not args.overwrite:
@@ -73,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         style_index=args.style,
         rig=load_rig(args.rig),
         render_right=args.kitti_raw is not None,  # KITTI layout has image_03 (right camera)
+        gnss=None if args.no_gnss else GnssModel(sigma_white_mps=args.gnss_noise),
     )
     if args.workers < 1:
         raise SynthError(f"--workers {args.workers}: use 1 or more processes")

@@ -22,6 +22,7 @@ from dynadepth_core.data.bag_reader import BagReader, header_stamp_ns
 from dynadepth_core.data.convert import (
     camera_info_K,
     camera_info_size,
+    gnss_velocity_msg_arrays,
     imu_msg_arrays,
     odometry_msg_arrays,
     tf_static_to_transforms,
@@ -59,7 +60,9 @@ class BagStreams:
     image_type the colour stream used; depth_bag_ns (F,) bag time of the GT depth with the same
     stamp (-1 if none); imu_stamps_ns (M,), imu_gyro (M, 3), imu_accel (M, 3) sorted; K (3, 3) and
     K_size (h, w) from the first CameraInfo (None if absent); tf the static transforms;
-    odom_stamps_ns (P,), T_odom_base (P, 4, 4), odom_v_lin (P, 3), odom_v_ang (P, 3) in base axes.
+    odom_stamps_ns (P,), T_odom_base (P, 4, 4), odom_v_lin (P, 3), odom_v_ang (P, 3) in base axes;
+    gnss_stamps_ns (G,), gnss_v (G, 3) [m/s] ENU, gnss_var (G, 3) [(m/s)^2] of the GNSS velocity topic
+    (empty when the bag has none).
     """
 
     path: str
@@ -83,6 +86,9 @@ class BagStreams:
     odom_v_ang: np.ndarray
     damage: str | None = None
     notes: list[str] = field(default_factory=list)
+    gnss_stamps_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    gnss_v: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    gnss_var: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     bag_times_ns: dict[str, np.ndarray] = field(default_factory=dict)
 
 
@@ -131,7 +137,8 @@ def read_streams(
     topics = reader.topics()
     image_topic, image_type = _pick_image_topic(topics, names, reader.name)
     wanted = [image_topic] + [
-        t for t in (names.camera_info, names.imu, names.tf_static, names.gt_depth, names.gt_odom) if t in topics
+        t for t in (names.camera_info, names.imu, names.tf_static, names.gt_depth, names.gt_odom, names.gnss_velocity)
+        if t in topics
     ]
     check_topic_types(topics, {
         image_topic: IMAGE_TYPES + COMPRESSED_TYPES,
@@ -140,11 +147,13 @@ def read_streams(
         names.tf_static: ("TFMessage",),
         names.gt_depth: IMAGE_TYPES,
         names.gt_odom: ("Odometry",),
+        names.gnss_velocity: ("TwistWithCovarianceStamped",),
     }, reader.name)
     frames: list[tuple[int, int]] = []
     depth: dict[int, int] = {}
     imu: list[tuple[int, np.ndarray, np.ndarray]] = []
     odom: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+    gnss: list[tuple[int, np.ndarray, np.ndarray]] = []
     tf: list[tuple[str, str, np.ndarray]] = []
     K: np.ndarray | None = None
     K_size: tuple[int, int] | None = None
@@ -171,6 +180,8 @@ def read_streams(
                 depth[header_stamp_ns(msg, bag_ns)] = bag_ns
             elif topic == names.gt_odom:
                 odom.append(odometry_msg_arrays(msg))
+            elif topic == names.gnss_velocity:
+                gnss.append(gnss_velocity_msg_arrays(msg))
             elif topic == names.camera_info and K is None:
                 K, K_size = camera_info_K(msg), camera_info_size(msg)
             elif topic == names.tf_static:
@@ -187,6 +198,7 @@ def read_streams(
     f_bag = np.array([f[1] for f in frames], dtype=np.int64)
     imu.sort(key=lambda x: x[0])
     odom.sort(key=lambda x: x[0])
+    gnss.sort(key=lambda x: x[0])
     streams = BagStreams(
         path=reader.name,
         topics=topics,
@@ -208,6 +220,9 @@ def read_streams(
         odom_v_lin=np.array([x[2] for x in odom], dtype=np.float64).reshape(-1, 3),
         odom_v_ang=np.array([x[3] for x in odom], dtype=np.float64).reshape(-1, 3),
         damage=damage,
+        gnss_stamps_ns=np.array([x[0] for x in gnss], dtype=np.int64),
+        gnss_v=np.array([x[1] for x in gnss], dtype=np.float64).reshape(-1, 3),
+        gnss_var=np.array([x[2] for x in gnss], dtype=np.float64).reshape(-1, 3),
         bag_times_ns={t: np.sort(np.array(v, dtype=np.int64)) for t, v in bag_times.items()},
     )
     if np.unique(f_stamps).size != f_stamps.size:

@@ -66,6 +66,7 @@ CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 IMU = "sensor_msgs/msg/Imu"
 ODOMETRY = "nav_msgs/msg/Odometry"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+TWIST_COV = "geometry_msgs/msg/TwistWithCovarianceStamped"
 
 _STORES: dict[str, Stores] = {
     "humble": Stores.ROS2_HUMBLE,
@@ -394,6 +395,28 @@ def odometry_msg(
         twist=ts.types["geometry_msgs/msg/TwistWithCovariance"](
             twist=twist, covariance=_cov(twist_cov, 6, "twist_cov")
         ),
+    )
+
+
+def gnss_velocity_msg(
+    stamp_ns: int, frame_id: str, v_enu: Sequence[float] | np.ndarray, cov_diag: Sequence[float] | np.ndarray,
+    typestore: Typestore | None = None,
+) -> Any:
+    """geometry_msgs/TwistWithCovarianceStamped of a GNSS velocity (``/gnss/velocity``, bags/README.md).
+
+    ``v_enu`` (3,) [m/s]: the receiver's velocity in a local East-North-Up frame ``frame_id``
+    (``enu``); ``cov_diag`` (3,) [(m/s)^2]: its per-axis variance. The angular part is unknown: zero
+    twist with variance -1 on its diagonal (the "not measured" convention of REP 145/sensor_msgs).
+    """
+    ts = _ts(typestore)
+    c = np.asarray(cov_diag, dtype=np.float64).reshape(-1)
+    if c.shape != (3,) or not np.all(np.isfinite(c)) or np.any(c <= 0):
+        raise BagError(f"cov_diag must be 3 positive finite variances [(m/s)^2], got {c.tolist()}")
+    cov = np.diag(np.concatenate([c, [-1.0, -1.0, -1.0]])).reshape(36)
+    twist = ts.types["geometry_msgs/msg/Twist"](linear=_vec3(ts, v_enu), angular=_vec3(ts, np.zeros(3)))
+    return ts.types[TWIST_COV](
+        header=_header(ts, stamp_ns, frame_id),
+        twist=ts.types["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov),
     )
 
 

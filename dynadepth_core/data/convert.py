@@ -211,3 +211,16 @@ def odometry_msg_arrays(msg: Any) -> tuple[int, np.ndarray, np.ndarray, np.ndarr
         np.array([lin.x, lin.y, lin.z], dtype=np.float64),
         np.array([ang.x, ang.y, ang.z], dtype=np.float64),
     )
+
+
+def gnss_velocity_msg_arrays(msg: Any) -> tuple[int, np.ndarray, np.ndarray]:
+    """geometry_msgs/TwistWithCovarianceStamped (``/gnss/velocity``) -> ``(stamp_ns, v (3,), var (3,))``.
+
+    ``v`` [m/s] in the message's (ENU) frame; ``var`` [(m/s)^2] the diagonal of the linear block of
+    the covariance (NaN where the message says "unknown": 0 or negative).
+    """
+    lin = msg.twist.twist.linear
+    cov = np.asarray(msg.twist.covariance, dtype=np.float64).reshape(6, 6)
+    var = np.diag(cov)[:3].copy()
+    var[~(var > 0)] = np.nan
+    return header_stamp_ns(msg, 0), np.array([lin.x, lin.y, lin.z], dtype=np.float64), var

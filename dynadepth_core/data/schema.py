@@ -20,6 +20,7 @@ class BagTopics:
     tf_static: str = "/tf_static"
     gt_depth: str = "/ground_truth/depth"
     gt_odom: str = "/ground_truth/odom"
+    gnss_velocity: str = "/gnss/velocity"
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,7 @@ class FrameIds:
     base: str = "base_link"
     imu: str = "imu_link"
     camera: str = "camera_optical_frame"
+    enu: str = "enu"
 
 
 DEFAULT_TOPICS = BagTopics()

@@ -4,8 +4,10 @@ The bag follows the project schema (``bags/README.md``, :mod:`dynadepth_core.dat
 ``/camera/image_raw`` (rgb8) or ``/camera/image_raw/compressed``, ``/camera/camera_info``,
 ``/imu/data`` (``imu_link``, REP 145 covariances, no orientation), ``/tf_static``
 (``base_link -> imu_link`` identity, ``base_link -> camera_optical_frame``), ``/ground_truth/depth``
-(32FC1, NaN invalid, same stamp as the image) and ``/ground_truth/odom`` (``base_link`` in
-``odom`` at every frame stamp, twist in ``base_link`` axes). ``base_link`` *is* the IMU frame.
+(32FC1, NaN invalid, same stamp as the image), ``/ground_truth/odom`` (``base_link`` in
+``odom`` at every frame stamp, twist in ``base_link`` axes) and ``/gnss/velocity`` (a simulated
+receiver's ENU velocity at 10 Hz with white noise + a slowly varying bias, :mod:`.gnss`).
+``base_link`` *is* the IMU frame.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from tqdm import tqdm
 from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
 from dynadepth_core.data.synthetic.degrade import DEGRADATIONS, Degrader
 from dynadepth_core.data.synthetic.errors import SynthError
+from dynadepth_core.data.synthetic.gnss import GnssModel, gnss_times, simulate_gnss_velocity
 from dynadepth_core.data.synthetic.renderer import Renderer
 from dynadepth_core.data.synthetic.rig import SyntheticRig, load_rig
 from dynadepth_core.data.synthetic.trajectory import VehicleTrajectory, pose_matrix
@@ -53,6 +56,7 @@ class DriveConfig:
     render_right: bool = False
     start_ns: int = DEFAULT_START_NS
     rig: SyntheticRig = field(default_factory=load_rig)
+    gnss: GnssModel | None = field(default_factory=GnssModel)  # None: no /gnss/velocity topic
 
     def validate(self) -> None:
         """Raise :class:`SynthError` naming the first bad value."""
@@ -68,6 +72,8 @@ class DriveConfig:
             raise SynthError(f"--imu-rate {self.imu_rate_hz} is below --camera-rate {self.camera_rate_hz}")
         if self.degrade not in DEGRADATIONS:
             raise SynthError(f"--degrade {self.degrade!r}: use one of {', '.join(DEGRADATIONS)}")
+        if self.gnss is not None:
+            self.gnss.validate()
 
 
 @dataclass
@@ -133,6 +139,16 @@ class SyntheticDrive:
                 bias_accel0=rng.normal(0.0, 0.02, 3),
             )
         return samples._replace(stamps_ns=(offs + self.cfg.start_ns).astype(np.int64))
+
+    def gnss(self) -> tuple[np.ndarray, np.ndarray]:
+        """GNSS velocity epochs (G,) int64 ns and measured ENU velocities (G, 3) [m/s] over the IMU span
+        (empty without ``cfg.gnss``); deterministic per seed (:mod:`.gnss`)."""
+        if self.cfg.gnss is None:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+        t = gnss_times(self.cfg.gnss, -IMU_MARGIN_S, self.duration_s + IMU_MARGIN_S)
+        v_true = self.trajectory.state(t).v_w
+        v = simulate_gnss_velocity(v_true, t, self.cfg.gnss, np.random.default_rng([self.cfg.seed, 4242]))
+        return self.cfg.start_ns + np.round(t * 1e9).astype(np.int64), v
 
     def render_frame(self, index: int, stamp_ns: int, t_s: float) -> Frame:
         """Render frame ``index`` (with the configured degradation applied to the RGB only)."""
@@ -232,6 +248,20 @@ def write_bag(
             ),
         )
         imu_i = 0
+        # GNSS velocity (gnss.py): its own epochs, written in time order with the IMU.
+        gnss_ns, gnss_v = drive.gnss()
+        gnss_var = np.full(3, cfg.gnss.variance) if cfg.gnss is not None else np.zeros(3)
+        gnss_i = 0
+
+        def flush_gnss(until_ns: int) -> None:
+            nonlocal gnss_i
+            while gnss_i < gnss_ns.size and gnss_ns[gnss_i] <= until_ns:
+                s = int(gnss_ns[gnss_i])
+                bag.write(
+                    topics.gnss_velocity, bw.TWIST_COV, s,
+                    bw.gnss_velocity_msg(s, frames_ids.enu, gnss_v[gnss_i], gnss_var),
+                )
+                gnss_i += 1
 
         def flush_imu(until_ns: int) -> None:
             nonlocal imu_i
@@ -249,6 +279,7 @@ def write_bag(
 
         for fr in drive.frames(progress=progress, workers=workers):
             flush_imu(fr.stamp_ns)
+            flush_gnss(fr.stamp_ns)
             s = fr.stamp_ns
             cam = frames_ids.camera
             bag.write(topics.camera_info, bw.CAMERA_INFO, s, bw.camera_info_msg(s, cam, drive.K, cfg.width, cfg.height))
@@ -284,6 +315,7 @@ def write_bag(
             if on_frame is not None:
                 on_frame(fr)
         flush_imu(int(imu.stamps_ns[-1]))
+        flush_gnss(int(imu.stamps_ns[-1]))
         counts = dict(bag.counts)
     return counts
 
