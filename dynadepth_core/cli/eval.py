@@ -5,6 +5,10 @@ and scores it against the bag's ground truth (docs/EVALUATION.md):
 
     dynadepth eval --bag bags/synth_val --json out/eval.json --report out/report
     dynadepth eval --checkpoint runs/x/best.pt --bag BAG --degrade illumination --max-frames 200
+
+or over single real images against KITTI depth-benchmark ground truth (:mod:`..evaluation.image_eval`):
+
+    dynadepth eval --image IMG.png|DIR --gt-png GT.png|DIR [--velodyne SCAN.bin|DIR] --calib KITTI_DAY_DIR
 """
 
 from __future__ import annotations
@@ -25,7 +29,21 @@ _TOPIC_OPTIONS = {"image_topic": "image", "camera_info_topic": "camera_info", "i
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options of `dynadepth eval`."""
-    parser.add_argument("--bag", required=True, help="bag to evaluate (rosbag2 directory, .mcap/.db3, or ROS 1 .bag)")
+    parser.add_argument("--bag", default=None, help="bag to evaluate (rosbag2 directory, .mcap/.db3, or ROS 1 .bag)")
+    images = parser.add_argument_group(
+        "single images (instead of --bag): KITTI depth-benchmark ground truth, folders matched by file name")
+    images.add_argument("--image", default=None, metavar="IMG|DIR", help="an image or a folder of images")
+    images.add_argument("--gt-png", default=None, metavar="PNG|DIR",
+                        help="KITTI 16-bit ground-truth depth PNG(s) (metres x 256, 0 = none) of the image(s)")
+    images.add_argument("--velodyne", default=None, metavar="BIN|DIR",
+                        help="raw KITTI Velodyne scan(s) (.bin), projected into the camera with --calib")
+    images.add_argument("--calib", default=None, metavar="DIR",
+                        help="KITTI calibration folder (calib_cam_to_cam.txt, calib_velo_to_cam.txt, "
+                             "calib_imu_to_velo.txt): K = P_rect of --camera scaled to the image")
+    images.add_argument("--camera", default="02", choices=["00", "01", "02", "03"],
+                        help="KITTI camera of the images (default 02, the left colour camera)")
+    images.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
+                        help="camera intrinsics of the image in pixels (instead of --calib's P_rect)")
     parser.add_argument("--checkpoint", default=None,
                         help="model checkpoint (.pt); default: the shipped model; 'random': an untrained model")
     parser.add_argument("--baseline-checkpoint", default=None,
@@ -72,6 +90,17 @@ def _options(args: argparse.Namespace) -> Any:
 
     topics = replace(DEFAULT_TOPICS, **{field: getattr(args, opt) for opt, field in _TOPIC_OPTIONS.items()
                                         if getattr(args, opt)})
+    estimator = _options_estimator(args)
+    return EvalOptions(
+        bag=Path(args.bag), checkpoint=args.checkpoint, baseline_checkpoint=args.baseline_checkpoint,
+        max_frames=args.max_frames, degrade=args.degrade, degrade_seed=args.degrade_seed, gt_topic=args.gt_topic,
+        crop=args.crop, min_depth=args.min_depth, max_depth=args.max_depth, device=args.device, topics=topics,
+        mapping=args.topics,
+        report_samples=args.samples, estimator_options=estimator, progress=not args.no_progress,
+    )
+
+
+def _options_estimator(args: argparse.Namespace) -> dict[str, Any]:
     estimator: dict[str, Any] = {}
     if args.estimator_config:
         from dynadepth_core.estimator.config import read_estimator_yaml
@@ -84,13 +113,42 @@ def _options(args: argparse.Namespace) -> Any:
     for key in ("precision", "backend"):
         if getattr(args, key):
             estimator[key] = getattr(args, key)
-    return EvalOptions(
-        bag=Path(args.bag), checkpoint=args.checkpoint, baseline_checkpoint=args.baseline_checkpoint,
-        max_frames=args.max_frames, degrade=args.degrade, degrade_seed=args.degrade_seed, gt_topic=args.gt_topic,
-        crop=args.crop, min_depth=args.min_depth, max_depth=args.max_depth, device=args.device, topics=topics,
-        mapping=args.topics,
-        report_samples=args.samples, estimator_options=estimator, progress=not args.no_progress,
+    return estimator
+
+
+def _image_options(args: argparse.Namespace) -> Any:
+    from dynadepth_core.evaluation.image_eval import ImageEvalOptions
+
+    bag_only = [flag for flag, value in (("--degrade", args.degrade != "none"), ("--gt-topic", args.gt_topic),
+                                         ("--topics", args.topics), ("--run-dir", args.run_dir)) if value]
+    if bag_only:
+        raise EvaluationError(f"{', '.join(bag_only)} only work with --bag, not with --image")
+    estimator: dict[str, Any] = _options_estimator(args)
+    return ImageEvalOptions(
+        image=Path(args.image), gt_png=None if args.gt_png is None else Path(args.gt_png),
+        velodyne=None if args.velodyne is None else Path(args.velodyne),
+        calib=None if args.calib is None else Path(args.calib),
+        intrinsics=None if args.intrinsics is None else tuple(args.intrinsics), camera=args.camera,
+        checkpoint=args.checkpoint, baseline_checkpoint=args.baseline_checkpoint, crop=args.crop,
+        min_depth=args.min_depth, max_depth=args.max_depth, device=args.device, max_frames=args.max_frames,
+        report_samples=args.samples, estimator_options=estimator,
     )
+
+
+def _print_image_summary(summary: dict[str, Any]) -> None:
+    from dynadepth_core.evaluation.image_eval import depth_rows
+
+    names = {"model": summary["checkpoint"], "baseline": (summary.get("baseline") or {}).get("checkpoint")}
+    print(f"images {summary['frames']}  (crop {summary['depth']['crop']}, "
+          f"{summary['depth']['min_depth_m']} < gt < {summary['depth']['max_depth_m']} m)")
+    for label in ("model", "baseline"):
+        if names[label]:
+            print(f"  {label}: {names[label]}")
+    print("model      gt        mode           abs_rel sq_rel   rmse rmse_log    a1     a2     a3   scale")
+    for label, kind, mode, row in depth_rows(summary):
+        ratio = row["scale_ratio"]
+        scale = f"{ratio['mean']:6.3f}" if mode == "metric" else ""
+        print(f"  {label:<9}{kind:<10}{mode:<14}" + " ".join(f"{row[k]:6.3f}" for k in DEPTH_KEYS) + f" {scale}")
 
 
 def _print_summary(summary: dict[str, Any]) -> None:
@@ -119,6 +177,14 @@ def run(args: argparse.Namespace) -> int:
     for out in (args.json, args.report):
         if out and Path(out).exists() and not args.overwrite:
             raise EvaluationError(f"output {out} exists: choose another path or pass --overwrite")
+    if (args.bag is None) == (args.image is None):
+        raise EvaluationError("give either --bag BAG or --image IMG|DIR (with --gt-png/--velodyne and --calib)")
+    if args.image is not None:
+        return _run_images(args)
+    image_only = [f for f, v in (("--gt-png", args.gt_png), ("--velodyne", args.velodyne), ("--calib", args.calib),
+                                 ("--intrinsics", args.intrinsics)) if v is not None]
+    if image_only:
+        raise EvaluationError(f"{', '.join(image_only)} only work with --image, not with --bag")
 
     evaluation = run_evaluation(_options(args))
     summary = summarize(evaluation)
@@ -127,4 +193,19 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         print(f"wrote {write_report(evaluation, summary, args.report, args.run_dir)}", file=sys.stderr)
     _print_summary(summary)
+    return 0
+
+
+def _run_images(args: argparse.Namespace) -> int:
+    from dynadepth_core.evaluation.image_eval import run_image_evaluation, summarize_images
+    from dynadepth_core.evaluation.report import write_image_report
+    from dynadepth_core.files import write_json_atomic
+
+    evaluation = run_image_evaluation(_image_options(args))
+    summary = summarize_images(evaluation)
+    if args.json:
+        print(f"wrote {write_json_atomic(args.json, summary)}", file=sys.stderr)
+    if args.report:
+        print(f"wrote {write_image_report(evaluation, summary, args.report)}", file=sys.stderr)
+    _print_image_summary(summary)
     return 0

@@ -6,10 +6,13 @@
   ground-truth relative motion of an interval is ``T_ck_ck1 = inv(T_w_ck) T_w_ck1``.
 * :class:`StampMatcher` pairs predictions and ground-truth depth by stamp within a tolerance
   (lidar scans and camera frames are not stamped identically on KITTI), with bounded memory.
+* :func:`read_depth_png` reads a KITTI depth-benchmark ground-truth PNG (16-bit, metres x 256,
+  0 = no measurement; Uhrig et al., 3DV 2017, the devkit's ``depth_read``).
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,7 +21,10 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from dynadepth_core.evaluation.errors import EvaluationError
 
-__all__ = ["GroundTruthTrajectory", "StampMatcher"]
+__all__ = ["KITTI_DEPTH_PNG_SCALE", "GroundTruthTrajectory", "StampMatcher", "read_depth_png"]
+
+KITTI_DEPTH_PNG_SCALE = 256.0
+"""KITTI depth PNGs store ``round(depth_m * 256)`` as uint16; 0 means no measurement."""
 
 
 @dataclass
@@ -124,3 +130,25 @@ def check_gt_available(depth_images: int, odom_poses: int, bag: str) -> None:
             f"bag {bag} has no ground truth: need a depth image or PointCloud2 topic (--gt-topic) and/or "
             "/ground_truth/odom (nav_msgs/Odometry)"
         )
+
+
+def read_depth_png(path: str | os.PathLike[str]) -> np.ndarray:
+    """A KITTI 16-bit depth PNG -> (H, W) float32 depth [m], NaN where the PNG holds 0 (no point).
+
+    ``depth_m = value / 256`` (exact in float32: 16-bit values over a power of two). An 8-bit,
+    colour or unreadable file is refused: it is not the benchmark's ground truth (a visualisation
+    or a wrong path).
+    """
+    import cv2
+
+    raw = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise EvaluationError(f"cannot read depth PNG {path}: check the path (a KITTI 16-bit ground-truth PNG)")
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise EvaluationError(
+            f"{path} is {raw.dtype} with shape {raw.shape}, not a KITTI depth PNG (16-bit, one channel, "
+            "metres x 256): pass the benchmark's groundtruth/velodyne_raw PNG, not a colour visualisation"
+        )
+    depth = raw.astype(np.float32) / np.float32(KITTI_DEPTH_PNG_SCALE)
+    depth[raw == 0] = np.nan
+    return depth

@@ -5,13 +5,21 @@
   per model (the baseline's ratios live at a different scale, e.g. ~30 for monodepth2);
 * :func:`trajectory_topview` - ground truth vs fused vs pose net vs IMU positions, top view;
 * :func:`translation_uncertainty` - per-axis mean |t| and variance of the translation (paper Table 5);
-* :func:`training_curves` - AbsRel and mean ego-motion variance over training (paper Fig. 3).
+* :func:`training_curves` - AbsRel and mean ego-motion variance over training (paper Fig. 3);
+* :func:`panel_grid` - rows of image / depth / error panels (the real-image figure, :mod:`.real_report`).
+
+Depth is drawn with one colour map (:data:`DEPTH_CMAP`, near = light, far = purple, never black)
+on a dark background, with the same scale for prediction and ground truth in a row. Sparse ground
+truth (lidar, the KITTI benchmark PNG) is drawn dilated (:func:`display_depth`: each empty pixel
+next to a point takes the nearest depth of its k x k neighbourhood) so single points stay visible;
+the metrics always use the undilated ground truth.
 """
 
 from __future__ import annotations
 
 import io
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import matplotlib
@@ -20,8 +28,28 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import ListedColormap
 
-__all__ = ["depth_strip", "scale_histogram", "training_curves", "trajectory_topview", "translation_uncertainty"]
+__all__ = [
+    "DEPTH_CMAP",
+    "Panel",
+    "depth_strip",
+    "depth_vmax",
+    "display_depth",
+    "panel_grid",
+    "scale_histogram",
+    "training_curves",
+    "trajectory_topview",
+    "translation_uncertainty",
+]
+
+_BACKGROUND = "#161616"
+DEPTH_CMAP = ListedColormap(plt.get_cmap("magma_r")(np.linspace(0.0, 0.82, 256)), name="depth").with_extremes(
+    bad=_BACKGROUND
+)
+"""magma_r without its black end (far stays visible on the dark background); NaN = background."""
+SPARSE_SHARE = 0.5
+"""A ground truth with fewer valid pixels than this share is sparse and drawn dilated."""
 
 _DPI = 100
 _SOURCE_STYLE = {
@@ -39,41 +67,113 @@ def _png(fig: Any) -> bytes:
     return buf.getvalue()
 
 
+def display_depth(depth: Any, dilate: int | None = None, allow_zero: bool = False) -> np.ma.MaskedArray:
+    """Depth (H, W) metres, NaN/<= 0 invalid, as a masked array for ``imshow``; sparse maps dilated.
+
+    ``dilate``: neighbourhood size k (odd); ``None`` = automatic: 0 for a dense map (share of valid
+    pixels >= :data:`SPARSE_SHARE`), else 3 below 600 px width and 5 above. Measured points keep
+    their value; an empty pixel takes the **nearest** depth of its k x k neighbourhood (a min filter,
+    as a nearer surface hides a farther one). ``allow_zero``: 0 is a value (error maps), not "none".
+    """
+    d = np.asarray(depth, dtype=np.float32)
+    valid = np.isfinite(d) & ((d >= 0) if allow_zero else (d > 0))
+    if dilate is None:
+        dilate = 0 if valid.mean() >= SPARSE_SHARE else (3 if d.shape[-1] < 600 else 5)
+    if dilate > 1 and valid.any():
+        import cv2
+
+        filled = np.where(valid, d, np.inf).astype(np.float32)
+        near = cv2.erode(filled, np.ones((dilate, dilate), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                         borderValue=float("inf"))
+        d = np.where(valid, d, near)
+        valid = np.isfinite(d)
+    return np.ma.masked_array(np.where(valid, d, 0.0), mask=~valid)
+
+
+def depth_vmax(*depths: Any, max_depth: float = 80.0) -> float:
+    """A shared colour-scale top [m]: the 95th percentile of the valid depths rounded up to 5 m, <= max_depth."""
+    values = [np.asarray(d, dtype=np.float64).ravel() for d in depths if d is not None]
+    flat = np.concatenate(values) if values else np.zeros(0)
+    flat = flat[np.isfinite(flat) & (flat > 0)]
+    if not len(flat):
+        return float(max_depth)
+    return float(min(max_depth, max(5.0, np.ceil(np.percentile(flat, 95) / 5.0) * 5.0)))
+
+
+def _depth_panel(fig: Any, ax: Any, depth: Any, vmax: float, dilate: int | None = None) -> None:
+    ax.set_facecolor(_BACKGROUND)
+    im = ax.imshow(display_depth(depth, dilate), cmap=DEPTH_CMAP, vmin=0.0, vmax=vmax, interpolation="nearest")
+    fig.colorbar(im, ax=ax, fraction=0.03, pad=0.01)
+
+
+@dataclass
+class Panel:
+    """One panel of :func:`panel_grid`: ``kind`` image (H, W, 3) uint8, depth (H, W) m, error (H, W) 0-1, or text."""
+
+    title: str
+    kind: str
+    data: Any = None
+    vmax: float | None = None  # depth colour-scale top [m]; None = shared over the row's depth panels
+
+
+def panel_grid(rows: Sequence[Sequence[Panel]], max_depth: float = 80.0, panel_width: float = 4.2) -> bytes:
+    """Rows of panels; the depth panels of one row share one colour scale (:func:`depth_vmax`)."""
+    ncols = max(len(r) for r in rows)
+    aspect = max((np.asarray(p.data).shape[0] / np.asarray(p.data).shape[1] for r in rows for p in r
+                  if p.kind in ("image", "depth", "error") and p.data is not None), default=0.3)
+    fig, axes = plt.subplots(len(rows), ncols, figsize=(panel_width * ncols, panel_width * aspect * len(rows) + 0.6
+                                                        * len(rows)), squeeze=False)
+    for row, panels in zip(axes, rows):
+        vmax = depth_vmax(*[p.data for p in panels if p.kind == "depth"], max_depth=max_depth)
+        for ax, panel in zip(row, panels):
+            if panel.data is None or panel.kind == "text":
+                ax.text(0.5, 0.5, "n/a" if panel.data is None else str(panel.data), ha="center", va="center",
+                        transform=ax.transAxes, fontsize=9, wrap=True)
+            elif panel.kind == "image":
+                ax.imshow(panel.data)
+            elif panel.kind == "depth":
+                _depth_panel(fig, ax, panel.data, vmax if panel.vmax is None else panel.vmax)
+            elif panel.kind == "error":
+                ax.set_facecolor(_BACKGROUND)
+                im = ax.imshow(display_depth(panel.data, allow_zero=True), cmap="inferno", vmin=0.0, vmax=1.0,
+                               interpolation="nearest")
+                fig.colorbar(im, ax=ax, fraction=0.03, pad=0.01)
+            else:
+                raise ValueError(f"unknown panel kind {panel.kind!r}")
+            ax.set_title(panel.title, fontsize=9)
+        for ax in row[len(panels):]:
+            ax.axis("off")
+        for ax in row:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.tight_layout()
+    return _png(fig)
+
+
+def abs_rel_error(pred: Any, gt: Any) -> np.ndarray:
+    """|pred - gt| / gt (H, W) on the valid ground-truth pixels, NaN elsewhere (for an error panel)."""
+    g = np.asarray(gt, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = np.abs(np.asarray(pred, dtype=np.float64) - g) / g
+    err[~(np.isfinite(g) & (g > 0))] = np.nan
+    return np.clip(err, 0.0, 1.0)
+
+
 def depth_strip(samples: Sequence[Any], max_depth: float) -> bytes:
     """Depth strip of the sample frames (``SampleFrame`` with image, pred, gt); shared depth colours.
 
-    The error panel is the absolute relative error ``|pred - gt| / gt`` (metric, unscaled) on the
-    valid ground-truth pixels, clipped at 1.
+    image | prediction | ground truth (dilated when sparse) | absolute relative error ``|pred - gt| / gt``
+    (metric, unscaled) on the valid ground-truth pixels, clipped at 1.
     """
     rows = [s for s in samples if s.pred is not None] or list(samples)
-    fig, axes = plt.subplots(len(rows), 4, figsize=(16, 2.6 * len(rows)), squeeze=False)
-    for row, sample in zip(axes, rows):
-        row[0].imshow(sample.image)
-        row[0].set_title(f"frame {sample.index}")
-        panels = [("prediction [m]", sample.pred), ("ground truth [m]", sample.gt)]
-        for ax, (title, depth) in zip(row[1:3], panels):
-            if depth is None:
-                ax.text(0.5, 0.5, "n/a", ha="center", va="center", transform=ax.transAxes)
-            else:
-                shown = np.ma.masked_invalid(np.asarray(depth, dtype=np.float64))
-                im = ax.imshow(shown, cmap="magma_r", vmin=0.0, vmax=max_depth)
-                fig.colorbar(im, ax=ax, fraction=0.03, pad=0.01)
-            ax.set_title(title)
-        ax = row[3]
-        if sample.pred is not None and sample.gt is not None:
-            gt = np.asarray(sample.gt, dtype=np.float64)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                err = np.abs(np.asarray(sample.pred, dtype=np.float64) - gt) / gt
-            err[~(np.isfinite(gt) & (gt > 0))] = np.nan
-            im = ax.imshow(np.ma.masked_invalid(err), cmap="inferno", vmin=0.0, vmax=1.0)
-            fig.colorbar(im, ax=ax, fraction=0.03, pad=0.01)
-        else:
-            ax.text(0.5, 0.5, "n/a", ha="center", va="center", transform=ax.transAxes)
-        ax.set_title("abs. rel. error")
-        for a in row:
-            a.set_xticks([])
-            a.set_yticks([])
-    return _png(fig)
+    grid = []
+    for sample in rows:
+        err = None if sample.pred is None or sample.gt is None else abs_rel_error(sample.pred, sample.gt)
+        grid.append([Panel(f"frame {sample.index}", "image", sample.image),
+                     Panel("prediction [m]", "depth", sample.pred),
+                     Panel("ground truth [m]", "depth", sample.gt),
+                     Panel("abs. rel. error", "error", err)])
+    return panel_grid(grid, max_depth)
 
 
 def scale_histogram(ratios: Mapping[str, Sequence[float]]) -> bytes:

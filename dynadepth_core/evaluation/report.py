@@ -5,6 +5,10 @@ PNGs are written beside it too (``depth_strip.png``, ``scale_ratio_hist.png``,
 ``trajectory_topview.png``, ``translation_uncertainty.png``, ``training_curves.png`` when a run
 directory is given) together with ``eval.json``. Every file is written atomically.
 
+:func:`write_image_report` is the report of ``dynadepth eval --image`` (single real images with
+KITTI ground truth, :mod:`.image_eval`): the depth table per model and ground-truth kind, and a
+strip image | prediction(s) | benchmark PNG | projected scan | error.
+
 Training curves (paper Fig. 3) come from the trainer's CSV log in ``--run-dir``: any ``*.csv`` in
 it (or one level below) with a step/epoch column, an AbsRel column (a name containing
 ``abs_rel``, validation preferred) and a mean ego-motion variance column (a name containing
@@ -27,7 +31,7 @@ from dynadepth_core.evaluation.runner import MOTION_SOURCES, EvalRun
 from dynadepth_core.evaluation.summary import motion_arrays
 from dynadepth_core.files import write_bytes_atomic, write_json_atomic
 
-__all__ = ["read_training_curves", "write_report"]
+__all__ = ["image_strip", "read_training_curves", "write_image_report", "write_report"]
 
 _X_COLUMNS = ("step", "global_step", "iteration", "iter", "epoch")
 _LABELS = {"abs_rel": "AbsRel", "sq_rel": "SqRel", "rmse": "RMSE", "rmse_log": "RMSE_log",
@@ -211,3 +215,88 @@ def write_report(run: EvalRun, summary: dict[str, Any], out_dir: str | os.PathLi
     write_bytes_atomic(index, _html(summary, figures, curves).encode("utf-8"))
     return index
 
+
+
+_GT_TITLES = {"png": "KITTI ground truth (PNG) [m]", "velodyne": "raw Velodyne scan [m]"}
+
+
+def _shown_scaled(pred: Any, gt: dict[str, Any]) -> tuple[Any, str]:
+    """A prediction far from metric (scale ratio outside 0.5-2, e.g. a vision-only model) is shown
+    median-scaled to the ground truth, so it is visible on the shared colour scale."""
+    import numpy as np
+
+    if not gt:
+        return pred, ""
+    g = next(iter(gt.values()))
+    valid = np.isfinite(g) & (g > 0) & np.isfinite(pred) & (pred > 0)
+    if not valid.any():
+        return pred, ""
+    ratio = float(np.median(g[valid]) / np.median(pred[valid]))
+    if 0.5 <= ratio <= 2.0:
+        return pred, ""
+    return pred * ratio, f" (x{ratio:.1f}: median-scaled)"
+
+
+def image_strip(samples: list[Any], max_depth: float, names: tuple[str, str] = ("model", "baseline")) -> bytes:
+    """Per image two rows: image | prediction | baseline (if any); each ground truth | abs. rel. error.
+
+    All depth panels of one image share one colour scale; ground truth is dilated (sparse).
+    """
+    grid = []
+    for sample in samples:
+        base, note = (None, "") if sample.baseline is None else _shown_scaled(sample.baseline, sample.gt)
+        vmax = plots.depth_vmax(sample.pred, *sample.gt.values(), max_depth=max_depth)
+        top = [plots.Panel(str(sample.name), "image", sample.image),
+               plots.Panel(f"{names[0]} [m]", "depth", sample.pred, vmax)]
+        if base is not None:
+            top.append(plots.Panel(f"{names[1]} [m]{note}", "depth", base, vmax))
+        bottom = [plots.Panel(_GT_TITLES.get(kind, kind), "depth", gt, vmax) for kind, gt in sample.gt.items()]
+        if sample.gt:
+            kind, gt = next(iter(sample.gt.items()))
+            bottom.append(plots.Panel(f"abs. rel. error vs {kind} ({names[0]}, metric)", "error",
+                                      plots.abs_rel_error(sample.pred, gt)))
+        grid += [top, bottom] if bottom else [top]
+    return plots.panel_grid(grid, max_depth)
+
+
+def write_image_report(run: Any, summary: dict[str, Any], out_dir: str | os.PathLike[str]) -> Path:
+    """The report of an image run (:class:`~.image_eval.ImageEvalRun`) into ``out_dir``; returns the HTML path."""
+    from dynadepth_core.evaluation.image_eval import depth_rows
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figures: dict[str, bytes] = {}
+    if run.samples:
+        figures["depth_strip.png"] = image_strip(run.samples, run.options.max_depth)
+    names = {"model": summary.get("checkpoint"), "baseline": (summary.get("baseline") or {}).get("checkpoint")}
+    rows = [[f"{label}: {Path(str(names[label])).name}", kind, mode.replace("_", "-"),
+             row["scale_ratio"]["mean"] if mode == "metric" else None, *[row[k] for k in DEPTH_KEYS]]
+            for label, kind, mode, row in depth_rows(summary)]
+    depth = summary["depth"]
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>DynaDepth evaluation: images</title><style>",
+        "body{font-family:sans-serif;max-width:1400px;margin:auto;padding:1em}"
+        "table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}"
+        "th{background:#eee}img{max-width:100%}code{background:#f4f4f4}",
+        "</style></head><body><h1>DynaDepth evaluation: single images</h1>",
+        f"<p>{summary['frames']} image(s) from <code>{html.escape(str(summary.get('image')))}</code>; checkpoint "
+        f"<code>{html.escape(str(names['model']))}</code>"
+        + (f", compared with <code>{html.escape(str(names['baseline']))}</code>" if names["baseline"] else "")
+        + f". Crop {html.escape(str(depth['crop']))}, {depth['min_depth_m']} &lt; gt &lt; {depth['max_depth_m']} m; "
+        "scale = mean per-image median(gt)/median(pred).</p>",
+        _table(["model", "ground truth", "mode", "scale", *[_LABELS[k] for k in DEPTH_KEYS]], rows),
+    ]
+    for name, data in figures.items():
+        b64 = base64.b64encode(data).decode("ascii")
+        parts.append(f"<h3>image | prediction(s) | ground truth (sparse points dilated, same colour scale) | "
+                     f"error</h3><img src='data:image/png;base64,{b64}' alt='{html.escape(name)}'>")
+    if summary.get("warnings"):
+        parts.append("<h2>Warnings</h2><ul>" + "".join(f"<li>{html.escape(w)}</li>" for w in summary["warnings"])
+                     + "</ul>")
+    parts.append("</body></html>\n")
+    for name, data in figures.items():
+        write_bytes_atomic(out / name, data)
+    write_json_atomic(out / "eval.json", summary)
+    index = out / "index.html"
+    write_bytes_atomic(index, "".join(parts).encode("utf-8"))
+    return index

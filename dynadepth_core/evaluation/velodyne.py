@@ -10,17 +10,22 @@ Differences from monodepth2, on purpose: pixel indices are 0-based with pixel ce
 coordinates (``round(u)``; monodepth2 subtracts 1 after rounding because the KITTI devkit is
 1-based MATLAB), points are kept by ``z_cam > 0`` rather than ``x_velo >= 0``, and invalid pixels
 are NaN (our depth-image convention) rather than 0.
+
+:func:`read_velodyne_bin` reads a raw KITTI scan file (``velodyne_points/data/*.bin``) for
+``dynadepth eval --image ... --velodyne SCAN.bin`` (:mod:`.image_eval`).
 """
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from dynadepth_core.evaluation.errors import EvaluationError
 
-__all__ = ["pointcloud2_xyz", "project_velodyne"]
+__all__ = ["pointcloud2_xyz", "project_velodyne", "read_velodyne_bin"]
 
 _MIN_Z_M = 1e-3
 
@@ -62,6 +67,21 @@ def project_velodyne(
         np.minimum.at(depth, (v[inside], u[inside]), x_cam[inside, 2])
     depth[~np.isfinite(depth)] = np.nan
     return depth.astype(np.float32)
+
+
+def read_velodyne_bin(path: str | os.PathLike[str]) -> np.ndarray:
+    """A KITTI Velodyne scan file -> (N, 4) float32 x, y, z [m] (lidar frame), reflectance."""
+    from dynadepth_core.data.kitti.velodyne import read_scan
+
+    scan = read_scan(Path(path))
+    if scan is None:
+        raise EvaluationError(
+            f"cannot read lidar scan {path}: need a KITTI velodyne .bin (float32 x, y, z, reflectance; "
+            "size a multiple of 16 bytes)"
+        )
+    if not len(scan):
+        raise EvaluationError(f"lidar scan {path} is empty: no ground truth in it")
+    return scan
 
 
 _POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
