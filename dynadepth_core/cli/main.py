@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, str] = {
     "synth": "render a synthetic camera+IMU drive into a rosbag2 bag (and optionally KITTI raw layout)",
     "inspect": "summarise a bag: topics, rates, IMU coverage and what training would accept",
     "kitti2bag": "convert a KITTI raw drive (synced images + 100 Hz extract OXTS) into a rosbag2 bag",
+    "euroc2bag": "convert a EuRoC/ASL folder (mav0: cameras, 200 Hz IMU, ground truth) into a rosbag2 bag",
     "train": "train the DynaDepth depth/pose networks from bags (CPU, GPU, torchrun for many)",
     "eval": "evaluate depth, scale and ego-motion (with covariance) on a bag with ground truth",
     "replay": "run the node's estimator offline on a bag and write its output topics into a bag",
