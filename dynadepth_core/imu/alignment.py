@@ -1,0 +1,389 @@
+"""Visual-inertial linear alignment: per-frame velocity, gravity and metric scale from a clip.
+
+The idea is VINS-Mono's initialisation (Qin, Li, Shen, TRO 2018, Sec. V-B) and Martinelli's closed
+form (IJCV 2014): over a window of N frame intervals the up-to-scale visual motion and the IMU
+preintegration of the same intervals determine, by least squares, the IMU velocity at every frame,
+gravity and the scale. Written here from the maths, in our frames (DESIGN.md sections 4-5).
+
+Per interval k (frames c_k -> c_k+1), with ``R_k = R_{c_k c_k+1}``, the visual translation
+``p̄_k`` (``metric = s p̄``), ``G_k = R_{c_k c_0}`` and ``v_k`` the IMU velocity at t_k in c_k axes,
+DESIGN.md section 5 (paper Eq. 4-5) and the velocity delta give (all in c_k axes)
+
+    s p̄_k = c_k + v_k dt - 1/2 G_k g dt^2,      c_k = R_cb alpha_k - (R_k - I) p_cb
+    R_cb beta_k = R_k v_k+1 - v_k + G_k g dt
+
+with ``g`` gravity (pointing up) in c_0 axes.
+
+**Errors in variables.** The noisy quantity is the visual translation. Multiplying by
+``lam = 1/s`` and solving for ``u_k = lam v_k``, ``h = lam g`` keeps ``p̄_k`` alone on the left:
+
+    p̄_k = lam c_k + u_k dt - 1/2 G_k h dt^2                (visual noise Gamma_p,k)
+    0   = lam R_cb beta_k - R_k u_k+1 + u_k - G_k h dt     (IMU noise lam^2 R_cb Sigma_beta R_bc)
+
+which is *linear* in ``x = [u_0..u_N, h, lam]`` and regresses the visual positions on the nearly
+noise-free IMU terms. The usual form ``s p̄ = ...`` regresses the IMU on noisy positions: the noise
+sits in the regressor of ``s`` and the least-squares scale is attenuated toward 0 (the collapse
+measured in issue #18). Each interval's 6 residuals are whitened with their propagated covariance
+(the pose net's translation covariance, its rotation covariance through the lever arm, and the
+preintegration covariance of ``alpha``, ``beta``).
+
+**Gravity on the sphere.** The linear solution's ``g = h / lam`` is then refined with
+``|g| = gravity_norm``: Gauss-Newton on ``(u, lam, dtheta)`` with ``g = gravity_norm n(dtheta)``,
+``n`` perturbed in the 2-D tangent plane of the current direction (VINS-Mono refines the same two
+degrees of freedom).
+
+**Rotations.** ``R_k`` and ``G_k`` come from the gyro (``R_cb delta_R R_bc``, default
+``rotations="imu"``: far more accurate than a pose net over a clip) or from the visual rotations
+(``"visual"``; then their covariance enters the weights through the lever arm). Gyro biases are
+not estimated: pass bias-corrected preintegration.
+
+**Covariance and conditioning.** ``cov = (A^T W A)^-1 * f`` with ``f = chi^2 / dof`` (and ``f >= 1``
+when ``pose_cov`` is given: never more confident than the stated covariances); velocity and scale
+covariances are mapped through ``v = u / lam``, ``s = 1 / lam``. ``condition`` is the excitation of
+the scale+gravity block: the square root of the smallest eigenvalue of the (residual-scaled)
+information of ``[ds/s, dtheta_1, dtheta_2]`` after eliminating the velocities (Schur complement),
+i.e. ``1 / condition`` is the worst-case 1-sigma of a combination of relative scale and gravity
+direction [rad]. With ``fix_scale`` only the gravity direction enters. ``ok`` requires
+``condition >= min_condition`` (default 10: scale known to better than 10 %, gravity to ~6 deg), a
+positive scale and finite numbers; constant velocity makes the scale exactly unobservable
+(``u, h, lam`` proportional to ``v, g, 1`` fit any scale) and gives ``ok=False``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynadepth_core.imu.errors import ImuError
+from dynadepth_core.imu.types import ImuNoise
+
+__all__ = ["AlignmentResult", "align_visual_inertial"]
+
+GRAVITY_NORM = 9.80665
+DEFAULT_REL_TRANS_STD = 0.02  # without pose_cov: visual translation 1-sigma = 2 % of the step (+1 mm)
+DEFAULT_ROT_STD = 1e-3  # rad, without pose_cov (only used with rotations="visual")
+
+
+@dataclass(frozen=True)
+class AlignmentResult:
+    """Result of :func:`align_visual_inertial` (numpy float64).
+
+    scale: metric = scale * visual (exactly ``fix_scale`` when given).
+    g_c0 (3,): gravity in c_0 axes, pointing up, norm ``gravity_norm`` [m/s^2].
+    v_ck (N+1, 3): IMU velocity at frame k in c_k axes [m/s] (as ``imu.motion.camera_centric_motion``).
+    cov_v_ck (N+1, 3, 3): its covariance [(m/s)^2]; scale_std: 1-sigma of ``scale`` (0 when fixed).
+    cov_g_c0 (3, 3): covariance of ``g_c0`` (rank 2: tangent to the sphere).
+    condition: excitation of the scale+gravity block (module docstring; larger is better).
+    residual_rms: RMS of the whitened residuals (about 1 when the covariances are right).
+    scale_linear, g_norm_linear: the linear (pre-sphere) solution's scale and ``|g|`` (diagnostics).
+    ok: False when ill-conditioned or inconsistent; reason: why ('' when ok).
+    """
+
+    scale: float
+    g_c0: np.ndarray
+    v_ck: np.ndarray
+    cov_v_ck: np.ndarray
+    scale_std: float
+    condition: float
+    residual_rms: float
+    ok: bool
+    reason: str
+    cov_g_c0: np.ndarray
+    scale_linear: float
+    g_norm_linear: float
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _tangent_basis(n: np.ndarray) -> np.ndarray:
+    """(3, 2) orthonormal basis of the plane orthogonal to the unit vector ``n``."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    b1 = np.cross(n, a)
+    b1 /= np.linalg.norm(b1)
+    return np.stack([b1, np.cross(n, b1)], axis=1)
+
+
+def _check(name: str, x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.shape != shape:
+        raise ImuError(f"align_visual_inertial: {name} must have shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ImuError(f"align_visual_inertial: {name} contains NaN/inf; drop those intervals first")
+    return arr
+
+
+def _default_imu_cov(dt: np.ndarray, noise: ImuNoise) -> np.ndarray:
+    """(N, 6, 6) covariance of [alpha, beta] from white accelerometer noise over each interval."""
+    q = noise.accel_noise**2
+    out = np.zeros((dt.shape[0], 6, 6))
+    eye = np.eye(3)
+    for k, t in enumerate(dt):
+        out[k, :3, :3] = q * t**3 / 3.0 * eye
+        out[k, :3, 3:] = out[k, 3:, :3] = q * t**2 / 2.0 * eye
+        out[k, 3:, 3:] = q * t * eye
+    return out
+
+
+class _Problem:
+    """Residual model of the module docstring; unknowns ``[u_0..u_N (3 each), h|dtheta, lam]``."""
+
+    def __init__(self, p_vis: np.ndarray, c: np.ndarray, d: np.ndarray, R: np.ndarray, G: np.ndarray,
+                 dt: np.ndarray, whiten: np.ndarray) -> None:
+        self.p_vis, self.c, self.d, self.R, self.G, self.dt, self.whiten = p_vis, c, d, R, G, dt, whiten
+        self.n = dt.shape[0]
+
+    def system(self, lam: float, g_part: np.ndarray, sphere: np.ndarray | None,
+               fix_lam: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Whitened Jacobian ``A`` and residual ``r`` (model minus measurement).
+
+        Linear mode (``sphere`` None): the gravity unknown is ``h`` (3); the model is linear and ``r``
+        is evaluated at ``u = 0, h = 0`` (and ``lam = 0`` when it is free), so ``A x = -r`` solves it.
+        Sphere mode: ``sphere`` (3, 2) is ``gravity_norm`` times a tangent basis at ``g_part`` (the
+        current gravity), the gravity unknown is ``dtheta`` (2, rad) and ``h = lam g``; ``r`` is
+        not filled (use :func:`_residual`).
+        """
+        n = self.n
+        nu = 3 * (n + 1)
+        ng = 3 if sphere is None else 2
+        ncol = nu + ng + (0 if fix_lam else 1)
+        A = np.zeros((n, 6, ncol))
+        r = np.zeros((n, 6))
+        dt = self.dt[:, None, None]
+        ks = np.arange(n)
+        for j in range(3):  # u_k and u_k+1 columns, three components each
+            A[ks, j, 3 * ks + j] = self.dt
+            A[ks, 3 + j, 3 * ks + j] = -1.0
+            A[ks, 3:6, 3 * ks + 3 + j] = self.R[:, :, j]
+        Gg = self.G if sphere is None else self.G @ sphere * lam  # (n, 3, ng)
+        A[:, 0:3, nu:nu + ng] = -0.5 * dt * dt * Gg
+        A[:, 3:6, nu:nu + ng] = dt * Gg
+        if fix_lam:
+            r[:, 0:3] = lam * self.c - self.p_vis
+            r[:, 3:6] = -lam * self.d
+        else:
+            Gg0 = np.zeros((n, 3)) if sphere is None else np.einsum("nij,j->ni", self.G, g_part)
+            A[:, 0:3, -1] = self.c - 0.5 * self.dt[:, None] ** 2 * Gg0
+            A[:, 3:6, -1] = -self.d + self.dt[:, None] * Gg0
+            r[:, 0:3] = -self.p_vis
+        A = np.einsum("nij,njc->nic", self.whiten, A).reshape(6 * n, ncol)
+        r = np.einsum("nij,nj->ni", self.whiten, r).reshape(6 * n)
+        return A, r
+
+
+def _solve(A: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Least-squares ``A x = -r`` (min-norm when rank deficient)."""
+    return np.linalg.lstsq(A, -r, rcond=None)[0]
+
+
+def _inverse_psd(M: np.ndarray) -> tuple[np.ndarray, float]:
+    """Inverse of a symmetric PSD matrix (huge in near-null directions) and its smallest eigenvalue."""
+    w, V = np.linalg.eigh(0.5 * (M + M.T))
+    floor = max(float(w.max()), 1e-300) * 1e-14
+    return (V / np.maximum(w, floor)) @ V.T, float(w.min())
+
+
+def align_visual_inertial(
+    R_ck_ck1: np.ndarray,
+    p_ck_ck1: np.ndarray,
+    delta_R: np.ndarray,
+    alpha: np.ndarray,
+    beta: np.ndarray,
+    dt: np.ndarray,
+    T_cb: np.ndarray,
+    pose_cov: np.ndarray | None = None,
+    fix_scale: float | None = None,
+    gravity_norm: float = GRAVITY_NORM,
+    min_condition: float = 10.0,
+    imu_cov: np.ndarray | None = None,
+    imu_noise: ImuNoise | None = None,
+    rotations: str = "imu",
+    iterations: int = 8,
+) -> AlignmentResult:
+    """Solve velocities, gravity and scale of a clip of N intervals (module docstring).
+
+    Args:
+        R_ck_ck1 (N,3,3), p_ck_ck1 (N,3): visual relative poses of c_k+1 in c_k (translation up to
+            scale: metric = scale * p_ck_ck1).
+        delta_R (N,3,3), alpha (N,3), beta (N,3), dt (N,) [s]: preintegration of each interval
+            (``imu.preintegrate_interval``; body frame, biases removed).
+        T_cb (4,4): IMU -> camera extrinsics.
+        pose_cov (N,6,6) | None: covariance of ``[Log R, p]`` of the visual poses [rad^2, m^2 in
+            visual units]; None: 2 % of the step (+1 mm) on translation, 1 mrad on rotation.
+        fix_scale: known scale (e.g. 1.0 for a metric pose net); None estimates it.
+        gravity_norm [m/s^2]; min_condition: ``ok`` threshold on ``condition``.
+        imu_cov (N,9,9) | None: ``Preintegration.cov`` ([dphi, dalpha, dbeta]); None: white
+            accelerometer noise of ``imu_noise`` (default ``ImuNoise()``).
+        rotations: ``"imu"`` (gyro, default) or ``"visual"`` for ``R_k`` and the chain ``G_k``.
+        iterations: Gauss-Newton iterations of the refinement on the gravity sphere.
+    """
+    if not (isinstance(dt, np.ndarray) or hasattr(dt, "__len__")):
+        raise ImuError("align_visual_inertial: dt must be an array (N,) of interval lengths [s]")
+    dt = np.asarray(dt, dtype=np.float64).reshape(-1)
+    n = dt.shape[0]
+    if n < 2:
+        raise ImuError(f"align_visual_inertial needs at least 2 intervals (3 frames), got {n}")
+    if not (np.isfinite(dt).all() and (dt > 0).all()):
+        raise ImuError("align_visual_inertial: every dt must be a positive finite interval length [s]")
+    R_vis = _check("R_ck_ck1", R_ck_ck1, (n, 3, 3))
+    p_vis = _check("p_ck_ck1", p_ck_ck1, (n, 3))
+    dR = _check("delta_R", delta_R, (n, 3, 3))
+    alpha = _check("alpha", alpha, (n, 3))
+    beta = _check("beta", beta, (n, 3))
+    T_cb = _check("T_cb", T_cb, (4, 4))
+    if rotations not in ("imu", "visual"):
+        raise ImuError(f"align_visual_inertial: rotations must be 'imu' or 'visual', got {rotations!r}")
+    if fix_scale is not None and not (math.isfinite(fix_scale) and fix_scale > 0):
+        raise ImuError(f"align_visual_inertial: fix_scale must be a positive scale, got {fix_scale}")
+    R_cb, p_cb = T_cb[:3, :3], T_cb[:3, 3]
+    R_bc = R_cb.T
+    R = R_vis if rotations == "visual" else R_cb @ dR @ R_bc
+    G = np.empty((n, 3, 3))  # R_{c_k c_0}
+    R_c0_ck = np.eye(3)
+    for k in range(n):
+        G[k] = R_c0_ck.T
+        R_c0_ck = R_c0_ck @ R[k]
+    c = np.einsum("ij,nj->ni", R_cb, alpha) - np.einsum("nij,j->ni", R - np.eye(3), p_cb)
+    d = np.einsum("ij,nj->ni", R_cb, beta)
+
+    # Covariances of the 6 residuals of each interval (visual units; IMU terms scaled by lam^2 below).
+    if pose_cov is None:
+        step = np.linalg.norm(p_vis, axis=1)
+        sig = DEFAULT_REL_TRANS_STD * step + 1e-3 * max(float(step.mean()), 1e-6)
+        cov_vis = np.zeros((n, 6, 6))
+        cov_vis[:, :3, :3] = DEFAULT_ROT_STD**2 * np.eye(3)
+        cov_vis[:, 3:, 3:] = (sig**2)[:, None, None] * np.eye(3)
+    else:
+        cov_vis = _check("pose_cov", pose_cov, (n, 6, 6))
+    if imu_cov is None:
+        cov_ab = _default_imu_cov(dt, imu_noise or ImuNoise())
+    else:
+        cov_ab = _check("imu_cov", imu_cov, (n, 9, 9))[:, 3:, 3:]
+    Rcb6 = np.zeros((6, 6))
+    Rcb6[:3, :3] = Rcb6[3:, 3:] = R_cb
+
+    def whitening(lam: float) -> np.ndarray:
+        S = lam * lam * np.einsum("ij,njk,lk->nil", Rcb6, cov_ab, Rcb6)
+        S[:, :3, :3] += cov_vis[:, 3:, 3:]
+        if rotations == "visual":
+            # lever arm: -(R_k - I) p_cb with R_k -> R_k Exp(dtheta) moves by R_k [p_cb]x dtheta
+            J = lam * R @ _skew(p_cb)
+            S[:, :3, :3] += J @ cov_vis[:, :3, :3] @ J.transpose(0, 2, 1)
+        S = 0.5 * (S + S.transpose(0, 2, 1)) + 1e-18 * np.eye(6)
+        try:
+            L = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError as err:
+            raise ImuError(
+                "align_visual_inertial: an interval has a non positive-definite covariance; "
+                "pass symmetric positive-definite pose_cov (N, 6, 6) / imu_cov (N, 9, 9)"
+            ) from err
+        return np.linalg.inv(L)
+
+    fix_lam = fix_scale is not None
+    lam = 1.0 / fix_scale if fix_scale is not None else 1.0
+    # 1) Linear solution (h free); one reweighting with the estimated lam for the IMU weights.
+    prob = _Problem(p_vis, c, d, R, G, dt, whitening(lam))
+    nu = 3 * (n + 1)
+    for _ in range(2):
+        A, r = prob.system(lam, np.zeros(3), None, fix_lam)
+        x = _solve(A, r)
+        if not fix_lam and x[-1] > 0:
+            lam = float(x[-1])
+            prob.whiten = whitening(lam)
+    h = x[nu:nu + 3]
+    lam_lin = lam if fix_lam else float(x[-1])
+    scale_linear = 1.0 / lam_lin if lam_lin != 0 else float("inf")
+    g_lin = h / lam_lin if lam_lin > 0 else h
+    g_norm_linear = float(np.linalg.norm(g_lin))
+    reasons: list[str] = []
+    if not fix_lam and not lam_lin > 0:
+        reasons.append(f"linear scale solution is not positive (1/scale = {lam_lin:.3g}): no usable excitation")
+        lam = 1.0
+    g = g_lin / g_norm_linear * gravity_norm if g_norm_linear > 1e-9 else np.array([0.0, -gravity_norm, 0.0])
+    u = x[:nu].reshape(n + 1, 3)
+
+    # 2) Gauss-Newton on the sphere |g| = gravity_norm.
+    for _ in range(iterations):
+        B = _tangent_basis(g / gravity_norm)
+        A, _ = prob.system(lam, g, gravity_norm * B, fix_lam)
+        step = _solve(A, _residual(prob, u, g, lam))
+        du, dth = step[:nu], step[nu:nu + 2]
+        u = u + du.reshape(n + 1, 3)
+        if not fix_lam:
+            lam_new = lam + float(step[-1])
+            if lam_new <= 0:
+                reasons.append("scale refinement left the positive half-line: scale unobservable")
+                break
+            lam = lam_new
+        g_new = g + gravity_norm * (B @ dth)  # dtheta in rad (the Jacobian used gravity_norm * B)
+        g = g_new / np.linalg.norm(g_new) * gravity_norm
+        prob.whiten = whitening(lam)
+        if np.abs(step).max() < 1e-12 * (1.0 + np.abs(u).max()):
+            break
+
+    # 3) Covariance at the solution (sphere parametrisation).
+    B = _tangent_basis(g / gravity_norm)
+    A, _ = prob.system(lam, g, gravity_norm * B, fix_lam)
+    res = _residual(prob, u, g, lam)
+    dof = max(A.shape[0] - A.shape[1], 1)
+    chi2 = float(res @ res)
+    factor = chi2 / dof
+    if pose_cov is not None:
+        factor = max(factor, 1.0)
+    M = A.T @ A
+    cov, _ = _inverse_psd(M)
+    cov = cov * factor
+    v = u / lam
+    cov_v = np.empty((n + 1, 3, 3))
+    for k in range(n + 1):
+        J = np.zeros((3, A.shape[1]))
+        J[:, 3 * k:3 * k + 3] = np.eye(3) / lam
+        if not fix_lam:
+            J[:, -1] = -u[k] / (lam * lam)
+        cov_v[k] = J @ cov @ J.T
+    Jg = np.zeros((3, A.shape[1]))
+    Jg[:, nu:nu + 2] = gravity_norm * B
+    cov_g = Jg @ cov @ Jg.T
+    scale = 1.0 / lam
+    scale_std = 0.0 if fix_lam else math.sqrt(max(float(cov[-1, -1]), 0.0)) / (lam * lam)
+
+    # Excitation: information of [dtheta (2), dlam/lam] after eliminating the velocities.
+    info = M / factor
+    Muu, Mub, Mbb = info[:nu, :nu], info[:nu, nu:], info[nu:, nu:]
+    Muu_inv, _ = _inverse_psd(Muu)
+    schur = Mbb - Mub.T @ Muu_inv @ Mub
+    if not fix_lam:
+        D = np.ones(schur.shape[0])
+        D[-1] = lam  # coordinates d(lam)/lam = -ds/s (relative scale): information D I D
+        schur = schur * np.outer(D, D)
+    w = np.linalg.eigvalsh(0.5 * (schur + schur.T))
+    condition = math.sqrt(max(float(w.min()), 0.0))
+
+    finite = all(np.isfinite(a).all() for a in (v, cov_v, g, cov_g)) and math.isfinite(scale)
+    if not finite:
+        reasons.append("non-finite solution")
+    if condition < min_condition:
+        what = "scale and gravity" if not fix_lam else "gravity"
+        reasons.append(
+            f"ill-conditioned: condition {condition:.3g} < min_condition {min_condition:g} (worst 1-sigma of "
+            f"{what} {1.0 / max(condition, 1e-300):.3g}; not enough excitation, e.g. constant velocity makes "
+            "the scale unobservable): use a longer window, more motion, or fix_scale"
+        )
+    return AlignmentResult(
+        scale=float(scale), g_c0=g, v_ck=v, cov_v_ck=0.5 * (cov_v + cov_v.transpose(0, 2, 1)),
+        scale_std=float(scale_std), condition=float(condition),
+        residual_rms=math.sqrt(chi2 / max(res.shape[0], 1)), ok=not reasons, reason="; ".join(reasons),
+        cov_g_c0=0.5 * (cov_g + cov_g.T), scale_linear=float(scale_linear), g_norm_linear=g_norm_linear,
+    )
+
+
+def _residual(prob: _Problem, u: np.ndarray, g: np.ndarray, lam: float) -> np.ndarray:
+    """Whitened residuals (6N,) at velocities ``u = lam v`` (N+1,3), gravity ``g`` (3,), ``lam``."""
+    dt = prob.dt[:, None]
+    Gg = lam * np.einsum("nij,j->ni", prob.G, g)
+    e_a = lam * prob.c + u[:-1] * dt - 0.5 * dt * dt * Gg - prob.p_vis
+    e_b = np.einsum("nij,nj->ni", prob.R, u[1:]) - u[:-1] + dt * Gg - lam * prob.d
+    return np.einsum("nij,nj->ni", prob.whiten, np.concatenate([e_a, e_b], 1)).reshape(-1)
