@@ -38,6 +38,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="scene style index 0-3 (downtown, suburb, old_town, industrial); default by seed",
     )
+    parser.add_argument(
+        "--world",
+        choices=("default", "randomized", "heldout"),
+        default="default",
+        help="world family: default (the four styles), randomized (domain-randomized city with turns, "
+        "for training) or heldout (settings never drawn by randomized, for testing); docs/SYNTHETIC.md",
+    )
+    parser.add_argument(
+        "--motion",
+        choices=("vehicle",),
+        default="vehicle",
+        help="ego motion: vehicle (the world's drive)",
+    )
     parser.add_argument("--kitti-raw", type=Path, default=None, help="also write the drive in KITTI raw layout here")
     parser.add_argument(
         "--compressed",
@@ -77,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
         noise_free_imu=args.noise_free_imu,
         supersample=args.supersample,
         style_index=args.style,
+        world=args.world,
+        motion=args.motion,
         rig=load_rig(args.rig),
         render_right=args.kitti_raw is not None,  # KITTI layout has image_03 (right camera)
         gnss=None if args.no_gnss else GnssModel(sigma_white_mps=args.gnss_noise),

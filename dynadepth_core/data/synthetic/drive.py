@@ -16,6 +16,7 @@ import multiprocessing as mp
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -31,6 +32,9 @@ from dynadepth_core.data.synthetic.trajectory import VehicleTrajectory, pose_mat
 from dynadepth_core.data.synthetic.world import Scene, ego_lane, generate_scene, style_for_seed
 from dynadepth_core.imu.simulate import ImuSamples, imu_from_trajectory
 from dynadepth_core.imu.types import TrajectoryState
+
+if TYPE_CHECKING:
+    from dynadepth_core.data.synthetic.sensor import SensorModel
 
 DEFAULT_START_NS = 1_317_000_000_000_000_000
 """Stamp of the first frame: 2011-09-26 01:20:00 UTC, a KITTI-raw-like date [ns since the epoch]."""
@@ -56,6 +60,8 @@ class DriveConfig:
     render_right: bool = False
     start_ns: int = DEFAULT_START_NS
     rig: SyntheticRig = field(default_factory=load_rig)
+    world: str = "default"  # default | randomized | heldout (randomize.py, docs/SYNTHETIC.md)
+    motion: str = "vehicle"  # vehicle (the world's drive) | handheld (EuRoC-like 6-DoF)
     gnss: GnssModel | None = field(default_factory=GnssModel)  # None: no /gnss/velocity topic
 
     def validate(self) -> None:
@@ -72,6 +78,12 @@ class DriveConfig:
             raise SynthError(f"--imu-rate {self.imu_rate_hz} is below --camera-rate {self.camera_rate_hz}")
         if self.degrade not in DEGRADATIONS:
             raise SynthError(f"--degrade {self.degrade!r}: use one of {', '.join(DEGRADATIONS)}")
+        from dynadepth_core.data.synthetic.randomize import MOTIONS, WORLDS
+
+        if self.world not in WORLDS:
+            raise SynthError(f"--world {self.world!r}: use one of {', '.join(WORLDS)}")
+        if self.motion not in MOTIONS:
+            raise SynthError(f"--motion {self.motion!r}: use one of {', '.join(MOTIONS)}")
         if self.gnss is not None:
             self.gnss.validate()
 
@@ -98,6 +110,12 @@ class SyntheticDrive:
         cfg.validate()
         self.cfg = cfg
         self.duration_s = (cfg.frames - 1) / cfg.camera_rate_hz
+        self.sensor: SensorModel | None = None
+        if cfg.world != "default" or cfg.motion != "vehicle":
+            from dynadepth_core.data.synthetic.city import build_randomized
+
+            build_randomized(self, cfg, self.duration_s + 2 * IMU_MARGIN_S)
+            return
         style = style_for_seed(cfg.seed, cfg.style_index)
         lane_y, max_lat = ego_lane(style)
         self.trajectory = VehicleTrajectory(
@@ -155,10 +173,14 @@ class SyntheticDrive:
         state = self.trajectory.state(np.array([t_s]))
         T_wb = pose_matrix(state, 0)
         rgb, depth = self.renderer.render(T_wb @ self.T_bc, t_s)
+        if self.sensor is not None:  # the randomized worlds' camera model
+            rgb = self.sensor.apply(index, rgb)
         rgb8 = self.degrader.apply(index, rgb)
         right = None
         if self.cfg.render_right:
             rgb_r, _ = self.renderer.render(T_wb @ self.cfg.rig.T_b_cright(), t_s)
+            if self.sensor is not None:
+                rgb_r = self.sensor.apply(index + 1_000_000, rgb_r)
             right = self.degrader.apply(index, rgb_r)
         return Frame(index, int(stamp_ns), float(t_s), rgb8, depth.astype(np.float32), T_wb, state, right)
 

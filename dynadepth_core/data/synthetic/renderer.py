@@ -130,6 +130,55 @@ def _hit_spheres(o: torch.Tensor, d: torch.Tensor, geom: torch.Tensor) -> tuple[
 _HITTERS = {KIND_BOX: _hit_boxes, KIND_CYL: _hit_cylinders, KIND_SPH: _hit_spheres}
 
 
+def _shadow_boxes(q: torch.Tensor, s: torch.Tensor, geom: torch.Tensor) -> torch.Tensor:
+    """Does the ray ``q + t s`` (t > 0) from each point ``q (M, 3)`` hit any box (N, 6)? -> (M,) bool."""
+    t_near = t_far = None
+    for a in range(3):
+        sa = float(s[a])
+        if abs(sa) < 1e-9:
+            sa = 1e-9
+        inv = 1.0 / sa
+        lo = (geom[:, 2 * a] - q[:, a : a + 1]) * inv
+        hi = (geom[:, 2 * a + 1] - q[:, a : a + 1]) * inv
+        mn, mx = (lo, hi) if inv > 0 else (hi, lo)
+        t_near = mn if t_near is None else torch.maximum(t_near, mn)
+        t_far = mx if t_far is None else torch.minimum(t_far, mx)
+    assert t_near is not None and t_far is not None
+    return ((t_near <= t_far) & (t_far > 0)).any(1)
+
+
+def _shadow_cylinders(q: torch.Tensor, s: torch.Tensor, geom: torch.Tensor) -> torch.Tensor:
+    """Shadow-ray test against vertical cylinders ``[cx, cy, r, zmin, zmax]`` -> (M,) bool."""
+    sx, sy, sz = float(s[0]), float(s[1]), max(float(s[2]), 1e-6)
+    a = max(sx * sx + sy * sy, 1e-12)
+    ox = q[:, 0:1] - geom[:, 0]
+    oy = q[:, 1:2] - geom[:, 1]
+    b = sx * ox + sy * oy
+    c = ox * ox + oy * oy - geom[:, 2] ** 2
+    disc = b * b - a * c
+    root = torch.sqrt(disc.clamp(min=0.0))
+    t0, t1 = (-b - root) / a, (-b + root) / a
+    z0 = (geom[:, 3] - q[:, 2:3]) / sz
+    z1 = (geom[:, 4] - q[:, 2:3]) / sz
+    lo = torch.maximum(torch.maximum(t0, z0), torch.zeros_like(t0))
+    hi = torch.minimum(t1, z1)
+    return ((disc > 0) & (lo <= hi)).any(1)
+
+
+def _shadow_spheres(q: torch.Tensor, s: torch.Tensor, geom: torch.Tensor) -> torch.Tensor:
+    """Shadow-ray test against spheres ``[cx, cy, cz, r]`` (unit ``s``) -> (M,) bool."""
+    ox = q[:, 0:1] - geom[:, 0]
+    oy = q[:, 1:2] - geom[:, 1]
+    oz = q[:, 2:3] - geom[:, 2]
+    b = float(s[0]) * ox + float(s[1]) * oy + float(s[2]) * oz
+    c = ox * ox + oy * oy + oz * oz - geom[:, 3] ** 2
+    disc = b * b - c
+    return ((disc > 0) & (-b + torch.sqrt(disc.clamp(min=0.0)) > 0)).any(1)
+
+
+_SHADOW_HITTERS = {KIND_BOX: _shadow_boxes, KIND_CYL: _shadow_cylinders, KIND_SPH: _shadow_spheres}
+
+
 class Renderer:
     """Render RGB + GT depth of a scene from camera poses (adaptive supersampling).
 
@@ -180,6 +229,74 @@ class Renderer:
         self.strip = max(1, min(strip_px, width))
         self.n_strips = (width + self.strip - 1) // self.strip
         self.shader = Shader(scene)
+        self._occluders: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        look = scene.look
+        if look is not None and look.shadows:
+            self._setup_shadows(np.asarray(look.sun_dir, dtype=np.float64))
+
+    # ------------------------------------------------------------------ cast shadows (randomized worlds)
+    def _setup_shadows(self, sun: np.ndarray) -> None:
+        """Static occluders per kind (no sidewalk slabs, nothing moving) and the xy boxes of the
+        ground regions they can shade: the footprint swept away from the sun down to z = 0."""
+        from dynadepth_core.data.synthetic.world import SIDEWALK
+
+        sun = sun / np.linalg.norm(sun)
+        self.sun_t = torch.tensor(sun, dtype=torch.float32)
+        shift = -sun[:2] / max(sun[2], 0.05)  # xy shift of a shadow per metre of height
+        for kind, ps in (
+            (KIND_BOX, self.scene.boxes),
+            (KIND_CYL, self.scene.cylinders),
+            (KIND_SPH, self.scene.spheres),
+        ):
+            if len(ps) == 0:
+                continue
+            keep = ps.vel_x == 0
+            if kind == KIND_BOX:
+                keep &= ps.material != SIDEWALK
+            idx = torch.nonzero(keep).squeeze(1)
+            if idx.numel() == 0:
+                continue
+            g = ps.geom.index_select(0, idx)
+            zmax = g[:, 5] if kind == KIND_BOX else (g[:, 4] if kind == KIND_CYL else g[:, 2] + g[:, 3])
+            fp = _xy_aabb(kind, g)
+            dx, dy = float(shift[0]) * zmax, float(shift[1]) * zmax
+            aabb = torch.stack(
+                (
+                    torch.minimum(fp[:, 0], fp[:, 0] + dx),
+                    torch.maximum(fp[:, 1], fp[:, 1] + dx),
+                    torch.minimum(fp[:, 2], fp[:, 2] + dy),
+                    torch.maximum(fp[:, 3], fp[:, 3] + dy),
+                ),
+                1,
+            )
+            self._occluders[kind] = (g, aabb)
+
+    def _sun_visibility(
+        self, p: torch.Tensor, n: torch.Tensor, strip: torch.Tensor, masks: dict[int, torch.Tensor]
+    ) -> torch.Tensor:
+        """1 where the sun ray from surface points ``p (M, 3)`` (normals ``n``) is free, else 0 (M,).
+        ``strip (M,)``: the culling strip of each point; ``masks``: (S, N) occluder candidates."""
+        s = self.sun_t
+        out = torch.ones(p.shape[0])
+        q = p + 0.02 * n
+        order = torch.sort(strip, stable=True).indices
+        counts = torch.bincount(strip, minlength=self.n_strips).tolist()
+        start = 0
+        for j, cnt in enumerate(counts):
+            if cnt == 0:
+                continue
+            sel = order[start : start + cnt]
+            start += cnt
+            qs = q.index_select(0, sel)
+            blocked = torch.zeros(cnt, dtype=torch.bool)
+            for kind, (g_all, _) in self._occluders.items():
+                cand = torch.nonzero(masks[kind][j]).squeeze(1)
+                if cand.numel() == 0:
+                    continue
+                g = g_all.index_select(0, cand)
+                blocked |= _SHADOW_HITTERS[kind](qs, s, g)
+            out[sel] = (~blocked).float()
+        return out
 
     def primitives_at(self, t_s: float) -> dict[int, PrimitiveSet]:
         """Primitive sets with moving ones advanced to time ``t_s`` [s]."""
@@ -197,6 +314,25 @@ class Renderer:
                 geom[:, 1] += dx
             out[kind] = PrimitiveSet(geom, ps.material, ps.color, ps.param, ps.vel_x)
         return out
+
+    def _shadow_masks(self, R_wc: torch.Tensor, o: torch.Tensor, heading: float) -> dict[int, torch.Tensor]:
+        """(S, N) occluders whose shadow region meets each strip's wedge (conservative)."""
+        az_lo, az_hi = self._wedges(R_wc, heading)
+        return {
+            k: _wedge_cull(aabb, o, heading, az_lo, az_hi, self.max_dist) for k, (_, aabb) in self._occluders.items()
+        }
+
+    def _wedges(self, R_wc: torch.Tensor, heading: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """Azimuth bounds (S,) each of the strips' wedges relative to ``heading``."""
+        c0 = torch.arange(self.n_strips, dtype=torch.float64) * self.strip - 0.5
+        c1 = torch.clamp(c0 + self.strip, max=self.width - 0.5)
+        xs = torch.stack((c0, c0, c1, c1), 1)
+        ys = torch.tensor([-0.5, self.height - 0.5, -0.5, self.height - 0.5], dtype=torch.float64).expand_as(xs)
+        corners_c = torch.stack(((xs - self.cx) / self.fx, (ys - self.cy) / self.fy, torch.ones_like(xs)), -1)
+        corners = corners_c.to(torch.float32) @ R_wc.T  # (S, 4, 3)
+        ch, sh = float(np.cos(heading)), float(np.sin(heading))
+        az = torch.atan2(-corners[..., 0] * sh + corners[..., 1] * ch, corners[..., 0] * ch + corners[..., 1] * sh)
+        return az.amin(1) - 1e-4, az.amax(1) + 1e-4
 
     def _strip_masks(
         self, R_wc: torch.Tensor, o: torch.Tensor, heading: float, prims: dict[int, PrimitiveSet]
@@ -268,6 +404,9 @@ class Renderer:
         prims = self.primitives_at(t_s)
         heading = float(np.arctan2(T[1, 2], T[0, 2]))  # the optical axis projected on xy
         masks = self._strip_masks(R_wc, o, heading, prims)
+        if self._occluders:
+            sh_masks = self._shadow_masks(R_wc, o, heading)
+            self.shader.shadow_fn = lambda p_, n_, s_: self._sun_visibility(p_, n_, s_, sh_masks)
         # Pass 1: pixel centres, strip by strip.
         cols = [(j * self.strip, min((j + 1) * self.strip, W)) for j in range(self.n_strips)]
         res = self._cast_groups(o, [(j, d[:, a:b].reshape(-1, 3)) for j, (a, b) in enumerate(cols)], masks, prims)
@@ -289,12 +428,13 @@ class Renderer:
         e_idx = torch.nonzero(edge.reshape(-1)).squeeze(1)
         e_col = e_idx % W
         off = self.sub_c @ R_wc.T  # (S, 3)
-        groups, order = [], []
+        groups, order, strip_ids = [], [], []
         for j, (a, b) in enumerate(cols):
             sel = e_idx[(e_col >= a) & (e_col < b)]
             if sel.numel():
                 groups.append((j, _no_zero((d_flat.index_select(0, sel)[:, None, :] + off[None]).reshape(-1, 3))))
                 order.append(sel)
+                strip_ids.append(torch.full((sel.numel() * S,), j, dtype=torch.int64))
         res2 = self._cast_groups(o, groups, masks, prims)
         if order:
             e_sorted = torch.cat(order)
@@ -322,10 +462,14 @@ class Renderer:
         # Shade interior pixels once (pixel footprint) and silhouette supersamples (sub-pixel footprint).
         interior = torch.nonzero(~edge.reshape(-1)).squeeze(1)
         rgb = torch.empty(H * W, 3)
-        c_int = self.shader.shade(_take(centre, interior), d_flat.index_select(0, interior), o, prims, self.fx)
+        strip_int = (interior % W) // self.strip if self._occluders else None
+        c_int = self.shader.shade(
+            _take(centre, interior), d_flat.index_select(0, interior), o, prims, self.fx, strip_int
+        )
         rgb.index_copy_(0, interior, c_int)
         if e_sorted.numel():
-            c_sub = self.shader.shade(sub, d2, o, prims, self.fx * self.ss)
+            strip_sub = torch.cat(strip_ids) if self._occluders else None
+            c_sub = self.shader.shade(sub, d2, o, prims, self.fx * self.ss, strip_sub)
             rgb.index_copy_(0, e_sorted, c_sub.view(-1, S, 3).mean(1))
         # Depth: the centre ray's z-depth where the whole pixel sees one face.
         depth = centre.t.clone()

@@ -20,7 +20,9 @@ from dynadepth_core.data.synthetic.world import (
     CAR_BODY,
     CAR_GLASS,
     FACADE,
+    FENCE,
     FOLIAGE,
+    HEDGE,
     KERB,
     PARKING_LANE_M,
     POLE,
@@ -30,6 +32,7 @@ from dynadepth_core.data.synthetic.world import (
     SIGN,
     TRUNK,
     TYRE,
+    WALL,
     PrimitiveSet,
     Scene,
 )
@@ -42,7 +45,7 @@ MaterialFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, t
 
 _KIND_GROUND, _KIND_BOX, _KIND_CYL, _KIND_SPH = 1, 2, 3, 4
 _UP = torch.tensor([[0.0, 0.0, 1.0]])
-N_MATERIALS = 13
+N_MATERIALS = 16
 _FACE_NORMALS = torch.tensor(
     [[-1.0, 0, 0], [1.0, 0, 0], [0, -1.0, 0], [0, 1.0, 0], [0, 0, -1.0], [0, 0, 1.0]], dtype=torch.float32
 )
@@ -75,12 +78,32 @@ class Shader:
         x0, x1 = scene.x_range
         n_cw = max(1, int((x1 - x0) / 150))
         self.crosswalks = x0 + 60 + torch.rand(n_cw, generator=rng) * (x1 - x0 - 60)
+        # Randomized worlds (scene.look set): sky, sun colour/strength, tinted ambient, cast shadows.
+        self.look = scene.look
+        self.shadow_fn: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor] | None = None
+        if self.look is not None:
+            lk = self.look
+            self.sun = torch.tensor(lk.sun_dir, dtype=torch.float32)
+            self.sun = self.sun / self.sun.norm()
+            self.ambient = lk.ambient
+            self.horizon, self.zenith = _col(lk.sky_horizon), _col(lk.sky_zenith)
+            z = self.zenith / self.zenith.mean().clamp(min=1e-3)
+            self.amb_rgb = (0.75 + 0.25 * z).clamp(0.6, 1.3)
+            self.sun_rgb = _col(lk.sun_color) * lk.sun_strength
+            self.cloud_rgb = _col(lk.cloud_color)
 
     # -------------------------------------------------------------------------------- entry point
     def shade(
-        self, hits: Hits, d: torch.Tensor, o: torch.Tensor, prims: dict[int, PrimitiveSet], fx_px: float
+        self,
+        hits: Hits,
+        d: torch.Tensor,
+        o: torch.Tensor,
+        prims: dict[int, PrimitiveSet],
+        fx_px: float,
+        strip: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Colours (R, 3) of the rays ``d (R, 3)`` from ``o (3,)`` with hit records ``hits``."""
+        """Colours (R, 3) of the rays ``d (R, 3)`` from ``o (3,)`` with hit records ``hits``;
+        ``strip (R,)`` int64: the culling strip of each ray (needed for cast shadows)."""
         R = d.shape[0]
         out = torch.empty((R, 3), dtype=torch.float32)
         sky = ~torch.isfinite(hits.t)
@@ -137,13 +160,35 @@ class Shader:
         alb = torch.empty_like(p).index_copy_(0, order, torch.cat(parts))
         # Lambert sun + ambient + sky light (view independent).
         lam = (n @ self.sun).clamp(min=0.0)
-        light = self.ambient + (1.0 - self.ambient) * lam + 0.08 * n[:, 2].clamp(min=0.0)
-        rgb = alb * light[:, None]
-        haze = 1.0 - torch.exp(-dist / 700.0)
+        if self.look is None:
+            light = self.ambient + (1.0 - self.ambient) * lam + 0.08 * n[:, 2].clamp(min=0.0)
+            rgb = alb * light[:, None]
+            haze = 1.0 - torch.exp(-dist / 700.0)
+        else:
+            if self.shadow_fn is not None and strip is not None:
+                lit = torch.nonzero(lam > 0).squeeze(1)
+                if lit.numel():
+                    sun_vis = self.shadow_fn(p.index_select(0, lit), n.index_select(0, lit), strip[solid][lit])
+                    lam = lam.index_copy(0, lit, lam.index_select(0, lit) * sun_vis)
+            amb = (self.ambient + 0.1 * n[:, 2].clamp(min=0.0))[:, None] * self.amb_rgb
+            rgb = alb * (amb + lam[:, None] * self.sun_rgb)
+            haze = 1.0 - torch.exp(-dist / self.look.haze_m)
         out.index_copy_(0, solid, torch.lerp(rgb, self.horizon.expand_as(rgb), haze[:, None]))
         return out
 
     def _materials(self) -> dict[int, MaterialFn]:
+        if self.look is not None:
+            return {
+                **self._default_materials(),
+                ROAD: self._ground_city,
+                SIDEWALK: self._sidewalk_city,
+                FENCE: self._fence,
+                WALL: self._wall,
+                HEDGE: self._hedge,
+            }
+        return self._default_materials()
+
+    def _default_materials(self) -> dict[int, MaterialFn]:
         return {
             ROAD: self._road,
             SIDEWALK: self._sidewalk,
@@ -171,6 +216,8 @@ class Shader:
 
     # -------------------------------------------------------------------------------- materials
     def _sky(self, d: torch.Tensor) -> torch.Tensor:
+        if self.look is not None:
+            return self._sky_city(d)
         dh = d / d.norm(dim=1, keepdim=True)
         elev = dh[:, 2].clamp(min=0.0)
         base = torch.lerp(self.horizon.expand(d.shape[0], 3), self.zenith.expand(d.shape[0], 3), (elev.sqrt())[:, None])
@@ -305,9 +352,11 @@ class Shader:
         out = c * (0.92 + refl + dirt)[:, None] + 0.05 * refl[:, None]
         out = torch.lerp(out, torch.full_like(out, 0.08), torch.maximum(seam, trim)[:, None])
         # Front/rear faces: lamps near the corners and a number plate (param[0] = heading sign).
-        ends = (n[:, 0].abs() > 0.5).float()
-        rear = (n[:, 0] * q[:, 0] < 0).float()
-        y_rel = torch.remainder(p[:, 1] + 50.0, 100.0)  # any smooth lateral coordinate
+        along_y = q[:, 1] > 0.5  # param[1] = 1: the vehicle runs along y (randomized worlds)
+        n_along = torch.where(along_y, n[:, 1], n[:, 0])
+        ends = (n_along.abs() > 0.5).float()
+        rear = (n_along * q[:, 0] < 0).float()
+        y_rel = torch.remainder(torch.where(along_y, p[:, 0], p[:, 1]) + 50.0, 100.0)  # a smooth lateral coordinate
         lamp_v = box_coverage(v, 0.65, 0.82, fp) * ends
         lamp_u = torch.maximum(stripe(y_rel, 1.35, 0.3, fp), stripe(y_rel + 0.35, 1.35, 0.3, fp))
         lamp = lamp_v * lamp_u
@@ -373,3 +422,97 @@ class Shader:
         letters = stripe(u + q[:, 0] * 3.0, 0.28, 0.14, fp) * box_coverage(v, 3.2, 3.6, fp)
         letters = letters * (self.noise.sample(torch.floor(u / 0.28) * 5.3, q[:, 0] * 9.0) > -0.3).float()
         return torch.lerp(c, torch.tensor([0.95, 0.95, 0.92]).expand_as(c), letters[:, None])
+
+    # ------------------------------------------------------------------ randomized-world materials
+    def _sky_city(self, d: torch.Tensor) -> torch.Tensor:
+        lk = self.look
+        dh = d / d.norm(dim=1, keepdim=True)
+        elev = dh[:, 2].clamp(min=0.0)
+        base = torch.lerp(self.horizon.expand(d.shape[0], 3), self.zenith.expand(d.shape[0], 3), (elev.sqrt())[:, None])
+        k = 1.0 / (dh[:, 2].clamp(min=0.02) + 0.12)
+        cu, cv = dh[:, 0] * k * 6.0, dh[:, 1] * k * 6.0
+        cloud = self.noise.fbm(cu, cv, 4.0, 4, torch.full_like(cu, 0.05))
+        cover = ((cloud + 0.35 - 0.6 * (1 - lk.cloudiness)) * 2.5).clamp(0.0, 1.0)
+        return torch.lerp(base, self.cloud_rgb.expand_as(base), (0.9 * cover)[:, None])
+
+    def _ground_city(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        """The ground plane of a city: asphalt with markings inside the road rectangles, lawn, soil
+        and paving elsewhere."""
+        lk = self.look
+        x, y = p[:, 0], p[:, 1]
+        tg = lk.texture_gain
+        g = lk.road_albedo * (
+            1.0
+            + tg
+            * (
+                0.23 * self._grain(x, y, fp, 6.0, 3)
+                + 0.33 * self._grain(x + 91, y, fp, 0.4, 3)
+                + 0.45 * self.noise.fbm(x * 1.3 + 17, y * 1.3, 0.15, 4, fp, gain=0.8)
+            )
+        )
+        asphalt = g[:, None] * _col(lk.road_tint)
+        insides = []
+        for r in self.scene.roads:
+            x0, x1, y0, y1 = r.rect()
+            insides.append(box_coverage(x, x0, x1, fp) * box_coverage(y, y0, y1, fp))
+        cover = torch.zeros_like(x)
+        mark = torch.zeros_like(x)
+        lw = 0.13
+        for i, r in enumerate(self.scene.roads):
+            cover = torch.maximum(cover, insides[i])
+            if not r.markings:
+                continue
+            along, across = (x, y - r.centre) if r.axis == 0 else (y, x - r.centre)
+            centre = box_coverage(across, -lw / 2, lw / 2, fp) * stripe(along, 9.0, 3.0, fp)
+            park = r.half - PARKING_LANE_M
+            edges = box_coverage(across.abs(), park - lw / 2, park + lw / 2, fp)
+            other = torch.zeros_like(x)
+            for j, ins in enumerate(insides):
+                if j != i:
+                    other = torch.maximum(other, ins)
+            mark = torch.maximum(mark, torch.maximum(centre, edges) * insides[i] * (1.0 - other))
+        mark = mark * (0.85 + 0.15 * self._grain(x, y * 3, fp, 0.5, 2))
+        road = torch.lerp(asphalt, _col(lk.marking_color).expand_as(asphalt), mark[:, None].clamp(0, 1))
+        gn = self._grain(x + 13, y, fp, 1.5, 4)
+        grass = _col(lk.grass_tint) * (1.0 + 0.4 * tg * gn)[:, None]
+        soil = self._grain(x, y + 50, fp, 12.0, 2)
+        lawn = torch.lerp(grass, torch.tensor([0.42, 0.36, 0.28]).expand_as(grass), (soil * 2.0).clamp(0, 1)[:, None])
+        return torch.lerp(lawn, road, cover[:, None])
+
+    def _sidewalk_city(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        return self._sidewalk(p, n, fp, c, q) * (c / 0.58)
+
+    def _fence(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        u, v = self._facade_uv(p, n)
+        period = q[:, 1].clamp(min=0.05)
+        slat = stripe(u + q[:, 0] * 3.0, period, 0.55 * period, fp)
+        rail = torch.maximum(stripe(v, 0.8, 0.06, fp), box_coverage(v, 0.0, 0.1, fp))
+        dark = c * 0.35
+        out = torch.lerp(dark, c, torch.maximum(slat, rail)[:, None])
+        return out * (1.0 + 0.1 * self._grain(u, v, fp, 0.5, 2))[:, None]
+
+    def _wall(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        u, v = self._facade_uv(p, n)
+        tg = self.look.texture_gain
+        course = torch.floor(v / 0.2)
+        off = 0.2 * torch.remainder(course, 2.0)
+        joints = torch.maximum(stripe(v, 0.2, 0.015, fp), stripe(u + off, 0.4, 0.015, fp))
+        blocks = (q[:, 0] > 0.5).float() * joints
+        tint = 0.1 * tg * self.noise.sample(torch.floor((u + off) / 0.4) * 1.9, course * 2.3)
+        out = c * (1.0 + tint + 0.15 * tg * self._grain(u, v, fp, 1.0, 3))[:, None]
+        return torch.lerp(out, out * 0.6, blocks[:, None])
+
+    def _hedge(
+        self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
+    ) -> torch.Tensor:
+        u, v = self._facade_uv(p, n)
+        leaf = self.noise.fbm(u + p[:, 2] * 0.3 + q[:, 0] * 20.0, v + p[:, 0] * 0.1, 0.8, 5, fp)
+        return c * (0.85 + 0.9 * leaf)[:, None]

@@ -16,12 +16,15 @@ seed gives the same scene on every machine.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
 
 # Material ids (see shading.py).
 SKY, ROAD, SIDEWALK, KERB, FACADE, ROOF, CAR_BODY, CAR_GLASS, TYRE, POLE, TRUNK, FOLIAGE, SIGN = range(13)
+# Materials of the randomized worlds only (docs/SYNTHETIC.md); the default world never uses them.
+FENCE, WALL, HEDGE = 13, 14, 15
 
 
 @dataclass(frozen=True)
@@ -173,6 +176,8 @@ class Scene:
     spheres: PrimitiveSet
     x_range: tuple[float, float]
     extra: dict[str, float] = field(default_factory=dict)
+    look: Any = None  # randomize.Look of the randomized worlds (None: the default world's shading)
+    roads: tuple[Any, ...] = ()  # city.Road rectangles of the randomized worlds (asphalt on the ground plane)
 
 
 def _jitter(rng: np.random.Generator, c: tuple[float, float, float], s: float) -> np.ndarray:
