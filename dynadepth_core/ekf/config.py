@@ -12,12 +12,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from dynadepth_core.ekf.errors import EkfError
 from dynadepth_core.imu.types import ImuNoise
 
-__all__ = ["ORIGINAL_NOISE", "STATE_DIM", "EkfConfig", "initial_covariance", "noise_diagonal"]
+__all__ = ["ORIGINAL_NOISE", "STATE_DIM", "EkfConfig", "initial_covariance", "noise_diagonal", "noise_diagonal_np"]
 
 STATE_DIM = 18
 """Error state ``[dphi, dp, dv, dg, db_g, db_a]`` (DESIGN.md section 5, paper Sec. 3.2)."""
@@ -99,9 +100,17 @@ def noise_diagonal(noise: ImuNoise, dtype: torch.dtype, device: torch.device | N
     With G as in the paper (Sec. 3.2) the product is diagonal and independent of the rotation:
     the accelerometer block is ``R s_a^2 I R^T = s_a^2 I``. Units: densities squared, i.e. per second.
     """
+    return torch.tensor(_noise_per_block(noise), dtype=dtype, device=device).repeat_interleave(3)
+
+
+def _noise_per_block(noise: ImuNoise) -> list[float]:
     for name in ("gyro_noise", "accel_noise", "gyro_bias_rw", "accel_bias_rw"):
         value = getattr(noise, name)
         if not (value >= 0.0 and value < float("inf")):
             raise EkfError(f"ImuNoise.{name} must be a finite density >= 0, got {value}")
-    per_block = [noise.gyro_noise**2, 0.0, noise.accel_noise**2, 0.0, noise.gyro_bias_rw**2, noise.accel_bias_rw**2]
-    return torch.tensor(per_block, dtype=dtype, device=device).repeat_interleave(3)
+    return [noise.gyro_noise**2, 0.0, noise.accel_noise**2, 0.0, noise.gyro_bias_rw**2, noise.accel_bias_rw**2]
+
+
+def noise_diagonal_np(noise: ImuNoise) -> np.ndarray:
+    """:func:`noise_diagonal` as a float64 numpy array (the node's back end)."""
+    return np.repeat(_noise_per_block(noise), 3)

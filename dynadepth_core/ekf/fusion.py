@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from dynadepth_core.ekf.config import (
@@ -25,14 +26,15 @@ from dynadepth_core.ekf.config import (
     EkfConfig,
     initial_covariance,
     noise_diagonal,
+    noise_diagonal_np,
 )
 from dynadepth_core.ekf.errors import EkfError
+from dynadepth_core.ekf.ops import NUMPY, TORCH, Array, Ops
 from dynadepth_core.ekf.propagation import NominalState, propagate
 from dynadepth_core.ekf.update import measurement_jacobian, measurement_model, update
-from dynadepth_core.geometry.so3 import make_transform, skew, so3_exp
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
 
-__all__ = ["FusionResult", "carry_covariance", "fuse_interval", "run_filter"]
+__all__ = ["FusionResult", "carry_covariance", "fuse_interval", "run_filter", "run_filter_numpy"]
 
 
 @dataclass
@@ -51,23 +53,27 @@ class FusionResult:
     gain_norm (B,): ``||H K||_F / sqrt(6)`` in [0, ~1]: fraction of the measurement taken.
     innovation (B,6): ``xi - h(x_prior)``; nis (B,): ``innovation^T S^-1 innovation`` (chi^2, 6 dof).
     dt_s (B,): interval length [s].
+    accepted (B,) bool: the measurement was used (False: none given, or rejected by ``gate_nis``).
+    Arrays are torch tensors from :func:`run_filter`/:func:`fuse_interval` and float64 numpy
+    arrays from :func:`run_filter_numpy` (the same code, :mod:`.ops`).
     """
 
-    T_ck_ck1: torch.Tensor
-    cov_pose: torch.Tensor
-    T_ck_ck1_prior: torch.Tensor
-    cov_pose_prior: torch.Tensor
-    v_ck1: torch.Tensor
-    g_ck1: torch.Tensor
-    bias_gyro: torch.Tensor
-    bias_accel: torch.Tensor
-    P: torch.Tensor
-    P_prior: torch.Tensor
-    P_next: torch.Tensor
-    gain_norm: torch.Tensor
-    innovation: torch.Tensor
-    nis: torch.Tensor
-    dt_s: torch.Tensor
+    T_ck_ck1: Array
+    cov_pose: Array
+    T_ck_ck1_prior: Array
+    cov_pose_prior: Array
+    v_ck1: Array
+    g_ck1: Array
+    bias_gyro: Array
+    bias_accel: Array
+    P: Array
+    P_prior: Array
+    P_next: Array
+    gain_norm: Array
+    innovation: Array
+    nis: Array
+    dt_s: Array
+    accepted: Array | None = None
 
 
 def _batched(x: torch.Tensor | None, name: str, tail: tuple[int, ...], batch: int) -> torch.Tensor | None:
@@ -104,9 +110,13 @@ def run_filter(
     bias_gyro: torch.Tensor | None = None,
     bias_accel: torch.Tensor | None = None,
     config: EkfConfig | None = None,
+    gate_nis: float | None = None,
 ) -> FusionResult:
     """:func:`fuse_interval` with an optional measurement: all three ``meas_*`` None means
-    propagation only (the result's fused fields then equal the prior, gain 0, NaN innovation/NIS)."""
+    propagation only (the result's fused fields then equal the prior, gain 0, NaN innovation/NIS).
+
+    gate_nis: chi^2 threshold (6 dof) on the NIS; an item whose NIS exceeds it keeps its IMU prior
+    (``accepted`` False). None (default, training) never gates."""
     config = config or EkfConfig()
     if not isinstance(interval, ImuInterval):
         raise EkfError(f"interval must be an ImuInterval, got {type(interval).__name__}")
@@ -149,55 +159,139 @@ def run_filter(
     bg = zeros3 if bg is None else cast(bg)
     ba = zeros3 if ba is None else cast(ba)
     P_init = initial_covariance(config, batch, dtype, device) if P0_b is None else cast(P0_b)
-    T_cb_b = cast(T_cb_b)
-    R_cb, p_cb = T_cb_b[:, :3, :3], T_cb_b[:, :3, 3]
-    R_bc = R_cb.transpose(-1, -2)
-    p_bc = -(R_bc @ p_cb[..., None]).squeeze(-1)
     dt = interval.dt().to(device=device, dtype=dtype)
-    nominal, P_prior = propagate(
-        cast(gyro), cast(accel), dt, R_cb, p_cb, cast(v0), cast(g0), bg, ba, P_init,
-        noise_diagonal(noise, dtype, device), config.qd_rule,
+    return _filter_core(
+        TORCH, cast(gyro), cast(accel), dt, cast(T_cb_b), cast(v0), cast(g0), bg, ba, P_init,
+        noise_diagonal(noise, dtype, device), None if mphi is None else cast(mphi), None if mp is None else cast(mp),
+        None if mcov is None else cast(mcov), config.qd_rule, config.jitter_for(dtype), gate_nis,
     )
 
-    phi_prior, p_prior = measurement_model(nominal.R_ck_bt, nominal.p_ck_bt, R_bc, p_bc)
-    H_prior = measurement_jacobian(phi_prior, nominal.R_ck_bt, R_cb, p_bc)
-    cov_prior = H_prior @ P_prior @ H_prior.transpose(-1, -2)
-    T_prior = make_transform(nominal.R_ck_bt @ R_bc, p_prior)
 
+def _filter_core(
+    ops: Ops, gyro: Array, accel: Array, dt: Array, T_cb: Array, v0: Array, g0: Array, bg: Array, ba: Array,
+    P_init: Array, q_diag: Array, mphi: Array | None, mp: Array | None, mcov: Array | None, qd_rule: str,
+    jitter: float, gate_nis: float | None,
+) -> FusionResult:
+    """Propagate, update (optionally NIS-gated), inject and carry: the one implementation of the
+    filter step, for either back end (:mod:`.ops`). Inputs already validated, batched, same dtype."""
+    batch = gyro.shape[0]
+    R_cb, p_cb = T_cb[:, :3, :3], T_cb[:, :3, 3]
+    R_bc = ops.swap(R_cb)
+    p_bc = -(R_bc @ p_cb[..., None])[..., 0]
+    nominal, P_prior = propagate(gyro, accel, dt, R_cb, p_cb, v0, g0, bg, ba, P_init, q_diag, qd_rule, ops)
+
+    phi_prior, p_prior = measurement_model(nominal.R_ck_bt, nominal.p_ck_bt, R_bc, p_bc, ops)
+    H_prior = measurement_jacobian(phi_prior, nominal.R_ck_bt, R_cb, p_bc, ops)
+    cov_prior = H_prior @ P_prior @ ops.swap(H_prior)
+    T_prior = ops.make_transform(nominal.R_ck_bt @ R_bc, p_prior)
+
+    accepted = ops.full((batch,), 1.0, gyro) > 0.5
     if mphi is None or mp is None or mcov is None:
         post, P_post = nominal, P_prior
-        nan6 = torch.full((batch, 6), float("nan"), dtype=dtype, device=device)
-        innovation, nis, gain = nan6, nan6[:, 0], torch.zeros(batch, dtype=dtype, device=device)
+        nan6 = ops.full((batch, 6), float("nan"), gyro)
+        innovation, nis, gain = nan6, nan6[:, 0], ops.zeros((batch,), gyro)
+        accepted = ~accepted
     else:
-        mcov = cast(mcov)
-        innovation = torch.cat((cast(mphi) - phi_prior, cast(mp) - p_prior), -1)
-        upd = update(P_prior, H_prior, innovation, 0.5 * (mcov + mcov.transpose(-1, -2)), config.jitter_for(dtype))
-        post = _inject(nominal, upd.dx)
-        P_post, nis, gain = upd.P, upd.nis, upd.gain_norm
+        innovation = ops.cat((mphi - phi_prior, mp - p_prior), -1)
+        upd = update(P_prior, H_prior, innovation, 0.5 * (mcov + ops.swap(mcov)), jitter, ops)
+        dx, P_post, nis, gain = upd.dx, upd.P, upd.nis, upd.gain_norm
+        if gate_nis is not None:
+            # chi^2 gate (6 dof): an innovation this unlikely under S is an outlier; keep the prior.
+            accepted = nis <= gate_nis
+            dx = ops.where(accepted[:, None], dx, 0.0 * dx)
+            P_post = ops.where(accepted[:, None, None], P_post, P_prior)
+            gain = ops.where(accepted, gain, 0.0 * gain)
+        post = _inject(nominal, dx, ops)
 
-    phi_post, p_post = measurement_model(post.R_ck_bt, post.p_ck_bt, R_bc, p_bc)
-    H_post = measurement_jacobian(phi_post, post.R_ck_bt, R_cb, p_bc)
-    cov_pose = H_post @ P_post @ H_post.transpose(-1, -2)
+    phi_post, p_post = measurement_model(post.R_ck_bt, post.p_ck_bt, R_bc, p_bc, ops)
+    H_post = measurement_jacobian(phi_post, post.R_ck_bt, R_cb, p_bc, ops)
+    cov_pose = H_post @ P_post @ ops.swap(H_post)
     R_ck_ck1 = post.R_ck_bt @ R_bc
-    R_ck1_ck = R_ck_ck1.transpose(-1, -2)
-    v_ck1 = (R_ck1_ck @ post.v_ck[..., None]).squeeze(-1)
-    g_ck1 = (R_ck1_ck @ post.g_ck[..., None]).squeeze(-1)
+    R_ck1_ck = ops.swap(R_ck_ck1)
+    v_ck1 = (R_ck1_ck @ post.v_ck[..., None])[..., 0]
+    g_ck1 = (R_ck1_ck @ post.g_ck[..., None])[..., 0]
     return FusionResult(
-        T_ck_ck1=make_transform(R_ck_ck1, p_post),
-        cov_pose=0.5 * (cov_pose + cov_pose.transpose(-1, -2)),
+        T_ck_ck1=ops.make_transform(R_ck_ck1, p_post),
+        cov_pose=0.5 * (cov_pose + ops.swap(cov_pose)),
         T_ck_ck1_prior=T_prior,
-        cov_pose_prior=0.5 * (cov_prior + cov_prior.transpose(-1, -2)),
+        cov_pose_prior=0.5 * (cov_prior + ops.swap(cov_prior)),
         v_ck1=v_ck1,
         g_ck1=g_ck1,
         bias_gyro=post.bias_gyro,
         bias_accel=post.bias_accel,
         P=P_post,
         P_prior=P_prior,
-        P_next=carry_covariance(P_post, R_cb, R_ck1_ck, v_ck1, g_ck1),
+        P_next=carry_covariance(P_post, R_cb, R_ck1_ck, v_ck1, g_ck1, ops),
         gain_norm=gain,
         innovation=innovation,
         nis=nis,
         dt_s=nominal.dt_s,
+        accepted=accepted,
+    )
+
+
+def run_filter_numpy(
+    stamps_ns: np.ndarray,
+    gyro: np.ndarray,
+    accel: np.ndarray,
+    T_cb: np.ndarray,
+    v_ck: np.ndarray,
+    g_ck: np.ndarray,
+    noise: ImuNoise,
+    meas_phi: np.ndarray | None,
+    meas_p: np.ndarray | None,
+    meas_cov: np.ndarray | None,
+    P0: np.ndarray | None = None,
+    bias_gyro: np.ndarray | None = None,
+    bias_accel: np.ndarray | None = None,
+    config: EkfConfig | None = None,
+    gate_nis: float | None = None,
+) -> FusionResult:
+    """:func:`run_filter` for ONE interval on float64 numpy (the node's per-frame path): the same
+    code (:func:`_filter_core`) on the numpy back end, ~10x less dispatch overhead than torch.
+
+    stamps_ns (N,) int ns exactly spanning [t_k, t_k+1] (endpoints interpolated, as
+    ``imu.slice_interval``), gyro/accel (N,3); T_cb (4,4); v_ck, g_ck, biases (3,); P0 (18,18);
+    meas_phi, meas_p (3,), meas_cov (6,6) or all None (propagation only). Returns a
+    :class:`FusionResult` of numpy arrays with a leading batch axis of 1.
+    """
+    config = config or EkfConfig()
+    stamps = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+    if stamps.shape[0] < 2 or np.asarray(gyro).shape != (stamps.shape[0], 3) or np.asarray(accel).shape != (
+        stamps.shape[0], 3
+    ):
+        raise EkfError(
+            f"run_filter_numpy needs stamps (N>=2,) and gyro/accel (N, 3), got {stamps.shape}, "
+            f"{np.asarray(gyro).shape}, {np.asarray(accel).shape}"
+        )
+    has_meas = [x is not None for x in (meas_phi, meas_p, meas_cov)]
+    if any(has_meas) and not all(has_meas):
+        raise EkfError("pass all of meas_phi, meas_p, meas_cov (update) or none of them (propagation only)")
+
+    def f64(x: np.ndarray | None, shape: tuple[int, ...], name: str) -> np.ndarray | None:
+        if x is None:
+            return None
+        arr = np.asarray(x, dtype=np.float64)
+        if arr.shape != shape:
+            raise EkfError(f"{name} must have shape {shape}, got {arr.shape}")
+        if config.check_finite and not np.isfinite(arr).all():
+            raise EkfError(f"{name} contains NaN or inf: drop or repair that sample/prediction before fusing")
+        return arr[None]
+
+    g, a = f64(gyro, (stamps.shape[0], 3), "gyro"), f64(accel, (stamps.shape[0], 3), "accel")
+    T, v, gr = f64(T_cb, (4, 4), "T_cb"), f64(v_ck, (3,), "v_ck"), f64(g_ck, (3,), "g_ck")
+    zeros = np.zeros((1, 3))
+    bg = f64(bias_gyro, (3,), "bias_gyro")
+    ba = f64(bias_accel, (3,), "bias_accel")
+    P = f64(P0, (STATE_DIM, STATE_DIM), "P0")
+    if P is None:
+        P = initial_covariance(config, 1, torch.float64).numpy()
+    assert g is not None and a is not None and T is not None and v is not None and gr is not None
+    dt = (np.diff(stamps).astype(np.float64) * 1e-9)[None]
+    return _filter_core(
+        NUMPY, g, a, dt, T, v, gr, zeros if bg is None else bg, zeros if ba is None else ba, P,
+        noise_diagonal_np(noise), f64(meas_phi, (3,), "meas_phi"), f64(meas_p, (3,), "meas_p"),
+        f64(meas_cov, (6, 6), "meas_cov"), config.qd_rule, config.jitter_for(torch.float64), gate_nis,
     )
 
 
@@ -233,10 +327,10 @@ def fuse_interval(
     return run_filter(interval, T_cb, v_ck, g_ck, noise, meas_phi, meas_p, meas_cov, P0, bias_gyro, bias_accel, config)
 
 
-def _inject(nominal: NominalState, dx: torch.Tensor) -> NominalState:
+def _inject(nominal: NominalState, dx: Array, ops: Ops = TORCH) -> NominalState:
     """Apply the error-state correction on the manifold: ``R <- R Exp(dphi)``, the rest additive."""
     return NominalState(
-        R_ck_bt=nominal.R_ck_bt @ so3_exp(dx[:, SL_PHI]),
+        R_ck_bt=nominal.R_ck_bt @ ops.so3_exp(dx[:, SL_PHI]),
         p_ck_bt=nominal.p_ck_bt + dx[:, SL_P],
         v_ck=nominal.v_ck + dx[:, SL_V],
         g_ck=nominal.g_ck + dx[:, SL_G],
@@ -247,8 +341,8 @@ def _inject(nominal: NominalState, dx: torch.Tensor) -> NominalState:
 
 
 def carry_covariance(
-    P: torch.Tensor, R_cb: torch.Tensor, R_ck1_ck: torch.Tensor, v_ck1: torch.Tensor, g_ck1: torch.Tensor
-) -> torch.Tensor:
+    P: Array, R_cb: Array, R_ck1_ck: Array, v_ck1: Array, g_ck1: Array, ops: Ops = TORCH
+) -> Array:
     """Re-express the posterior covariance for the next interval (recursive mode).
 
     With ``R_ck_bk1 = R_hat Exp(dphi)`` the new-frame velocity ``v' = R_cb R_ck_bk1^T v`` has the
@@ -256,13 +350,13 @@ def carry_covariance(
     error in c_k+1 and the biases carry over. P (B,18,18), R_cb, R_ck1_ck (B,3,3), v_ck1, g_ck1 (B,3).
     """
     batch = P.shape[0]
-    J = P.new_zeros(batch, STATE_DIM, STATE_DIM)
-    J[:, SL_V, SL_PHI] = skew(v_ck1) @ R_cb
+    J = ops.zeros((batch, STATE_DIM, STATE_DIM), P)
+    J[:, SL_V, SL_PHI] = ops.skew(v_ck1) @ R_cb
     J[:, SL_V, SL_V] = R_ck1_ck
-    J[:, SL_G, SL_PHI] = skew(g_ck1) @ R_cb
+    J[:, SL_G, SL_PHI] = ops.skew(g_ck1) @ R_cb
     J[:, SL_G, SL_G] = R_ck1_ck
-    eye3 = torch.eye(3, dtype=P.dtype, device=P.device)
+    eye3 = ops.eye(3, P)
     J[:, SL_BG, SL_BG] = eye3
     J[:, SL_BA, SL_BA] = eye3
-    out = J @ P @ J.transpose(-1, -2)
-    return 0.5 * (out + out.transpose(-1, -2))
+    out = J @ P @ ops.swap(J)
+    return 0.5 * (out + ops.swap(out))

@@ -27,10 +27,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
-
 from dynadepth_core.ekf.config import SL_BA, SL_BG, SL_G, SL_P, SL_PHI, SL_V, STATE_DIM
-from dynadepth_core.geometry.so3 import skew, so3_exp
+from dynadepth_core.ekf.ops import TORCH, Array, Ops
 
 __all__ = ["NominalState", "propagate"]
 
@@ -43,53 +41,52 @@ class NominalState:
     bias_gyro (B,3), bias_accel (B,3), dt_s (B,) interval length in seconds.
     """
 
-    R_ck_bt: torch.Tensor
-    p_ck_bt: torch.Tensor
-    v_ck: torch.Tensor
-    g_ck: torch.Tensor
-    bias_gyro: torch.Tensor
-    bias_accel: torch.Tensor
-    dt_s: torch.Tensor
+    R_ck_bt: Array
+    p_ck_bt: Array
+    v_ck: Array
+    g_ck: Array
+    bias_gyro: Array
+    bias_accel: Array
+    dt_s: Array
 
 
-def _transition(
-    omega: torch.Tensor, accel: torch.Tensor, R_mid: torch.Tensor, dt: torch.Tensor
-) -> torch.Tensor:
+def _transition(omega: Array, accel: Array, R_mid: Array, dt: Array, ops: Ops = TORCH) -> Array:
     """``Phi = I + F dt + F^2 dt^2 / 2`` (...,18,18) for bias-corrected ``omega``, ``accel`` (...,3),
     the midpoint rotation ``R_mid`` (...,3,3) and the step ``dt`` (...) in s."""
-    lead = omega.shape[:-1]
-    eye3 = torch.eye(3, dtype=omega.dtype, device=omega.device).expand(*lead, 3, 3)
-    F = omega.new_zeros(*lead, STATE_DIM, STATE_DIM)
-    F[..., SL_PHI, SL_PHI] = -skew(omega)
+    lead = tuple(omega.shape[:-1])
+    eye3 = ops.eye(3, omega)
+    F = ops.zeros((*lead, STATE_DIM, STATE_DIM), omega)
+    F[..., SL_PHI, SL_PHI] = -ops.skew(omega)
     F[..., SL_PHI, SL_BG] = -eye3
     F[..., SL_P, SL_V] = eye3
-    F[..., SL_V, SL_PHI] = -R_mid @ skew(accel)
+    F[..., SL_V, SL_PHI] = -R_mid @ ops.skew(accel)
     F[..., SL_V, SL_G] = -eye3
     F[..., SL_V, SL_BA] = -R_mid
     Fdt = F * dt[..., None, None]
-    eye = torch.eye(STATE_DIM, dtype=omega.dtype, device=omega.device)
-    return eye + Fdt + 0.5 * (Fdt @ Fdt)
+    return ops.eye(STATE_DIM, omega) + Fdt + 0.5 * (Fdt @ Fdt)
 
 
 def propagate(
-    gyro: torch.Tensor,
-    accel: torch.Tensor,
-    dt: torch.Tensor,
-    R_cb: torch.Tensor,
-    p_cb: torch.Tensor,
-    v_ck: torch.Tensor,
-    g_ck: torch.Tensor,
-    bias_gyro: torch.Tensor,
-    bias_accel: torch.Tensor,
-    P0: torch.Tensor,
-    q_diag: torch.Tensor,
+    gyro: Array,
+    accel: Array,
+    dt: Array,
+    R_cb: Array,
+    p_cb: Array,
+    v_ck: Array,
+    g_ck: Array,
+    bias_gyro: Array,
+    bias_accel: Array,
+    P0: Array,
+    q_diag: Array,
     qd_rule: str = "midpoint",
-) -> tuple[NominalState, torch.Tensor]:
+    ops: Ops = TORCH,
+) -> tuple[NominalState, Array]:
     """Propagate the nominal state and the error covariance over one batch of intervals.
 
     gyro, accel (B,N,3) raw samples [rad/s, m/s^2] in b; dt (B,N-1) s (0 across padding);
     R_cb (B,3,3), p_cb (B,3) extrinsics; v_ck, g_ck, bias_gyro, bias_accel (B,3); P0 (B,18,18);
-    q_diag (18,) ``diag(G Q_c G^T)``; qd_rule "midpoint" or "paper" (see :class:`EkfConfig`).
+    q_diag (18,) ``diag(G Q_c G^T)``; qd_rule "midpoint" or "paper" (see :class:`EkfConfig`);
+    ops: the array back end (:mod:`.ops`: torch tensors or float64 numpy arrays, same code).
     Returns the nominal end state and ``P (B,18,18)``. All tensors already share dtype and device
     (checked by the caller).
 
@@ -99,33 +96,28 @@ def propagate(
     steps = gyro.shape[1] - 1
     if steps == 0:
         nominal = NominalState(R_cb, p_cb, v_ck, g_ck, bias_gyro, bias_accel, dt.sum(-1))
-        return nominal, 0.5 * (P0 + P0.transpose(-1, -2))
+        return nominal, 0.5 * (P0 + ops.swap(P0))
     omega = 0.5 * (gyro[:, :-1] + gyro[:, 1:]) - bias_gyro[:, None]  # (B,S,3) midpoint rates
     acc_b = accel - bias_accel[:, None]  # (B,N,3) bias-corrected specific force
     rot_vec = omega * dt[..., None]
-    step_R = so3_exp(rot_vec)  # (B,S,3,3)
-    rots = [R_cb]
-    for i in range(steps):
-        rots.append(rots[-1] @ step_R[:, i])
-    R_all = torch.stack(rots, 1)  # (B,N,3,3): R_ck_bt at every sample
+    step_R = ops.so3_exp(rot_vec)  # (B,S,3,3)
+    R_all = ops.rotation_chain(R_cb, step_R)  # (B,N,3,3): R_ck_bt at every sample (sequential)
     # F at the step's midpoint (second-order accurate like the nominal midpoint rule).
-    R_mid = R_all[:, :-1] @ so3_exp(0.5 * rot_vec)
+    R_mid = R_all[:, :-1] @ ops.so3_exp(0.5 * rot_vec)
     acc_mid = 0.5 * (acc_b[:, :-1] + acc_b[:, 1:])
-    Phi = _transition(omega, acc_mid, R_mid, dt)  # (B,S,18,18)
+    Phi = _transition(omega, acc_mid, R_mid, dt, ops)  # (B,S,18,18)
     # Q_d = int_0^dt Phi(s) G Q_c G^T Phi(s)^T ds. The paper evaluates Phi at s = dt; the midpoint
     # s = dt/2 is the same integral to one order higher (the paper's rule overstates the
     # accelerometer part of the position variance by ~3/(2N) over N steps: +15% at 10 steps).
-    Phi_q = Phi if qd_rule == "paper" else _transition(omega, acc_mid, R_mid, 0.5 * dt)
-    Q_d = (Phi_q * q_diag) @ Phi_q.transpose(-1, -2) * dt[..., None, None]  # (B,S,18,18)
-    P = P0
-    for i in range(steps):
-        P = Phi[:, i] @ P @ Phi[:, i].transpose(-1, -2) + Q_d[:, i]
-    P = 0.5 * (P + P.transpose(-1, -2))
+    Phi_q = Phi if qd_rule == "paper" else _transition(omega, acc_mid, R_mid, 0.5 * dt, ops)
+    Q_d = (Phi_q * q_diag) @ ops.swap(Phi_q) * dt[..., None, None]  # (B,S,18,18)
+    P = ops.covariance_chain(P0, Phi, Q_d)  # P <- Phi P Phi^T + Q_d per step (sequential)
+    P = 0.5 * (P + ops.swap(P))
     # Nominal midpoint rule (DESIGN.md section 5) in c_k; gravity enters as -g (a_m ~ R^T (a + g)).
     acc_rot = (R_all @ acc_b[..., None]).squeeze(-1)  # (B,N,3)
     acc_ck = 0.5 * (acc_rot[:, :-1] + acc_rot[:, 1:]) - g_ck[:, None]  # (B,S,3)
     dv = acc_ck * dt[..., None]
-    v_before = v_ck[:, None] + torch.cumsum(dv, 1) - dv  # velocity at the start of each step
+    v_before = v_ck[:, None] + ops.cumsum(dv, 1) - dv  # velocity at the start of each step
     dp = v_before * dt[..., None] + 0.5 * acc_ck * (dt * dt)[..., None]
     nominal = NominalState(
         R_all[:, -1], p_cb + dp.sum(1), v_ck + dv.sum(1), g_ck, bias_gyro, bias_accel, dt.sum(-1)

@@ -26,36 +26,32 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
-
 from dynadepth_core.ekf.config import SL_P, SL_PHI, STATE_DIM
 from dynadepth_core.ekf.errors import EkfError
-from dynadepth_core.geometry.so3 import right_jacobian_inv, skew, so3_log
+from dynadepth_core.ekf.ops import TORCH, Array, LinAlgFailure, Ops
 
 __all__ = ["UpdateResult", "measurement_jacobian", "measurement_model", "update"]
 
 
 def measurement_model(
-    R_ck_bt: torch.Tensor, p_ck_bt: torch.Tensor, R_bc: torch.Tensor, p_bc: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+    R_ck_bt: Array, p_ck_bt: Array, R_bc: Array, p_bc: Array, ops: Ops = TORCH
+) -> tuple[Array, Array]:
     """``h(x)``: relative camera pose from the IMU pose in c_k.
 
     R_ck_bt (B,3,3), p_ck_bt (B,3), R_bc (B,3,3), p_bc (B,3) -> (phi (B,3), p_ck_ck1 (B,3)).
     """
-    phi = so3_log(R_ck_bt @ R_bc)
-    p = (R_ck_bt @ p_bc[..., None]).squeeze(-1) + p_ck_bt
+    phi = ops.so3_log(R_ck_bt @ R_bc)
+    p = (R_ck_bt @ p_bc[..., None])[..., 0] + p_ck_bt
     return phi, p
 
 
-def measurement_jacobian(
-    phi: torch.Tensor, R_ck_bt: torch.Tensor, R_cb: torch.Tensor, p_bc: torch.Tensor
-) -> torch.Tensor:
+def measurement_jacobian(phi: Array, R_ck_bt: Array, R_cb: Array, p_bc: Array, ops: Ops = TORCH) -> Array:
     """``H = d h / d dx`` (B,6,18) at rotation vector ``phi`` (B,3) of ``R_ck_ck1``."""
     batch = phi.shape[0]
-    H = phi.new_zeros(batch, 6, STATE_DIM)
-    H[:, 0:3, SL_PHI] = right_jacobian_inv(phi) @ R_cb
-    H[:, 3:6, SL_PHI] = -R_ck_bt @ skew(p_bc)
-    H[:, 3:6, SL_P] = torch.eye(3, dtype=phi.dtype, device=phi.device)
+    H = ops.zeros((batch, 6, STATE_DIM), phi)
+    H[:, 0:3, SL_PHI] = ops.right_jacobian_inv(phi) @ R_cb
+    H[:, 3:6, SL_PHI] = -R_ck_bt @ ops.skew(p_bc)
+    H[:, 3:6, SL_P] = ops.eye(3, phi)
     return H
 
 
@@ -63,21 +59,14 @@ def measurement_jacobian(
 class UpdateResult:
     """dx (B,18) correction, P (B,18,18) posterior, innovation (B,6), nis (B,), gain_norm (B,)."""
 
-    dx: torch.Tensor
-    P: torch.Tensor
-    innovation: torch.Tensor
-    nis: torch.Tensor
-    gain_norm: torch.Tensor
+    dx: Array
+    P: Array
+    innovation: Array
+    nis: Array
+    gain_norm: Array
 
 
-def _tiny(dtype: torch.dtype) -> float:
-    """Floor for diagonal standard deviations: squares stay far above the dtype's smallest normal."""
-    return 1e-150 if dtype == torch.float64 else 1e-18
-
-
-def update(
-    P: torch.Tensor, H: torch.Tensor, innovation: torch.Tensor, meas_cov: torch.Tensor, jitter: float
-) -> UpdateResult:
+def update(P: Array, H: Array, innovation: Array, meas_cov: Array, jitter: float, ops: Ops = TORCH) -> UpdateResult:
     """Kalman update (paper Eq. ekf_update_0-1). P (B,18,18), H (B,6,18), innovation (B,6), meas_cov (B,6,6).
 
     ``gain_norm`` is ``||H K||_F / sqrt(6)``: the measurement-space gain ``H K = C (C + Gamma)^-1``
@@ -85,33 +74,30 @@ def update(
     the fused pose takes (0: ignored, 1: taken as is). It is detached (a diagnostic).
     """
     HP = H @ P  # (B,6,18)
-    S = HP @ H.transpose(-1, -2) + meas_cov
-    S = 0.5 * (S + S.transpose(-1, -2))
-    d = torch.diagonal(S, dim1=-2, dim2=-1).clamp_min(0.0).sqrt().clamp_min(_tiny(S.dtype))  # (B,6)
-    eye6 = torch.eye(6, dtype=S.dtype, device=S.device)
+    S = HP @ ops.swap(H) + meas_cov
+    S = 0.5 * (S + ops.swap(S))
+    # Floor for diagonal standard deviations: squares stay far above the dtype's smallest normal.
+    d = ops.clamp_min(ops.sqrt(ops.clamp_min(ops.diagonal(S), 0.0)), ops.tiny(S))  # (B,6)
+    eye6 = ops.eye(6, S)
     S_n = S / (d[..., :, None] * d[..., None, :]) + jitter * eye6
-    L, info = torch.linalg.cholesky_ex(S_n)
-    if bool((info > 0).any()):
+    L, failed = ops.cholesky_ex(S_n)
+    if failed:
         # Indefinite (e.g. a non-PSD Gamma): retry the failing items with a jitter that dominates.
-        bad = (info > 0)[:, None, None]
-        S_n = torch.where(bad, S_n + 1e-3 * eye6, S_n)
         try:
-            L = torch.linalg.cholesky(S_n)
-        except torch.linalg.LinAlgError as err:
+            L = ops.cholesky_retry(S_n, 1e-3)
+        except LinAlgFailure as err:
             raise EkfError(
                 "innovation covariance H P H^T + meas_cov is not positive definite: pass a symmetric "
                 "positive (semi-)definite meas_cov (B,6,6), e.g. diag(exp(log_var)) from the pose net"
             ) from err
     # K^T = S^-1 H P = D^-1 S_n^-1 D^-1 H P.
-    Kt = torch.cholesky_solve(HP / d[..., :, None], L) / d[..., :, None]  # (B,6,18)
-    K = Kt.transpose(-1, -2)
-    dx = (K @ innovation[..., None]).squeeze(-1)
-    white = torch.linalg.solve_triangular(L, (innovation / d)[..., None], upper=False).squeeze(-1)
+    Kt = ops.cholesky_solve(HP / d[..., :, None], L) / d[..., :, None]  # (B,6,18)
+    K = ops.swap(Kt)
+    dx = (K @ innovation[..., None])[..., 0]
+    white = ops.solve_lower(L, (innovation / d)[..., None])[..., 0]
     nis = (white * white).sum(-1)
-    eye = torch.eye(STATE_DIM, dtype=P.dtype, device=P.device)
-    A = eye - K @ H
-    P_post = A @ P @ A.transpose(-1, -2) + K @ meas_cov @ Kt
-    P_post = 0.5 * (P_post + P_post.transpose(-1, -2))
-    with torch.no_grad():
-        gain_norm = torch.linalg.matrix_norm(H @ K) / 6**0.5
+    A = ops.eye(STATE_DIM, P) - K @ H
+    P_post = A @ P @ ops.swap(A) + K @ meas_cov @ Kt
+    P_post = 0.5 * (P_post + ops.swap(P_post))
+    gain_norm = ops.gain_norm(H @ K)
     return UpdateResult(dx, P_post, innovation, nis, gain_norm)
