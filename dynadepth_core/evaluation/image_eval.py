@@ -195,7 +195,8 @@ class SingleImageDepth:
         if depth.shape != rgb.shape[:2]:
             import cv2
 
-            depth = cv2.resize(depth, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
+            depth = np.asarray(cv2.resize(depth, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR),
+                               dtype=np.float32)
         return depth
 
 

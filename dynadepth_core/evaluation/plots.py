@@ -38,6 +38,7 @@ __all__ = [
     "display_depth",
     "panel_grid",
     "scale_histogram",
+    "shown_scaled",
     "training_curves",
     "trajectory_topview",
     "translation_uncertainty",
@@ -119,10 +120,14 @@ class Panel:
 def panel_grid(rows: Sequence[Sequence[Panel]], max_depth: float = 80.0, panel_width: float = 4.2) -> bytes:
     """Rows of panels; the depth panels of one row share one colour scale (:func:`depth_vmax`)."""
     ncols = max(len(r) for r in rows)
-    aspect = max((np.asarray(p.data).shape[0] / np.asarray(p.data).shape[1] for r in rows for p in r
-                  if p.kind in ("image", "depth", "error") and p.data is not None), default=0.3)
-    fig, axes = plt.subplots(len(rows), ncols, figsize=(panel_width * ncols, panel_width * aspect * len(rows) + 0.6
-                                                        * len(rows)), squeeze=False)
+
+    def row_aspect(panels: Sequence[Panel]) -> float:
+        shapes = [np.asarray(p.data).shape for p in panels if p.kind != "text" and p.data is not None]
+        return max((sh[0] / sh[1] for sh in shapes), default=0.3)
+
+    heights = [panel_width * row_aspect(r) + 0.6 for r in rows]
+    fig, axes = plt.subplots(len(rows), ncols, figsize=(panel_width * ncols, sum(heights)), squeeze=False,
+                             gridspec_kw={"height_ratios": heights})
     for row, panels in zip(axes, rows):
         vmax = depth_vmax(*[p.data for p in panels if p.kind == "depth"], max_depth=max_depth)
         for ax, panel in zip(row, panels):
@@ -148,6 +153,22 @@ def panel_grid(rows: Sequence[Sequence[Panel]], max_depth: float = 80.0, panel_w
             ax.set_yticks([])
     fig.tight_layout()
     return _png(fig)
+
+
+def shown_scaled(pred: Any, gt: Any | None) -> tuple[Any, str]:
+    """``(depth to draw, title note)``: a prediction far from metric (median(gt)/median(pred) outside
+    0.5-2, e.g. a vision-only model) is drawn median-scaled to the ground truth, so that it is visible
+    on the shared colour scale; the note says so. Metrics never use this."""
+    if gt is None:
+        return pred, ""
+    g, p = np.asarray(gt, dtype=np.float64), np.asarray(pred, dtype=np.float64)
+    valid = np.isfinite(g) & (g > 0) & np.isfinite(p) & (p > 0)
+    if not valid.any():
+        return pred, ""
+    ratio = float(np.median(g[valid]) / np.median(p[valid]))
+    if 0.5 <= ratio <= 2.0:
+        return pred, ""
+    return p * ratio, f" (drawn x{ratio:.1f}: median-scaled)"
 
 
 def abs_rel_error(pred: Any, gt: Any) -> np.ndarray:

@@ -220,23 +220,6 @@ def write_report(run: EvalRun, summary: dict[str, Any], out_dir: str | os.PathLi
 _GT_TITLES = {"png": "KITTI ground truth (PNG) [m]", "velodyne": "raw Velodyne scan [m]"}
 
 
-def _shown_scaled(pred: Any, gt: dict[str, Any]) -> tuple[Any, str]:
-    """A prediction far from metric (scale ratio outside 0.5-2, e.g. a vision-only model) is shown
-    median-scaled to the ground truth, so it is visible on the shared colour scale."""
-    import numpy as np
-
-    if not gt:
-        return pred, ""
-    g = next(iter(gt.values()))
-    valid = np.isfinite(g) & (g > 0) & np.isfinite(pred) & (pred > 0)
-    if not valid.any():
-        return pred, ""
-    ratio = float(np.median(g[valid]) / np.median(pred[valid]))
-    if 0.5 <= ratio <= 2.0:
-        return pred, ""
-    return pred * ratio, f" (x{ratio:.1f}: median-scaled)"
-
-
 def image_strip(samples: list[Any], max_depth: float, names: tuple[str, str] = ("model", "baseline")) -> bytes:
     """Per image two rows: image | prediction | baseline (if any); each ground truth | abs. rel. error.
 
@@ -244,7 +227,8 @@ def image_strip(samples: list[Any], max_depth: float, names: tuple[str, str] = (
     """
     grid = []
     for sample in samples:
-        base, note = (None, "") if sample.baseline is None else _shown_scaled(sample.baseline, sample.gt)
+        first_gt = next(iter(sample.gt.values()), None)
+        base, note = (None, "") if sample.baseline is None else plots.shown_scaled(sample.baseline, first_gt)
         vmax = plots.depth_vmax(sample.pred, *sample.gt.values(), max_depth=max_depth)
         top = [plots.Panel(str(sample.name), "image", sample.image),
                plots.Panel(f"{names[0]} [m]", "depth", sample.pred, vmax)]
