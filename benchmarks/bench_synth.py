@@ -1,7 +1,10 @@
 """Benchmark: synthetic rendering speed (RGB + GT depth frames/s) and full `synth` bag writing.
 
 Usage: ``.venv/bin/python -m benchmarks.bench_synth [--width 640] [--height 192] [--frames 20]
-[--seeds 0 1] [--out out/bench/synth.json]``
+[--seeds 0 1] [--world default|randomized|heldout] [--quick] [--out out/bench/synth.json]``
+
+``--quick`` runs only the single-thread row (and its 2-idle-core estimate), which is what the
+before/after comparison of the worlds in docs/SYNTHETIC.md uses.
 
 Rows: one process with 1 torch thread, one process with 2 threads, two single-thread worker
 processes (what ``dynadepth synth`` uses by default), the same without supersampling (reference:
@@ -60,6 +63,8 @@ def main() -> None:
     ap.add_argument("--height", type=int, default=192)
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--world", choices=("default", "randomized", "heldout"), default="default")
+    ap.add_argument("--quick", action="store_true", help="only the 1-process, 1-thread row")
     ap.add_argument("--out", type=Path, default=Path("out/bench/synth.json"))
     args = ap.parse_args()
     load = os.getloadavg()[0]
@@ -70,8 +75,10 @@ def main() -> None:
         ("2 workers x 1 thread", 1, 2, 2),
         ("2 workers, no supersampling", 1, 2, 1),
     ]
+    if args.quick:
+        cases = cases[:1]
     for seed in args.seeds:
-        base = {"seed": seed, "frames": args.frames, "width": args.width, "height": args.height}
+        base = {"seed": seed, "frames": args.frames, "width": args.width, "height": args.height, "world": args.world}
         for name, threads, workers, ss in cases:
             cfg = DriveConfig(**base, supersample=ss)  # type: ignore[arg-type]
             fps, cpu_fps = render_fps(cfg, threads, workers)
@@ -87,15 +94,21 @@ def main() -> None:
                         "estimate": True,
                     }
                 )
+        if args.quick:
+            continue
         fps = bag_fps(DriveConfig(**base), workers=2)  # type: ignore[arg-type]
         rows.append({"case": "synth bag (mcap, 2 workers)", "seed": seed, "fps": fps, "ratio": fps / TARGET_FPS})
-    print(f"synthetic rendering at {args.width}x{args.height}, {args.frames} frames, load avg at start {load:.2f}")
+    print(
+        f"synthetic rendering ({args.world} world) at {args.width}x{args.height}, {args.frames} frames, "
+        f"load avg at start {load:.2f}"
+    )
     print(f"{'case':<42} {'seed':>4} {'frames/s':>9} {'x target':>9}")
     for r in rows:
         print(f"{r['case']:<42} {r['seed']:>4} {r['fps']:>9.2f} {r['ratio']:>9.2f}")
     result = {
         "benchmark": "synth",
         "target_fps": TARGET_FPS,
+        "world": args.world,
         "size": [args.width, args.height],
         "frames": args.frames,
         "load_avg_start": load,
