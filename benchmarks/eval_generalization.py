@@ -132,7 +132,8 @@ def build_tables(results: dict[str, dict[str, dict[str, Any]]], names: list[str]
         for key, summary in sorted(results.get(n, {}).items()):
             r = _numbers(summary)
             lines.append(f"| {n} | {key} | {r['median_scaled_abs_rel']:.3f} | {r['metric_abs_rel']:.3f} | "
-                         f"{r['metric_rmse']:.3f} | {r['metric_a1']:.3f} | {r['scale_mean']:.3f} ± {r['scale_std']:.3f} |")
+                         f"{r['metric_rmse']:.3f} | {r['metric_a1']:.3f} | "
+                         f"{r['scale_mean']:.3f} ± {r['scale_std']:.3f} |")
             scan = summary.get("depth_by_gt", {}).get("velodyne")
             if scan is not None:
                 r = _numbers({"depth": scan})
@@ -194,8 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     table = build_tables(results, names)
     checkpoints = "\n".join(f"- {n}: `{c}`" for n, c in zip(names, args.checkpoints))
     commands = "\n".join(log) if log else "(all results were already in json/)"
+    invoked = shlex.join(sys.argv[1:] if argv is None else argv)
     md = (f"# Generalization: {' vs '.join(names)}\n\n{checkpoints}\n\n{table}\n"
-          f"Command: `python -m benchmarks.eval_generalization {shlex.join(sys.argv[1:] if argv is None else argv)}`\n\n"
+          f"Command: `python -m benchmarks.eval_generalization {invoked}`\n\n"
           f"Commands run:\n```bash\n{commands}\n```\n")
     write_text_atomic(out / "generalization.md", md)
     write_json_atomic(out / "generalization.json", {"checkpoints": dict(zip(names, args.checkpoints)),
