@@ -235,6 +235,28 @@ class RouteTrajectory:
         return out
 
 
+class GradedTrajectory:
+    """A route on a street plane tilted against gravity: ``state`` in the gravity-aligned world
+    ``w`` (``p_w = R_ws p_s``); the scene and the route live in the street frame ``s``."""
+
+    def __init__(self, route: RouteTrajectory, R_ws: np.ndarray) -> None:
+        self.route, self.R_ws = route, np.asarray(R_ws, dtype=np.float64)
+        self.turns = route.turns
+
+    def state(self, t_s: np.ndarray | float) -> TrajectoryState:
+        """Exact kinematics of the IMU body in ``w`` at ``t_s`` (N,) [s]."""
+        st = self.route.state(t_s)
+        R = self.R_ws
+        return TrajectoryState(
+            t_s=st.t_s,
+            R_wb=np.einsum("ij,njk->nik", R, st.R_wb),
+            p_wb=st.p_wb @ R.T,
+            v_w=st.v_w @ R.T,
+            a_w=st.a_w @ R.T,
+            omega_b=st.omega_b,
+        )
+
+
 @dataclass(frozen=True)
 class Road:
     """An axis-aligned road: ``axis`` 0 runs along x (cross coordinate y), 1 along y."""
@@ -670,8 +692,13 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
     cam = params.camera
     lane_half = (params.layout.road_half_m - PARKING_LANE_M) / 2.0
     drive.world_params = params
-    drive.trajectory = RouteTrajectory(cfg.seed, traj_duration_s, lane_y=-lane_half)
-    drive.scene = generate_city(params, drive.trajectory)
+    route = RouteTrajectory(cfg.seed, traj_duration_s, lane_y=-lane_half)
+    drive.scene = generate_city(params, route)
+    g, az = np.deg2rad(params.layout.grade_deg), params.layout.grade_azimuth_rad
+    axis = np.array([-np.sin(az), np.cos(az), 0.0])  # rotating about it lifts the azimuth direction
+    K_ax = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R_ws = np.eye(3) - np.sin(g) * K_ax + (1 - np.cos(g)) * K_ax @ K_ax  # rotation by -g about the axis
+    drive.trajectory = GradedTrajectory(route, R_ws)
     p = cfg.rig.p_bc_m
     rig = replace(
         cfg.rig,
@@ -682,5 +709,8 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
     drive.K = cam.K(cfg.width, cfg.height)
     drive.T_bc = rig.T_bc()
     drive.renderer = Renderer(drive.scene, drive.K, cfg.width, cfg.height, cfg.supersample)
+    T_sw = np.eye(4)
+    T_sw[:3, :3] = R_ws.T
+    drive.renderer.T_sw = T_sw
     drive.sensor = SensorModel(params.image, cfg.seed, cfg.width, cfg.height)
     drive.degrader = Degrader(cfg.degrade, cfg.seed, cfg.width, cfg.height)

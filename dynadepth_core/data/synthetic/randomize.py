@@ -12,7 +12,8 @@ camera (the training input is resized to the model size, so the field of view is
     fy = fx (square pixels); cx - (W-1)/2 in [-0.03, 0.03] W, cy - (H-1)/2 in [-0.06, 0.04] H
     camera height 1.0-2.2 m above the road, mount pitch +-5 deg, roll +-3 deg, yaw +-1.5 deg
 layout:
-    road half width 4.5-9.0 m, sidewalk 1.5-5.0 m, building heights 4-30 m (``heldout``: 30-45 m
+    road half width 4.5-9.0 m, sidewalk 1.5-5.0 m, street plane graded 0-4 deg (up to 7 %) in any
+    direction (slopes along some roads, cross slopes along the others; no crests), building heights 4-30 m (``heldout``: 30-45 m
     towers), set-backs 0-8 m, gap (alley) probability 0.1-0.5, clutter and vehicle densities below
 appearance:
     facade hue anywhere outside [0.40, 0.60] (``heldout``: inside [0.42, 0.58], saturated 0.3-0.5)
@@ -111,6 +112,8 @@ class Layout:
     parked_prob: float
     oncoming_per_100m: float
     big_vehicle_prob: float
+    grade_deg: float  # tilt of the whole street plane against gravity (slopes / cross slopes)
+    grade_azimuth_rad: float  # street-frame direction of steepest ascent
 
 
 @dataclass(frozen=True)
@@ -240,6 +243,8 @@ def sample_world(seed: int, family: str) -> WorldParams:
         parked_prob=_u(rng, 0.2, 0.8),
         oncoming_per_100m=_u(rng, 0.5, 4.0),
         big_vehicle_prob=_u(rng, 0.1, 0.4),
+        grade_deg=_u(rng, 0.0, 4.0),
+        grade_azimuth_rad=_u(rng, 0.0, 2 * np.pi),
     )
     image = ImageParams(
         exposure=_u(rng, 0.7, 1.35),

@@ -229,6 +229,7 @@ class Renderer:
         self.strip = max(1, min(strip_px, width))
         self.n_strips = (width + self.strip - 1) // self.strip
         self.shader = Shader(scene)
+        self.T_sw: np.ndarray | None = None  # street frame <- world (4, 4); None: the same frame
         self._occluders: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         look = scene.look
         if look is not None and look.shadows:
@@ -397,6 +398,8 @@ class Renderer:
         T = np.asarray(T_wc, dtype=np.float64)
         if T.shape != (4, 4):
             raise SynthError(f"T_wc must be (4, 4), got {T.shape}")
+        if self.T_sw is not None:  # graded street: the world w is gravity-aligned, the scene is in s
+            T = self.T_sw @ T
         H, W, S = self.height, self.width, self.ss**2
         R_wc = torch.from_numpy(T[:3, :3].astype(np.float32))
         o = torch.from_numpy(T[:3, 3].astype(np.float32))
