@@ -13,8 +13,9 @@ camera (the training input is resized to the model size, so the field of view is
     camera height 1.0-2.2 m above the road, mount pitch +-5 deg, roll +-3 deg, yaw +-1.5 deg
 layout:
     road half width 4.5-9.0 m, sidewalk 1.5-5.0 m, street plane graded 0-4 deg (up to 7 %) in any
-    direction (slopes along some roads, cross slopes along the others; no crests), building heights 4-30 m (``heldout``: 30-45 m
-    towers), set-backs 0-8 m, gap (alley) probability 0.1-0.5, clutter and vehicle densities below
+    direction (slopes along some roads, cross slopes along the others; no crests), building heights
+    4-30 m (``heldout``: 30-45 m towers), set-backs 0-8 m, gap (alley) probability 0.1-0.5, clutter
+    and vehicle densities in :class:`Layout`
 appearance:
     facade hue anywhere outside [0.40, 0.60] (``heldout``: inside [0.42, 0.58], saturated 0.3-0.5)
     sky: clear blue to overcast grey (``heldout``: dusk, warm orange horizon, violet zenith)
