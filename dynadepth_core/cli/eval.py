@@ -47,8 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", default=None,
                         help="model checkpoint (.pt); default: the shipped model; 'random': an untrained model")
     parser.add_argument("--baseline-checkpoint", default=None,
-                        help="also score this (vision-only) model's depth on the same frames, e.g. "
-                             "dynadepth_core/models/vision_only.pt (scale-ratio histogram, paper Fig. 1b)")
+                        help="also score this model's depth on the same frames, side by side: the vision-only "
+                             "baseline dynadepth_core/models/vision_only.pt (scale-ratio histogram, paper Fig. 1b) "
+                             "or a previous model (compare mode)")
     parser.add_argument("--json", default=None, help="write the metrics JSON here (atomically)")
     parser.add_argument("--report", default=None, help="write an HTML report with PNG figures into this folder")
     parser.add_argument("--run-dir", default=None, help="training run folder: its CSV log gives the training curves")
