@@ -57,9 +57,11 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
 from std_msgs.msg import Header
 
+from dynadepth_core.data.convert import camera_info_calibration
 from dynadepth_core.errors import DynaDepthError
 from dynadepth_core.estimator.config import RANDOM_CHECKPOINT, EstimatorConfig
 from dynadepth_core.estimator.types import EstimatorResult, EstimatorStats
+from dynadepth_core.geometry.undistort import CameraCalibration
 from dynadepth_ros import conversions as conv
 from dynadepth_ros.node_stats import BadInput, NodeStats
 from dynadepth_ros.params import PARAMETERS, SPECS, NodeParams, declare_parameters, params_from_values, read_parameters
@@ -155,7 +157,7 @@ class DepthNode(Node):
         self.bad = BadInput(self._warn)
         self._lock = threading.Lock()  # guards the frame queue, camera_info and pending params
         self._frames: deque[tuple[Image | CompressedImage, float]] = deque()  # bounded by frame_queue
-        self._camera_info: tuple[np.ndarray, tuple[int, int]] | None = None
+        self._camera_info: CameraCalibration | None = None
         self._frame_headers: dict[int, tuple[Header, float]] = {}
         self._pending_params: NodeParams | None = None
         self._estimator: Any  # set by _build_estimator
@@ -339,7 +341,7 @@ class DepthNode(Node):
     @_guarded("internal")
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:
-            info = conv.camera_info_to_K(msg)
+            info = camera_info_calibration(msg)  # a distorted camera is undistorted by the estimator
         except DynaDepthError as err:
             self.bad.report("camera_info", str(err))
             return
@@ -401,7 +403,7 @@ class DepthNode(Node):
             return []
 
     def _submit_frame(
-        self, msg: Image | CompressedImage, received: float, info: tuple[np.ndarray, tuple[int, int]] | None
+        self, msg: Image | CompressedImage, received: float, info: CameraCalibration | None
     ) -> None:
         try:
             rgb = conv.compressed_to_rgb(msg) if isinstance(msg, CompressedImage) else conv.image_to_rgb(msg)
@@ -412,12 +414,12 @@ class DepthNode(Node):
             self.stats.no_camera_info += 1
             self.bad.report("no_camera_info", "image received before any valid camera_info: frame skipped")
             return
-        K = conv.K_for_image(info[0], info[1], (rgb.shape[1], rgb.shape[0]))
         stamp_ns = conv.stamp_to_ns(msg.header.stamp)
         self._frame_headers[stamp_ns] = (msg.header, received)
         while len(self._frame_headers) > 64:  # frames the estimator dropped never come back
             self._frame_headers.pop(next(iter(self._frame_headers)))
-        self._call(self._estimator.submit_image, "image", stamp_ns, rgb, K)
+        # K scaled to the image (and a distorted image undistorted) by the estimator's intake
+        self._call(self._estimator.submit_image, "image", stamp_ns, rgb, info)
 
     def _publish(self, result: EstimatorResult) -> None:
         header_received = self._frame_headers.pop(result.stamp_ns, None)

@@ -20,6 +20,7 @@ import numpy as np
 
 from dynadepth_core.data.bag_reader import BagReader, header_stamp_ns
 from dynadepth_core.data.convert import (
+    camera_info_calibration,
     camera_info_K,
     camera_info_size,
     gnss_velocity_msg_arrays,
@@ -29,6 +30,7 @@ from dynadepth_core.data.convert import (
 )
 from dynadepth_core.data.errors import BagError
 from dynadepth_core.data.schema import DEFAULT_TOPICS, BagTopics
+from dynadepth_core.geometry.undistort import CameraCalibration
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/Image")
 COMPRESSED_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage")
@@ -90,6 +92,7 @@ class BagStreams:
     gnss_v: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     gnss_var: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     bag_times_ns: dict[str, np.ndarray] = field(default_factory=dict)
+    calibration: CameraCalibration | None = None  # the first CameraInfo's K, D, P (distorted cameras)
 
 
 def _pick_image_topic(topics: dict[str, tuple[str, int]], names: BagTopics, path: str) -> tuple[str, str]:
@@ -157,6 +160,7 @@ def read_streams(
     tf: list[tuple[str, str, np.ndarray]] = []
     K: np.ndarray | None = None
     K_size: tuple[int, int] | None = None
+    calibration: CameraCalibration | None = None
     image_size = (0, 0)
     damage: str | None = None
     count, last_bag_ns = 0, None
@@ -184,6 +188,7 @@ def read_streams(
                 gnss.append(gnss_velocity_msg_arrays(msg))
             elif topic == names.camera_info and K is None:
                 K, K_size = camera_info_K(msg), camera_info_size(msg)
+                calibration = camera_info_calibration(msg)
             elif topic == names.tf_static:
                 tf.extend(tf_static_to_transforms(msg))
     except BagError as err:
@@ -214,6 +219,7 @@ def read_streams(
         imu_accel=np.array([x[2] for x in imu], dtype=np.float64).reshape(-1, 3),
         K=K,
         K_size=K_size,
+        calibration=calibration,
         tf=tf,
         odom_stamps_ns=np.array([x[0] for x in odom], dtype=np.int64),
         T_odom_base=np.array([x[1] for x in odom], dtype=np.float64).reshape(-1, 4, 4),

@@ -17,6 +17,7 @@ import torch
 from dynadepth_core.data.bag_reader import header_stamp_ns
 from dynadepth_core.data.errors import ConvertError
 from dynadepth_core.geometry.so3 import quat_to_matrix
+from dynadepth_core.geometry.undistort import CameraCalibration, calibration_from_arrays
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
@@ -38,6 +39,9 @@ def _expects(kind: str) -> Callable[[_F], _F]:
 
     return wrap
 
+
+MAX_FOCAL_PX = 1e6
+"""Largest focal length / principal point coordinate [px] a CameraInfo may carry."""
 
 # encoding -> (channels, numpy dtype of one channel)
 _ENCODINGS: dict[str, tuple[int, str]] = {
@@ -144,14 +148,34 @@ def camera_info_K(msg: Any) -> np.ndarray:
     if k is None:
         k = msg.K
     arr = np.asarray(k, dtype=np.float64).ravel()
-    # NaN compares False with everything, so test "valid" positively: finite, fx, fy > 0, last row [0 0 1]
-    valid = arr.size == 9 and bool(np.isfinite(arr).all()) and arr[0] > 0 and arr[4] > 0
-    if not valid or arr[6] != 0 or arr[7] != 0 or arr[8] != 1:
+    # NaN compares False with everything, so test "valid" positively: finite, 0 < fx, fy <= MAX_FOCAL_PX,
+    # |cx|, |cy| <= MAX_FOCAL_PX, K[1, 0] = 0, last row [0 0 1] (a driver filling K with garbage must not
+    # reach the network with it)
+    valid = (arr.size == 9 and bool(np.isfinite(arr).all()) and 0 < arr[0] <= MAX_FOCAL_PX
+             and 0 < arr[4] <= MAX_FOCAL_PX and abs(arr[2]) <= MAX_FOCAL_PX and abs(arr[5]) <= MAX_FOCAL_PX)
+    if not valid or arr[3] != 0 or arr[6] != 0 or arr[7] != 0 or arr[8] != 1:
         raise ConvertError(
-            f"CameraInfo K {arr.tolist()} is not a valid 3x3 intrinsic matrix (finite, fx, fy > 0, last row 0 0 1): "
-            "the camera is not calibrated; pass a rig YAML or a bag with a calibrated camera_info"
+            f"CameraInfo K {arr.tolist()} is not a valid pinhole matrix [fx s cx; 0 fy cy; 0 0 1] (finite, "
+            f"0 < fx, fy <= {MAX_FOCAL_PX:g} px): the camera is not calibrated; publish a calibrated camera_info "
+            "(or pass a rig YAML / a bag with one)"
         )
     return arr.reshape(3, 3).copy()
+
+
+@_expects("sensor_msgs/CameraInfo")
+def camera_info_calibration(msg: Any) -> CameraCalibration:
+    """sensor_msgs/CameraInfo -> :class:`~dynadepth_core.geometry.undistort.CameraCalibration`.
+
+    K checked as :func:`camera_info_K`; the distortion model, D and P (ROS 2 ``d``/``p`` or ROS 1
+    ``D``/``P``) as published; the estimator undistorts images of a calibration with non-zero D.
+    """
+    d = getattr(msg, "d", None)
+    p = getattr(msg, "p", None)
+    return calibration_from_arrays(
+        camera_info_K(msg), int(msg.width), int(msg.height), str(msg.distortion_model),
+        np.asarray(msg.D if d is None else d, dtype=np.float64),
+        np.asarray(msg.P if p is None else p, dtype=np.float64),
+    )
 
 
 @_expects("sensor_msgs/CameraInfo")

@@ -41,12 +41,14 @@ from dynadepth_core.data.mcap_offsets import mcap_files, message_offsets, read_m
 from dynadepth_core.data.rig import Rig, load_rig_yaml, rig_from_tf
 from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
 from dynadepth_core.geometry.camera import resize_intrinsics
+from dynadepth_core.geometry.undistort import CameraCalibration, Undistorter, pinhole_K, scaled_to_image
 from dynadepth_core.imu.interval import slice_interval, stack_intervals
 from dynadepth_core.imu.preintegration import preintegrate_interval
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
 
 PathLike = str | os.PathLike[str]
 _PRE_FIELDS = ("delta_R", "alpha", "beta", "dt", "cov")
+_UNDISTORT = Undistorter()  # remap tables of distorted cameras, built once per calibration
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,7 @@ class _BagEntry:
     image_loc: np.ndarray | None = None
     depth_loc: np.ndarray | None = None
     depth_type: str = "sensor_msgs/msg/Image"
+    calibration: CameraCalibration | None = None  # set for a distorted camera: images undistorted on decode
 
 
 class BagDataset(Dataset[dict[str, torch.Tensor]]):
@@ -199,6 +202,10 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
             )
         if not k_size or not k_size[0]:
             k_size = self._decode_size(st)
+        distorted = st.calibration if st.calibration is not None and st.calibration.distorted else None
+        if distorted is not None:  # K of the pinhole image _decode_rgb undistorts to (geometry/undistort.py)
+            img_h, img_w = st.image_size if st.image_size[0] else self._decode_size(st)
+            k_raw, k_size = pinhole_K(scaled_to_image(distorted, (img_w, img_h))), (img_h, img_w)
         bag_rig = rig if rig is not None else self._rig_from_bag(st)
         offset = bag_rig.time_offset_ns if time_offset_ns is None else int(time_offset_ns)
         checks = check_intervals(
@@ -224,6 +231,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
             frame_stamps_ns=st.frame_stamps_ns, frame_bag_ns=st.frame_bag_ns, depth_bag_ns=st.depth_bag_ns,
             K=resize_K(k_raw, k_size, (self.height, self.width)), T_cb=bag_rig.T_cb, interval_row=row, gt=gt,
         )
+        entry.calibration = distorted
         self._locate_in_mcap(entry, st)
         return entry, ivs
 
@@ -372,8 +380,9 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         return msgs, depth_msg
 
     @staticmethod
-    def _decode_rgb(msg: Any, msgtype: str) -> np.ndarray:
-        return compressed_to_rgb(msg) if msgtype.endswith("CompressedImage") else image_msg_to_rgb(msg)
+    def _decode_rgb(msg: Any, msgtype: str, calibration: CameraCalibration | None = None) -> np.ndarray:
+        rgb = compressed_to_rgb(msg) if msgtype.endswith("CompressedImage") else image_msg_to_rgb(msg)
+        return rgb if calibration is None else _UNDISTORT(rgb, calibration)[0]
 
     def _resize(self, img: np.ndarray, nearest: bool = False) -> np.ndarray:
         import cv2
@@ -395,7 +404,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         if direct is not None:
             img_msgs, dmsg = direct
             if all(header_stamp_ns(m, 0) == int(e.frame_stamps_ns[k]) for m, k in zip(img_msgs, ks)):
-                rgb_direct = [self._resize(self._decode_rgb(m, e.image_type)) for m in img_msgs]
+                rgb_direct = [self._resize(self._decode_rgb(m, e.image_type, e.calibration)) for m in img_msgs]
                 return rgb_direct, (None if dmsg is None else self._resize(depth_msg_to_m(dmsg), nearest=True))
         bag_times = [int(e.frame_bag_ns[k]) for k in ks]
         topics = [e.image_topic]
@@ -413,7 +422,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
             if i is None:
                 continue
             if topic == e.image_topic:
-                rgb[i] = self._resize(self._decode_rgb(msg, msgtype))
+                rgb[i] = self._resize(self._decode_rgb(msg, msgtype, e.calibration))
             elif ks[i] == k_mid:
                 depth = self._resize(depth_msg_to_m(msg), nearest=True)
         missing = [ks[i] for i, x in enumerate(rgb) if x is None]

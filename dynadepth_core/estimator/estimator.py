@@ -42,6 +42,7 @@ from dynadepth_core.estimator.odometry import (
 )
 from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, EstimatorStats
 from dynadepth_core.geometry.so3 import so3_exp
+from dynadepth_core.geometry.undistort import CameraCalibration
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
 _NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
@@ -134,17 +135,19 @@ class Estimator:
         """
         self._intake.push_imu(stamp_ns, gyro, accel)
 
-    def submit_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray) -> None:
+    def submit_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray | CameraCalibration) -> None:
         """Queue one frame without running the networks (cheap; pair with :meth:`poll`).
 
         stamp int ns (camera clock); image (H, W, 3) uint8 RGB (kept by reference until processed:
-        do not modify it); K (3, 3) intrinsics of ``image``. A duplicate or out-of-order stamp is
+        do not modify it); K (3, 3) intrinsics of a pinhole ``image``, or the camera's
+        :class:`CameraCalibration` (a distorted image is undistorted first, results then carry the
+        pinhole K: :mod:`.intake`). A duplicate or out-of-order stamp is
         dropped (counted); beyond ``max_pending_frames`` waiting frames the oldest is dropped.
         """
         self._intake.push_image(stamp_ns, image, K)
 
     def feed_image(
-        self, stamp_ns: int, image: np.ndarray, K: np.ndarray, now_ns: int | None = None
+        self, stamp_ns: int, image: np.ndarray, K: np.ndarray | CameraCalibration, now_ns: int | None = None
     ) -> list[EstimatorResult]:
         """:meth:`submit_image` then :meth:`poll`: the results of every frame that became ready.
 

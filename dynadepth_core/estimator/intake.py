@@ -11,6 +11,13 @@ whether the oldest pending frame can run, and how:
   ``t + frame_wait_timeout_s``: vision-only with ``flags.imu_timeout``;
 * ``None``: keep waiting.
 
+Images of a distorted camera (a :class:`~dynadepth_core.geometry.undistort.CameraCalibration` with
+non-zero ``plumb_bob`` / ``rational_polynomial`` / ``equidistant`` D instead of a bare K) are undistorted
+here, before they queue, to a pinhole image of the same size whose K is the calibration's ``P[:3, :3]``
+(or OpenCV's alpha-0 matrix when P is unset; :mod:`dynadepth_core.geometry.undistort`). The remap
+tables are built once per calibration and image size; the frame then carries the pinhole K, so the
+depth, its camera_info and the odometry all refer to the pinhole image.
+
 A stamp on either stream older than the newest seen (camera clock) by more than
 ``backwards_jump_s`` is a time jump (bag loop): buffer and queue are cleared at once, so the new
 data is not rejected as out of order, and a reset is requested from the processing thread.
@@ -25,10 +32,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dynadepth_core.errors import DynaDepthError
 from dynadepth_core.estimator.config import EstimatorConfig
 from dynadepth_core.estimator.errors import EstimatorInputError
 from dynadepth_core.estimator.imu_buffer import ImuBuffer, PushStatus
 from dynadepth_core.estimator.types import EstimatorStats
+from dynadepth_core.geometry.undistort import CameraCalibration, Undistorter
 
 
 @dataclass
@@ -56,6 +65,7 @@ class StreamIntake:
         # the images by more than the jump threshold is not mistaken for a clock reset.
         self._newest_by_stream: dict[str, int] = {}
         self._reset_request: str | None = None
+        self.undistorter = Undistorter()
 
     # ----------------------------------------------------------------------------------- inputs
     def push_imu(self, stamp_ns: int, gyro: np.ndarray, accel: np.ndarray) -> None:
@@ -72,11 +82,20 @@ class StreamIntake:
             elif status is PushStatus.OUT_OF_ORDER:
                 s.imu_rejected_out_of_order += 1
 
-    def push_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray) -> None:
-        """Validate and queue a frame; duplicates/out-of-order frames and queue overflow are dropped."""
+    def push_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray | CameraCalibration) -> None:
+        """Validate (undistort) and queue a frame; duplicates/out-of-order frames and queue overflow are dropped.
+
+        ``K``: the (3, 3) intrinsics of a pinhole ``image``, or its camera's calibration (scaled to the
+        image size and undistorted when its D is non-zero; module docstring).
+        """
         if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8):
             got = f"{image.shape} {image.dtype}" if isinstance(image, np.ndarray) else type(image).__name__
             raise EstimatorInputError(f"image must be an (H, W, 3) uint8 RGB array, got {got}; convert it first")
+        if isinstance(K, CameraCalibration):
+            try:
+                image, K = self.undistorter(image, K)
+            except DynaDepthError as err:
+                raise EstimatorInputError(str(err)) from err
         K_arr = np.asarray(K, dtype=np.float64)
         if K_arr.shape != (3, 3) or not np.isfinite(K_arr).all() or K_arr[0, 0] <= 0 or K_arr[1, 1] <= 0:
             raise EstimatorInputError(

@@ -29,7 +29,7 @@ from dynadepth_core.data.bag_reader import BagReader
 from dynadepth_core.data.bag_writer import CAMERA_INFO, IMAGE, ODOMETRY, BagWriter, camera_info_msg, depth_msg
 from dynadepth_core.data.bag_writer import odometry_msg as build_odometry_msg
 from dynadepth_core.data.convert import (
-    camera_info_K,
+    camera_info_calibration,
     compressed_to_rgb,
     image_msg_to_rgb,
     imu_msg_arrays,
@@ -43,6 +43,7 @@ from dynadepth_core.estimator.errors import EstimatorInputError
 from dynadepth_core.estimator.estimator import Estimator
 from dynadepth_core.estimator.types import EstimatorResult, cov_to_ros
 from dynadepth_core.geometry.so3 import matrix_to_quat
+from dynadepth_core.geometry.undistort import CameraCalibration
 
 POSE_WITH_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
 
@@ -167,9 +168,9 @@ def replay_bag(
         cfg = _with_rig(config, reader, topics, rig_frames, rig_yaml, use_imu, summary)
         est = Estimator(cfg, model=model)
         summary.precision, summary.input_size = est.precision, est.input_size
-        K: np.ndarray | None = None
+        K: CameraCalibration | None = None  # distorted cameras are undistorted by the estimator's intake
         for _, _, msg in reader.messages([topics.camera_info]):
-            K = camera_info_K(msg)  # an image before the first camera_info uses the first one
+            K = camera_info_calibration(msg)  # an image before the first camera_info uses the first one
             break
         compressed = image_topic == topics.image_compressed
         wanted = [image_topic, topics.camera_info] + ([topics.imu] if use_imu else [])
@@ -187,7 +188,7 @@ def replay_bag(
                     summary.imu_samples += 1
                     results = est.poll()
                 elif topic == topics.camera_info:
-                    K = camera_info_K(msg)
+                    K = camera_info_calibration(msg)
                     continue
                 else:
                     if max_frames is not None and summary.frames_in >= max_frames:

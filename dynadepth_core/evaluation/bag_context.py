@@ -21,6 +21,7 @@ import numpy as np
 from dynadepth_core.data.schema import DEFAULT_FRAMES, BagTopics, FrameIds
 from dynadepth_core.evaluation.errors import EvaluationError
 from dynadepth_core.evaluation.tf_tree import StaticTfTree
+from dynadepth_core.geometry.undistort import CameraCalibration
 
 __all__ = ["COMPRESSED_TYPES", "POINTCLOUD2", "BagContext"]
 
@@ -69,7 +70,12 @@ class BagContext:
     def __init__(
         self, reader: Any, topics: BagTopics, gt_topic: str | None, mapping: str | None, warn: Callable[[str], None]
     ) -> None:
-        from dynadepth_core.data.convert import camera_info_K, camera_info_size, tf_static_to_transforms
+        from dynadepth_core.data.convert import (
+            camera_info_calibration,
+            camera_info_K,
+            camera_info_size,
+            tf_static_to_transforms,
+        )
         from dynadepth_core.data.topic_mapping import resolve_topics
 
         self.available: Available = reader.topics()
@@ -89,12 +95,14 @@ class BagContext:
                 for parent, child, t_pc in tf_static_to_transforms(msg):
                     self.tree.add(parent, child, t_pc)
         self.K: np.ndarray | None = None
+        self.calibration: CameraCalibration | None = None
         self.size: tuple[int, int] | None = None
         self.camera_frame = ""
         info_topic = _pick_info_topic(self.available, topics, self.image_topic)
         if info_topic is not None:
             for _, _, msg in reader.messages([info_topic]):
                 self.K, self.size = camera_info_K(msg), camera_info_size(msg)
+                self.calibration = camera_info_calibration(msg)  # the estimator undistorts a distorted camera
                 self.camera_frame = str(msg.header.frame_id).lstrip("/")
                 break
         if self.K is None:

@@ -262,7 +262,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
                     for old in [s for s in baseline_preds if s < stamp - matcher.horizon_ns]:
                         del baseline_preds[old]
                 run.frames += 1
-                handle_results(_as_list(estimator.feed_image(stamp, rgb, ctx.K)))
+                handle_results(_as_list(estimator.feed_image(stamp, rgb, ctx.calibration)))
             elif topic == ctx.imu_topic:
                 t_ns, gyro, accel = imu_msg_arrays(msg)
                 estimator.feed_imu(t_ns, gyro, accel)

@@ -119,7 +119,7 @@ def test_camera_info_missing_then_zero_focal_then_valid(make_node: Any) -> None:
     info.width = info.height = 0  # documented: an unset calibration size means "the image's size"
     node._on_camera_info(info)
     assert good_frames(node, 4, 3) == 3
-    np.testing.assert_allclose(np.asarray(info.k), np.asarray(node._camera_info[0]).ravel())
+    np.testing.assert_allclose(np.asarray(info.k), np.asarray(node._camera_info.K).ravel())
     assert len([w for w in node.warnings if w.startswith("[camera_info]")]) == 1
     assert len([w for w in node.warnings if w.startswith("[no_camera_info]")]) == 1
 

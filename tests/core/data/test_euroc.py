@@ -147,3 +147,24 @@ def test_sqlite3_storage_and_inspect_accepts_it(tmp_path: Path, capsys: pytest.C
     text = capsys.readouterr()
     assert "reading with topic mapping 'euroc'" in text.err
     assert "9/9 intervals and 8/8 triplets accepted" in text.out
+
+
+def test_replay_runs_on_the_converted_bag_with_the_pinhole_camera_info(
+    euroc_bag: tuple[Path, Path, object], tmp_path: Path
+) -> None:
+    from dynadepth_core.data.convert import depth_msg_to_m
+
+    _, bag, _ = euroc_bag
+    out = tmp_path / "replay"
+    rc = main(["replay", "--bag", str(bag), "--out", str(out), "--checkpoint", "random", "--input-size", "64", "96",
+               "--backend", "eager", "--precision", "fp32", "--no-progress"])
+    assert rc == 0
+    with BagReader(bag) as r:
+        P = np.asarray(next(iter(r.messages(["/cam0/camera_info"])))[2].p).reshape(3, 4)
+    with BagReader(out) as r:
+        depth = [m for _, _, m in r.messages(["/depth_node/depth"])]
+        info = [m for _, _, m in r.messages(["/depth_node/depth/camera_info"])]
+    assert len(depth) == len(info) == 10  # every frame of the sample
+    assert depth_msg_to_m(depth[-1]).shape == (480, 752)
+    np.testing.assert_allclose(camera_info_K(info[-1]), P[:, :3])  # the undistorted (pinhole) image's K
+    assert not np.any(info[-1].d)
