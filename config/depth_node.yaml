@@ -73,9 +73,9 @@ depth_node:
       backwards_jump_s: 0.5
       # frames further apart than this [s] reset the filter; range 0.001..3600; dynamic
       long_gap_s: 1.0
-      # filter initialisation of velocity/gravity: nets, or static (rig starts at rest); one of: nets, static;
-      #   dynamic
-      vg_init: "nets"
+      # filter initialisation of velocity/gravity: alignment (visual-inertial, first ~1 s), nets (v/g heads
+      #   trained from sensors), or static (rig starts at rest); one of: alignment, nets, static; dynamic
+      vg_init: "alignment"
       # start odom gravity-aligned (z up, yaw 0) instead of at the first base_link pose; dynamic
       gravity_align_odom: true
       # [m/s^2/sqrt(Hz)] added in quadrature to noise.accel_noise in the filter: the correlated velocity errors a

@@ -128,7 +128,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("estimator.long_gap_s", _EST.long_gap_s, "frames further apart than this [s] reset the filter",
               float_range=(1e-3, 3600.0), dynamic=True),
     ParamSpec("estimator.vg_init", _EST.vg_init,
-              "filter initialisation of velocity/gravity: nets, or static (rig starts at rest)",
+              "filter initialisation of velocity/gravity: alignment (visual-inertial, first ~1 s), nets (v/g "
+              "heads trained from sensors), or static (rig starts at rest)",
               choices=VG_INITS, dynamic=True),
     ParamSpec("estimator.gravity_align_odom", _EST.gravity_align_odom,
               "start odom gravity-aligned (z up, yaw 0) instead of at the first base_link pose", dynamic=True),

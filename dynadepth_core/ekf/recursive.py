@@ -15,6 +15,7 @@ import torch
 
 from dynadepth_core.ekf.config import EkfConfig, initial_covariance
 from dynadepth_core.ekf.fusion import FusionResult, run_filter
+from dynadepth_core.ekf.ops import Array
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
 
 __all__ = ["CarriedState", "RecursiveEkf", "carry_state"]
@@ -24,14 +25,15 @@ class CarriedState(NamedTuple):
     """Filter state at the start of the next interval, in c_k+1 axes (B batch of filters).
 
     P0 (B,18,18) (pose block zero), v_ck (B,3) m/s, g_ck (B,3) m/s^2, bias_gyro (B,3) rad/s,
-    bias_accel (B,3) m/s^2.
+    bias_accel (B,3) m/s^2. Torch tensors here; the node's estimator holds the same record as
+    float64 numpy arrays without the batch axis (``estimator.filter_state``).
     """
 
-    P0: torch.Tensor
-    v_ck: torch.Tensor
-    g_ck: torch.Tensor
-    bias_gyro: torch.Tensor
-    bias_accel: torch.Tensor
+    P0: Array
+    v_ck: Array
+    g_ck: Array
+    bias_gyro: Array
+    bias_accel: Array
 
 
 def carry_state(result: FusionResult) -> CarriedState:

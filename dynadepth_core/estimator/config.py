@@ -28,7 +28,7 @@ DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 BACKENDS = ("auto", "eager", "compile", "jit", "onnxruntime")
 PARALLEL_NETS = ("auto", "parallel", "serial")  # not on/off: YAML and ROS -p would read those as booleans
-VG_INITS = ("nets", "static")
+VG_INITS = ("alignment", "nets", "static")
 EKF_BACKENDS = ("numpy", "torch")
 RANDOM_CHECKPOINT = "random"
 """``checkpoint`` value that builds a randomly initialised model (tests, benchmarks; no weights)."""
@@ -89,12 +89,25 @@ class EstimatorConfig:
             prior bridges it and that one pose-net measurement is ignored.
 
     Filter initialisation (recursive EKF, see docs/ESTIMATOR.md)
-        vg_init: ``nets`` = v and g from the velocity/gravity nets on the first pair; ``static`` =
-            the rig starts at rest (v = 0, g from the mean accelerometer reading).
-        ekf_backend: ``numpy`` (the hot path, :mod:`.fast_ekf`) or ``torch`` (the reference
-            ``ekf.run_filter``; same numbers, ~30x slower per frame).
-        p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis
-            (p0_vel_var 1.0: the velocity head's error on the validation drive is ~1 m/s).
+        vg_init: ``alignment`` (default) = visual-inertial alignment of the first ``align_window_s``
+            of IMU-covered frames (:mod:`.vi_init`; the pose net alone is published until then);
+            ``nets`` = v and g from the velocity/gravity nets on the first pair (only for models whose
+            M_v/M_g were trained from sensors, e.g. GNSS speed); ``static`` = the rig starts at rest
+            (v = 0, g from the mean accelerometer reading).
+        align_window_s, align_max_window_s: the alignment starts once its intervals span
+            ``align_window_s`` [s]; while it is ill-conditioned the window grows to
+            ``align_max_window_s`` and then slides.
+        align_fix_scale: scale of the pose net's translations in the alignment (1.0: the shipped
+            nets are metric); ``None`` estimates it (needs excitation: handheld/drone motion).
+        align_min_condition: conditioning the alignment needs (``imu.alignment``; 1/condition is the
+            worst 1-sigma of gravity direction [rad] / relative scale).
+        nis_gate: chi^2 threshold (6 dof) on a pose-net update's NIS; a larger NIS keeps the IMU
+            prior for that frame (``gain_norm`` 0). ``None`` = never gate.
+        ekf_backend: ``numpy`` (default) or ``torch``: the back end of the one EKF implementation
+            (``ekf.run_filter_numpy`` / ``ekf.run_filter``; same numbers, torch ~10x slower per frame).
+        p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis for the
+            ``nets``/``static`` initialisations and after vision-only frames (``alignment`` uses the
+            solve's covariance).
         unmodelled_accel: [m/s^2/sqrt(Hz)] added in quadrature to ``imu_noise.accel_noise`` in the
             runtime filter's process noise. It stands for what a white-noise IMU model leaves out: the
             pose net's and the velocity head's errors are correlated over many frames, and without
@@ -133,7 +146,12 @@ class EstimatorConfig:
     backwards_jump_s: float = 0.5
     long_gap_s: float = 1.0
 
-    vg_init: str = "nets"
+    vg_init: str = "alignment"
+    align_window_s: float = 1.0
+    align_max_window_s: float = 3.0
+    align_fix_scale: float | None = 1.0
+    align_min_condition: float = 10.0
+    nis_gate: float | None = None
     ekf_backend: str = "numpy"
     p0_vel_var: float = 1.0
     p0_grav_var: float = 1e-4
@@ -178,6 +196,16 @@ class EstimatorConfig:
             value = float(getattr(self, name))
             if not np.isfinite(value) or value <= 0:
                 raise EstimatorConfigError(f"{name} must be a positive finite number, got {value}")
+        if self.align_max_window_s < self.align_window_s or not self.align_window_s > 0:
+            raise EstimatorConfigError(
+                f"need 0 < align_window_s <= align_max_window_s, got {self.align_window_s}, {self.align_max_window_s}"
+            )
+        for name in ("align_fix_scale", "nis_gate"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise EstimatorConfigError(f"{name} must be a positive number or null, got {value}")
+        if not (np.isfinite(self.align_min_condition) and self.align_min_condition >= 0):
+            raise EstimatorConfigError(f"align_min_condition must be >= 0, got {self.align_min_condition}")
         if not (np.isfinite(self.unmodelled_accel) and self.unmodelled_accel >= 0):
             raise EstimatorConfigError(f"unmodelled_accel must be >= 0 (m/s^2/sqrt(Hz)), got {self.unmodelled_accel}")
         if self.max_output_depth_m is not None and not self.max_output_depth_m > 0:

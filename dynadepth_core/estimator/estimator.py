@@ -41,6 +41,7 @@ from dynadepth_core.estimator.odometry import (
     twist_from_relative,
 )
 from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, EstimatorStats
+from dynadepth_core.estimator.vi_init import AlignmentWindow, InitOutcome
 from dynadepth_core.geometry.so3 import so3_exp
 from dynadepth_core.geometry.undistort import CameraCalibration
 
@@ -89,6 +90,13 @@ class Estimator:
         )
         self._p0 = fs.initial_state(np.zeros(3), np.zeros(3), cfg.p0_vel_var, cfg.p0_grav_var,
                                     cfg.p0_bias_gyro_var, cfg.p0_bias_accel_var)
+        # vg_init="alignment": the first ~1 s of IMU-covered pairs start the filter (vi_init).
+        self._align = AlignmentWindow(
+            self._T_cb_np, cfg.imu_noise, cfg.align_window_s, cfg.align_max_window_s, cfg.align_fix_scale,
+            cfg.align_min_condition, cfg.p0_bias_gyro_var, cfg.p0_bias_accel_var,
+        )
+        self.alignment: InitOutcome | None = None  # the last successful initialisation (diagnostics)
+        self._dr_state: fs.CarriedState | None = None  # IMU-only dead reckoning (a baseline, never fused)
         self._process_lock = threading.Lock()
         self._stats_lock = threading.Lock()
         self._stats = EstimatorStats()
@@ -218,6 +226,8 @@ class Estimator:
             self._intake.clear()
         self._prev = None
         self._state = None
+        self._dr_state = None
+        self._align.clear()
         if odometry:
             self._odom = OdometryChain()
         self._reset_flag = reason
@@ -322,35 +332,52 @@ class Estimator:
         t0_imu = self._prev.stamp_ns + cfg.time_offset_ns
         t1_imu = frame.stamp_ns + cfg.time_offset_ns
         fused: fs.FusedStep | None = None
+        T_dr, cov_dr = np.full((4, 4), np.nan), np.full((6, 6), np.nan)
         if use_imu:
             window = self._buffer.window(t0_imu, t1_imu)
             if window is None or window.max_gap_s > cfg.max_imu_gap_s:
                 flags.imu_gap = True
                 with self._stats_lock:
                     self._stats.imu_gaps += 1
+            elif self._state is None and cfg.vg_init == "alignment":
+                # Not started yet: collect the pair for the alignment; the pose net alone meanwhile.
+                flags.initialising = True
+                outcome = self._align.add(window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu, T_vis, cov_vis)
+                if outcome is not None:  # the state at this frame: the filter runs from the next pair
+                    self.alignment = outcome
+                    self._state = outcome.state
+                    self._dr_state = outcome.state
             else:
                 if self._state is None:
                     self._state = self._init_state(vg, window.accel)
-                if cfg.ekf_backend == "numpy":
-                    fused = fs.fuse_step_fast(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu,
-                                              t1_imu, self._T_cb_np, phi, trans, cov_vis, self._filter_noise,
-                                              self._ekf_config)
-                else:
-                    fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
-                                         self._T_cb_t, phi, trans, cov_vis, self._filter_noise, self._ekf_config)
+                    self._dr_state = self._state
+                fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
+                                     self._T_cb_np, phi, trans, cov_vis, self._filter_noise, self._ekf_config,
+                                     cfg.ekf_backend, cfg.nis_gate)
+                if self._dr_state is not None:
+                    dead = fs.fuse_step(self._dr_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
+                                        self._T_cb_np, None, None, None, cfg.imu_noise, self._ekf_config)
+                    self._dr_state = dead.next_state
+                    T_dr, cov_dr = dead.T_ck_ck1, dead.cov_ck_ck1
             self._buffer.discard_before(t1_imu)
         else:
             flags.imu_timeout = True  # timed out waiting, or IMU absent
+        cov_imu = np.full((6, 6), np.nan)
         if fused is None:
             flags.vision_only = True
             T_rel, cov_rel, T_imu = T_vis, cov_vis, np.full((4, 4), np.nan)
-            if self._state is not None:
+            if self._state is not None and not flags.initialising:
                 self._state = fs.carry_without_imu(self._state, T_vis, dt_s, self._p0)
+                self._dr_state = None  # the IMU-only chain is broken
+            elif not flags.initialising:
+                self._align.clear()  # the alignment needs consecutive IMU-covered pairs
             gain, nis = float("nan"), float("nan")
         else:
             T_rel, cov_rel, T_imu = fused.T_ck_ck1, fused.cov_ck_ck1, fused.T_ck_ck1_prior
+            cov_imu = fused.cov_ck_ck1_prior
             self._state = fused.next_state
             gain, nis = fused.gain_norm, fused.nis
+            flags.gated = not fused.accepted
             if not (np.isfinite(T_rel).all() and np.isfinite(cov_rel).all()):
                 flags.vision_only, T_rel, cov_rel, gain, nis = True, T_vis, cov_vis, float("nan"), float("nan")
                 self._state = None  # re-initialised on the next fused pair
@@ -365,11 +392,12 @@ class Estimator:
             stamp_ns=frame.stamp_ns, depth=np.empty((0, 0), np.float32), K=frame.K,
             T_ck_ck1=T_rel, cov_ck_ck1=cov_rel, T_odom_base=T_ob, cov_pose=cov_ob, twist=twist,
             cov_twist=cov_twist, flags=flags, gain_norm=gain, nis=nis, T_ck_ck1_vision=T_vis,
-            cov_ck_ck1_vision=cov_vis, T_ck_ck1_imu=T_imu, dt_s=dt_s,
+            cov_ck_ck1_vision=cov_vis, T_ck_ck1_imu=T_imu, cov_ck_ck1_imu=cov_imu, T_ck_ck1_dead_reckoning=T_dr,
+            cov_ck_ck1_dead_reckoning=cov_dr, dt_s=dt_s,
         )
 
     def _init_state(self, vg: tuple[np.ndarray, np.ndarray] | None, accel: np.ndarray) -> fs.CarriedState:
-        """v, g at the first fused pair: from the nets (``vg_init='nets'``) or a static start."""
+        """v, g at the first fused pair for ``vg_init='nets'`` (the velocity/gravity nets) or a static start."""
         cfg = self.config
         if cfg.vg_init == "nets" and vg is not None:
             v_ck, g_ck = vg

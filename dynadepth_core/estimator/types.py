@@ -43,6 +43,9 @@ class EstimatorFlags:
     first_frame: no previous frame: depth only; relative motion is identity, twist unknown.
     flushed: processed by :meth:`Estimator.flush` (end of stream) rather than on coverage.
     bad_measurement: the pose net returned NaN/inf; a zero-information measurement was used.
+    initialising: the filter waits for its visual-inertial alignment (``vg_init='alignment'``):
+        the pose net alone (also ``vision_only``).
+    gated: the pose-net update was rejected by the NIS gate (``nis_gate``): the IMU prior is used.
     """
 
     vision_only: bool = False
@@ -52,6 +55,8 @@ class EstimatorFlags:
     first_frame: bool = False
     flushed: bool = False
     bad_measurement: bool = False
+    initialising: bool = False
+    gated: bool = False
     reset_reason: str = ""
 
 
@@ -79,7 +84,10 @@ class EstimatorResult:
     nis: normalised innovation squared of the pose-net measurement (chi^2, 6 dof; NaN if not fused).
     T_ck_ck1_vision: (4, 4) the pose net's own estimate (the EKF measurement), for diagnostics.
     cov_ck_ck1_vision: (6, 6) the pose net's covariance ``[rot, trans]``.
-    T_ck_ck1_imu: (4, 4) the IMU-only prior (NaN-filled when vision-only).
+    T_ck_ck1_imu: (4, 4) the filter's prior: the IMU propagated from the fused state (NaN-filled
+        when vision-only); cov_ck_ck1_imu (6, 6) its covariance.
+    T_ck_ck1_dead_reckoning, cov_ck_ck1_dead_reckoning: IMU-only strapdown dead reckoning started
+        from the same initialisation and never updated by vision (a baseline; NaN before it starts).
     dt_s: seconds since the previous processed frame (0 on a first frame).
     latency_s: wall-clock seconds from the frame entering the estimator to this result.
     timing_s: wall-clock seconds per stage: ``preprocess``, ``nets``, ``imu_ekf``, ``postprocess``.
@@ -100,6 +108,9 @@ class EstimatorResult:
     T_ck_ck1_vision: np.ndarray = field(default_factory=lambda: np.eye(4))
     cov_ck_ck1_vision: np.ndarray = field(default_factory=lambda: np.eye(6))
     T_ck_ck1_imu: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    cov_ck_ck1_imu: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
+    T_ck_ck1_dead_reckoning: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    cov_ck_ck1_dead_reckoning: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
     dt_s: float = 0.0
     latency_s: float = 0.0
     timing_s: dict[str, float] = field(default_factory=dict)

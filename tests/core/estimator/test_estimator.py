@@ -7,11 +7,14 @@ import numpy as np
 import pytest
 
 from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorInputError, EstimatorResult
+from dynadepth_core.nets import PoseOutput
 from tests.core.estimator.sim import K_TEST, T_CB, StubModel, feed_stream, index_image, inv, simulate
 
 
 def make(sim, **kw) -> Estimator:  # type: ignore[no-untyped-def]
-    cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", **kw)
+    """The stub's velocity/gravity outputs are exact: ``vg_init='nets'`` tests the filter mechanics
+    from the first pair; the default alignment initialisation has its own tests below."""
+    cfg = EstimatorConfig(**{"T_cb": T_CB, "precision": "fp32", "vg_init": "nets", **kw})
     return Estimator(cfg, model=StubModel(sim))
 
 
@@ -204,7 +207,7 @@ class _NanAtFrame(StubModel):
 
 def test_nan_pose_net_output_keeps_imu_prior() -> None:
     sim = simulate(n_frames=5)
-    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32"), model=_NanAtFrame(sim))
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", vg_init="nets"), model=_NanAtFrame(sim))
     res = feed_stream(est, sim)
     bad = res[3]
     assert bad.flags.bad_measurement and not bad.flags.vision_only
@@ -227,3 +230,53 @@ def test_unmodelled_accel_widens_the_fused_covariance_and_is_validated() -> None
     assert trans_var[1.0] > 2.0 * trans_var[0.0], trans_var
     with pytest.raises(ValueError, match="unmodelled_accel must be >= 0"):
         EstimatorConfig(unmodelled_accel=-0.1)
+
+
+def test_default_alignment_initialisation_starts_the_filter_after_one_second() -> None:
+    """vg_init='alignment' (default): the pose net alone for the first ~1 s of pairs, then the
+    filter starts from the visual-inertial alignment (fix_scale 1) - never from the v/g heads."""
+    sim = simulate(n_frames=20, speed=2.0)
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32"), model=StubModel(sim))
+    res = feed_stream(est, sim)
+    init = [r for r in res[1:] if r.flags.initialising]
+    assert len(init) == 10 and all(r.flags.vision_only for r in init)  # 10 pairs at 10 Hz = 1 s
+    fused = res[11:]
+    assert all(not r.flags.vision_only and not r.flags.initialising for r in fused)
+    out = est.alignment
+    assert out is not None and out.fixed.ok and out.intervals == 10
+    assert out.free is not None and out.free.scale == pytest.approx(1.0, abs=0.05)  # diagnostic
+    # the state at the end of the window is the truth at that frame
+    np.testing.assert_allclose(out.state.v_ck, sim.v_ck[10], atol=0.02)
+    np.testing.assert_allclose(out.state.g_ck, sim.g_ck[10], atol=0.02)
+    for k, r in enumerate(fused, start=11):
+        np.testing.assert_allclose(r.T_ck_ck1, sim.T_ck_ck1[k], atol=2e-3)
+        # IMU-only dead reckoning from the same initialisation, never updated by vision
+        assert np.isfinite(r.T_ck_ck1_dead_reckoning).all()
+        np.testing.assert_allclose(r.T_ck_ck1_dead_reckoning, sim.T_ck_ck1[k], atol=5e-3)
+    assert est.stats.frames_vision_only == 10
+
+
+def test_alignment_window_restarts_after_a_reset() -> None:
+    sim = simulate(n_frames=16)
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32"), model=StubModel(sim))
+    res = feed_stream(est, sim)
+    assert est.alignment is not None and not res[-1].flags.initialising
+    est.reset("test")
+    assert est._state is None and est._align.span_s == 0.0  # noqa: SLF001 (white-box check)
+
+
+def test_nis_gate_rejects_a_pose_net_outlier() -> None:
+    sim = simulate(n_frames=14)
+
+    class _Outlier(StubModel):
+        def pose(self, img_a, img_b):  # type: ignore[no-untyped-def]
+            out = super().pose(img_a, img_b)
+            if self._index(img_b) == 9:  # frame 9: 1 m off on every axis (a failing network)
+                return PoseOutput(out.phi, out.trans + 1.0, out.cov)
+            return out
+
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", vg_init="nets", nis_gate=22.5), model=_Outlier(sim))
+    res = feed_stream(est, sim)
+    assert res[9].flags.gated and res[9].gain_norm == 0.0
+    np.testing.assert_allclose(res[9].T_ck_ck1, sim.T_ck_ck1[9], atol=1e-3)  # the IMU prior, not the outlier
+    assert not any(r.flags.gated for i, r in enumerate(res) if i != 9)

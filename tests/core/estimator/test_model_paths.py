@@ -18,7 +18,8 @@ def run(
     precision: str, n_frames: int = 4, image_hw: tuple[int, int] = (64, 128), **kw: object
 ) -> list[EstimatorResult]:
     sim = simulate(n_frames=n_frames)
-    cfg = EstimatorConfig(checkpoint="random", input_size=(64, 128), precision=precision, T_cb=T_CB, **kw)
+    cfg = EstimatorConfig(**{"checkpoint": "random", "input_size": (64, 128), "precision": precision, "T_cb": T_CB,
+                             "vg_init": "nets", **kw})
     est = Estimator(cfg)
     h, w = image_hw
     K = K_TEST.copy()
