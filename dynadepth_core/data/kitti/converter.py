@@ -9,6 +9,12 @@ What goes where (see docs/KITTI.md):
   force ``ax, ay, az``, orientation from roll/pitch/yaw, REP 145 covariances from :data:`OXTS_NOISE`.
 * ``/ground_truth/odom``: ``base_link`` (= ``imu_link``) in ``odom`` from the devkit's Mercator pose
   relative to the first fix, with ``vf, vl, vu`` and ``wx, wy, wz`` as the twist (child-frame axes).
+* ``/gnss/velocity`` (geometry_msgs/TwistWithCovarianceStamped, frame ``enu``) from every OXTS record:
+  ``twist.linear = (ve, vn, vu)`` [m/s] in East-North-Up, linear covariance ``diag(max(velacc^2, 0.01))``
+  [(m/s)^2], angular unknown (zero, variance -1). A GNSS speed sensor for training (L_vg, DESIGN.md
+  section 2), never ground truth.
+* Images whose size differs from the calibration's ``S_rect_0X`` (downscaled copies of a drive): K and
+  P are scaled to the image (one warning line per camera); a different aspect ratio is refused.
 * ``/tf_static`` once (latched): base_link->imu_link, base_link->camera_0X_optical_frame (each camera
   its own chain, :mod:`.calib`), base_link->velodyne.
 * ``/velodyne_points`` (PointCloud2) with ``--velodyne``.
@@ -31,7 +37,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from dynadepth_core.data.bag_writer import (
     CAMERA_INFO,
@@ -39,20 +44,24 @@ from dynadepth_core.data.bag_writer import (
     IMU,
     ODOMETRY,
     TF_MESSAGE,
+    TWIST_COV,
     BagWriter,
     camera_info_msg,
+    gnss_velocity_msg,
     image_msg,
     imu_msg,
     odometry_msg,
     tf_static_msg,
 )
 from dynadepth_core.data.kitti import oxts
-from dynadepth_core.data.kitti.calib import KittiCalib, load_calib
+from dynadepth_core.data.kitti.calib import CameraCalib, KittiCalib, load_calib
 from dynadepth_core.data.kitti.errors import KittiError
 from dynadepth_core.data.kitti.timestamps import read_timestamps
 from dynadepth_core.data.kitti.velodyne import POINT_CLOUD2, point_cloud2_msg, read_scan
+from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS
 from dynadepth_core.geometry.so3 import matrix_to_quat
 from dynadepth_core.imu.types import ImuNoise
+from dynadepth_core.progress import progress_bar
 
 LOG = logging.getLogger("dynadepth.kitti2bag")
 
@@ -63,6 +72,10 @@ OXTS_NOISE = ImuNoise(gyro_noise=3.1623e-4, accel_noise=1.0e-1, gyro_bias_rw=3.1
 OXTS_ATTITUDE_STD_RAD = (math.radians(0.03), math.radians(0.03), math.radians(0.1))
 MAX_IMU_GAP_S = 0.05
 IMU_MARGIN_NS = 200_000_000
+GNSS_VEL_VAR_FLOOR = 0.01
+"""Smallest per-axis variance [(m/s)^2] of the /gnss/velocity covariance (OXTS velacc can read ~0)."""
+MAX_ASPECT_MISMATCH = 0.01
+"""Relative difference of the x and y scale factors (image vs S_rect) above which kitti2bag refuses."""
 
 
 @dataclass
@@ -224,6 +237,8 @@ def _write_oxts(bag: BagWriter, stamps: np.ndarray, rec: np.ndarray, rate_hz: fl
     att_var = np.square(OXTS_ATTITUDE_STD_RAD)
     pose_acc = np.maximum(f(rec, "pos_accuracy"), 0.05)
     vel_acc = np.maximum(f(rec, "vel_accuracy"), 0.02)
+    v_enu = np.stack([f(rec, "ve"), f(rec, "vn"), f(rec, "vu")], axis=1)
+    gnss_var = np.maximum(np.nan_to_num(np.square(f(rec, "vel_accuracy")), nan=GNSS_VEL_VAR_FLOOR), GNSS_VEL_VAR_FLOOR)
     for i, s in enumerate(stamps.tolist()):
         gyro = rec[i, [17, 18, 19]]
         accel = rec[i, [11, 12, 13]]
@@ -252,6 +267,8 @@ def _write_oxts(bag: BagWriter, stamps: np.ndarray, rec: np.ndarray, rate_hz: fl
                 s, "odom", "base_link", p[i], q[i], rec[i, [8, 9, 10]], gyro, pose_cov=pose_cov, twist_cov=twist_cov
             ),
         )
+        bag.write(DEFAULT_TOPICS.gnss_velocity, TWIST_COV, s,
+                  gnss_velocity_msg(s, DEFAULT_FRAMES.enu, v_enu[i], np.full(3, gnss_var[i])))
 
 
 def _count_rejected(frame_stamps: list[int], imu_stamps: np.ndarray) -> tuple[int, int]:
@@ -297,6 +314,41 @@ def convert_drive(opts: ConvertOptions) -> ConversionSummary:
     return summary
 
 
+def intrinsics_for_image(
+    cal: CameraCalib, width: int, height: int, summary: ConversionSummary
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(K (3, 3), P (3, 4))`` of camera ``cal`` for its PNGs of ``width`` x ``height``.
+
+    The calibration is for ``S_rect_0X``; a downscaled copy of a drive (the same field of view) gets K
+    and P scaled (pixel-centre convention, as :func:`dynadepth_core.geometry.undistort.scaled_to_image`)
+    and one warning line. A different aspect ratio means a crop, not a scale: :class:`KittiError`.
+    """
+    if (width, height) == (cal.width, cal.height):
+        return cal.K, cal.P_rect
+    sx, sy = width / cal.width, height / cal.height
+    if abs(sx / sy - 1.0) > MAX_ASPECT_MISMATCH:
+        raise KittiError(
+            f"image_{cal.name}: PNGs are {width}x{height} but S_rect_{cal.name} is {cal.width}x{cal.height} "
+            f"(aspect {width / height:.3f} vs {cal.width / cal.height:.3f}): cropped images cannot use this "
+            "calibration; convert the original rectified images or fix calib_cam_to_cam.txt"
+        )
+    K = scale_intrinsics(cal.K, sx, sy)
+    P = scale_intrinsics(cal.P_rect, sx, sy)
+    _warn(summary, f"image_{cal.name}: PNGs are {width}x{height}, S_rect_{cal.name} is {cal.width}x{cal.height}: "
+                   f"K and P scaled by {sx:.4f} x {sy:.4f} (fx {cal.K[0, 0]:.1f} -> {K[0, 0]:.1f} px)")
+    return K, P
+
+
+def scale_intrinsics(M: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K (3, 3) or P (3, 4) for the image resized by (sx, sy): rows scaled, principal point by pixel centres."""
+    out = np.asarray(M, dtype=np.float64).copy()
+    out[0, :] *= sx
+    out[1, :] *= sy
+    out[0, 2] += 0.5 * sx - 0.5
+    out[1, 2] += 0.5 * sy - 0.5
+    return out
+
+
 def _write_images(
     bag: BagWriter,
     opts: ConvertOptions,
@@ -305,11 +357,12 @@ def _write_images(
     summary: ConversionSummary,
 ) -> None:
     total = sum(len(v) for v in frames.values())
-    bar = tqdm(total=total, desc="kitti2bag", unit="img", disable=not opts.progress)
+    bar = progress_bar(total=total, desc="kitti2bag", unit="img", enabled=opts.progress)
     for cam in opts.cameras:
         cal = calib.camera(cam)
         frame_id = f"camera_{cam}_optical_frame"
         written = 0
+        scaled: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         for index, stamp in frames[cam]:
             bar.update(1)
             png = opts.drive_dir / f"image_{cam}" / "data" / f"{index:010d}.png"
@@ -319,8 +372,11 @@ def _write_images(
                 continue
             rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
             h, w = rgb.shape[:2]
-            info = camera_info_msg(stamp, frame_id, cal.K, w, h)
-            info = dataclasses.replace(info, p=cal.P_rect.reshape(12).astype(np.float64))
+            if (w, h) not in scaled:
+                scaled[(w, h)] = intrinsics_for_image(cal, w, h, summary)
+            K_img, P_img = scaled[(w, h)]
+            info = camera_info_msg(stamp, frame_id, K_img, w, h)
+            info = dataclasses.replace(info, p=P_img.reshape(12).astype(np.float64))
             bag.write(f"/camera_{cam}/camera_info", CAMERA_INFO, stamp, info)
             bag.write(f"/camera_{cam}/image_raw", IMAGE, stamp, image_msg(stamp, frame_id, rgb))
             written += 1
