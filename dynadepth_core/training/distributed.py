@@ -47,6 +47,36 @@ def resolve_device(name: str, local_rank: int = 0) -> torch.device:
     return torch.device("cuda", local_rank)
 
 
+def cpu_has_native_bf16() -> bool:
+    """True if oneDNN runs bf16 convolutions natively on this CPU (AVX512-BF16 or AMX).
+
+    Elsewhere (AVX2-only CPUs, e.g. this project's AMD EPYC VM) bf16 autocast sends every
+    convolution to ATen's reference ``_slow_conv2d`` kernels: 3-6x slower than fp32 (profile in
+    docs/PERFORMANCE.md, "Training step profile").
+    """
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a torch build without oneDNN
+        return False
+
+
+def amp_precision(requested: str, device: torch.device) -> tuple[str, str | None]:
+    """The precision a run really uses for ``run.precision = requested`` on ``device``, and why it differs.
+
+    ``bf16`` on a CPU without native bf16 runs ``fp32`` (see :func:`cpu_has_native_bf16`); ``fp16``
+    on the CPU runs ``fp32`` (CPU fp16 autocast has no fast kernels). Returns ``(precision, reason)``,
+    reason None when the request is kept.
+    """
+    if device.type == "cpu" and requested == "bf16" and not cpu_has_native_bf16():
+        return "fp32", (
+            "run.precision bf16: this CPU has no native bf16 (AVX512-BF16/AMX), so bf16 convolutions would "
+            "run 3-6x slower than fp32; training in fp32 (set run.precision: fp32 to silence this)"
+        )
+    if device.type == "cpu" and requested == "fp16":
+        return "fp32", "run.precision fp16 is CUDA only; training in fp32 on the CPU"
+    return requested, None
+
+
 def init_distributed(device_name: str) -> DistInfo:
     """Initialise the process group if launched by torchrun; returns this process's :class:`DistInfo`."""
     world = int(os.environ.get("WORLD_SIZE", "1"))

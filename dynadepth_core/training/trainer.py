@@ -42,7 +42,14 @@ from dynadepth_core.nets.resnet import load_imagenet_weights
 from dynadepth_core.training.checkpoint import read_checkpoint, save_checkpoint
 from dynadepth_core.training.config import TrainConfig, save_config
 from dynadepth_core.training.data import CachedDataset, ResumableBatches, augment, open_bag_dataset
-from dynadepth_core.training.distributed import DistInfo, all_reduce_flag, barrier, init_distributed, shutdown
+from dynadepth_core.training.distributed import (
+    DistInfo,
+    all_reduce_flag,
+    amp_precision,
+    barrier,
+    init_distributed,
+    shutdown,
+)
 from dynadepth_core.training.errors import TrainingError
 from dynadepth_core.training.logger import RunLogger
 from dynadepth_core.training.step import StepOptions, TrainForward, compute_losses
@@ -190,8 +197,14 @@ class Trainer:
         if self.info.distributed:
             ids = [self.info.device.index] if self.info.device.type == "cuda" else None
             self.forward = DistributedDataParallel(self.forward, device_ids=ids)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
-        use_scaler = cfg.run.precision == "fp16" and self.info.device.type == "cuda"
+        # fused: one kernel for all parameters instead of ~10 ops per tensor (CPU and CUDA)
+        self.optimizer = torch.optim.Adam(
+            self.model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, fused=True
+        )
+        self.precision, why = amp_precision(cfg.run.precision, self.info.device)
+        if why is not None and self.info.is_main:
+            warnings.warn(why, stacklevel=2)
+        use_scaler = self.precision == "fp16" and self.info.device.type == "cuda"
         self.scaler = torch.amp.GradScaler("cuda") if use_scaler else None
         if req.resume:
             self._load_resume()
@@ -267,7 +280,7 @@ class Trainer:
         self.step = int(ckpt["meta"]["step"])
 
     def _autocast(self) -> AbstractContextManager[Any]:
-        p, dev = self.cfg.run.precision, self.info.device.type
+        p, dev = self.precision, self.info.device.type
         if p == "bf16":
             return torch.autocast(device_type=dev, dtype=torch.bfloat16)
         if p == "fp16" and dev == "cuda":
@@ -275,7 +288,10 @@ class Trainer:
         return nullcontext()
 
     def _to_device(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        return {k: v.to(self.info.device, non_blocking=True) for k, v in batch.items()}
+        if self.info.device.type != "cuda":
+            return batch
+        # pinned host memory makes the copies asynchronous (overlap with the previous step's kernels)
+        return {k: v.pin_memory().to(self.info.device, non_blocking=True) for k, v in batch.items()}
 
     # ------------------------------------------------------------------ one step
     def train_step(self, batch: dict[str, torch.Tensor]) -> tuple[bool, dict[str, float]]:
@@ -286,7 +302,7 @@ class Trainer:
         gen = step_generator(cfg.run.seed, self.step, self.info.rank)
         batch, net_images = augment(batch, gen, cfg.effective_flip_prob(), cfg.data.color_jitter)
         batch = self._to_device(batch)
-        net_images = net_images.to(self.info.device)
+        net_images = self._to_device({"images": net_images})["images"]
         if cfg.run.channels_last:
             b, f, c, h, w = net_images.shape
             net_images = net_images.reshape(b * f, c, h, w).contiguous(memory_format=torch.channels_last)
