@@ -49,6 +49,9 @@ def test_colcon_build_installs_executable(colcon_install: Path) -> None:
     share = colcon_install / "dynadepth_ros" / "share" / "dynadepth_ros"
     assert (share / "package.xml").is_file()
     assert (share / "config" / "depth_node.yaml").is_file()
+    assert (share / "config" / "dynadepth.rviz").is_file()
+    assert (share / "launch" / "depth_node.launch.py").is_file()
+    assert (share / "config" / "mappings" / "euroc.yaml").is_file()
 
 
 def test_package_prefix_resolves(colcon_install: Path) -> None:
