@@ -110,7 +110,7 @@ def build_tables(results: dict[str, dict[str, dict[str, Any]]], names: list[str]
         seeds = sorted({k for n in names for k in results.get(n, {}) if k == world or k.startswith(world + "_s")})
         where = f"{label} ({', '.join(s.split('_s')[-1] for s in seeds)})" if world != "kitti" else label
         figures = (("median-scaled AbsRel", "median_scaled_abs_rel"), ("metric scale ratio", "scale")) \
-            if world == "kitti" else (("metric AbsRel", "metric_abs_rel"), ("scale (mean ± std)", "scale"),
+            if world == "kitti" else (("metric AbsRel", "metric_abs_rel"), ("scale mean ± std (seed avg.)", "scale"),
                                       ("median-scaled AbsRel", "median_scaled_abs_rel"))
         for i, (title, key) in enumerate(figures):
             cells = []
