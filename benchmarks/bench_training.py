@@ -1,13 +1,18 @@
-"""Benchmark: training samples/s, fp32 vs bf16 autocast (and channels_last), in the same run.
+"""Benchmark: training samples/s of this tree against the 2026-12-13 code (commit 08b8010), same bag, one run.
 
-Usage: ``.venv/bin/python -m benchmarks.bench_training [--preset cpu] [--batch 6] [--steps 5]
-[--threads 1] [--variants fp32 bf16 bf16_cl] [--method dynadepth|vision] [--out out/bench/training.json]``
+Usage: ``.venv/bin/python -m benchmarks.bench_training [--bag BAG] [--ref 08b8010] [--steps 3] [--rounds 2]
+[--cases old:bf16 old:fp32 new:bf16] [--threads 1] [--no-compile] [--out out/bench/training.json]``
 
-Each variant runs the full training step of ``dynadepth train`` (``Trainer.train_step``: nets,
-EKF fusion, warps, losses, backward, Adam) on a fixed in-memory batch of the preset's resolution
-(random images, a 10 m/s straight drive with 100 Hz IMU samples), after one warm-up step. The
-reference is fp32 without channels_last: ``ratio = samples/s / fp32 samples/s``. Prints a table and
-writes JSON atomically. Timings on a shared machine vary; compare ratios within one run.
+A case is ``TREE:PRECISION``: ``old`` is ``git archive REF`` (default 08b8010) unpacked into a temporary
+directory, ``new`` this working tree; the precision is the *requested* ``run.precision`` (the new trainer
+runs bf16 as fp32 on CPUs without native bf16, see ``training/distributed.amp_precision``). Every
+case runs ``Trainer.train_step`` of its own tree in its own process (``PYTHONPATH`` = that tree) with
+the settings of ``config/train_cpu.yaml`` — cpu preset (ResNet-18 width 0.5, 320x96), batch 6, scale
+0, EKF + L_IMU + L_cons, 1 torch thread, channels_last, ``compile_losses`` — on the same bag (``--bag``, or
+a 40-frame ``dynadepth synth`` drive made here), v/g from the bag's odometry in both trees. After one
+warm-up step (the compile), ``--steps`` steps are timed. The cases alternate round by round (order
+reversed every other round), so load changes hit all of them; the reported figure is the best round,
+``ratio`` = samples/s / the first case's. The 1-minute load average is recorded around every case.
 """
 
 from __future__ import annotations
@@ -16,137 +21,204 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-import torch
-from torch.utils.data import Dataset
-
-from dynadepth_core.training.config import config_from_dict
-from dynadepth_core.training.trainer import Trainer, TrainRequest
-
-VARIANTS = {"fp32": ("fp32", False), "bf16": ("bf16", False), "bf16_cl": ("bf16", True), "fp32_cl": ("fp32", True)}
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CASES = ["old:bf16", "old:fp32", "new:bf16"]
+# v/g from the bag's odometry: the method keys of the newer config first, then those of 08b8010
+METHOD_KEYS = ({"velocity_source": "oracle"}, {"velocity_source": "gt_odom", "gravity_source": "gt_odom"})
 
 
-class StraightDrive(Dataset):
-    """``n`` identical samples of a camera moving 1 m forward per 0.1 s frame interval (IMU at rest in b)."""
+def worker_config(precision: str, threads: int, compile_losses: bool, size: tuple[int, int] | None) -> Any:
+    """The tree's TrainConfig for train_cpu.yaml's settings (runs inside the worker process)."""
+    from dynadepth_core.training.config import config_from_dict
+    from dynadepth_core.training.errors import TrainConfigError
 
-    def __init__(self, n: int, height: int, width: int, imu_samples: int = 11) -> None:
-        g = torch.Generator().manual_seed(0)
-        self.n = n
-        self.sample: dict[str, torch.Tensor] = {
-            "images": torch.rand(3, 3, height, width, generator=g),
-            "K": torch.tensor(
-                [[0.58 * width, 0.0, width / 2 - 0.5], [0.0, 1.92 * height, height / 2 - 0.5], [0.0, 0.0, 1.0]]
-            ),
-            "T_cb": torch.tensor(
-                [[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
-            ),
-            "gt_v_ck": torch.tensor([0.0, 0.0, 10.0]),
-            "gt_g_ck": torch.tensor([0.0, -9.80665, 0.0]),
-            "speed": torch.full((3,), 10.0),
-        }
-        stamps = torch.arange(imu_samples, dtype=torch.int64) * (100_000_000 // (imu_samples - 1))
-        accel = torch.zeros(imu_samples, 3)
-        accel[:, 2] = 9.80665  # specific force of a level, unaccelerated IMU (z up)
-        for w in ("prev", "next"):
-            self.sample.update(
+    model: dict[str, Any] = {"preset": "cpu", "scales": [0], "pose_trans_gain": 10.0}
+    if size is not None:
+        model.update(height=size[0], width=size[1])
+    last: Exception | None = None
+    for method in METHOD_KEYS:
+        try:
+            return config_from_dict(
                 {
-                    f"imu_{w}_stamps_ns": stamps,
-                    f"imu_{w}_gyro": torch.zeros(imu_samples, 3),
-                    f"imu_{w}_accel": accel,
-                    f"imu_{w}_mask": torch.ones(imu_samples, dtype=torch.bool),
-                    f"pre_{w}_delta_R": torch.eye(3),
-                    f"pre_{w}_alpha": torch.zeros(3),
-                    f"pre_{w}_beta": torch.zeros(3),
-                    f"pre_{w}_dt": torch.tensor(0.1),
+                    "model": model,
+                    "method": {"use_ekf": True, "imu_photo": True, "consistency": True, "vg": True, **method},
+                    "optim": {"batch_size": 6, "max_steps": 100_000},
+                    "run": {
+                        "precision": precision,
+                        "channels_last": True,
+                        "num_threads": threads,
+                        "compile_losses": compile_losses,
+                        "val_every": 0,
+                        "log_every": 1000,
+                        "checkpoint_every": 100_000,
+                    },
                 }
             )
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        return dict(self.sample)
+        except TrainConfigError as err:
+            last = err
+    raise RuntimeError(f"no method keys this tree accepts: {last}")
 
 
-def bench_variant(name: str, args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
-    precision, channels_last = VARIANTS[name]
-    method = (
-        {} if args.method == "dynadepth" else {"use_ekf": False, "imu_photo": False, "consistency": False, "vg": False}
-    )
-    cfg = config_from_dict(
-        {
-            "model": {"preset": args.preset},
-            "method": {"velocity_source": "gt_odom", "gravity_source": "gt_odom", **method},
-            "optim": {"batch_size": args.batch, "max_steps": 1000},
-            "run": {"precision": precision, "channels_last": channels_last, "num_threads": args.threads},
-        }
-    )
-    data = StraightDrive(args.batch * (args.steps + 1), cfg.model.height, cfg.model.width)
-    trainer = Trainer(cfg, TrainRequest(bags=[], out_dir=tmp / name, device="cpu", quiet=True), datasets=(data, None))
-    it = trainer.batches.iterate(0)
-    trainer.train_step(next(it)[1])  # warm-up (allocations, oneDNN kernel selection)
-    t = time.perf_counter()
-    losses = []
-    for _ in range(args.steps):
-        trainer.step += 1
-        _, logs = trainer.train_step(next(it)[1])
-        losses.append(logs.get("loss", float("nan")))
-    dt = time.perf_counter() - t
-    return {
-        "variant": name,
-        "precision": precision,
-        "channels_last": channels_last,
-        "sec_per_step": dt / args.steps,
-        "samples_per_s": args.steps * args.batch / dt,
-        "last_loss": losses[-1],
-    }
+def worker(args: argparse.Namespace) -> None:
+    """One case in this process: warm-up step, then ``--steps`` timed steps; JSON to ``--worker-out``."""
+    import warnings
 
+    import torch
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
-    parser.add_argument("--batch", type=int, default=6)
-    parser.add_argument("--steps", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--method", default="dynadepth", choices=["dynadepth", "vision"])
-    parser.add_argument("--variants", nargs="+", default=["fp32", "bf16", "bf16_cl"], choices=list(VARIANTS))
-    parser.add_argument("--out", type=Path, default=Path("out/bench/training.json"))
-    args = parser.parse_args()
-    rows = []
+    import dynadepth_core
+    from dynadepth_core.training.trainer import Trainer, TrainRequest
+
+    warnings.filterwarnings("ignore")
+    tree = Path(args.tree).resolve()
+    if Path(dynadepth_core.__file__).resolve().parents[1] != tree:
+        raise RuntimeError(f"imported {dynadepth_core.__file__}, not the tree {tree}")
+    size = (args.height, args.width) if args.height else None
+    cfg = worker_config(args.precision, args.threads, not args.no_compile, size)
     with tempfile.TemporaryDirectory() as tmp:
-        for name in args.variants:
-            rows.append(bench_variant(name, args, Path(tmp)))
-    ref = next((r["samples_per_s"] for r in rows if r["variant"] == "fp32"), rows[0]["samples_per_s"])
-    print(
-        f"training step, preset {args.preset}, method {args.method}, batch {args.batch}, "
-        f"{args.threads} thread(s), {args.steps} timed steps"
-    )
-    print(f"{'variant':<10} {'s/step':>8} {'samples/s':>10} {'ratio':>7}")
+        req = TrainRequest(bags=[args.bag], out_dir=Path(tmp) / "run", device="cpu", quiet=True)
+        trainer = Trainer(cfg, req)
+        it = trainer.batches.iterate(0)
+        t0 = time.perf_counter()
+        trainer.train_step(next(it)[1])
+        warmup_s = time.perf_counter() - t0
+        load0 = os.getloadavg()[0]
+        losses, times = [], []
+        for _ in range(args.steps):
+            trainer.step += 1
+            batch = next(it)[1]
+            t = time.perf_counter()
+            _, logs = trainer.train_step(batch)
+            times.append(time.perf_counter() - t)
+            losses.append(logs.get("loss", float("nan")))
+    result = {
+        "precision_requested": args.precision,
+        "precision_run": getattr(trainer, "precision", cfg.run.precision),
+        "sec_per_step": sum(times) / len(times),
+        "samples_per_s": cfg.optim.batch_size * len(times) / sum(times),
+        "warmup_s": warmup_s,
+        "losses": losses,
+        "load_1min": [load0, os.getloadavg()[0]],
+        "torch_threads": torch.get_num_threads(),
+    }
+    Path(args.worker_out).write_text(json.dumps(result))
+
+
+def make_bag(path: Path, frames: int, size: tuple[int, int]) -> None:
+    """A ``dynadepth synth`` drive (seed 1) with this tree."""
+    cmd = [sys.executable, "-m", "dynadepth_core.cli.main", "synth", "--out", str(path), "--seed", "1",
+           "--frames", str(frames), "--width", str(size[1]), "--height", str(size[0]), "--workers", "1"]
+    subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True, text=True)
+
+
+def export_tree(ref: str, dest: Path) -> Path:
+    """``git archive REF dynadepth_core`` unpacked into ``dest`` (the working tree is untouched)."""
+    dest.mkdir(parents=True, exist_ok=True)
+    archive = subprocess.run(["git", "archive", ref, "dynadepth_core"], cwd=ROOT, check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive.stdout, check=True)
+    return dest
+
+
+def run_case(case: str, trees: dict[str, Path], args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    tree_name, precision = case.split(":")
+    out = tmp / f"case_{tree_name}_{precision}.json"
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--tree", str(trees[tree_name]),
+           "--bag", str(args.bag), "--precision", precision, "--steps", str(args.steps),
+           "--threads", str(args.threads), "--worker-out", str(out)]
+    if args.no_compile:
+        cmd.append("--no-compile")
+    if args.height:
+        cmd += ["--height", str(args.height), "--width", str(args.width)]
+    env = {**os.environ, "PYTHONPATH": str(trees[tree_name])}
+    proc = subprocess.run(cmd, cwd=trees[tree_name], env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"case {case} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(out.read_text())
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--bag", type=Path, default=None, help="training bag (default: a 40-frame synth drive)")
+    parser.add_argument("--ref", default="08b8010", help="git revision of the old code")
+    parser.add_argument("--cases", nargs="+", default=DEFAULT_CASES, help="TREE:PRECISION, TREE old or new")
+    parser.add_argument("--steps", type=int, default=3, help="timed steps per case and round")
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--no-compile", action="store_true", help="run.compile_losses false (both trees)")
+    parser.add_argument("--height", type=int, default=0, help="model input height (0 = the preset's 96)")
+    parser.add_argument("--width", type=int, default=0, help="model input width (0 = the preset's 320)")
+    parser.add_argument("--out", type=Path, default=Path("out/bench/training.json"))
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--tree", default=str(ROOT), help=argparse.SUPPRESS)
+    parser.add_argument("--precision", default="bf16", help=argparse.SUPPRESS)
+    parser.add_argument("--worker-out", default="", help=argparse.SUPPRESS)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    args = parse_args(argv)
+    if args.worker:
+        worker(args)
+        return {}
+    for case in args.cases:
+        if case.count(":") != 1 or case.split(":")[0] not in ("old", "new"):
+            raise SystemExit(f"--cases: {case!r} is not TREE:PRECISION with TREE old or new (e.g. old:bf16)")
+    per_case: dict[str, list[dict[str, Any]]] = {c: [] for c in args.cases}
+    with tempfile.TemporaryDirectory() as tmp_s:
+        tmp = Path(tmp_s)
+        trees = {"new": ROOT}
+        if any(c.startswith("old:") for c in args.cases):
+            trees["old"] = export_tree(args.ref, tmp / "old")
+        if args.bag is None:
+            args.bag = tmp / "bag"
+            make_bag(args.bag, 40, (args.height or 96, args.width or 320))
+        for r in range(args.rounds):
+            order = args.cases if r % 2 == 0 else list(reversed(args.cases))
+            for case in order:
+                res = run_case(case, trees, args, tmp)
+                per_case[case].append(res)
+                print(f"round {r} {case:<10} {res['samples_per_s']:6.2f} samples/s ({res['sec_per_step']:.2f} s/step, "
+                      f"ran {res['precision_run']}, load {res['load_1min'][0]:.1f}-{res['load_1min'][1]:.1f})",
+                      flush=True)
+    rows = []
+    for case, runs in per_case.items():
+        best = max(runs, key=lambda x: x["samples_per_s"])
+        rows.append({"variant": case, **best, "rounds_samples_per_s": [x["samples_per_s"] for x in runs]})
+    ref = rows[0]["samples_per_s"]
+    print(f"training step (train_cpu.yaml settings: cpu preset, batch 6, scale 0, {args.threads} thread(s)), "
+          f"old = {args.ref}, best of {args.rounds} rounds x {args.steps} steps")
+    print(f"{'case':<10} {'runs':<6} {'s/step':>7} {'samples/s':>10} {'ratio':>6}  per round")
     for r in rows:
-        r["ratio_vs_fp32"] = r["samples_per_s"] / ref
-        print(f"{r['variant']:<10} {r['sec_per_step']:>8.3f} {r['samples_per_s']:>10.2f} {r['ratio_vs_fp32']:>7.2f}")
+        r["ratio"] = r["samples_per_s"] / ref
+        rounds = ", ".join(f"{x:.2f}" for x in r["rounds_samples_per_s"])
+        print(f"{r['variant']:<10} {r['precision_run']:<6} {r['sec_per_step']:>7.2f} {r['samples_per_s']:>10.2f} "
+              f"{r['ratio']:>6.2f}  {rounds}")
     result = {
         "benchmark": "training",
-        "preset": args.preset,
-        "method": args.method,
-        "batch": args.batch,
-        "threads": args.threads,
+        "ref": args.ref,
+        "bag": str(args.bag),
         "steps": args.steps,
+        "rounds": args.rounds,
+        "threads": args.threads,
+        "compile_losses": not args.no_compile,
         "rows": rows,
         "machine": platform.machine(),
+        "processor": platform.processor(),
         "cpu_count": os.cpu_count(),
-        "torch": str(torch.__version__),
-        "load_average_1min": os.getloadavg()[0],
+        "load_average_1min_end": os.getloadavg()[0],
     }
+    from dynadepth_core.files import write_json_atomic
+
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = args.out.with_name(args.out.name + ".tmp")
-    tmp_out.write_text(json.dumps(result, indent=2))
-    tmp_out.replace(args.out)
+    write_json_atomic(args.out, result)
     print(f"wrote {args.out}")
+    return result
 
 
 if __name__ == "__main__":
