@@ -67,9 +67,9 @@ def run(args: argparse.Namespace) -> int:
         synth_size=tuple(args.synth_size) if args.synth_size else None, eval_frames=args.eval_frames,
         device=args.device, vg_source=args.vg_source, extra_train_args=tuple(args.train_arg),
     )
-    from tqdm import tqdm
+    from dynadepth_core.progress import progress_bar
 
-    bar = tqdm(total=len(variants), desc="ablate", unit="variant", dynamic_ncols=True)
+    bar = progress_bar(total=len(variants), desc="ablate", unit="variant", dynamic_ncols=True)
 
     def step(done: int, name: str) -> None:
         bar.n = done

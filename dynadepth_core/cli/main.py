@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -47,6 +48,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args_list
     args_list = [a for a in args_list if a != "--debug"]
+    if debug:  # also shows the expected warnings of graph building (estimator.fast_backends.quiet_graph_build)
+        os.environ["DYNADEPTH_DEBUG"] = "1"
     if not args_list or args_list[0] not in SUBCOMMANDS:
         parser = _top_parser()
         if not args_list:

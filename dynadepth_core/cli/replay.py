@@ -64,8 +64,6 @@ def _config_values(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Run `dynadepth replay`."""
-    from tqdm import tqdm
-
     from dynadepth_core.data.bag_reader import BagReader
     from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics
     from dynadepth_core.data.topic_mapping import resolve_topics
@@ -94,7 +92,9 @@ def run(args: argparse.Namespace) -> int:
     total = have.get(topics.image, have.get(topics.image_compressed, ("", 0)))[1]
     if args.max_frames is not None:
         total = min(total, args.max_frames)
-    with tqdm(total=total, unit="frame", desc="replay", disable=args.no_progress) as bar:
+    from dynadepth_core.progress import progress_bar
+
+    with progress_bar(total=total, unit="frame", desc="replay", enabled=not args.no_progress) as bar:
         summary = replay_bag(
             args.bag, args.out, config, topics=topics, frames=frames, rig_yaml=args.rig, use_imu=not args.no_imu,
             max_frames=args.max_frames, storage=args.storage, overwrite=args.overwrite, progress=bar.update,

@@ -135,7 +135,7 @@ def read_streams(
     stopped, unless ``tolerate_damage`` (``inspect``): then what was read is returned with ``damage``.
     ``progress`` shows a tqdm bar over the messages read.
     """
-    from tqdm import tqdm
+    from dynadepth_core.progress import progress_bar
 
     topics = reader.topics()
     image_topic, image_type = _pick_image_topic(topics, names, reader.name)
@@ -165,8 +165,8 @@ def read_streams(
     damage: str | None = None
     count, last_bag_ns = 0, None
     bag_times: dict[str, list[int]] = {t: [] for t in wanted}
-    bar = tqdm(total=sum(topics[t][1] for t in wanted), desc=f"indexing {reader.name}", unit="msg",
-               disable=not progress, mininterval=1.0)
+    bar = progress_bar(total=sum(topics[t][1] for t in wanted), desc=f"indexing {reader.name}", unit="msg",
+                       enabled=progress, mininterval=1.0)
     try:
         for topic, bag_ns, msgtype, raw in reader.raw_messages(wanted):
             bar.update()

@@ -28,12 +28,14 @@ depth difference to fp32 (mean relative) so that a faster path that changes the 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
 import os
 import tempfile
 import time
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -118,8 +120,30 @@ def bf16_weights_model(model: DynaDepthModel) -> DynaDepthModel:
     return m
 
 
+@contextlib.contextmanager
+def quiet_graph_build() -> Iterator[None]:
+    """Silence the expected warnings of building a graph (``dynadepth --debug`` keeps them).
+
+    Tracing reports every Python-side shape check of our nets as a ``TracerWarning`` (constant for
+    the fixed input size a backend is built for), and the ONNX exporter notes that it cannot
+    constant-fold strided slices: true, expected, and noise in every run's log. ``--debug`` sets
+    ``DYNADEPTH_DEBUG=1`` (cli/main.py) and then everything is shown.
+    """
+    if os.environ.get("DYNADEPTH_DEBUG"):
+        yield
+        return
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
+        warnings.filterwarnings("ignore", category=UserWarning, module=r"torch\.onnx")
+        warnings.filterwarnings("ignore", message=r"Constant folding", category=UserWarning)
+        # torch 2.13 deprecates jit.trace / the TorchScript exporter (hidden by Python's default filters)
+        warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.(jit|onnx)")
+        warnings.filterwarnings("ignore", category=FutureWarning, module=r"torch\.(jit|onnx)")
+        yield
+
+
 def _freeze(module: nn.Module, *example: torch.Tensor) -> torch.jit.ScriptModule:
-    with torch.inference_mode(False), torch.no_grad():
+    with torch.inference_mode(False), torch.no_grad(), quiet_graph_build():
         traced = torch.jit.trace(module.eval(), example, check_trace=False)
         return torch.jit.optimize_for_inference(torch.jit.freeze(traced))
 
@@ -142,7 +166,7 @@ def _ort_session(module: nn.Module, example: tuple[torch.Tensor, ...], names: li
         # aten::diag_embed has no ONNX export (the pose covariance): the same matrix as a product.
         torch.diag_embed = _diag_embed_as_product  # type: ignore[assignment]
         try:
-            with torch.no_grad():
+            with torch.no_grad(), quiet_graph_build():
                 torch.onnx.export(module.eval(), example, str(path), input_names=names, opset_version=17, dynamo=False)
         finally:
             torch.diag_embed = real_diag_embed

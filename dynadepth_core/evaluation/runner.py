@@ -183,9 +183,9 @@ def _record_result(run: EvalRun, result: Any, previous_stamp: int | None) -> Non
 def _iter_progress(items: Iterable[Any], total: int, enabled: bool) -> Iterable[Any]:
     if not enabled:
         return items
-    from tqdm import tqdm
+    from dynadepth_core.progress import progress_bar
 
-    return tqdm(items, total=total, unit="msg", desc="eval", dynamic_ncols=True)
+    return progress_bar(items, total=total, unit="msg", desc="eval", dynamic_ncols=True)
 
 
 def run_evaluation(options: EvalOptions) -> EvalRun:
