@@ -5,7 +5,9 @@ Usage: ``.venv/bin/python -m benchmarks.bench_ekf [--samples 11] [--repeats 50] 
 
 Timing: ``fuse_interval`` (propagate over the IMU samples + update + injection) for B=1 and B=8
 intervals of ``--samples`` samples, float64 and float32, with 1 torch thread and with torch's
-default, plus forward+backward (training) for B=8 and one ``RecursiveEkf.step`` (the node).
+default, plus forward+backward (training) for B=8, one torch ``RecursiveEkf.step``, and the node's
+per-frame step (``node_frame_numpy_*``: the same EKF code on the numpy back end, what the estimator
+runs each frame; budget: well under 5 ms).
 Gains (DESIGN.md pitfall 5): the median measurement-space gain ``||H K||_F / sqrt(6)`` for the
 original implementation's constants and for realistic pose-network uncertainties.
 Prints two tables and writes JSON atomically. :func:`bench_ekf_step` is the hook for
@@ -98,7 +100,32 @@ def bench_ekf_step(args: argparse.Namespace) -> dict[str, Any]:
 
         out[f"recursive_B1_float64_t{threads}"] = _median_time(node_step, repeats, device)
     torch.set_num_threads(default_threads)
+    out.update(bench_node_frame(samples, repeats))
     return out
+
+
+def bench_node_frame(samples: int, repeats: int) -> dict[str, float]:
+    """The node's per-frame filter step: the same EKF code on the numpy back end
+    (``estimator.filter_state.fuse_step``, backend ``numpy``: interval slicing + propagate + update +
+    carry), plus the IMU-only dead-reckoning twin the estimator runs beside it."""
+    from dynadepth_core.estimator.filter_state import fuse_step, initial_state
+
+    iv = make_intervals(1, samples, torch.float64, "cpu")
+    inp = _inputs(1, torch.float64, "cpu", 1e-5, 1e-4)
+    state = initial_state(inp["v_ck"][0].numpy(), inp["g_ck"][0].numpy(), 1e-2, 1e-4, 1e-8, 1e-2)
+    stamps, gyro, accel = iv.stamps_ns[0].numpy(), iv.gyro[0].numpy(), iv.accel[0].numpy()
+    args = (stamps, gyro, accel, int(stamps[0]), int(stamps[-1]), np.eye(4))
+    meas = (inp["meas_phi"][0].numpy(), inp["meas_p"][0].numpy(), inp["meas_cov"][0].numpy())
+    cfg = EkfConfig()
+
+    def fused() -> None:
+        fuse_step(state, *args, *meas, KITTI_LIKE_NOISE, cfg, "numpy", 22.5)
+
+    def dead_reckoning() -> None:
+        fuse_step(state, *args, None, None, None, KITTI_LIKE_NOISE, cfg, "numpy")
+
+    return {"node_frame_numpy_fused": _median_time(fused, repeats, "cpu"),
+            "node_frame_numpy_dead_reckoning": _median_time(dead_reckoning, repeats, "cpu")}
 
 
 GAIN_SCENARIOS: list[tuple[str, ImuNoise, EkfConfig, float, float]] = [

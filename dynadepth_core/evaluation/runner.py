@@ -35,7 +35,11 @@ from dynadepth_core.evaluation.velodyne import pointcloud2_xyz, project_velodyne
 
 __all__ = ["EvalOptions", "EvalRun", "SampleFrame", "run_evaluation"]
 
-MOTION_SOURCES = ("fused", "vision", "imu")
+MOTION_SOURCES = ("fused", "vision", "imu", "filter_prior")
+"""``fused`` the estimator's filter; ``vision`` the pose net alone; ``imu`` IMU-only strapdown dead
+reckoning from the filter's initialisation (the visual-inertial alignment of the first ~1 s, never
+updated by vision: ``EstimatorResult.T_ck_ck1_dead_reckoning``); ``filter_prior`` the filter's own
+IMU prediction of each interval from the fused state (``T_ck_ck1_imu``)."""
 _LOG = logging.getLogger("dynadepth.eval")
 
 
@@ -173,9 +177,12 @@ def _record_result(run: EvalRun, result: Any, previous_stamp: int | None) -> Non
     run.covs["fused"].append(np.asarray(result.cov_ck_ck1, dtype=np.float64))
     run.motions["vision"].append(np.asarray(result.T_ck_ck1_vision, dtype=np.float64))
     run.covs["vision"].append(np.asarray(result.cov_ck_ck1_vision, dtype=np.float64))
-    run.motions["imu"].append(np.asarray(result.T_ck_ck1_imu, dtype=np.float64))
-    cov_imu = getattr(result, "cov_ck_ck1_imu", None)
-    run.covs["imu"].append(None if cov_imu is None else np.asarray(cov_imu, dtype=np.float64))
+    nan4 = np.full((4, 4), np.nan)
+    for source, T_name, cov_name in (("imu", "T_ck_ck1_dead_reckoning", "cov_ck_ck1_dead_reckoning"),
+                                     ("filter_prior", "T_ck_ck1_imu", "cov_ck_ck1_imu")):
+        run.motions[source].append(np.asarray(getattr(result, T_name, nan4), dtype=np.float64))
+        cov = getattr(result, cov_name, None)
+        run.covs[source].append(None if cov is None else np.asarray(cov, dtype=np.float64))
     run.gain_norm.append(float(result.gain_norm))
     run.nis.append(float(result.nis))
 

@@ -5,7 +5,7 @@ Contract (issue #7; other tools read these keys, extra keys are allowed)::
     {"frames": N,
      "depth": {"median_scaled": {abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3},
                "metric": {same keys}, "scale_ratio": {"mean", "std"}},
-     "ego_motion": {"fused": {rpe_trans_m, rpe_rot_deg, ate_m, nees},
+     "ego_motion": {"fused": {rpe_trans_m, rpe_rot_deg, ate_m, nees, drift_ate_pct, drift_end_pct},
                     "vision": {...}, "imu": {...}}}
 
 A value that cannot be computed (no ground truth of that kind, no covariance for the IMU-only
@@ -71,7 +71,8 @@ def motion_arrays(run: EvalRun) -> MotionArrays | None:
     for source in MOTION_SOURCES:
         out.est[source] = np.stack([run.motions[source][i] for i in idx])
         covs = [run.covs[source][i] for i in idx]
-        out.cov[source] = None if any(c is None for c in covs) else np.stack(covs)  # type: ignore[arg-type]
+        nan6 = np.full((6, 6), np.nan)
+        out.cov[source] = None if all(c is None for c in covs) else np.stack([nan6 if c is None else c for c in covs])
         steps, bridged = [], 0
         for a, b in itertools.pairwise(stamps):
             k = by_interval.get((a, b))
@@ -104,8 +105,16 @@ def _source_summary(arrays: MotionArrays, source: str) -> dict[str, Any]:
         if len(arrays.T_w_gt) >= 3:
             sim3 = ate(arrays.T_w_gt, arrays.T_w_est[source], alignment="sim3")
             block["ate_sim3_m"], block["sim3_scale"] = sim3["ate_m"], sim3["scale"]
+        # Drift as a fraction of the distance travelled (the VIO convention): the SE(3)-aligned ATE and
+        # the end-point error of the trajectory anchored at the first pose, in % of the path length.
+        length = float(np.linalg.norm(np.diff(arrays.T_w_gt[:, :3, 3], axis=0), axis=1).sum())
+        block["path_length_m"] = length
+        if length > 0:
+            end = np.linalg.norm(arrays.T_w_est[source][-1, :3, 3] - arrays.T_w_gt[-1, :3, 3])
+            block["drift_ate_pct"] = 100.0 * result["ate_m"] / length
+            block["drift_end_pct"] = 100.0 * float(end) / length
     cov = arrays.cov[source]
-    if cov is None:
+    if cov is None or not np.isfinite(cov[ok]).all():
         block["note"] = f"the estimator gives no covariance for the {source} motion: NEES not computed"
     else:
         try:

@@ -47,14 +47,18 @@ def depth_table(results: dict[str, dict[str, Any]]) -> str:
 
 def ego_motion_table(results: dict[str, dict[str, Any]]) -> str:
     """RPE / ATE / NEES per motion source."""
-    head = ["model", "source", "RPE t [m]", "RPE r [deg]", "ATE SE(3) [m]", "NEES (ideal 6)", "≤1σ", "≤2σ", "≤3σ"]
+    head = ["model", "source", "RPE t [m]", "RPE r [deg]", "ATE SE(3) [m]", "drift ATE/len [%]", "end/len [%]",
+            "NEES (ideal 6)", "≤1σ", "≤2σ", "≤3σ", "≤1σ per axis [rx ry rz tx ty tz]"]
     lines = [_row(head), "|" + "---|" * len(head)]
     for name, data in results.items():
         for source, block in data["ego_motion"].items():
             within = block.get("within_sigma") or {}
+            axes = (block.get("within_sigma_per_axis") or {}).get("1sigma")
             lines.append(_row([name, source, _f(block.get("rpe_trans_m")), _f(block.get("rpe_rot_deg")),
-                               _f(block.get("ate_m")), _f(block.get("nees"), 2),
-                               *[_f(within.get(f"{k}sigma")) for k in (1, 2, 3)]]))
+                               _f(block.get("ate_m")), _f(block.get("drift_ate_pct"), 2),
+                               _f(block.get("drift_end_pct"), 2), _f(block.get("nees"), 2),
+                               *[_f(within.get(f"{k}sigma")) for k in (1, 2, 3)],
+                               " ".join(f"{a:.2f}" for a in axes) if axes else "–"]))
     return "\n".join(lines)
 
 

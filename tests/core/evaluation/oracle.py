@@ -50,7 +50,8 @@ class OracleEstimator:
     def flush(self) -> list[EstimatorResult]:
         return []
 
-    def feed_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray) -> list[EstimatorResult]:
+    def feed_image(self, stamp_ns: int, image: np.ndarray, K: object) -> list[EstimatorResult]:
+        K = np.asarray(getattr(K, "K", K))  # a CameraCalibration (eval passes the bag's) or a K matrix
         assert image.shape == (SPEC.height, SPEC.width, 3) and K.shape == (3, 3)
         flags = EstimatorFlags(first_frame=self.prev is None)
         motion = np.eye(4) if self.prev is None else _gt_motion(self.prev, stamp_ns)
@@ -62,6 +63,7 @@ class OracleEstimator:
             stamp_ns=stamp_ns, depth=np.nan_to_num(toy_depth(SPEC), nan=5.0) * self.scale, K=K, T_ck_ck1=motion,
             cov_ck_ck1=cov, T_odom_base=np.eye(4), cov_pose=np.eye(6), twist=np.zeros(6), cov_twist=np.eye(6),
             flags=flags, T_ck_ck1_vision=vision, cov_ck_ck1_vision=cov, T_ck_ck1_imu=imu,
+            T_ck_ck1_dead_reckoning=imu,
         )
         self.prev = stamp_ns
         self.count += 1

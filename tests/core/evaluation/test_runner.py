@@ -69,10 +69,14 @@ def _contract_keys(data: dict[str, Any]) -> None:
         assert set(DEPTH_KEYS) <= set(data["depth"][mode])
         assert all(isinstance(data["depth"][mode][k], float) for k in DEPTH_KEYS)
     assert {"mean", "std"} <= set(data["depth"]["scale_ratio"])
-    for source in ("fused", "vision", "imu"):
+    for source in ("fused", "vision", "imu", "filter_prior"):
         assert {"rpe_trans_m", "rpe_rot_deg", "ate_m", "nees"} <= set(data["ego_motion"][source])
+    for source in ("fused", "vision"):
         assert isinstance(data["ego_motion"][source]["rpe_trans_m"], float)
     assert isinstance(data["ego_motion"]["fused"]["nees"], float)
+    # the toy bag is shorter than the 1 s the alignment needs: no IMU-only row, and it says why
+    imu = data["ego_motion"]["imu"]
+    assert imu["rpe_trans_m"] is None and "no imu motion" in imu["note"]
 
 
 def test_cli_eval_json_and_report(toy_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
