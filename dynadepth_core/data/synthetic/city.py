@@ -105,7 +105,7 @@ class RouteTrajectory:
         osc_amp = rng.uniform(0.15, 0.4, 2)
         self.speed_osc = Sinusoids(osc_amp, 2 * np.pi / rng.uniform(4.0, 12.0, 2), rng.uniform(0, 6.3, 2))
         turns: list[Turn] = []
-        t = float(rng.uniform(1.0, 5.0))
+        t = float(rng.uniform(-10.0, 3.0))  # the route starts before the drive: it may begin mid-turn
         while True:
             u_t = float(min(self.u_cruise - 0.5, rng.uniform(4.5, 7.5)))
             a_long = float(rng.uniform(1.0, 2.5))
@@ -116,10 +116,10 @@ class RouteTrajectory:
             yaw_p = min(yaw_p, 0.98 * lat_p / u_max)
             dur = 1.875 * (np.pi / 2) / yaw_p
             t0 = t + brake
-            if t0 + dur > duration_s + 1.0:
+            if t0 + dur > duration_s + 1.5:
                 break
             turns.append(Turn(t0, float(dur), 1.0 if rng.random() < 0.5 else -1.0, u_t, brake))
-            t = t0 + dur + brake + float(rng.uniform(2.0, 8.0))
+            t = t0 + dur + brake + float(rng.uniform(1.0, 6.0))
         self.turns = tuple(turns)
         self.heave = Sinusoids(
             rng.uniform(0.004, 0.01, 2), 2 * np.pi / rng.uniform(0.6, 1.6, 2), rng.uniform(0, 6.3, 2)
@@ -133,8 +133,8 @@ class RouteTrajectory:
         self.dive_rad_per_mps2 = float(np.deg2rad(0.25))
         self.lean_rad_per_mps2 = float(np.deg2rad(rng.uniform(0.4, 0.8)))
         # Position grid: cumulative Gauss-Legendre integral of the planar velocity.
-        self.t_lo = -2.0
-        n = int(np.ceil((duration_s + 4.0) / GRID_DT_S)) + 1
+        self.t_lo = -12.0
+        n = int(np.ceil((duration_s + 14.0) / GRID_DT_S)) + 1
         self.grid_t = self.t_lo + GRID_DT_S * np.arange(n)
         steps = self._integrate(self.grid_t[:-1], np.full(n - 1, GRID_DT_S))
         p = np.concatenate((np.zeros((1, 2)), np.cumsum(steps, 0)), 0)
