@@ -37,12 +37,17 @@ method:                   # ablation switches (paper Table 3); all IMU terms off
   imu_photo: true         # L_photo^IMU
   consistency: true       # L_photo^cons
   vg: true                # L_vg (only trains the v/g nets, i.e. when a source below is 'net')
-  velocity_source: gt_odom  # net (paper's M_v) or gt_odom (the bag's GNSS/INS velocity)
-  gravity_source: gt_odom   # net (paper's M_g) or gt_odom (the bag's INS attitude)
+  velocity_source: gnss   # gnss (GNSS speed: the paper), imu (visual-inertial alignment, no speed sensor),
+                          # oracle (ground-truth odometry: upper-bound rows only, never shipped)
+  gnss_velocity: vehicle  # gnss only: vehicle (speed along base_link x, a car's no-side-slip model)
+                          # or nets (the paper's M_v/M_g, |v| tied to the GNSS speed by L_vg)
+  nhc_frac: 0.03          # vehicle: across-track velocity std = nhc_frac * speed + nhc_floor_mps [m/s]
+  nhc_floor_mps: 0.05
 
 ekf:                      # initial EKF variances per axis (original implementation's constants)
-  var_vel: 1.0e-4         # [(m/s)^2] of the given v_ck
-  var_grav: 1.0e-8        # [(m/s^2)^2] of the given g_ck
+  var_vel: 1.0e-4         # [(m/s)^2] prior of v_ck for gnss_velocity: nets and oracle (vehicle: from the GNSS
+                          # message's variance and the no-side-slip model, see training/velocity.py)
+  var_grav: 1.0e-8        # [(m/s^2)^2] prior of g_ck for nets and oracle (vehicle: from the speed noise)
   var_bias_gyro: 1.0e-12  # [(rad/s)^2]
   var_bias_accel: 1.0e-2  # [(m/s^2)^2]
   dtype: float32          # filter dtype during training (float64 for checks)

@@ -13,7 +13,10 @@ Sample dict (docs/ARCHITECTURE.md; ``F`` = ``dtype``, default float32):
 ``imu_prev_stamps_ns (N,)`` int64 (IMU clock), ``imu_prev_gyro (N, 3)``, ``imu_prev_accel (N, 3)``,
 ``imu_prev_mask (N,)`` bool for [k-1, k], ``imu_next_*`` for [k, k+1]; ``pre_prev_delta_R (3, 3)``,
 ``pre_prev_alpha (3,)``, ``pre_prev_beta (3,)``, ``pre_prev_dt ()``, ``pre_prev_cov (9, 9)``, and
-``pre_next_*``; ``speed (3,)`` |IMU velocity| at k-1, k, k+1 from the odometry (NaN if absent);
+``pre_next_*``; ``gnss_speed (3,)`` [m/s] and ``gnss_speed_var (3,)`` [(m/s)^2]: the GNSS receiver's
+speed at k-1, k, k+1 (``/gnss/velocity`` interpolated to the frame stamps on the IMU clock; NaN
+where the bag has none or no epoch lies within 0.5 s); ``fwd_c (3,)``: the vehicle's forward axis
+(``base_link`` x) in camera axes (the IMU's x when the rig has no ``base_link``);
 ``stamps_ns (3,)`` camera header stamps; ``frame_index (3,)``; ``bag_index ()``; with ``with_gt`` and
 GT in the bags: ``gt_depth (1, H, W)`` metres (NaN invalid, nearest-neighbour resized),
 ``gt_T_ck_ckm1``, ``gt_T_ck_ck1 (4, 4)``, ``gt_v_ck (3,)``, ``gt_g_ck (3,)`` (NaN where unknown).
@@ -51,6 +54,46 @@ _PRE_FIELDS = ("delta_R", "alpha", "beta", "dt", "cov")
 _UNDISTORT = Undistorter()  # remap tables of distorted cameras, built once per calibration
 
 
+GNSS_MAX_GAP_NS = 500_000_000
+"""GNSS speed is interpolated only between epochs at most this far apart [ns]."""
+
+
+def gnss_speed_at(
+    stamps_ns: np.ndarray, v: np.ndarray, var: np.ndarray, at_ns: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """GNSS speed and its variance at ``at_ns`` (F,) from epochs ``stamps_ns`` (G,) with velocities
+    ``v`` (G, 3) [m/s] and per-axis variances ``var`` (G, 3): the velocity vector is interpolated
+    linearly, its norm is the speed, and the speed variance is ``u^T diag(var) u`` along its
+    direction ``u``. NaN where no epoch pair within :data:`GNSS_MAX_GAP_NS` brackets the stamp."""
+    f = np.asarray(at_ns, dtype=np.int64)
+    speed = np.full(f.shape, np.nan)
+    svar = np.full(f.shape, np.nan)
+    if stamps_ns.size < 2:
+        return speed, svar
+    hi = np.clip(np.searchsorted(stamps_ns, f, side="left"), 1, stamps_ns.size - 1)
+    lo = hi - 1
+    t0, t1 = stamps_ns[lo], stamps_ns[hi]
+    ok = (t0 <= f) & (f <= t1) & (t1 - t0 <= GNSS_MAX_GAP_NS) & (t1 > t0)
+    w = np.where(ok, (f - t0) / np.maximum(t1 - t0, 1), 0.0)[:, None]
+    vi = (1.0 - w) * v[lo] + w * v[hi]
+    vv = (1.0 - w) * var[lo] + w * var[hi]
+    sp = np.linalg.norm(vi, axis=1)
+    u = vi / np.maximum(sp, 1e-9)[:, None]
+    sv = np.where(sp > 1e-6, (u * u * vv).sum(axis=1), vv.mean(axis=1))
+    speed[ok], svar[ok] = sp[ok], sv[ok]
+    return speed, svar
+
+
+def forward_axis_c(rig: Rig) -> np.ndarray:
+    """The vehicle's forward axis (``base_link`` x, REP 103) in camera optical axes (3,).
+
+    Without ``base_link`` in the rig the IMU's x axis is taken (``base_link`` *is* the IMU in the
+    synthetic rig and on KITTI's OXTS unit)."""
+    if rig.T_base_camera is not None:
+        return np.asarray(rig.T_base_camera, dtype=np.float64)[:3, :3].T[:, 0].copy()
+    return np.asarray(rig.T_cb, dtype=np.float64)[:3, 0].copy()
+
+
 @dataclass(frozen=True)
 class Rejection:
     """A rejected frame interval [k, k+1] of one bag (stamps: camera clock, ns)."""
@@ -86,6 +129,9 @@ class _BagEntry:
     T_cb: np.ndarray
     interval_row: np.ndarray  # (F-1,) row into the cached IMU/preintegration tensors, -1 rejected
     gt: dict[str, np.ndarray] | None
+    gnss_speed: np.ndarray  # (F,) [m/s] at the frame stamps, NaN where unknown
+    gnss_speed_var: np.ndarray  # (F,) [(m/s)^2]
+    fwd_c: np.ndarray  # (3,) base_link x axis in camera axes
     # uncompressed mcap: (F, 2) [file index, record offset] of each frame's image / GT depth (-1: unknown)
     mcap_paths: list[str] | None = None
     image_loc: np.ndarray | None = None
@@ -226,10 +272,12 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
             )
             row[c.k] = row0 + len(ivs) - 1
         gt = self._gt_for_bag(st, bag_rig) if self.with_gt else None
+        speed, speed_var = gnss_speed_at(st.gnss_stamps_ns, st.gnss_v, st.gnss_var, st.frame_stamps_ns + offset)
         entry = _BagEntry(
             path=st.path, image_topic=st.image_topic, image_type=st.image_type, depth_topic=st.depth_topic,
             frame_stamps_ns=st.frame_stamps_ns, frame_bag_ns=st.frame_bag_ns, depth_bag_ns=st.depth_bag_ns,
             K=resize_K(k_raw, k_size, (self.height, self.width)), T_cb=bag_rig.T_cb, interval_row=row, gt=gt,
+            gnss_speed=speed, gnss_speed_var=speed_var, fwd_c=forward_axis_c(bag_rig),
         )
         entry.calibration = distorted
         self._locate_in_mcap(entry, st)
@@ -453,8 +501,9 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
             for f, v in self._pre.items():
                 out[f"pre_{name}_{f}"] = v[row]
         gt = e.gt
-        speed = gt["speed"][ks].copy() if gt is not None else np.full(3, np.nan)
-        out["speed"] = torch.from_numpy(speed).to(self.dtype)
+        out["gnss_speed"] = torch.from_numpy(e.gnss_speed[ks].copy()).to(self.dtype)
+        out["gnss_speed_var"] = torch.from_numpy(e.gnss_speed_var[ks].copy()).to(self.dtype)
+        out["fwd_c"] = torch.from_numpy(e.fwd_c).to(self.dtype)
         if self._has_depth:
             nan = np.full((self.height, self.width), np.nan, dtype=np.float32)
             out["gt_depth"] = torch.from_numpy(depth if depth is not None else nan)[None].contiguous()
@@ -476,6 +525,11 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         """``(bag path, k)`` of sample ``index`` (k = middle frame)."""
         b, k = (int(x) for x in self._samples[index])
         return self._entries[b].path, k
+
+    @property
+    def bags_without_gnss(self) -> list[str]:
+        """Bags with no usable GNSS speed at any frame (``/gnss/velocity`` missing or out of span)."""
+        return [e.path for e in self._entries if not np.isfinite(e.gnss_speed).any()]
 
     @property
     def bags(self) -> list[Path]:

@@ -40,6 +40,8 @@ class ModelConfig:
     gravity head predicts a residual on. rot_var_center [rad^2], trans_var_center [m^2],
     var_log10_range: the pose-net covariance bounds (see ``nets.pose_net``). pose_trans_gain:
     multiplies the 0.01-scaled translation head (1 = the original; see ``nets.pose_net``).
+    pose_cov_scale: per-axis factors [rx, ry, rz, tx, ty, tz] on the pose net's variances, fitted
+    after training from sensors only (``training.calibration``); ones = uncalibrated.
     """
 
     encoder_layers: int = 18
@@ -62,6 +64,7 @@ class ModelConfig:
     trans_var_center: float = 1e-2
     var_log10_range: float = 2.0
     pose_trans_gain: float = 1.0
+    pose_cov_scale: tuple[float, float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
 
     def validate(self) -> None:
         """Raise :class:`NetError` naming the first invalid field."""
@@ -81,12 +84,15 @@ class ModelConfig:
             raise NetError(f"pose_input_scale must be in (0, 1], got {self.pose_input_scale}")
         if self.rot_var_center <= 0 or self.trans_var_center <= 0 or self.var_log10_range <= 0:
             raise NetError("rot_var_center, trans_var_center and var_log10_range must be positive")
+        if len(self.pose_cov_scale) != 6 or not all(0 < float(x) < float("inf") for x in self.pose_cov_scale):
+            raise NetError(f"pose_cov_scale must be 6 positive finite factors, got {list(self.pose_cov_scale)}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (lists instead of tuples) for YAML, JSON and checkpoints."""
         d = dataclasses.asdict(self)
         d["scales"] = list(self.scales)
         d["gravity_prior_c"] = list(self.gravity_prior_c)
+        d["pose_cov_scale"] = [float(x) for x in self.pose_cov_scale]
         return d
 
     @classmethod
@@ -101,6 +107,8 @@ class ModelConfig:
             kw["scales"] = tuple(int(s) for s in kw["scales"])
         if "gravity_prior_c" in kw:
             kw["gravity_prior_c"] = tuple(float(x) for x in kw["gravity_prior_c"])
+        if "pose_cov_scale" in kw:
+            kw["pose_cov_scale"] = tuple(float(x) for x in kw["pose_cov_scale"])
         cfg = cls(**kw)
         cfg.validate()
         return cfg
@@ -150,6 +158,7 @@ class DynaDepthModel(nn.Module):
             cfg.var_log10_range,
             shared_vg=cfg.vg_net == "shared",
             trans_gain=cfg.pose_trans_gain,
+            cov_scale=cfg.pose_cov_scale,
         )
         self.velocity_net = (
             VectorNet(cfg.pose_encoder_layers, cfg.pose_encoder_width) if cfg.vg_net == "separate" else None

@@ -103,9 +103,13 @@ class PoseNet(nn.Module):
         var_log10_range: float = 2.0,
         shared_vg: bool = False,
         trans_gain: float = 1.0,
+        cov_scale: tuple[float, ...] = (1.0,) * 6,
     ) -> None:
         super().__init__()
         self.trans_gain = trans_gain
+        # post-hoc per-axis variance calibration (training.calibration); not a learned parameter and not
+        # in the state dict: it travels in the model config
+        self.register_buffer("cov_scale", torch.tensor(cov_scale, dtype=torch.float32), persistent=False)
         self.encoder = ResNetEncoder(num_layers, num_input_images=2, width=width)
         hidden = max(32, round(256 * width))
         self.decoder = RegressionDecoder(self.encoder.num_ch_enc[-1], 12, hidden)
@@ -114,6 +118,11 @@ class PoseNet(nn.Module):
         self.trans_var_center = trans_var_center
         self.var_log10_range = var_log10_range
         self._last_feat: torch.Tensor | None = None
+
+    def _cov_scale(self) -> torch.Tensor:
+        scale = self.cov_scale
+        assert isinstance(scale, torch.Tensor)
+        return scale
 
     def forward(self, img_a: torch.Tensor, img_b: torch.Tensor) -> tuple[PoseOutput, torch.Tensor | None]:
         """(B,3,H,W) x2 -> (PoseOutput, raw v/g outputs (B, 6) of the shared head or None)."""
@@ -125,7 +134,7 @@ class PoseNet(nn.Module):
                 bounded_variance(out[:, 9:12], self.trans_var_center, self.var_log10_range),
             ],
             dim=1,
-        )
+        ) * self._cov_scale()
         vg = self.vg_decoder(feat).float() if self.vg_decoder is not None else None
         trans = out[:, 3:6] * self.trans_gain if self.trans_gain != 1.0 else out[:, 3:6]
         return PoseOutput(phi=out[:, :3], trans=trans, cov=torch.diag_embed(var)), vg

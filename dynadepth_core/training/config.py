@@ -18,13 +18,13 @@ from typing import Any
 
 import yaml
 
-from dynadepth_core.files import read_yaml_mapping
+from dynadepth_core.files import read_yaml_mapping, write_text_atomic
 from dynadepth_core.nets.errors import NetError
 from dynadepth_core.nets.model import PRESETS, ModelConfig, preset_config
 from dynadepth_core.training.errors import TrainConfigError
+from dynadepth_core.training.velocity import GNSS_VELOCITY, VELOCITY_SOURCES
 
-VELOCITY_SOURCES = ("net", "gt_odom")
-GRAVITY_SOURCES = ("net", "gt_odom")
+RENAMED_SOURCES = {"gt_odom": "oracle", "net": "gnss (with gnss_velocity: nets)"}
 PRECISIONS = ("fp32", "bf16", "fp16")
 
 
@@ -65,14 +65,23 @@ class LossConfig:
 
 @dataclass
 class MethodConfig:
-    """Ablation switches (paper Table 3) and where v, g come from. All IMU terms off = vision-only."""
+    """Ablation switches (paper Table 3) and where v, g come from. All IMU terms off = vision-only.
+
+    velocity_source: ``gnss`` (GNSS speed, the paper), ``imu`` (visual-inertial alignment, no speed
+    sensor) or ``oracle`` (ground-truth odometry: upper-bound rows only). gnss_velocity (``gnss``
+    only): ``vehicle`` (speed along the vehicle's forward axis) or ``nets`` (the paper's M_v/M_g).
+    nhc_frac, nhc_floor_mps: across-track velocity std of ``vehicle``, ``frac * speed + floor``.
+    See :mod:`dynadepth_core.training.velocity`.
+    """
 
     use_ekf: bool = True
     imu_photo: bool = True
     consistency: bool = True
     vg: bool = True
-    velocity_source: str = "net"
-    gravity_source: str = "net"
+    velocity_source: str = "gnss"
+    gnss_velocity: str = "vehicle"
+    nhc_frac: float = 0.03
+    nhc_floor_mps: float = 0.05
 
 
 @dataclass
@@ -143,20 +152,27 @@ class TrainConfig:
     def validate(self) -> None:
         """Cross-field checks; raises :class:`TrainConfigError` naming the key."""
         m = self.method
+        if m.velocity_source in RENAMED_SOURCES:
+            raise TrainConfigError(
+                f"method.velocity_source {m.velocity_source!r} was renamed: use "
+                f"{RENAMED_SOURCES[m.velocity_source]} (docs/TRAINING.md, 'Velocity and gravity')"
+            )
         if m.velocity_source not in VELOCITY_SOURCES:
             raise TrainConfigError(
                 f"method.velocity_source must be one of {VELOCITY_SOURCES}, got {m.velocity_source!r}"
             )
-        if m.gravity_source not in GRAVITY_SOURCES:
-            raise TrainConfigError(f"method.gravity_source must be one of {GRAVITY_SOURCES}, got {m.gravity_source!r}")
+        if m.gnss_velocity not in GNSS_VELOCITY:
+            raise TrainConfigError(f"method.gnss_velocity must be one of {GNSS_VELOCITY}, got {m.gnss_velocity!r}")
+        if m.nhc_frac < 0 or m.nhc_floor_mps <= 0:
+            raise TrainConfigError("method.nhc_frac must be >= 0 and method.nhc_floor_mps > 0")
         if self.run.precision not in PRECISIONS:
             raise TrainConfigError(f"run.precision must be one of {PRECISIONS}, got {self.run.precision!r}")
         if self.ekf.dtype not in ("float32", "float64"):
             raise TrainConfigError(f"ekf.dtype must be 'float32' or 'float64', got {self.ekf.dtype!r}")
-        needs_net = self.uses_imu and "net" in (m.velocity_source, m.gravity_source)
+        needs_net = self.uses_imu and m.velocity_source == "gnss" and m.gnss_velocity == "nets"
         if needs_net and self.model.vg_net == "none":
             raise TrainConfigError(
-                "method.velocity_source/gravity_source 'net' needs model.vg_net 'shared' or 'separate' (it is 'none')"
+                "method.gnss_velocity 'nets' needs model.vg_net 'shared' or 'separate' (it is 'none')"
             )
         o = self.optim
         if o.batch_size < 1 or o.max_steps < 1 or o.lr <= 0:
@@ -299,10 +315,8 @@ def load_config(path: str | Path) -> TrainConfig:
 
 def save_config(cfg: TrainConfig, path: str | Path) -> None:
     """Write the resolved config as YAML atomically (temp file + rename)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(
+    write_text_atomic(
+        path,
         "# resolved training config (defaults filled in, overrides applied)\n"
-        + yaml.safe_dump(cfg.to_dict(), sort_keys=False)
+        + yaml.safe_dump(cfg.to_dict(), sort_keys=False),
     )
-    tmp.replace(path)

@@ -8,9 +8,12 @@ after the resumed step are dropped, so the CSV always describes one consistent r
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 from typing import Any
+
+from dynadepth_core.files import write_text_atomic
 
 CSV_COLUMNS = (
     "step",
@@ -24,7 +27,18 @@ CSV_COLUMNS = (
     "loss_vg",
     "ego_var_rot",
     "ego_var_trans",
+    "ego_var_rx",
+    "ego_var_ry",
+    "ego_var_rz",
+    "ego_var_tx",
+    "ego_var_ty",
+    "ego_var_tz",
     "ekf_gain",
+    "ekf_gain_trans",
+    "ekf_gain_tx",
+    "ekf_gain_ty",
+    "ekf_gain_tz",
+    "vg_valid",
     "pose_trans_norm",
     "imu_trans_norm",
     "speed_pred",
@@ -48,12 +62,11 @@ class RunLogger:
         if resume_step is not None and self.path.exists():
             with open(self.path, newline="") as f:
                 rows = [r for r in csv.DictReader(f) if r.get("step") and int(r["step"]) <= resume_step]
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=CSV_COLUMNS, extrasaction="ignore")
-            w.writeheader()
-            w.writerows(rows)
-        tmp.replace(self.path)
+        buf = io.StringIO(newline="")
+        w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+        write_text_atomic(self.path, buf.getvalue())
         self.writer: Any = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter

@@ -16,15 +16,27 @@ import time
 from pathlib import Path
 from typing import Any
 
+from dynadepth_core.files import write_text_atomic
 from dynadepth_core.training.checkpoint import MODELS_DIR, export_inference_checkpoint, read_checkpoint
 from dynadepth_core.training.errors import TrainingError
 from dynadepth_core.training.logger import read_metrics
 
 
 def _atomic_json(obj: dict[str, Any], path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=str) + "\n")
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(obj, indent=2, default=str) + "\n")
+
+
+def gain_summary(rows: list[dict[str, Any]], last_fraction: float = 0.1) -> dict[str, float | None]:
+    """Mean translation Kalman gain (``ekf_gain_trans``, per axis ``ekf_gain_t{x,y,z}``) over the last
+    ``last_fraction`` of the logged training rows; None where not logged (EKF off / old runs)."""
+    out: dict[str, float | None] = {}
+    n = max(1, round(len(rows) * last_fraction))
+    tail = rows[-n:]
+    for key, name in (("ekf_gain_trans", "ekf_gain_mean"), ("ekf_gain_tx", "ekf_gain_tx"),
+                      ("ekf_gain_ty", "ekf_gain_ty"), ("ekf_gain_tz", "ekf_gain_tz")):
+        vals = [float(r[key]) for r in tail if r.get(key) not in (None, "", "nan")]
+        out[name] = sum(vals) / len(vals) if vals else None
+    return out
 
 
 def ship_run(
@@ -59,9 +71,11 @@ def ship_run(
         "world_size": meta.get("world_size"),
         "torch": meta.get("torch"),
         "input_size_hw": meta.get("input_size"),
-        "velocity_source": method.get("velocity_source") if uses_imu else "unused (no IMU term)",
-        "gravity_source": method.get("gravity_source") if uses_imu else "unused (no IMU term)",
+        "velocity_source": method.get("velocity_source") if uses_imu else "none (vision only)",
+        "gnss_velocity": method.get("gnss_velocity") if uses_imu and method.get("velocity_source") == "gnss" else None,
+        **(gain_summary(rows) if uses_imu else {}),
         "method": cfg.get("method"),
+        "cov_calibration": meta.get("cov_calibration"),
         "bags": meta.get("bags"),
         "val_bags": meta.get("val_bags"),
         "data": data or {},

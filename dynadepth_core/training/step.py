@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from dynadepth_core.ekf import EkfConfig, fuse_interval
+from dynadepth_core.ekf.config import initial_covariance
 from dynadepth_core.geometry.so3 import make_transform, so3_exp, transform_inverse
 from dynadepth_core.geometry.warp import inverse_warp
 from dynadepth_core.imu.motion import camera_centric_motion
@@ -36,6 +37,16 @@ from dynadepth_core.losses.photometric import photometric_error
 from dynadepth_core.nets.model import DynaDepthModel
 from dynadepth_core.nets.pose_net import PoseOutput
 from dynadepth_core.training.errors import TrainingError
+from dynadepth_core.training.velocity import (
+    VELOCITY_SOURCES,
+    NhcParams,
+    VgPrior,
+    alignment_vg,
+    gnss_vehicle_vg,
+    net_vg,
+    oracle_vg,
+    prior_covariance,
+)
 
 
 @dataclass(frozen=True)
@@ -43,8 +54,9 @@ class StepOptions:
     """What a step computes (the paper's Table 3 ablation switches and the v/g sources).
 
     imu_photo, consistency, vg, use_ekf: the L_photo^IMU / L_photo^cons / L_vg terms and EKF fusion.
-    velocity_source: ``net`` (M_v, paper) or ``gt_odom`` (the bag's GNSS/INS velocity).
-    gravity_source: ``net`` (M_g, paper) or ``gt_odom`` (the bag's INS attitude).
+    velocity_source: ``gnss``, ``imu`` or ``oracle`` (:mod:`.velocity`); gnss_velocity: ``vehicle``
+    (GNSS speed along the forward axis) or ``nets`` (the paper's M_v/M_g with L_vg); nhc: the
+    vehicle model's across-track noise.
     automask: monodepth2 auto-masking. ekf_dtype: dtype the filter runs in. error_fn: the
     photometric error (:func:`photometric_error` or a ``torch.compile`` of it).
     """
@@ -54,8 +66,9 @@ class StepOptions:
     consistency: bool = True
     vg: bool = True
     use_ekf: bool = True
-    velocity_source: str = "net"
-    gravity_source: str = "net"
+    velocity_source: str = "gnss"
+    gnss_velocity: str = "vehicle"
+    nhc: NhcParams = field(default_factory=NhcParams)
     automask: bool = True
     ekf: EkfConfig = field(default_factory=lambda: EkfConfig(check_finite=False))
     ekf_dtype: torch.dtype = torch.float32
@@ -69,7 +82,7 @@ class StepOptions:
     @property
     def needs_vg_nets(self) -> bool:
         """True if v or g is predicted by the networks."""
-        return self.uses_imu and ("net" in (self.velocity_source, self.gravity_source))
+        return self.uses_imu and self.velocity_source == "gnss" and self.gnss_velocity == "nets"
 
 
 @dataclass
@@ -146,48 +159,40 @@ def cached_preintegration(batch: dict[str, torch.Tensor], which: str) -> Preinte
     )
 
 
-def gt_vg_prev(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-    """v, g at k-1 in c_k-1 from the ground truth at k and the IMU over [k-1, k].
+def select_vg(
+    opts: StepOptions, batch: dict[str, torch.Tensor], net_out: tuple[torch.Tensor, torch.Tensor] | None, which: str
+) -> VgPrior:
+    """v, g and their covariances for one interval from ``opts.velocity_source`` (:mod:`.velocity`)."""
+    if opts.velocity_source == "gnss":
+        if opts.gnss_velocity == "nets":
+            return net_vg(net_out, opts.ekf.var_vel, opts.ekf.var_grav)
+        return gnss_vehicle_vg(batch, which, opts.nhc)
+    if opts.velocity_source == "imu":
+        return alignment_vg(batch, which)
+    if opts.velocity_source == "oracle":
+        return oracle_vg(batch, which, opts.ekf.var_vel, opts.ekf.var_grav)
+    raise TrainingError(f"unknown velocity_source {opts.velocity_source!r}; use one of {VELOCITY_SOURCES}")
 
-    In c_k-1 axes the IMU velocity obeys ``v_k = v_km1 + R_cb beta - g dt`` (specific force, g up:
-    the velocity part of paper Eq. 5), and ``g_ckm1 = R_ckm1_ck g_ck`` with
-    ``R_ckm1_ck = R_cb delta_R R_bc``. So ``v_km1 = R_ckm1_ck v_ck - R_cb beta + g_ckm1 dt``.
+
+def translation_gain(cov_prior: torch.Tensor, meas_cov: torch.Tensor) -> torch.Tensor:
+    """Per-axis Kalman gain on the translation, ``diag(C (C + R)^-1)`` over its 3 axes (B, 3).
+
+    ``cov_prior`` (B, 6, 6): the IMU prior's pose covariance in measurement coordinates; ``meas_cov``
+    (B, 6, 6): the pose net's. 0 = the pose net is ignored, 1 = the prior is ignored.
     """
-    T_cb = batch["T_cb"]
-    R_cb = T_cb[..., :3, :3]
-    dR = batch["pre_prev_delta_R"].to(R_cb)
-    R_ckm1_ck = R_cb @ dR @ R_cb.transpose(-1, -2)
-    g_ckm1 = (R_ckm1_ck @ batch["gt_g_ck"].to(R_cb)[..., None])[..., 0]
-    v_k_in_km1 = (R_ckm1_ck @ batch["gt_v_ck"].to(R_cb)[..., None])[..., 0]
-    beta_c = (R_cb @ batch["pre_prev_beta"].to(R_cb)[..., None])[..., 0]
-    dt = batch["pre_prev_dt"].to(R_cb)[..., None]
-    return v_k_in_km1 - beta_c + g_ckm1 * dt, g_ckm1
-
-
-def _select_vg(
-    opts: StepOptions, batch: dict[str, torch.Tensor], net_vg: tuple[torch.Tensor, torch.Tensor] | None, which: str
-) -> tuple[torch.Tensor, torch.Tensor]:
-    gt: tuple[torch.Tensor, torch.Tensor] | None = None
-    if "gt_odom" in (opts.velocity_source, opts.gravity_source):
-        if "gt_v_ck" not in batch or "gt_g_ck" not in batch:
-            raise TrainingError(
-                "velocity_source/gravity_source 'gt_odom' needs ground-truth odometry in the bags "
-                "(gt_v_ck, gt_g_ck); use 'net' or record the GNSS/INS odometry topic"
-            )
-        gt = (batch["gt_v_ck"], batch["gt_g_ck"]) if which == "next" else gt_vg_prev(batch)
-        if not (torch.isfinite(gt[0]).all() and torch.isfinite(gt[1]).all()):
-            raise TrainingError("ground-truth velocity/gravity contains NaN: these bags lack odometry; use 'net'")
-    if "net" in (opts.velocity_source, opts.gravity_source) and net_vg is None:
-        raise TrainingError("velocity/gravity source 'net' needs a model with vg_net 'shared' or 'separate'")
-    v = net_vg[0] if opts.velocity_source == "net" and net_vg is not None else gt[0] if gt is not None else None
-    g = net_vg[1] if opts.gravity_source == "net" and net_vg is not None else gt[1] if gt is not None else None
-    assert v is not None and g is not None
-    return v.float(), g.float()
+    C = cov_prior.double()
+    S = C + meas_cov.double()
+    K = torch.linalg.solve(S, C).transpose(-1, -2)  # C S^-1 (both symmetric)
+    return torch.diagonal(K, dim1=-2, dim2=-1)[:, 3:].to(cov_prior.dtype)
 
 
 @dataclass
 class ImuMotions:
-    """IMU-based ego-motion of both pairs (fused if the EKF is on) and filter statistics."""
+    """IMU-based ego-motion of both pairs (fused if the EKF is on) and filter statistics.
+
+    gain_trans (2B, 3) | None: per-axis Kalman gain on the translation (:func:`translation_gain`);
+    valid_prev / valid_next (B,) bool: the velocity source had a value (else the IMU terms skip it).
+    """
 
     T_ckm1_ck: torch.Tensor
     T_ck_ck1: torch.Tensor
@@ -196,19 +201,29 @@ class ImuMotions:
     v_next: torch.Tensor
     g_prev: torch.Tensor
     g_next: torch.Tensor
+    gain_trans: torch.Tensor | None = None
+    valid_prev: torch.Tensor | None = None
+    valid_next: torch.Tensor | None = None
 
 
 def imu_motions(opts: StepOptions, batch: dict[str, torch.Tensor], out: NetOutputs, noise: ImuNoise) -> ImuMotions:
-    """Paper Eq. 4-5 per pair, EKF-fused with the pose net (Sec. 3.2) when ``opts.use_ekf``."""
+    """Paper Eq. 4-5 per pair, EKF-fused with the pose net (Sec. 3.2) when ``opts.use_ekf``.
+
+    The filter starts from the velocity source's v, g *and their covariances* (:mod:`.velocity`),
+    so its gain reflects how good that source really is (DESIGN.md section 6, pitfall 7).
+    """
     T_cb = batch["T_cb"].float()
     result: list[torch.Tensor] = []
     gains: list[torch.Tensor] = []
-    vgs: list[tuple[torch.Tensor, torch.Tensor]] = []
-    for which, pose, net_vg in (("prev", out.pose_prev, out.vg_prev), ("next", out.pose_next, out.vg_next)):
-        v, g = _select_vg(opts, batch, net_vg, which)
-        vgs.append((v, g))
+    gains_t: list[torch.Tensor] = []
+    priors: list[VgPrior] = []
+    for which, pose, net_out in (("prev", out.pose_prev, out.vg_prev), ("next", out.pose_next, out.vg_next)):
+        prior = select_vg(opts, batch, net_out, which)
+        priors.append(prior)
+        v, g = prior.v, prior.g
         if opts.use_ekf:
             dt = opts.ekf_dtype
+            P0 = prior_covariance(initial_covariance(opts.ekf, v.shape[0], dt, v.device), prior)
             fused = fuse_interval(
                 interval_from_batch(batch, which).to(dtype=dt),
                 T_cb.to(dt),
@@ -218,14 +233,18 @@ def imu_motions(opts: StepOptions, batch: dict[str, torch.Tensor], out: NetOutpu
                 pose.trans.to(dt),
                 pose.cov.to(dt),
                 noise,
+                P0=P0,
                 config=opts.ekf,
             )
             result.append(fused.T_ck_ck1.float())
             gains.append(fused.gain_norm.float())
+            gains_t.append(translation_gain(fused.cov_pose_prior.detach(), pose.cov.detach().to(dt)).float())
         else:
             result.append(camera_centric_motion(cached_preintegration(batch, which), T_cb, v, g).float())
     gain = torch.cat(gains).mean().detach() if gains else None
-    return ImuMotions(result[0], result[1], gain, vgs[0][0], vgs[1][0], vgs[0][1], vgs[1][1])
+    gain_t = torch.cat(gains_t).detach() if gains_t else None
+    p, n = priors
+    return ImuMotions(result[0], result[1], gain, p.v, n.v, p.g, n.g, gain_t, p.valid, n.valid)
 
 
 def compute_losses(
@@ -244,6 +263,12 @@ def compute_losses(
     T_vis = [pose_to_transform(out.pose_prev), transform_inverse(pose_to_transform(out.pose_next))]
     motions = imu_motions(opts, batch, out, noise) if opts.uses_imu else None
     T_imu = [motions.T_ckm1_ck, transform_inverse(motions.T_ck_ck1)] if motions is not None else []
+    # samples whose velocity source has no value (e.g. no GNSS epoch) drop out of the IMU terms
+    imu_ok = [
+        (ok if ok is not None else torch.ones(i_k.shape[0], dtype=torch.bool, device=i_k.device))
+        .to(i_k.dtype)[:, None, None, None]
+        for ok in ((motions.valid_prev, motions.valid_next) if motions is not None else (None, None))
+    ]
     sources = [i_km1, i_k1]
     identity = [opts.error_fn(s, i_k, w8.ssim_alpha) for s in sources] if opts.automask else None
 
@@ -262,6 +287,7 @@ def compute_losses(
         terms["vis"] = terms["vis"] + l_vis
         if T_imu:
             imu = [inverse_warp(src, depth, T, K) for src, T in zip(sources, T_imu)]
+            imu = [(a, b * ok) for (a, b), ok in zip(imu, imu_ok)]
             if opts.imu_photo:
                 l_imu, _ = photometric_term(
                     i_k, [a for a, _ in imu], [b for _, b in imu], identity, w8.ssim_alpha, opts.error_fn
@@ -287,7 +313,7 @@ def compute_losses(
         total = total + w8.consistency * terms["cons"]
     terms["vg"] = zero
     if opts.vg and out.vg_prev is not None and out.vg_next is not None and opts.needs_vg_nets:
-        speed = batch.get("speed")
+        speed = batch.get("gnss_speed")
         sp_prev = speed[:, 0].float() if speed is not None else None
         sp_next = speed[:, 1].float() if speed is not None else None
         terms["vg"] = 0.5 * (vg_loss(*out.vg_prev, sp_prev) + vg_loss(*out.vg_next, sp_next))
@@ -300,11 +326,19 @@ def compute_losses(
     ).detach()
     logs["ego_var_rot"] = float(covs[..., :3].mean())
     logs["ego_var_trans"] = float(covs[..., 3:].mean())
+    for i, name in enumerate(("rx", "ry", "rz", "tx", "ty", "tz")):
+        logs[f"ego_var_{name}"] = float(covs[..., i].mean())
     logs["pose_trans_norm"] = float(out.pose_next.trans.detach().norm(dim=1).mean())
     if motions is not None:
         logs["imu_trans_norm"] = float(motions.T_ck_ck1[:, :3, 3].detach().norm(dim=1).mean())
         if motions.gain_norm is not None:
             logs["ekf_gain"] = float(motions.gain_norm)
+        if motions.gain_trans is not None:
+            for axis, g in zip("xyz", motions.gain_trans.mean(0).tolist()):
+                logs[f"ekf_gain_t{axis}"] = g
+            logs["ekf_gain_trans"] = float(motions.gain_trans.mean())
+        if motions.valid_next is not None:
+            logs["vg_valid"] = float(motions.valid_next.float().mean())
         logs["speed_pred"] = float(motions.v_next.detach().norm(dim=1).mean())
         logs["gravity_pred"] = float(motions.g_next.detach().norm(dim=1).mean())
     return total, logs

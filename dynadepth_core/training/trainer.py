@@ -33,7 +33,9 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from dynadepth_core.data.schema import DEFAULT_TOPICS
 from dynadepth_core.ekf import EkfConfig, EkfError
+from dynadepth_core.files import write_text_atomic
 from dynadepth_core.imu.types import ImuNoise
 from dynadepth_core.losses import LossWeights, photometric_error
 from dynadepth_core.nets.errors import NetError
@@ -54,6 +56,7 @@ from dynadepth_core.training.errors import TrainingError
 from dynadepth_core.training.logger import RunLogger
 from dynadepth_core.training.step import StepOptions, TrainForward, compute_losses
 from dynadepth_core.training.validation import validate_depth
+from dynadepth_core.training.velocity import NhcParams
 
 
 @dataclass
@@ -81,7 +84,8 @@ def step_options(cfg: TrainConfig) -> StepOptions:
         vg=m.vg,
         use_ekf=m.use_ekf,
         velocity_source=m.velocity_source,
-        gravity_source=m.gravity_source,
+        gnss_velocity=m.gnss_velocity,
+        nhc=NhcParams(m.nhc_frac, m.nhc_floor_mps),
         automask=lw.automask,
         ekf=EkfConfig(
             var_vel=cfg.ekf.var_vel,
@@ -220,9 +224,20 @@ class Trainer:
     def _open_datasets(self) -> tuple[Dataset, Dataset | None]:
         cfg, h, w = self.cfg, self.cfg.model.height, self.cfg.model.width
         show = self.info.is_main and not self.req.quiet
+        # Ground truth is read from the training bags only for the oracle upper bound (issue #18).
+        oracle = cfg.uses_imu and cfg.method.velocity_source == "oracle"
         base = open_bag_dataset(
-            self.req.bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s, topics=cfg.data.topics
+            self.req.bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s, topics=cfg.data.topics,
+            with_gt=oracle,
         )
+        if cfg.uses_imu and cfg.method.velocity_source == "gnss":
+            missing = getattr(base, "bags_without_gnss", [])
+            if missing:
+                raise TrainingError(
+                    f"velocity_source 'gnss' needs a GNSS velocity topic ({DEFAULT_TOPICS.gnss_velocity}, "
+                    f"geometry_msgs/TwistWithCovarianceStamped) in every bag; missing in {', '.join(missing)}. "
+                    "Record one, or train with method.velocity_source: imu (no speed sensor)"
+                )
         train: Dataset = (
             CachedDataset(base, drop=("gt_depth",), desc="caching training samples", show_progress=show)
             if cfg.data.cache_in_memory
@@ -467,9 +482,7 @@ class Trainer:
         }
         if main:
             save_checkpoint(self.run_dir / "model.pt", self.model, cfg.to_dict(), self.meta(wall))
-            tmp = self.run_dir / "run.json.tmp"
-            tmp.write_text(json.dumps(summary, indent=2, default=str))
-            tmp.replace(self.run_dir / "run.json")
+            write_text_atomic(self.run_dir / "run.json", json.dumps(summary, indent=2, default=str))
         shutdown(info)
         return summary
 

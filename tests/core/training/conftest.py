@@ -25,7 +25,7 @@ def tiny_config_dict(**sections: dict[str, Any]) -> dict[str, Any]:
             "vg_net": "shared",
         },
         "data": {"color_jitter": True},
-        "method": {"velocity_source": "gt_odom", "gravity_source": "gt_odom"},
+        "method": {"velocity_source": "gnss", "gnss_velocity": "vehicle"},
         "optim": {"lr": 1e-3, "batch_size": 2, "max_steps": 6, "decay_at": 0.5},
         "run": {"precision": "fp32", "num_threads": 1, "log_every": 1, "checkpoint_every": 3, "val_every": 0},
     }

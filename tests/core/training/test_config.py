@@ -21,6 +21,9 @@ def test_shipped_configs_load(repo_root: Path, name: str) -> None:
     assert cfg.loss.smoothness == 1e-3 and cfg.optim.lr == 1e-4
 
 
+REPO = Path(__file__).resolve().parents[3]
+
+
 def test_vision_only_config_has_every_imu_term_off(repo_root: Path) -> None:
     m = load_config(repo_root / "config" / "train_cpu_vision_only.yaml").method
     assert not (m.use_ekf or m.imu_photo or m.consistency or m.vg)
@@ -43,7 +46,22 @@ def test_bad_values_are_named() -> None:
     with pytest.raises(TrainConfigError, match=r"method\.velocity_source"):
         config_from_dict({"method": {"velocity_source": "radar"}})
     with pytest.raises(TrainConfigError, match="vg_net"):
-        config_from_dict({"model": {"vg_net": "none"}, "method": {"velocity_source": "net"}})
+        config_from_dict({"model": {"vg_net": "none"}, "method": {"velocity_source": "gnss", "gnss_velocity": "nets"}})
+    with pytest.raises(TrainConfigError, match=r"'gt_odom' was renamed: use oracle"):
+        config_from_dict({"method": {"velocity_source": "gt_odom"}})
+    with pytest.raises(TrainConfigError, match=r"unknown config key 'method\.gravity_source'"):
+        config_from_dict({"method": {"gravity_source": "net"}})
+
+
+def test_oracle_is_never_the_default() -> None:
+    """Ground truth must never be the default scale source (issue #18): not in code, not in the configs."""
+    from dynadepth_core.training.config import TrainConfig
+
+    assert TrainConfig().method.velocity_source != "oracle"
+    for name in ("train_cpu.yaml", "train_paper.yaml", "train_cpu_vision_only.yaml", "ship.yaml"):
+        path = REPO / "config" / name
+        if path.exists():
+            assert load_config(path).method.velocity_source in ("gnss", "imu"), name
     with pytest.raises(TrainConfigError, match="multiples of 32"):
         config_from_dict({"model": {"height": 100}})
 

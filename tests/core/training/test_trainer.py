@@ -56,8 +56,9 @@ def test_a_few_steps_reduce_the_loss(tmp_path: Path, tiny_datasets: tuple[Any, A
     assert (tmp_path / "run" / "config.yaml").read_text().startswith("# resolved training config")
     record = ship_run(tmp_path / "run", "shipped", {"train_seeds": [3]}, models_dir=tmp_path / "models")
     _, cfg, meta = load_model(tmp_path / "models" / "shipped.pt")
-    assert record["steps"] == 15 and record["velocity_source"] == "gt_odom" and record["data"]["train_seeds"] == [3]
+    assert record["steps"] == 15 and record["velocity_source"] == "gnss" and record["data"]["train_seeds"] == [3]
     assert (cfg.height, cfg.width) == (64, 128) and meta["shipped_as"] == "shipped"
+    assert record["gnss_velocity"] == "vehicle" and 0.0 < record["ekf_gain_mean"] < 1.0
     assert record["last_validation_row"]["val_abs_rel"] == rows[-1]["val_abs_rel"]
 
 

@@ -1,0 +1,26 @@
+# The recipe of the shipped models: `make model` (= python -m dynadepth_core.training.recipe --recipe config/ship.yaml).
+# Renders its own data, trains DynaDepth and the vision-only baseline side by side on the same bags, schedule and
+# budget, calibrates the pose-net covariance from sensors (no ground truth), ships both. Every stage resumes.
+width: 320                 # [px] rendered = model input size (CPU preset)
+height: 96
+train:                     # seeds >= 100 and the 'heldout' world are evaluation-only (checked)
+  - world: default         # the four street styles of the first shipped model (no-regression target)
+    seeds: {from: 1, to: 6}
+    frames: 250
+  - world: randomized      # domain-randomized city: turns, shadows, varied cameras and mounts (docs/SYNTHETIC.md)
+    seeds: {from: 1, to: 16}
+    frames: 100
+val:                       # model selection and the sensor-only covariance calibration
+  - world: default
+    seeds: [50]
+    frames: 60
+  - world: randomized
+    seeds: [50]
+    frames: 60
+dynadepth_config: config/train_cpu.yaml            # velocity_source gnss (GNSS speed + vehicle model)
+baseline_config: config/train_cpu_vision_only.yaml # no IMU term: up-to-scale depth
+max_steps: 3000            # per run, batch 6
+parallel: true             # both runs at once, one torch thread each (2 cores)
+render_workers: 1
+model_name: dynadepth_default
+baseline_name: vision_only

@@ -1,0 +1,144 @@
+"""Per-axis calibration of the pose net's learned covariance, from sensors only (issue #18 point 3).
+
+The pose net's six variances are trained through the EKF's gain (paper Sec. 3.2), which shapes
+their *ratios* to the IMU prior but not their absolute calibration per axis. After training we fit
+one factor per axis ``k_i`` (``ModelConfig.pose_cov_scale``) on the validation bags, against a
+reference that needs no ground truth: the IMU-propagated relative pose of the same interval with
+the training velocity source (GNSS speed + vehicle model, :mod:`.velocity`), whose own covariance
+``C_ref`` the filter propagates. Per interval and axis the residual ``r = xi_net - xi_ref``
+(rotation vector and translation, camera axes) has variance ``k_i sigma_net,i^2 + C_ref,ii``; we
+choose ``k_i`` so that a fraction 0.683 (Gaussian 1 sigma) of ``r^2 <= k_i sigma_net^2 + C_ref``
+(quantile matching is robust to the heavy tails of a pose net's errors, unlike a mean of squares).
+Where the reference alone already explains 68.3 % of the residuals, the net's variance is not
+observable from these sensors on that axis and ``k_i`` is the smallest factor tried (reported).
+
+The gyro makes the rotation reference far better than the net, so rotation is calibrated well;
+the translation reference is good along the motion (GNSS speed) and limited across it by the
+vehicle model's ``nhc`` noise.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dynadepth_core.training.errors import TrainingError
+
+TARGET_FRACTION = 0.6827
+K_RANGE = (1e-3, 1e3)
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
+
+
+def fit_scale(r2: np.ndarray, var_net: np.ndarray, var_ref: np.ndarray, target: float = TARGET_FRACTION) -> float:
+    """The factor k with ``mean(r2 <= k var_net + var_ref) = target`` (bisection in log k), clipped to K_RANGE."""
+    def frac(k: float) -> float:
+        return float(np.mean(r2 <= k * var_net + var_ref))
+
+    lo, hi = np.log(K_RANGE[0]), np.log(K_RANGE[1])
+    if frac(np.exp(lo)) >= target:
+        return float(np.exp(lo))
+    if frac(np.exp(hi)) < target:
+        return float(np.exp(hi))
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if frac(float(np.exp(mid))) >= target:
+            hi = mid
+        else:
+            lo = mid
+    return float(np.exp(hi))
+
+
+@torch.no_grad()
+def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size: int = 16) -> dict[str, np.ndarray]:
+    """Residuals of the pose net against the sensor reference over ``dataset`` ("next" intervals).
+
+    Returns ``r2 (M, 6)``, ``var_net (M, 6)`` (uncalibrated), ``var_ref (M, 6)``.
+    """
+    from dynadepth_core.ekf.config import initial_covariance
+    from dynadepth_core.ekf.fusion import run_filter
+    from dynadepth_core.geometry.so3 import so3_log
+    from dynadepth_core.training.data import collate
+    from dynadepth_core.training.step import interval_from_batch, select_vg
+    from dynadepth_core.training.velocity import prior_covariance
+
+    model.eval()
+    out: dict[str, list[np.ndarray]] = {"r2": [], "var_net": [], "var_ref": []}
+    scale = model.pose_net.cov_scale.clone()
+    model.pose_net.cov_scale.fill_(1.0)
+    try:
+        for i in range(0, len(dataset), batch_size):
+            batch = collate([dataset[j] for j in range(i, min(i + batch_size, len(dataset)))])
+            imgs = batch["images"].float()
+            pose, _ = model.pose_with_vg(imgs[:, 1], imgs[:, 2])
+            prior = select_vg(opts, batch, None, "next")
+            dt = torch.float64
+            P0 = prior_covariance(initial_covariance(opts.ekf, imgs.shape[0], dt), prior)
+            ref = run_filter(interval_from_batch(batch, "next").to(dtype=dt), batch["T_cb"].to(dt),
+                             prior.v.to(dt), prior.g.to(dt), noise, None, None, None, P0=P0, config=opts.ekf)
+            T_ref = ref.T_ck_ck1_prior
+            xi_ref = torch.cat((so3_log(T_ref[:, :3, :3]), T_ref[:, :3, 3]), -1)
+            xi_net = torch.cat((pose.phi, pose.trans), -1).to(dt)
+            ok = prior.valid
+            r = (xi_net - xi_ref)[ok]
+            out["r2"].append((r * r).numpy())
+            out["var_net"].append(torch.diagonal(pose.cov, dim1=-2, dim2=-1)[ok].double().numpy())
+            out["var_ref"].append(torch.diagonal(ref.cov_pose_prior, dim1=-2, dim2=-1)[ok].numpy())
+    finally:
+        model.pose_net.cov_scale.copy_(scale)
+    if not out["r2"]:
+        raise TrainingError("no validation interval with a sensor reference (GNSS speed) to calibrate on")
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def calibrate(res: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Per-axis factors and the 1-sigma fractions against the sensor reference before/after."""
+    k = [fit_scale(res["r2"][:, i], res["var_net"][:, i], res["var_ref"][:, i]) for i in range(6)]
+    kk = np.asarray(k)
+    before = np.mean(res["r2"] <= res["var_net"] + res["var_ref"], axis=0)
+    after = np.mean(res["r2"] <= kk * res["var_net"] + res["var_ref"], axis=0)
+    ref_dominates = np.mean(res["r2"] <= res["var_ref"], axis=0) >= TARGET_FRACTION
+    return {
+        "pose_cov_scale": k,
+        "axes": list(AXES),
+        "intervals": int(res["r2"].shape[0]),
+        "fraction_within_1sigma_vs_sensors_before": before.tolist(),
+        "fraction_within_1sigma_vs_sensors_after": after.tolist(),
+        "reference_dominates": ref_dominates.tolist(),
+        "method": "quantile matching against the IMU + GNSS-speed + vehicle-model prior (no ground truth)",
+    }
+
+
+def calibrate_run(run_dir: Path, val_bags: list[Path], out_name: str = "calibrated.pt") -> dict[str, Any]:
+    """Fit ``pose_cov_scale`` for ``run_dir/checkpoints/last.pt`` on ``val_bags`` and write ``out_name``."""
+    from dynadepth_core.imu.config import load_imu_noise
+    from dynadepth_core.imu.types import ImuNoise
+    from dynadepth_core.training.checkpoint import atomic_torch_save, model_from_checkpoint_dict, read_checkpoint
+    from dynadepth_core.training.config import config_from_dict
+    from dynadepth_core.training.data import open_bag_dataset
+    from dynadepth_core.training.trainer import step_options
+
+    src = run_dir / "checkpoints" / "last.pt"
+    if not src.exists():
+        raise TrainingError(f"{src} does not exist: train first")
+    ckpt = read_checkpoint(src)
+    model, _ = model_from_checkpoint_dict(ckpt, str(src))
+    tc = ckpt.get("train_config") or {}
+    cfg = config_from_dict(copy.deepcopy(tc), str(src))
+    if cfg.method.velocity_source != "gnss":
+        raise TrainingError("the sensor-only covariance calibration needs velocity_source 'gnss' (a speed reference)")
+    opts = step_options(cfg)
+    noise = load_imu_noise(cfg.data.imu_noise_file) if cfg.data.imu_noise_file else ImuNoise()
+    ds = open_bag_dataset([str(b) for b in val_bags], cfg.model.height, cfg.model.width, cfg.data.time_offset_ns,
+                          cfg.data.max_imu_gap_s, with_gt=False, topics=cfg.data.topics)
+    result = calibrate(sensor_residuals(model, ds, opts, noise))
+    ckpt = dict(ckpt)
+    ckpt["model_config"] = {**ckpt["model_config"], "pose_cov_scale": result["pose_cov_scale"]}
+    meta = dict(ckpt.get("meta") or {})
+    meta["cov_calibration"] = result
+    ckpt["meta"] = meta
+    atomic_torch_save(ckpt, run_dir / "checkpoints" / out_name)
+    return result

@@ -1,0 +1,268 @@
+"""The one-command recipe that reproduces the shipped models (issue #18 point 5, issue #14 point 4).
+
+    python -m dynadepth_core.training.recipe --recipe config/ship.yaml [--out runs/ship] [--stage all]
+    make model        # the same, with the defaults
+
+Stages, each resumable (a stage whose output is complete is skipped; training uses ``--resume``):
+
+1. ``data``: render every drive of the recipe with ``dynadepth synth`` (training and validation
+   seeds; evaluation seeds >= 100 are never rendered here: a test checks it, and that the
+   held-out world family is never used for training).
+2. ``train``: ``dynadepth train`` for DynaDepth and for the vision-only baseline on the same bags,
+   schedule and budget (run side by side when ``parallel: true``: one torch thread each).
+3. ``calibrate``: the per-axis pose-net covariance calibration from sensors only
+   (``training.calibration``) on the validation bags, stored in the model.
+4. ``ship``: export both into ``dynadepth_core/models/`` with their model cards (command, data,
+   wall time, velocity source, mean Kalman gain).
+
+No ground truth is read for training: the recipe's DynaDepth config must use ``velocity_source``
+``gnss`` or ``imu`` (checked); GT depth of the validation bags is used only for the validation
+columns and model cards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dynadepth_core.files import read_yaml_mapping, write_text_atomic
+from dynadepth_core.training.errors import TrainingError
+
+REPO = Path(__file__).resolve().parents[2]
+TRAIN_WORLDS = ("default", "randomized")
+"""World families a recipe may train on; ``heldout`` is for evaluation only (docs/SYNTHETIC.md)."""
+EVAL_SEEDS_FROM = 100
+"""Seeds >= this are reserved for evaluation drives."""
+
+
+@dataclass(frozen=True)
+class DriveSet:
+    """Drives of one world family: ``seeds``, ``frames`` each, extra ``synth`` flags."""
+
+    world: str
+    seeds: tuple[int, ...]
+    frames: int
+    extra: tuple[str, ...] = ()
+
+    def names(self, role: str) -> list[str]:
+        """Bag directory names (``train_default_s1`` ...)."""
+        return [f"{role}_{self.world}_s{s}" for s in self.seeds]
+
+
+@dataclass
+class Recipe:
+    """A parsed recipe YAML (see ``config/ship.yaml``)."""
+
+    width: int
+    height: int
+    train: list[DriveSet]
+    val: list[DriveSet]
+    dynadepth_config: str
+    baseline_config: str | None
+    max_steps: int
+    parallel: bool = True
+    render_workers: int = 1
+    model_name: str = "dynadepth_default"
+    baseline_name: str = "vision_only"
+    source: str = ""
+    raw: dict[str, Any] = field(default_factory=dict)
+
+
+def _drive_sets(items: Any, where: str) -> list[DriveSet]:
+    if not isinstance(items, list) or not items:
+        raise TrainingError(f"{where} must be a non-empty list of {{world, seeds, frames}} entries")
+    out = []
+    for i, it in enumerate(items):
+        if not isinstance(it, dict) or not {"world", "seeds", "frames"} <= set(it):
+            raise TrainingError(f"{where}[{i}] needs world, seeds and frames (got {it!r})")
+        seeds = it["seeds"]
+        if isinstance(seeds, dict):  # {from: a, to: b} inclusive
+            seeds = list(range(int(seeds["from"]), int(seeds["to"]) + 1))
+        out.append(DriveSet(str(it["world"]), tuple(int(s) for s in seeds), int(it["frames"]),
+                            tuple(str(x) for x in it.get("extra", []))))
+    return out
+
+
+def load_recipe(path: str | Path) -> Recipe:
+    """Read and check a recipe YAML (one-line errors naming the key)."""
+    raw = read_yaml_mapping(Path(path), "training recipe", TrainingError)
+    known = {"width", "height", "train", "val", "dynadepth_config", "baseline_config", "max_steps", "parallel",
+             "render_workers", "model_name", "baseline_name"}
+    unknown = set(raw) - known
+    if unknown:
+        raise TrainingError(f"{path}: unknown recipe key(s) {sorted(unknown)}; known: {sorted(known)}")
+    r = Recipe(
+        width=int(raw.get("width", 320)), height=int(raw.get("height", 96)),
+        train=_drive_sets(raw.get("train"), "train"), val=_drive_sets(raw.get("val"), "val"),
+        dynadepth_config=str(raw["dynadepth_config"]), baseline_config=raw.get("baseline_config"),
+        max_steps=int(raw["max_steps"]), parallel=bool(raw.get("parallel", True)),
+        render_workers=int(raw.get("render_workers", 1)),
+        model_name=str(raw.get("model_name", "dynadepth_default")),
+        baseline_name=str(raw.get("baseline_name", "vision_only")), source=str(path), raw=raw,
+    )
+    check_recipe(r)
+    return r
+
+
+def check_recipe(r: Recipe) -> None:
+    """Training never sees evaluation seeds or the held-out family, nor ground-truth velocity."""
+    from dynadepth_core.training.config import load_config
+
+    for ds in r.train + r.val:
+        if ds.world not in TRAIN_WORLDS:
+            raise TrainingError(
+                f"world {ds.world!r} may not be used for training or validation (only {TRAIN_WORLDS}); "
+                "the 'heldout' family is for generalization tests only"
+            )
+        bad = [s for s in ds.seeds if s >= EVAL_SEEDS_FROM]
+        if bad:
+            raise TrainingError(f"seeds {bad} are reserved for evaluation (>= {EVAL_SEEDS_FROM}): use smaller seeds")
+    cfg = load_config(REPO / r.dynadepth_config if not Path(r.dynadepth_config).is_absolute() else r.dynadepth_config)
+    if cfg.uses_imu and cfg.method.velocity_source not in ("gnss", "imu"):
+        raise TrainingError(
+            f"{r.dynadepth_config}: a shipped model's velocity_source must be gnss or imu, not "
+            f"{cfg.method.velocity_source!r} (ground truth is for upper-bound rows only)"
+        )
+
+
+def _run(cmd: list[str], log: Path | None = None) -> None:
+    print("+", shlex.join(cmd), flush=True)
+    if log is None:
+        subprocess.run(cmd, check=True)
+        return
+    with open(log, "a") as f:
+        subprocess.run(cmd, check=True, stdout=f, stderr=subprocess.STDOUT)
+
+
+def _dynadepth() -> list[str]:
+    return [sys.executable, "-m", "dynadepth_core.cli.main"]
+
+
+def render(r: Recipe, data_dir: Path) -> dict[str, list[Path]]:
+    """Render every drive that is not complete yet (``.done`` marker written after the bag)."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    out: dict[str, list[Path]] = {"train": [], "val": []}
+    for role, sets in (("train", r.train), ("val", r.val)):
+        for ds in sets:
+            for name, seed in zip(ds.names(role), ds.seeds):
+                bag = data_dir / name
+                out[role].append(bag)
+                if (data_dir / f"{name}.done").exists():
+                    continue
+                cmd = [*_dynadepth(), "synth", "--world", ds.world, "--out", str(bag), "--seed", str(seed),
+                       "--frames", str(ds.frames), "--width", str(r.width), "--height", str(r.height),
+                       "--workers", str(r.render_workers), "--overwrite", *ds.extra]
+                _run(cmd)
+                write_text_atomic(data_dir / f"{name}.done", shlex.join(cmd) + "\n")
+    return out
+
+
+def _train_cmd(config: str, bags: dict[str, list[Path]], run_dir: Path, max_steps: int) -> list[str]:
+    cmd = [*_dynadepth(), "train", "--config", config, "--bag", *map(str, bags["train"]),
+           "--val-bag", *map(str, bags["val"]), "--out", str(run_dir), "--device", "cpu",
+           "--max-steps", str(max_steps), "--quiet"]
+    if (run_dir / "checkpoints" / "last.pt").exists():
+        cmd.append("--resume")
+    return cmd
+
+
+def _finished(run_dir: Path, max_steps: int) -> bool:
+    info = run_dir / "run.json"
+    if not info.exists():
+        return False
+    try:
+        return int(json.loads(info.read_text()).get("step", 0)) >= max_steps
+    except (ValueError, json.JSONDecodeError):
+        return False
+
+
+def train_all(r: Recipe, bags: dict[str, list[Path]], out: Path) -> dict[str, Path]:
+    """Train DynaDepth and the baseline (side by side when ``parallel``); resumable."""
+    runs = {"dynadepth": (r.dynadepth_config, out / "run_dynadepth")}
+    if r.baseline_config:
+        runs["baseline"] = (r.baseline_config, out / "run_baseline")
+    procs: list[tuple[str, subprocess.Popen[bytes], Any]] = []
+    for key, (config, run_dir) in runs.items():
+        if _finished(run_dir, r.max_steps):
+            continue
+        run_dir.mkdir(parents=True, exist_ok=True)
+        cmd = _train_cmd(config, bags, run_dir, r.max_steps)
+        print("+", shlex.join(cmd), f"> {run_dir / 'train.log'}", flush=True)
+        log = open(run_dir / "train.log", "a")  # kept open for the child
+        p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        procs.append((key, p, log))
+        if not r.parallel:
+            p.wait()
+    for key, p, log in procs:
+        rc = p.wait()
+        log.close()
+        if rc != 0:
+            raise TrainingError(f"training {key} failed (exit {rc}); see {runs[key][1] / 'train.log'}; "
+                                "re-run the recipe to resume")
+    return {k: v[1] for k, v in runs.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--recipe", default=str(REPO / "config" / "ship.yaml"), help="recipe YAML")
+    parser.add_argument("--out", type=Path, default=REPO / "runs" / "ship", help="data and run directory")
+    parser.add_argument("--stage", choices=("all", "data", "train", "calibrate", "ship"), default="all")
+    parser.add_argument("--models-dir", type=Path, default=None, help="where to ship (default dynadepth_core/models)")
+    args = parser.parse_args(argv)
+    try:
+        r = load_recipe(args.recipe)
+        t0 = time.time()
+        bags = render(r, args.out / "data")
+        t_data = time.time() - t0
+        if args.stage == "data":
+            return 0
+        runs = train_all(r, bags, args.out) if args.stage in ("all", "train") else {
+            "dynadepth": args.out / "run_dynadepth", "baseline": args.out / "run_baseline"}
+        if args.stage == "train":
+            return 0
+        from dynadepth_core.training.calibration import calibrate_run
+
+        if args.stage in ("all", "calibrate"):
+            calibrate_run(runs["dynadepth"], bags["val"])
+        if args.stage in ("all", "ship"):
+            from dynadepth_core.training.ship import MODELS_DIR, ship_run
+
+            models = args.models_dir or MODELS_DIR
+            data = {
+                "generator": "dynadepth synth (dynadepth_core/data/synthetic)",
+                "recipe": r.raw, "recipe_file": r.source,
+                "command": "python -m dynadepth_core.training.recipe " + shlex.join(argv or sys.argv[1:]),
+                "render_wall_time_s_this_invocation": round(t_data, 1),
+                "repository_commit": _commit(),
+                "train_bags": [b.name for b in bags["train"]], "val_bags": [b.name for b in bags["val"]],
+                "evaluation_seeds_never_trained_on": f">= {EVAL_SEEDS_FROM}; world 'heldout' never trained on",
+            }
+            ship_run(runs["dynadepth"], r.model_name, data, checkpoint="checkpoints/calibrated.pt"
+                     if (runs["dynadepth"] / "checkpoints" / "calibrated.pt").exists() else "checkpoints/last.pt",
+                     models_dir=models)
+            if "baseline" in runs and (runs["baseline"] / "checkpoints" / "last.pt").exists():
+                ship_run(runs["baseline"], r.baseline_name, data, models_dir=models)
+    except (TrainingError, subprocess.CalledProcessError) as err:
+        print(f"recipe: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _commit() -> str | None:
+    try:
+        return subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True, env={**os.environ, "GIT_OPTIONAL_LOCKS": "0"}).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,168 @@
+"""Where the IMU warp's velocity and gravity come from during training (issue #18, DESIGN.md §2).
+
+Per frame at 10 Hz, ``v dt`` is ~1 m of the translation while the accelerometer's own part is ~5 mm:
+whoever supplies v supplies the metric scale. The sources (``method.velocity_source``):
+
+* ``gnss`` -- a GNSS receiver's *speed* (``/gnss/velocity``) fixes the scale, as in the paper.
+  ``method.gnss_velocity`` says where the direction comes from:
+
+  - ``vehicle`` (default, beyond the paper): the non-holonomic constraint of a wheeled vehicle --
+    its velocity points along its forward axis (``base_link`` x; no side slip, no vertical
+    velocity in the body frame: the classic land-vehicle INS aid, e.g. Dissanayake et al., IEEE
+    T-RA 2001). So ``v_ck = s * f_c`` with ``s`` the GNSS speed and ``f_c`` the forward axis in
+    camera axes (rigid mount). Gravity in c_k follows from the velocity equation of paper Eq. 5
+    over the interval, ``g_ck = (R_cb beta - R_ck_ck1 v_ck1 + v_ck) / dt`` with the accelerometer
+    term ``beta`` of the preintegration, and is then put on the 9.80665 sphere. Nothing here comes
+    from the networks, so the EKF fuses two independent sources (vision vs GNSS + IMU + vehicle
+    model). The velocity covariance is the GNSS speed variance along ``f_c`` and
+    ``(nhc_frac * s + nhc_floor)^2`` across it (side slip, vertical suspension motion).
+  - ``nets`` (the paper): M_v / M_g predict v and g from the image pair; L_vg ties ``|v|`` to the
+    GNSS speed and ``|g|`` to 9.8087. Their prior variance is ``ekf.var_vel`` / ``ekf.var_grav``.
+
+* ``imu`` -- no speed sensor: v, g and the scale come from visual-inertial alignment of the pose
+  net's up-to-scale motion with the IMU preintegration over long windows (``training.alignment_table``).
+* ``oracle`` -- the bag's ground-truth odometry (``/ground_truth/odom``): an **upper bound** for the
+  results table only, never the default, never shipped.
+
+Every function returns a :class:`VgPrior` for one interval of the triplet: ``which = "prev"`` is
+[k-1, k] with v, g in c_k-1, ``"next"`` is [k, k+1] in c_k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from dynadepth_core.training.errors import TrainingError
+
+VELOCITY_SOURCES = ("gnss", "imu", "oracle")
+GNSS_VELOCITY = ("vehicle", "nets")
+GRAVITY_NORM = 9.80665
+"""Standard gravity [m/s^2] for the sphere the estimated g is put on."""
+
+
+@dataclass(frozen=True)
+class NhcParams:
+    """Non-holonomic constraint noise: across-track std ``frac * speed + floor`` [m/s]."""
+
+    frac: float = 0.03
+    floor_mps: float = 0.05
+
+
+@dataclass
+class VgPrior:
+    """v (B, 3) [m/s], g (B, 3) [m/s^2] in the interval's first camera frame and their covariances
+    (B, 3, 3); ``valid`` (B,) bool: False where the source has no value (e.g. no GNSS epoch)."""
+
+    v: torch.Tensor
+    g: torch.Tensor
+    cov_v: torch.Tensor
+    cov_g: torch.Tensor
+    valid: torch.Tensor
+
+
+def _iso(var: float, like: torch.Tensor) -> torch.Tensor:
+    eye = torch.eye(3, dtype=like.dtype, device=like.device)
+    return (var * eye).expand(like.shape[0], 3, 3).clone()
+
+
+def _R_cam(batch: dict[str, torch.Tensor], which: str) -> torch.Tensor:
+    """``R_c_c'`` (B, 3, 3) of the interval from the gyro preintegration: ``R_cb dR R_bc``."""
+    R_cb = batch["T_cb"][..., :3, :3].float()
+    return R_cb @ batch[f"pre_{which}_delta_R"].float() @ R_cb.transpose(-1, -2)
+
+
+def gnss_vehicle_vg(batch: dict[str, torch.Tensor], which: str, nhc: NhcParams) -> VgPrior:
+    """``gnss`` + ``vehicle``: v from GNSS speed along the forward axis, g from Eq. 5 (module docstring).
+
+    Uses ``gnss_speed (B, 3)``, ``gnss_speed_var (B, 3)`` at k-1, k, k+1, ``fwd_c (B, 3)``, ``T_cb``
+    and the cached preintegration ``pre_{which}_{delta_R, beta, dt}``.
+    """
+    for key in ("gnss_speed", "gnss_speed_var", "fwd_c"):
+        if key not in batch:
+            raise TrainingError(f"velocity_source 'gnss' needs '{key}' in the batch (a BagDataset sample)")
+    speed = batch["gnss_speed"].float()
+    svar = batch["gnss_speed_var"].float()
+    f = torch.nn.functional.normalize(batch["fwd_c"].float(), dim=-1)
+    i0, i1 = (0, 1) if which == "prev" else (1, 2)
+    s0, s1 = speed[:, i0], speed[:, i1]
+    valid = torch.isfinite(s0) & torch.isfinite(s1)
+    s0, s1 = torch.nan_to_num(s0), torch.nan_to_num(s1)
+    v0 = s0[:, None] * f
+    R = _R_cam(batch, which)
+    v1_in_c0 = (R @ (s1[:, None] * f)[..., None])[..., 0]
+    R_cb = batch["T_cb"][..., :3, :3].float()
+    beta_c = (R_cb @ batch[f"pre_{which}_beta"].float()[..., None])[..., 0]
+    dt = batch[f"pre_{which}_dt"].float().clamp_min(1e-3)[:, None]
+    g = (beta_c - v1_in_c0 + v0) / dt  # velocity part of Eq. 5: v1 = v0 + R_cb beta - g dt
+    g = GRAVITY_NORM * torch.nn.functional.normalize(g, dim=-1)
+    var_s = torch.nan_to_num(svar[:, i0], nan=1.0)
+    var_perp = (nhc.frac * s0 + nhc.floor_mps) ** 2
+    ff = f[:, :, None] * f[:, None, :]
+    eye = torch.eye(3, dtype=f.dtype, device=f.device)
+    cov_v = var_s[:, None, None] * ff + var_perp[:, None, None] * (eye - ff)
+    # g's error is dominated by the speed difference over dt, along f: var ~ 2 var_s / dt^2
+    var_g_along = (var_s + torch.nan_to_num(svar[:, i1], nan=1.0)) / dt[:, 0] ** 2
+    cov_g = var_g_along[:, None, None] * ff + 0.01 * eye
+    return VgPrior(v0, g, cov_v, cov_g, valid)
+
+
+def net_vg(net: tuple[torch.Tensor, torch.Tensor] | None, var_vel: float, var_grav: float) -> VgPrior:
+    """``gnss`` + ``nets``: the paper's M_v / M_g outputs with the configured prior variances."""
+    if net is None:
+        raise TrainingError("method.gnss_velocity 'nets' needs a model with vg_net 'shared' or 'separate'")
+    v, g = net[0].float(), net[1].float()
+    return VgPrior(v, g, _iso(var_vel, v), _iso(var_grav, v), torch.ones(v.shape[0], dtype=torch.bool))
+
+
+def oracle_vg(batch: dict[str, torch.Tensor], which: str, var_vel: float, var_grav: float) -> VgPrior:
+    """``oracle``: ground-truth v, g (upper-bound row only). At k-1 they are derived from k and the IMU."""
+    if "gt_v_ck" not in batch or "gt_g_ck" not in batch:
+        raise TrainingError(
+            "velocity_source 'oracle' needs ground-truth odometry (/ground_truth/odom) in the bags; "
+            "use 'gnss' (a /gnss/velocity topic) or 'imu'"
+        )
+    if which == "next":
+        v, g = batch["gt_v_ck"].float(), batch["gt_g_ck"].float()
+    else:
+        v, g = gt_vg_prev(batch)
+    valid = torch.isfinite(v).all(-1) & torch.isfinite(g).all(-1)
+    return VgPrior(torch.nan_to_num(v), torch.nan_to_num(g), _iso(var_vel, v), _iso(var_grav, v), valid)
+
+
+def gt_vg_prev(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """v, g at k-1 in c_k-1 from the ground truth at k and the IMU over [k-1, k] (oracle only).
+
+    In c_k-1 axes ``v_k = v_km1 + R_cb beta - g dt`` (Eq. 5, velocity part) and
+    ``g_ckm1 = R_ckm1_ck g_ck``, so ``v_km1 = R_ckm1_ck v_ck - R_cb beta + g_ckm1 dt``.
+    """
+    R_cb = batch["T_cb"][..., :3, :3].float()
+    R = _R_cam(batch, "prev")
+    g_ckm1 = (R @ batch["gt_g_ck"].float()[..., None])[..., 0]
+    v_k_in_km1 = (R @ batch["gt_v_ck"].float()[..., None])[..., 0]
+    beta_c = (R_cb @ batch["pre_prev_beta"].float()[..., None])[..., 0]
+    dt = batch["pre_prev_dt"].float()[..., None]
+    return v_k_in_km1 - beta_c + g_ckm1 * dt, g_ckm1
+
+
+def alignment_vg(batch: dict[str, torch.Tensor], which: str) -> VgPrior:
+    """``imu``: v, g (and covariances) looked up from the alignment table (``align_*`` batch keys)."""
+    keys = [f"align_{which}_{n}" for n in ("v", "g", "cov_v", "cov_g", "valid")]
+    if any(k not in batch for k in keys):
+        raise TrainingError(
+            "velocity_source 'imu' needs the visual-inertial alignment table in the batch (align_* keys); "
+            "the trainer builds it (training.alignment_table)"
+        )
+    v, g, cov_v, cov_g, valid = (batch[k] for k in keys)
+    return VgPrior(v.float(), g.float(), cov_v.float(), cov_g.float(), valid.bool())
+
+
+def prior_covariance(P0: torch.Tensor, prior: VgPrior) -> torch.Tensor:
+    """The EKF's initial covariance ``P0 (B, 18, 18)`` with the source's v and g blocks put in."""
+    from dynadepth_core.ekf.config import SL_G, SL_V
+
+    P = P0.clone()
+    P[:, SL_V, SL_V] = prior.cov_v.to(P)
+    P[:, SL_G, SL_G] = prior.cov_g.to(P)
+    return P
