@@ -708,7 +708,10 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
     drive.cfg = replace(cfg, rig=rig)
     drive.K = cam.K(cfg.width, cfg.height)
     drive.T_bc = rig.T_bc()
-    drive.renderer = Renderer(drive.scene, drive.K, cfg.width, cfg.height, cfg.supersample)
+    # Narrower culling strips than the default world's 32 px: the city has more primitives per wedge
+    # (measured ~30 % faster at 320 px wide, the same at 640).
+    strip = max(16, cfg.width // 20)
+    drive.renderer = Renderer(drive.scene, drive.K, cfg.width, cfg.height, cfg.supersample, strip_px=strip)
     T_sw = np.eye(4)
     T_sw[:3, :3] = R_ws.T
     drive.renderer.T_sw = T_sw
