@@ -47,9 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--motion",
-        choices=("vehicle",),
+        choices=("vehicle", "handheld"),
         default="vehicle",
-        help="ego motion: vehicle (the world's drive)",
+        help="ego motion: vehicle (the world's drive, default) or handheld (EuRoC-like 6-DoF walk: "
+        "1-1.5 m/s, rotations up to ~1 rad/s about every axis, accelerations of several m/s^2); any --world",
     )
     parser.add_argument("--kitti-raw", type=Path, default=None, help="also write the drive in KITTI raw layout here")
     parser.add_argument(

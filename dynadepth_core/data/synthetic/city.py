@@ -95,12 +95,57 @@ class RouteTrajectory:
         lane_y: lateral start position [m] (the right driving lane of the first road).
     """
 
-    def __init__(self, seed: int, duration_s: float, lane_y: float) -> None:
+    def __init__(
+        self,
+        seed: int,
+        duration_s: float,
+        lane_y: float,
+        walk: bool = False,
+        with_turns: bool = True,
+        height_m: float = IMU_HEIGHT_M,
+    ) -> None:
         if duration_s <= 0:
             raise SynthError(f"drive duration must be positive, got {duration_s} s: pass --frames >= 3")
-        rng = np.random.default_rng([seed, 7002])
         self.duration_s = duration_s
         self.lane_y = lane_y
+        self.height_m = height_m
+        if walk:
+            self._init_walk(seed, duration_s, with_turns)
+        else:
+            self._init_vehicle(seed, duration_s)
+        # Position grid: cumulative Gauss-Legendre integral of the planar velocity.
+        self.t_lo = -12.0
+        n = int(np.ceil((duration_s + 14.0) / GRID_DT_S)) + 1
+        self.grid_t = self.t_lo + GRID_DT_S * np.arange(n)
+        steps = self._integrate(self.grid_t[:-1], np.full(n - 1, GRID_DT_S))
+        p = np.concatenate((np.zeros((1, 2)), np.cumsum(steps, 0)), 0)
+        p0 = self._interp(np.zeros(1), self.grid_t, p)
+        self.grid_p = p - p0 + np.array([0.0, lane_y])
+
+    def _init_walk(self, seed: int, duration_s: float, with_turns: bool) -> None:
+        """A pedestrian's base path: 1.0-1.5 m/s, corners taken at walking speed (peak yaw rate
+        0.3-0.5 rad/s), no body motion (the handheld motion adds it)."""
+        rng = np.random.default_rng([seed, 7004])
+        self.u_cruise = float(rng.uniform(1.0, 1.5))
+        self.speed_osc = Sinusoids(
+            rng.uniform(0.03, 0.1, 2), 2 * np.pi / rng.uniform(3.0, 8.0, 2), rng.uniform(0, 6.3, 2)
+        )
+        turns: list[Turn] = []
+        t = float(rng.uniform(-10.0, 3.0))
+        while with_turns:
+            dur = 1.875 * (np.pi / 2) / float(rng.uniform(0.30, YAW_RATE_MAX))
+            if t + dur > duration_s + 1.5:
+                break
+            turns.append(Turn(t, float(dur), 1.0 if rng.random() < 0.5 else -1.0, self.u_cruise, 1.0))
+            t = t + dur + float(rng.uniform(3.0, 10.0))
+        self.turns = tuple(turns)
+        zero = Sinusoids(np.zeros(1), np.ones(1), np.zeros(1))
+        self.heave = self.pitch_osc = self.roll_osc = zero
+        self.dive_rad_per_mps2 = 0.0
+        self.lean_rad_per_mps2 = 0.0
+
+    def _init_vehicle(self, seed: int, duration_s: float) -> None:
+        rng = np.random.default_rng([seed, 7002])
         self.u_cruise = float(rng.uniform(7.0, 13.0))
         osc_amp = rng.uniform(0.15, 0.4, 2)
         self.speed_osc = Sinusoids(osc_amp, 2 * np.pi / rng.uniform(4.0, 12.0, 2), rng.uniform(0, 6.3, 2))
@@ -132,14 +177,6 @@ class RouteTrajectory:
         )
         self.dive_rad_per_mps2 = float(np.deg2rad(0.25))
         self.lean_rad_per_mps2 = float(np.deg2rad(rng.uniform(0.4, 0.8)))
-        # Position grid: cumulative Gauss-Legendre integral of the planar velocity.
-        self.t_lo = -12.0
-        n = int(np.ceil((duration_s + 14.0) / GRID_DT_S)) + 1
-        self.grid_t = self.t_lo + GRID_DT_S * np.arange(n)
-        steps = self._integrate(self.grid_t[:-1], np.full(n - 1, GRID_DT_S))
-        p = np.concatenate((np.zeros((1, 2)), np.cumsum(steps, 0)), 0)
-        p0 = self._interp(np.zeros(1), self.grid_t, p)
-        self.grid_p = p - p0 + np.array([0.0, lane_y])
 
     # -- speed and heading ----------------------------------------------------------------------
     def _speed(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -191,7 +228,7 @@ class RouteTrajectory:
         u, ud, udd = self._speed(t)
         th, thd, thdd = self._heading(t)
         c, s = np.cos(th), np.sin(th)
-        z = IMU_HEIGHT_M + self.heave.d(t, 0)
+        z = self.height_m + self.heave.d(t, 0)
         a_lat = u * thd
         a_lat_d = ud * thd + u * thdd
         pitch = self.pitch_osc.d(t, 0) - self.dive_rad_per_mps2 * ud
@@ -239,7 +276,7 @@ class GradedTrajectory:
     """A route on a street plane tilted against gravity: ``state`` in the gravity-aligned world
     ``w`` (``p_w = R_ws p_s``); the scene and the route live in the street frame ``s``."""
 
-    def __init__(self, route: RouteTrajectory, R_ws: np.ndarray) -> None:
+    def __init__(self, route: Any, R_ws: np.ndarray) -> None:
         self.route, self.R_ws = route, np.asarray(R_ws, dtype=np.float64)
         self.turns = route.turns
 
@@ -677,34 +714,56 @@ def _clutter(
 
 
 def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
-    """Set up a :class:`~.drive.SyntheticDrive` for ``cfg.world`` in {randomized, heldout}: settings,
-    route, city, intrinsics, camera mount (replacing the rig's ``p_bc_m`` height and mount angles),
-    renderer, camera model and degradation."""
+    """Set up a :class:`~.drive.SyntheticDrive` for ``cfg.world`` in {randomized, heldout} or
+    ``cfg.motion == "handheld"``: settings, route (or walk), city, intrinsics, camera mount
+    (replacing the rig's ``p_bc_m`` and mount angles), renderer, camera model and degradation."""
     from dataclasses import replace
 
     from dynadepth_core.data.synthetic.degrade import Degrader
+    from dynadepth_core.data.synthetic.handheld import HANDHELD_P_BC_M, HandheldTrajectory
     from dynadepth_core.data.synthetic.renderer import Renderer
     from dynadepth_core.data.synthetic.sensor import SensorModel
+    from dynadepth_core.data.synthetic.world import ego_lane, generate_scene, style_for_seed
 
-    if cfg.world == "default":
-        raise SynthError(f"--motion {cfg.motion} needs --world randomized or heldout")
+    handheld = cfg.motion == "handheld"
+    drive.degrader = Degrader(cfg.degrade, cfg.seed, cfg.width, cfg.height)
+    if cfg.world == "default":  # the four-style street, walked with a handheld camera
+        lane_y, _ = ego_lane(style_for_seed(cfg.seed, cfg.style_index))
+        h_cam = float(np.random.default_rng([cfg.seed, 7006]).uniform(1.3, 1.8))
+        walk = RouteTrajectory(cfg.seed, traj_duration_s, lane_y, walk=True, with_turns=False, height_m=h_cam - 0.03)
+        drive.trajectory = HandheldTrajectory(walk, cfg.seed, traj_duration_s)
+        drive.scene = generate_scene(
+            cfg.seed,
+            drive.trajectory.x_range(traj_duration_s),
+            cfg.style_index,
+            moving_cars=cfg.degrade == "moving-objects",
+        )
+        rig = replace(cfg.rig, p_bc_m=HANDHELD_P_BC_M)
+        drive.cfg = replace(cfg, rig=rig)
+        drive.K = rig.K(cfg.width, cfg.height)
+        drive.T_bc = rig.T_bc()
+        drive.renderer = Renderer(drive.scene, drive.K, cfg.width, cfg.height, cfg.supersample)
+        return
     params = sample_world(cfg.seed, cfg.world)
     cam = params.camera
     lane_half = (params.layout.road_half_m - PARKING_LANE_M) / 2.0
     drive.world_params = params
-    route = RouteTrajectory(cfg.seed, traj_duration_s, lane_y=-lane_half)
+    if handheld:
+        h_cam = 1.2 + 0.5 * (cam.height_m - 1.0)  # 1.0-2.2 m -> 1.2-1.8 m for a hand-held camera
+        route = RouteTrajectory(cfg.seed, traj_duration_s, -lane_half, walk=True, height_m=h_cam - 0.03)
+        p_bc = HANDHELD_P_BC_M
+    else:
+        route = RouteTrajectory(cfg.seed, traj_duration_s, lane_y=-lane_half)
+        p = cfg.rig.p_bc_m
+        p_bc = (p[0], p[1], cam.height_m - IMU_HEIGHT_M)
     drive.scene = generate_city(params, route)
+    body: Any = HandheldTrajectory(route, cfg.seed, traj_duration_s) if handheld else route
     g, az = np.deg2rad(params.layout.grade_deg), params.layout.grade_azimuth_rad
     axis = np.array([-np.sin(az), np.cos(az), 0.0])  # rotating about it lifts the azimuth direction
     K_ax = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     R_ws = np.eye(3) - np.sin(g) * K_ax + (1 - np.cos(g)) * K_ax @ K_ax  # rotation by -g about the axis
-    drive.trajectory = GradedTrajectory(route, R_ws)
-    p = cfg.rig.p_bc_m
-    rig = replace(
-        cfg.rig,
-        p_bc_m=(p[0], p[1], cam.height_m - IMU_HEIGHT_M),
-        mount_rpy_deg=(cam.roll_deg, cam.pitch_deg, cam.yaw_deg),
-    )
+    drive.trajectory = GradedTrajectory(body, R_ws)
+    rig = replace(cfg.rig, p_bc_m=p_bc, mount_rpy_deg=(cam.roll_deg, cam.pitch_deg, cam.yaw_deg))
     drive.cfg = replace(cfg, rig=rig)
     drive.K = cam.K(cfg.width, cfg.height)
     drive.T_bc = rig.T_bc()
@@ -716,4 +775,3 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
     T_sw[:3, :3] = R_ws.T
     drive.renderer.T_sw = T_sw
     drive.sensor = SensorModel(params.image, cfg.seed, cfg.width, cfg.height)
-    drive.degrader = Degrader(cfg.degrade, cfg.seed, cfg.width, cfg.height)

@@ -39,7 +39,7 @@ import numpy as np
 from dynadepth_core.data.synthetic.errors import SynthError
 
 WORLDS = ("default", "randomized", "heldout")
-MOTIONS = ("vehicle",)
+MOTIONS = ("vehicle", "handheld")
 _FAMILY_ID = {"randomized": 1, "heldout": 2}
 
 FX_OVER_W_RANDOMIZED = ((0.55, 0.64), (0.70, 1.00))

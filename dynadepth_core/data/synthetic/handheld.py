@@ -1,0 +1,125 @@
+"""Handheld / drone-like 6-DoF camera motion (``dynadepth synth --motion handheld``), EuRoC-like.
+
+A pedestrian base path (:class:`~.city.RouteTrajectory` with ``walk=True``: 1.0-1.5 m/s, corners
+at 0.3-0.5 rad/s in the randomized worlds, straight along the street in the default world) plus,
+per seed from ``numpy.random.default_rng([seed, 7005])``:
+
+* gait: vertical bob at the step frequency 1.6-2.1 Hz, 2-4 cm (2-7 m/s^2), forward surge at the
+  step frequency 1-2.5 cm, lateral sway at half the step frequency 2-4 cm;
+* hand/head rotations about all three axes: two sinusoids per axis at 1.5-5 s periods plus a
+  3-6 Hz hand tremor of 0.003-0.01 rad, scaled so that the axis' peak rate over the drive is a
+  drawn 0.5-1.0 rad/s, then capped to excursions of at most 0.6 rad (yaw, look-around), 0.3 rad
+  (pitch) and 0.25 rad (roll) (the cap can lower the peak rate); the walking turns add up to
+  0.5 rad/s about the vertical;
+* camera height: the drawn height (or 1.3-1.8 m in the default world) plus a slow 0.1-0.3 m
+  variation at 0.03-0.1 Hz.
+
+Attitude ``R_wb = Rz(heading + yaw(t)) Ry(pitch(t)) Rx(roll(t))``; every derivative is closed form, so
+:meth:`HandheldTrajectory.state` is exact and the simulated IMU is consistent with the rendered
+poses. The IMU is 3 cm below the camera (:data:`HANDHELD_P_BC_M`), as on a phone or a small rig.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dynadepth_core.data.synthetic.city import RouteTrajectory
+from dynadepth_core.data.synthetic.trajectory import Sinusoids, _euler_body_rate, euler_zyx_to_matrix
+from dynadepth_core.imu.types import TrajectoryState
+
+HANDHELD_P_BC_M = (0.04, -0.02, 0.03)
+"""Camera centre in the IMU frame for handheld motion [m]."""
+RATE_RANGE = (0.5, 1.0)
+"""Peak body rate per axis over a drive [rad/s]."""
+AMP_RANGES_RAD = ((0.15, 0.45), (0.08, 0.2), (0.05, 0.15))
+"""Amplitudes of the two slow sinusoids of yaw (look-around), pitch and roll [rad] before scaling."""
+ANGLE_CAPS_RAD = (0.6, 0.3, 0.25)
+"""Largest excursion of yaw, pitch and roll from the walking direction / level [rad]."""
+
+
+class HandheldTrajectory:
+    """A walk with 6-DoF hand motion on top of ``base`` (a walking :class:`RouteTrajectory`)."""
+
+    def __init__(self, base: RouteTrajectory, seed: int, duration_s: float) -> None:
+        rng = np.random.default_rng([seed, 7005])
+        self.base = base
+        self.turns = base.turns
+        step_w = 2 * np.pi * float(rng.uniform(1.6, 2.1))
+        ph = rng.uniform(0, 2 * np.pi, 4)
+        self.bob = Sinusoids(np.array([rng.uniform(0.02, 0.04)]), np.array([step_w]), ph[:1])
+        self.height_var = Sinusoids(
+            np.array([rng.uniform(0.1, 0.3)]), np.array([2 * np.pi * rng.uniform(0.03, 0.1)]), ph[1:2]
+        )
+        self.surge = Sinusoids(np.array([rng.uniform(0.01, 0.025)]), np.array([step_w]), ph[2:3])
+        self.sway = Sinusoids(np.array([rng.uniform(0.02, 0.04)]), np.array([step_w / 2]), ph[3:4])
+        t = np.linspace(0.0, duration_s, max(400, int(duration_s * 400)))
+        axes = []
+        for (amp_lo, amp_hi), cap in zip(AMP_RANGES_RAD, ANGLE_CAPS_RAD, strict=True):  # yaw, pitch, roll
+            amp = np.concatenate((rng.uniform(amp_lo, amp_hi, 2), rng.uniform(0.003, 0.01, 1)))
+            freq = 2 * np.pi / np.concatenate((rng.uniform(1.5, 5.0, 2), 1.0 / rng.uniform(3.0, 6.0, 1)))
+            s = Sinusoids(amp, freq, rng.uniform(0, 2 * np.pi, 3))
+            peak = float(np.abs(s.d(t, 1)).max())
+            amp = amp * (float(rng.uniform(*RATE_RANGE)) / peak)
+            amp = amp * min(1.0, cap / float(amp.sum()))  # bounded angles (may lower the peak rate)
+            axes.append(Sinusoids(amp, freq, s.phase))
+        self.yaw, self.pitch, self.roll = axes
+
+    def state(self, t_s: np.ndarray | float) -> TrajectoryState:
+        """Exact kinematics of the IMU body at ``t_s`` (N,) [s] in the street frame."""
+        b = self.base.state(t_s)
+        t = b.t_s
+        th, thd, _ = self.base._heading(t)
+        c, s = np.cos(th), np.sin(th)
+        # Gait offsets: surge/sway along/across the walking direction, bob + height change vertical.
+        off = np.stack(
+            (
+                c * self.surge.d(t, 0) - s * self.sway.d(t, 0),
+                s * self.surge.d(t, 0) + c * self.sway.d(t, 0),
+                self.bob.d(t, 0) + self.height_var.d(t, 0),
+            ),
+            -1,
+        )
+        v_off, a_off = self._offset_derivs(t, th, thd)
+        yaw = th + self.yaw.d(t, 0)
+        yaw_d = thd + self.yaw.d(t, 1)
+        pitch, pitch_d = self.pitch.d(t, 0), self.pitch.d(t, 1)
+        roll, roll_d = self.roll.d(t, 0), self.roll.d(t, 1)
+        return TrajectoryState(
+            t_s=t,
+            R_wb=euler_zyx_to_matrix(yaw, pitch, roll),
+            p_wb=b.p_wb + off,
+            v_w=b.v_w + v_off,
+            a_w=b.a_w + a_off,
+            omega_b=_euler_body_rate(yaw_d, pitch, pitch_d, roll, roll_d),
+        )
+
+    def _offset_derivs(self, t: np.ndarray, th: np.ndarray, thd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First and second time derivatives (N, 3) of the gait offsets (chain rule through heading)."""
+        _, _, thdd = self.base._heading(t)
+        c, s = np.cos(th), np.sin(th)
+        f0, f1, f2 = (self.surge.d(t, k) for k in range(3))
+        l0, l1, l2 = (self.sway.d(t, k) for k in range(3))
+
+        # o = R(th) [f, l]; o' = R [f', l'] + th' R' [f, l]; R' = R J with J = [[0, -1], [1, 0]].
+        # In components: R [a, b] = (c a - s b, s a + c b); R J [a, b] = R [-b, a].
+        def rot(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return c * a - s * b, s * a + c * b
+
+        vx1, vy1 = rot(f1, l1)
+        vx2, vy2 = rot(-l0, f0)
+        vx, vy = vx1 + thd * vx2, vy1 + thd * vy2
+        # o'' = R [f'', l''] + 2 th' R J [f', l'] + th'' R J [f, l] + th'^2 R J J [f, l]  (J J = -I)
+        ax1, ay1 = rot(f2, l2)
+        ax2, ay2 = rot(-l1, f1)
+        ax3, ay3 = rot(-l0, f0)
+        ax4, ay4 = rot(-f0, -l0)
+        ax = ax1 + 2 * thd * ax2 + thdd * ax3 + thd**2 * ax4
+        ay = ay1 + 2 * thd * ay2 + thdd * ay3 + thd**2 * ay4
+        vz = self.bob.d(t, 1) + self.height_var.d(t, 1)
+        az = self.bob.d(t, 2) + self.height_var.d(t, 2)
+        return np.stack((vx, vy, vz), -1), np.stack((ax, ay, az), -1)
+
+    def x_range(self, duration_s: float) -> tuple[float, float]:
+        """Street-frame x covered by the walk [m] (min, max)."""
+        x = self.state(np.linspace(0.0, duration_s, 256)).p_wb[:, 0]
+        return float(x.min()), float(x.max())
