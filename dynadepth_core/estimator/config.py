@@ -102,7 +102,12 @@ class EstimatorConfig:
         align_min_condition: conditioning the alignment needs (``imu.alignment``; 1/condition is the
             worst 1-sigma of gravity direction [rad] / relative scale).
         nis_gate: chi^2 threshold (6 dof) on a pose-net update's NIS; a larger NIS keeps the IMU
-            prior for that frame (``gain_norm`` 0). ``None`` = never gate.
+            prior for that frame (``gain_norm`` 0, ``flags.gated``); 22.46 = the 99.9 % quantile.
+            Default ``None`` (never gate): measured on the synthetic drives it never fired on clean
+            images and made degraded ones worse (docs/EKF.md).
+        pose_scale_std: relative 1-sigma of the pose net's translation scale error, a *consider*
+            term: the filter and the alignment use ``Gamma_t + pose_scale_std^2 p p^T`` for the
+            translation block (the error is a slowly varying scale, not white). 0 = off.
         ekf_backend: ``numpy`` (default) or ``torch``: the back end of the one EKF implementation
             (``ekf.run_filter_numpy`` / ``ekf.run_filter``; same numbers, torch ~10x slower per frame).
         p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis for the
@@ -152,6 +157,7 @@ class EstimatorConfig:
     align_fix_scale: float | None = 1.0
     align_min_condition: float = 10.0
     nis_gate: float | None = None
+    pose_scale_std: float = 0.0
     ekf_backend: str = "numpy"
     p0_vel_var: float = 1.0
     p0_grav_var: float = 1e-4
@@ -204,6 +210,8 @@ class EstimatorConfig:
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise EstimatorConfigError(f"{name} must be a positive number or null, got {value}")
+        if not (np.isfinite(self.pose_scale_std) and 0 <= self.pose_scale_std < 1):
+            raise EstimatorConfigError(f"pose_scale_std must be in [0, 1) (relative), got {self.pose_scale_std}")
         if not (np.isfinite(self.align_min_condition) and self.align_min_condition >= 0):
             raise EstimatorConfigError(f"align_min_condition must be >= 0, got {self.align_min_condition}")
         if not (np.isfinite(self.unmodelled_accel) and self.unmodelled_accel >= 0):

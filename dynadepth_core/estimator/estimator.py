@@ -342,7 +342,8 @@ class Estimator:
             elif self._state is None and cfg.vg_init == "alignment":
                 # Not started yet: collect the pair for the alignment; the pose net alone meanwhile.
                 flags.initialising = True
-                outcome = self._align.add(window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu, T_vis, cov_vis)
+                outcome = self._align.add(window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu, T_vis,
+                                          self._measurement_cov(cov_vis, trans))
                 if outcome is not None:  # the state at this frame: the filter runs from the next pair
                     self.alignment = outcome
                     self._state = outcome.state
@@ -352,8 +353,8 @@ class Estimator:
                     self._state = self._init_state(vg, window.accel)
                     self._dr_state = self._state
                 fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
-                                     self._T_cb_np, phi, trans, cov_vis, self._filter_noise, self._ekf_config,
-                                     cfg.ekf_backend, cfg.nis_gate)
+                                     self._T_cb_np, phi, trans, self._measurement_cov(cov_vis, trans),
+                                     self._filter_noise, self._ekf_config, cfg.ekf_backend, cfg.nis_gate)
                 if self._dr_state is not None:
                     dead = fs.fuse_step(self._dr_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                         self._T_cb_np, None, None, None, cfg.imu_noise, self._ekf_config)
@@ -395,6 +396,16 @@ class Estimator:
             cov_ck_ck1_vision=cov_vis, T_ck_ck1_imu=T_imu, cov_ck_ck1_imu=cov_imu, T_ck_ck1_dead_reckoning=T_dr,
             cov_ck_ck1_dead_reckoning=cov_dr, dt_s=dt_s,
         )
+
+    def _measurement_cov(self, cov_vis: np.ndarray, trans: np.ndarray) -> np.ndarray:
+        """The pose net's covariance as the filter uses it: plus ``pose_scale_std^2 p p^T`` on the
+        translation, a consider term for its slowly varying scale error (docs/EKF.md)."""
+        s = self.config.pose_scale_std
+        if s <= 0:
+            return cov_vis
+        out = np.array(cov_vis, dtype=np.float64, copy=True)
+        out[3:, 3:] += (s * s) * np.outer(trans, trans)
+        return out
 
     def _init_state(self, vg: tuple[np.ndarray, np.ndarray] | None, accel: np.ndarray) -> fs.CarriedState:
         """v, g at the first fused pair for ``vg_init='nets'`` (the velocity/gravity nets) or a static start."""

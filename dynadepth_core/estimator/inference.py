@@ -11,6 +11,8 @@ Paths (``EstimatorConfig.precision`` / ``backend``):
   backend=compile  wraps the net calls in ``torch.compile`` (first frames are slow: compilation).
   backend=jit      TorchScript trace + freeze (fp32, or bf16 weights converted once with fp32 heads).
   backend=onnxruntime  ONNX Runtime, CPU, float32 (``estimator.fast_backends``; docs/PERFORMANCE.md).
+Under bf16/fp16 the output heads run in float32 (``fast_backends.keep_heads_fp32``: the
+output convolutions marked ``fast_backends.FP32_HEAD``).
 Outputs are always cast back to float32 (depth) / float64 (pose, covariance) so the filter and the
 published messages never see reduced precision.
 
@@ -38,8 +40,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dynadepth_core.estimator import fast_backends
 from dynadepth_core.estimator.config import RANDOM_CHECKPOINT, EstimatorConfig
 from dynadepth_core.estimator.errors import EstimatorConfigError, EstimatorError, EstimatorInputError
+from dynadepth_core.estimator.fast_backends import keep_heads_fp32
 
 
 @functools.lru_cache(maxsize=1)
@@ -168,37 +172,6 @@ def set_model_input_size(model: nn.Module, size: tuple[int, int]) -> None:
         setattr(model, "cfg", dataclasses.replace(cfg, height=int(size[0]), width=int(size[1])))  # noqa: B010
 
 
-def _fp32_forward(module: torch.nn.Module) -> None:
-    """Make ``module`` run in float32 even inside an autocast region (its input is upcast)."""
-    orig = module.forward
-
-    def forward(x: torch.Tensor) -> torch.Tensor:
-        with torch.autocast(device_type=x.device.type, enabled=False):
-            return orig(x.float())
-
-    module.forward = forward  # type: ignore[method-assign]
-
-
-def keep_heads_fp32(model: torch.nn.Module) -> int:
-    """Run the output heads of a DynaDepthModel in float32 under bf16/fp16 autocast; returns how many.
-
-    The disparity head feeds a sigmoid whose logit sits around -4.6 for a 10 m depth: bf16's 8-bit
-    mantissa rounds that logit by ~0.02, i.e. ~2 % of depth, which would blow the issue #9 budget
-    (AbsRel change < 0.005). The same holds for the pose net's 0.01-scaled regression outputs
-    (translation and log-variances). These heads are single convolutions (1 output channel at full
-    resolution, or 1x1 on a small map): running them in fp32 costs well under 1 % of the frame.
-    """
-    count = 0
-    for name, module in model.named_modules():
-        if ".dispconvs." in f".{name}" and isinstance(module, torch.nn.Conv2d):
-            _fp32_forward(module)
-            count += 1
-        elif type(module).__name__ == "RegressionDecoder" and isinstance(getattr(module, "conv2", None), nn.Module):
-            _fp32_forward(module.conv2)
-            count += 1
-    return count
-
-
 class ModelRunner:
     """Runs the depth, pose and velocity/gravity nets on preprocessed frames, on one inference path.
 
@@ -229,15 +202,13 @@ class ModelRunner:
             self.dtype = dtype = torch.float32
         fast = None
         if backend in ("jit", "onnxruntime"):
-            from dynadepth_core.estimator.fast_backends import make_backend
-
             if device.type != "cpu":
                 raise EstimatorError(f"backend {backend!r} runs on the CPU only; use backend 'eager' on {device}")
             name = "ort_fp32" if backend == "onnxruntime" else ("jit_bf16_weights" if dtype == torch.bfloat16
                                                                else "jit_fp32")
             model.eval()
             try:
-                fast = make_backend(name, model, (self.height, self.width))  # type: ignore[arg-type]  # own copies, built before any patching
+                fast = fast_backends.make_backend(name, model, (self.height, self.width))  # type: ignore[arg-type]  # own copies, built before any patching
             except Exception as err:  # tracing/export can fail on a custom model: auto falls back, explicit says so
                 if not self.backend_note:
                     raise EstimatorError(f"backend {backend!r} could not be built ({type(err).__name__}: {err}); "

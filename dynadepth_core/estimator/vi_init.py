@@ -29,7 +29,8 @@ from dynadepth_core.imu.types import ImuNoise
 __all__ = ["AlignmentWindow", "InitOutcome"]
 
 _MIN_VEL_VAR = 1e-4  # (m/s)^2 floor: the solve's covariance assumes the pose net's stated noise
-_MIN_GRAV_VAR = 1e-6  # (m/s^2)^2 floor (the sphere solve has no radial variance)
+_MIN_GRAV_VAR = 1e-4  # (m/s^2)^2 floor: the sphere solve has no radial variance, but a tilt error
+# of 2 deg moves the re-expressed 3-vector radially by ~|g| dtheta^2 / 2 = 6e-3 m/s^2
 
 
 @dataclass
@@ -100,8 +101,9 @@ class AlignmentWindow:
 
     def _solve(self) -> InitOutcome | None:
         dR, al, be, dt, cov = (np.array([p[i] for p in self._pre]) for i in range(5))
-        args: dict[str, Any] = dict(R_ck_ck1=np.array(self._rot), p_ck_ck1=np.array(self._trans), delta_R=dR, alpha=al, beta=be,
-                    dt=dt, T_cb=self.T_cb, pose_cov=np.array(self._cov), imu_cov=cov)
+        args: dict[str, Any] = dict(R_ck_ck1=np.array(self._rot), p_ck_ck1=np.array(self._trans), delta_R=dR,
+                                    alpha=al, beta=be, dt=dt, T_cb=self.T_cb, pose_cov=np.array(self._cov),
+                                    imu_cov=cov)
         self.attempts += 1
         res = align_visual_inertial(**args, fix_scale=self.fix_scale, min_condition=self.min_condition)
         self.last = res

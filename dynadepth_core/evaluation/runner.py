@@ -105,12 +105,14 @@ class EvalRun:
     nis: list[float] = field(default_factory=list)
     vision_only: int = 0
     resets: int = 0
+    gated: int = 0
     gt_trajectory: GroundTruthTrajectory = field(default_factory=GroundTruthTrajectory)
     gt_depth_kind: str = "none"
     samples: list[SampleFrame] = field(default_factory=list)
     unmatched_gt_depth: int = 0
     warnings: list[str] = field(default_factory=list)
     inference: dict[str, Any] = field(default_factory=dict)
+    alignment: dict[str, Any] | None = None
 
     def warn(self, text: str) -> None:
         """Record a warning (kept in the JSON, and logged to stderr)."""
@@ -169,6 +171,7 @@ def _record_result(run: EvalRun, result: Any, previous_stamp: int | None) -> Non
     flags = result.flags
     run.vision_only += int(bool(flags.vision_only) and not flags.first_frame)
     run.resets += int(bool(flags.reset))
+    run.gated += int(bool(getattr(flags, "gated", False)))
     run.result_stamps_ns.append(int(result.stamp_ns))
     if flags.first_frame or flags.reset or previous_stamp is None:
         return
@@ -185,6 +188,21 @@ def _record_result(run: EvalRun, result: Any, previous_stamp: int | None) -> Non
         run.covs[source].append(None if cov is None else np.asarray(cov, dtype=np.float64))
     run.gain_norm.append(float(result.gain_norm))
     run.nis.append(float(result.nis))
+
+
+def _alignment_info(outcome: Any) -> dict[str, Any] | None:
+    """The filter's visual-inertial initialisation (``Estimator.alignment``) as plain numbers."""
+    if outcome is None or not hasattr(outcome, "fixed"):
+        return None
+    fixed, free = outcome.fixed, outcome.free
+    return {
+        "intervals": int(outcome.intervals), "window_s": float(outcome.window_s),
+        "condition": float(fixed.condition), "residual_rms": float(fixed.residual_rms),
+        "speed_m_s": float(np.linalg.norm(fixed.v_ck[-1])),
+        "free_scale": None if free is None else float(free.scale),
+        "free_scale_std": None if free is None else float(free.scale_std),
+        "free_scale_ok": None if free is None else bool(free.ok),
+    }
 
 
 def _iter_progress(items: Iterable[Any], total: int, enabled: bool) -> Iterable[Any]:
@@ -293,6 +311,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
                 if pair is not None:
                     score(*pair)
         handle_results(_as_list(estimator.flush()))
+        run.alignment = _alignment_info(getattr(estimator, "alignment", None))
         matcher.finish()
         run.unmatched_gt_depth = matcher.dropped_gts
         _set_child_to_camera(run, ctx)

@@ -182,6 +182,8 @@ def summarize(run: EvalRun) -> dict[str, Any]:
             "resets": run.resets,
             "gain_norm_mean": float(np.mean(finite_gain)) if finite_gain else None,
             "nis_mean": float(np.mean(finite_nis)) if finite_nis else None,
+            "gated_intervals": run.gated,
+            "alignment": run.alignment,
         },
         "translation_uncertainty": {
             source: translation_uncertainty(arrays.est[source], arrays.cov[source]) if arrays else None

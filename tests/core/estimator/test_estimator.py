@@ -6,7 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorInputError, EstimatorResult
+from dynadepth_core.estimator import (
+    Estimator,
+    EstimatorConfig,
+    EstimatorConfigError,
+    EstimatorInputError,
+    EstimatorResult,
+)
 from dynadepth_core.nets import PoseOutput
 from tests.core.estimator.sim import K_TEST, T_CB, StubModel, feed_stream, index_image, inv, simulate
 
@@ -262,7 +268,7 @@ def test_alignment_window_restarts_after_a_reset() -> None:
     res = feed_stream(est, sim)
     assert est.alignment is not None and not res[-1].flags.initialising
     est.reset("test")
-    assert est._state is None and est._align.span_s == 0.0  # noqa: SLF001 (white-box check)
+    assert est._state is None and est._align.span_s == 0.0  # white-box: the window restarts
 
 
 def test_nis_gate_rejects_a_pose_net_outlier() -> None:
@@ -280,3 +286,14 @@ def test_nis_gate_rejects_a_pose_net_outlier() -> None:
     assert res[9].flags.gated and res[9].gain_norm == 0.0
     np.testing.assert_allclose(res[9].T_ck_ck1, sim.T_ck_ck1[9], atol=1e-3)  # the IMU prior, not the outlier
     assert not any(r.flags.gated for i, r in enumerate(res) if i != 9)
+
+
+def test_pose_scale_std_widens_the_translation_covariance_along_the_motion() -> None:
+    sim = simulate(n_frames=6)
+    plain = feed_stream(make(sim), sim)
+    wide = feed_stream(make(sim, pose_scale_std=0.05), sim)
+    d = sim.T_ck_ck1[3][:3, 3] / np.linalg.norm(sim.T_ck_ck1[3][:3, 3])
+    along = [float(d @ r.cov_ck_ck1[3:, 3:] @ d) for r in (plain[3], wide[3])]
+    assert along[1] > 1.2 * along[0]
+    with pytest.raises(EstimatorConfigError, match="pose_scale_std"):
+        EstimatorConfig(pose_scale_std=1.5)
