@@ -22,7 +22,8 @@ appearance:
     sun elevation 15-70 deg, any azimuth, strength 0.35-0.75 (``heldout``: 6-12 deg, low sun);
     overcast in 25 % of ``randomized`` drives (no cast shadows, ambient 0.75-0.95)
 image:
-    exposure x0.7-1.35, white balance gains 0.85-1.15 per channel, shot+read noise sigma 0-0.02,
+    exposure: metering 0.95 / (ambient + 0.5 sun strength) times 0.7-1.35, white balance gains
+    0.85-1.15 per channel (red, blue), shot+read noise sigma 0-0.02,
     Gaussian blur sigma 0-0.8 px, vignetting 0-0.35, JPEG quality 35-95 (60 % of drives)
 
 :func:`heldout_settings` names the held-out settings a parameter set uses; for every ``randomized``
@@ -247,8 +248,9 @@ def sample_world(seed: int, family: str) -> WorldParams:
         grade_deg=_u(rng, 0.0, 4.0),
         grade_azimuth_rad=_u(rng, 0.0, 2 * np.pi),
     )
+    auto_exposure = 0.95 / (look.ambient + 0.5 * look.sun_strength)  # a camera's metering, roughly
     image = ImageParams(
-        exposure=_u(rng, 0.7, 1.35),
+        exposure=auto_exposure * _u(rng, 0.7, 1.35),
         wb_gains=(_u(rng, 0.85, 1.15), 1.0, _u(rng, 0.85, 1.15)),
         noise_shot=_u(rng, 0.0, 2e-4),
         noise_read=_u(rng, 0.0, 0.012),
