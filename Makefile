@@ -32,7 +32,7 @@ lint: setup
 	$(VENV)/bin/ruff check dynadepth_core dynadepth_ros tests benchmarks
 
 typecheck: setup
-	$(VENV)/bin/mypy dynadepth_core
+	$(VENV)/bin/mypy dynadepth_core dynadepth_ros
 
 pytest: setup
 	$(VENV)/bin/pytest $(PYTEST_ARGS)
@@ -41,7 +41,7 @@ test: setup
 	@start=$$(date +%s); \
 	set -e; \
 	$(VENV)/bin/ruff check dynadepth_core dynadepth_ros tests benchmarks; \
-	$(VENV)/bin/mypy dynadepth_core; \
+	$(VENV)/bin/mypy dynadepth_core dynadepth_ros; \
 	$(VENV)/bin/pytest $(PYTEST_ARGS); \
 	echo "make test: lint, type check and tests passed in $$(( $$(date +%s) - start )) s"
 

@@ -1,52 +1,28 @@
-"""The ``depth_node`` executable: online metric depth and camera-IMU fused odometry (issue #8).
+"""The ``depth_node`` executable: online metric depth and camera-IMU fused odometry (docs/NODE.md).
 
 A thin rclpy layer over :class:`dynadepth_core.estimator.Estimator`: it declares parameters
-(:mod:`dynadepth_ros.params`), converts messages (:mod:`dynadepth_ros.conversions`), delegates
-every computation to the estimator, and publishes.
+(:mod:`.params`), converts messages with the core's one conversion layer (:mod:`dynadepth_core.data.convert`,
+duck-typed), leaves every decision to the estimator (checkpoint fallback, threads, warm-up:
+:mod:`dynadepth_core.estimator.runtime`; undistortion: its intake) and publishes (:mod:`.outputs`).
 
-Threads:
-  * the executor thread (``main`` spins a SingleThreadedExecutor) runs the short callbacks: the IMU
-    callback converts every queued IMU message and hands it to ``Estimator.feed_imu`` (a bounded
-    ring buffer behind a lock held for microseconds); image and camera_info callbacks put the image
-    into a queue of ``frame_queue`` slots (default 1: only the newest frame waits; an older
-    unprocessed one is dropped and counted, so stale frames are never queued) and wake the inference
-    thread; the /diagnostics timer.
-  * the inference thread (a plain ``threading.Thread``, not an executor callback) submits the newest
-    frame, runs every frame that became ready (IMU coverage, or vision-only after the timeout) and
-    publishes. It waits on an event (woken by images, IMU that completes a waiting frame and
-    parameter changes; otherwise every 0.1 s). Running the networks outside the executor matters:
-    rclpy's MultiThreadedExecutor busy-polls while a long callback holds its group, and that Python
-    loop took the GIL from the networks (measured: the cpu preset's nets 2.2 s per frame inside the
-    executor against 28 ms alone, docs/PERFORMANCE.md).
-  ``DepthNode(inference_thread=False)`` leaves the thread out: the caller then calls
-  :meth:`DepthNode.work_once` itself (the in-process tests do).
-
-Topics (relative names, remap with ``-r``): subscribes ``image`` (``sensor_msgs/Image``) or
-``image/compressed`` (``compressed: true``), ``camera_info``, ``imu``; publishes ``~/depth``
-(32FC1 m, NaN invalid, the input image's header), ``~/depth/camera_info``, ``~/depth/colored``
-(only computed while subscribed), ``~/points`` (``publish.points``), ``~/odometry`` (``odom`` ->
-``base_link``, REP 105), ``~/ego_motion`` and ``/diagnostics``; TF ``odom -> base_link`` where
-``tf2_ros`` imports. A bad message never stops the node: it is counted in /diagnostics and logged
-once per kind every 10 s.
+Threads: the executor thread (``main`` spins a SingleThreadedExecutor) runs the short callbacks (IMU
+drained in batches into ``Estimator.feed_imu``; images queued in ``frame_queue`` slots, stale ones dropped
+and counted; camera_info; /diagnostics). The inference thread (a plain thread: rclpy's executor
+busy-polls and took the GIL from the networks, docs/PERFORMANCE.md) decodes and submits frames, runs
+those that became ready and publishes; ``inference_thread=False`` leaves it to :meth:`DepthNode.work_once`.
+A bad message never stops the node: it is counted in /diagnostics and logged once per kind every 10 s.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
-from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseWithCovarianceStamped
-from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.context import Context
@@ -54,89 +30,23 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 from std_msgs.msg import Header
 
-from dynadepth_core.data.convert import camera_info_calibration
+from dynadepth_core.data.convert import camera_info_calibration, compressed_to_rgb, image_msg_to_rgb, imu_msg_arrays
 from dynadepth_core.errors import DynaDepthError
-from dynadepth_core.estimator.config import RANDOM_CHECKPOINT, EstimatorConfig
+from dynadepth_core.estimator.runtime import build_runtime_estimator, resolve_threads
 from dynadepth_core.estimator.types import EstimatorResult, EstimatorStats
 from dynadepth_core.geometry.undistort import CameraCalibration
-from dynadepth_ros import conversions as conv
-from dynadepth_ros.node_stats import BadInput, NodeStats
-from dynadepth_ros.params import PARAMETERS, SPECS, NodeParams, declare_parameters, params_from_values, read_parameters
+from dynadepth_ros.conversions import stamp_to_ns
+from dynadepth_ros.node_stats import BadInput, NodeStats, guarded, take_queued
+from dynadepth_ros.outputs import NodeOutputs
+from dynadepth_ros.params import PARAMETERS, SPECS, NodeParams, declare_parameters, read_parameters, validate_changes
 
-try:  # tf2 is not available as PyPI wheels (DESIGN.md section 7); with a full ROS install it is.
-    from tf2_ros import TransformBroadcaster  # type: ignore[import-not-found, unused-ignore]
-except ImportError:  # pragma: no cover - depends on the installation
-    TransformBroadcaster = None
-
-
-def _make_estimator(config: EstimatorConfig) -> Any:
-    """Build the estimator (imported lazily: the model import is the slow part of start-up)."""
-    from dynadepth_core.estimator import Estimator
-
-    return Estimator(config)
-
-
-def resolve_threads(threads: int) -> int:
-    """The ``threads`` parameter -> torch intra-op threads (0 = auto: the cores this process may use, less one).
-
-    On a 2-core machine one torch thread is faster than two next to the executor, DDS and the camera
-    driver (an OpenMP region waits for its slowest thread; docs/PERFORMANCE.md measures both).
-    """
-    if threads > 0:
-        return threads
-    from dynadepth_core.estimator.inference import available_cores
-
-    return max(1, available_cores() - 1)
-
-
-def _as_results(out: Any) -> list[EstimatorResult]:
-    """feed_* may return nothing, one result or a list of results (frames waiting for IMU)."""
-    if out is None:
-        return []
-    if isinstance(out, EstimatorResult):
-        return [out]
-    return list(out)
-
+__all__ = ["IMU_DRAIN_MAX", "DepthNode", "main", "resolve_threads"]
 
 IMU_DRAIN_MAX = 2000
 """At most this many queued IMU messages are taken in one callback (then the executor gets a turn)."""
-
-_Callback = TypeVar("_Callback", bound=Callable[..., None])
-
-
-def _guarded(kind: str) -> Callable[[_Callback], _Callback]:
-    """Wrap a callback so no exception escapes into the executor (which would stop the node)."""
-
-    def wrap(fn: _Callback) -> _Callback:
-        @functools.wraps(fn)
-        def guarded(self: DepthNode, *args: Any) -> None:
-            try:
-                fn(self, *args)
-            except Exception as err:  # a bug or a library failure must not kill the node
-                self.bad.report(kind, f"{type(err).__name__}: {err}")
-
-        return guarded  # type: ignore[return-value]
-
-    return wrap
-
-
-def _warm_up(estimator: Any, logger: Any) -> None:
-    """One depth + pose pass on a black frame, so the first real frame is not slowed by lazy init.
-
-    Uses the estimator's ModelRunner directly (two preprocess calls keep its buffer parity); the
-    filter and the counters are untouched. A failure only costs first-frame latency.
-    """
-    try:
-        runner = estimator.runner
-        blank = np.zeros((runner.height, runner.width, 3), np.uint8)
-        img_a, img_b = runner.preprocess(blank), runner.preprocess(blank)
-        runner.depth(img_b)
-        runner.pose(img_a, img_b, with_vg=True)
-    except Exception as err:
-        logger.info(f"inference warm-up skipped: {type(err).__name__}: {err}")
 
 
 class DepthNode(Node):
@@ -152,143 +62,91 @@ class DepthNode(Node):
         self._worker: threading.Thread | None = None
         declare_parameters(self)
         self.params: NodeParams = read_parameters(self)
-        self._max_imu_gap_ns = int(self.params.estimator.max_imu_gap_s * 1e9)
         self.stats = NodeStats()
-        self.bad = BadInput(self._warn)
+        self.bad = BadInput(self.get_logger().warning)
         self._lock = threading.Lock()  # guards the frame queue, camera_info and pending params
         self._frames: deque[tuple[Image | CompressedImage, float]] = deque()  # bounded by frame_queue
         self._camera_info: CameraCalibration | None = None
         self._frame_headers: dict[int, tuple[Header, float]] = {}
         self._pending_params: NodeParams | None = None
-        self._estimator: Any  # set by _build_estimator
         self._estimator_stats: EstimatorStats | None = None
         self._build_estimator(self.params)
 
         p = self.params
-        self._imu_group = MutuallyExclusiveCallbackGroup()
-        self._input_group = MutuallyExclusiveCallbackGroup()
-        if p.compressed:
-            self.create_subscription(
-                CompressedImage, "image/compressed", self._on_image, p.qos["image"].profile(),
-                callback_group=self._input_group,
-            )
-        else:
-            self.create_subscription(
-                Image, "image", self._on_image, p.qos["image"].profile(), callback_group=self._input_group
-            )
-        self.create_subscription(
-            CameraInfo, "camera_info", self._on_camera_info, p.qos["camera_info"].profile(),
-            callback_group=self._input_group,
-        )
-        self._imu_sub: Any = self.create_subscription(
-            Imu, "imu", self._on_imu, p.qos["imu"].profile(), callback_group=self._imu_group
-        )
-
-        out = p.qos["outputs"].profile()
-        self.pub_depth = self.create_publisher(Image, "~/depth", out)
-        self.pub_depth_info = self.create_publisher(CameraInfo, "~/depth/camera_info", out)
-        self.pub_colored = self.create_publisher(Image, "~/depth/colored", out) if p.publish_colored else None
-        self.pub_points = self.create_publisher(PointCloud2, "~/points", out) if p.publish_points else None
-        self.pub_odom = self.create_publisher(Odometry, "~/odometry", out)
-        self.pub_ego = self.create_publisher(PoseWithCovarianceStamped, "~/ego_motion", out)
+        inputs, imu_group = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
+        image_type, image_topic = (CompressedImage, "image/compressed") if p.compressed else (Image, "image")
+        self.create_subscription(image_type, image_topic, self._on_image, p.qos["image"].profile(),
+                                 callback_group=inputs)
+        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, p.qos["camera_info"].profile(),
+                                 callback_group=inputs)
+        self._imu_sub: Any = self.create_subscription(Imu, "imu", self._on_imu, p.qos["imu"].profile(),
+                                                      callback_group=imu_group)
+        self.outputs = NodeOutputs(self, p, p.qos["outputs"].profile())
+        self.pub_depth, self.pub_depth_info = self.outputs.depth, self.outputs.depth_info
+        self.pub_colored, self.pub_points = self.outputs.colored, self.outputs.points
+        self.pub_odom, self.pub_ego = self.outputs.odom, self.outputs.ego
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._tf: Any = None
-        if p.publish_tf:
-            if TransformBroadcaster is None:
-                self.get_logger().info("tf2_ros is not importable (PyPI wheels): TF odom->base_link is not broadcast; "
-                                       "use ~/odometry")
-            else:  # pragma: no cover - needs a full ROS install
-                self._tf = TransformBroadcaster(self)
         self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if inference_thread:
             self._worker = threading.Thread(target=self._inference_loop, name="depth_node_inference", daemon=True)
             self._worker.start()
-        self.get_logger().info(
-            f"depth_node started: model={self.model_description} device={self._estimator.device} "
-            f"precision={self._estimator.precision} backend={self._estimator.runner.backend} "
-            f"threads={self._torch_threads()} input_size={self._estimator.input_size} "
-            f"compressed={p.compressed} frames {p.odom_frame}->{p.base_frame}"
-        )
-        if " failed: " in self._estimator.runner.backend_note:
-            self.get_logger().warning(f"backend {self._estimator.runner.backend_note}")
+        self.get_logger().info(f"depth_node started: {self._describe()} compressed={p.compressed} "
+                               f"frames {p.odom_frame}->{p.base_frame}")
+        if " failed: " in str(self._estimator.inference_info["backend_note"]):
+            self.get_logger().warning(f"backend {self._estimator.inference_info['backend_note']}")
 
-    @staticmethod
-    def _torch_threads() -> int:
-        import torch
+    def _describe(self) -> str:
+        info = self._estimator.inference_info
+        return (f"model={self.model_description} device={info['device']} precision={info['precision']} "
+                f"backend={info['backend']} threads={self._threads} input_size={self._estimator.input_size}")
 
-        return int(torch.get_num_threads())
-
-    def _warn(self, text: str) -> None:
-        self.get_logger().warning(text)
-
-    # ----------------------------------------------------------------------------- parameters
     def _build_estimator(self, params: NodeParams) -> None:
-        config = params.estimator
-        if config.checkpoint is None:
-            from dynadepth_core.training.checkpoint import default_checkpoint_path
-
-            if not default_checkpoint_path().is_file():
-                self.get_logger().error(
-                    f"the shipped model {default_checkpoint_path()} is not installed: running an UNTRAINED random "
-                    "model (depth is meaningless); set the checkpoint parameter to a trained .pt file"
-                )
-                config = dataclasses.replace(config, checkpoint=RANDOM_CHECKPOINT)
-        torch_threads = resolve_threads(params.threads)
-        import torch
-
-        if torch.get_num_threads() != torch_threads:
-            torch.set_num_threads(torch_threads)  # process-wide: the node owns its process
-        self._estimator = _make_estimator(config)
-        _warm_up(self._estimator, self.get_logger())
-        self.model_description = str(self._estimator.meta.get("checkpoint", config.checkpoint))
+        built = build_runtime_estimator(params.estimator, params.threads)
+        for error in built.errors:
+            self.get_logger().error(error)
+        for note in built.notes:
+            self.get_logger().info(note)
+        self._estimator: Any = built.estimator
+        self._threads, self.model_description = built.threads, built.model_description
+        self._max_imu_gap_ns = int(params.estimator.max_imu_gap_s * 1e9)
         self._estimator_stats = None
 
     def _apply_params(self, params: NodeParams) -> None:
         """Rebuild the estimator for new parameters; on failure keep the running one (and say so)."""
-        old = self._estimator
+        old = (self._estimator, self._threads, self.model_description, self._max_imu_gap_ns)
         try:
             self._build_estimator(params)
         except DynaDepthError as err:
-            self._estimator = old
+            self._estimator, self._threads, self.model_description, self._max_imu_gap_ns = old
             self.get_logger().error(f"new parameters not applied, keeping the running estimator: {err}")
             return
         self.params = params
-        self._max_imu_gap_ns = int(params.estimator.max_imu_gap_s * 1e9)
-        self.get_logger().info(
-            f"parameters applied: model={self.model_description} input_size={self._estimator.input_size} "
-            f"precision={self._estimator.precision} backend={self._estimator.runner.backend} "
-            f"threads={self._torch_threads()}"
-        )
+        self.get_logger().info(f"parameters applied: {self._describe()}")
 
     def _on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         """Validate run-time changes; dynamic ones rebuild the estimator before the next frame."""
-        values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
-        for change in changes:
-            if change.name in SPECS:
-                values[change.name] = change.value
-        try:
-            new = params_from_values(values)
-        except DynaDepthError as err:
-            return SetParametersResult(successful=False, reason=str(err))
-        ckpt = new.estimator.checkpoint
-        if ckpt not in (None, RANDOM_CHECKPOINT) and not Path(ckpt).is_file():
-            return SetParametersResult(successful=False, reason=f"checkpoint {ckpt} does not exist")
+        current = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
+        new, reason = validate_changes(current, {c.name: c.value for c in changes})
+        if new is None:
+            return SetParametersResult(successful=False, reason=reason)
         if any(c.name in SPECS for c in changes):
             with self._lock:
                 self._pending_params = new
             self._wake.set()
         return SetParametersResult(successful=True)
 
-    # ----------------------------------------------------------------------------- callbacks
-    @_guarded("internal")
+    @guarded("internal")
     def _on_imu(self, msg: Imu) -> None:
         estimator = self._estimator
         self._ingest_imu(msg, estimator)
         # One executor dispatch costs far more than a sample (rclpy's wait-set rebuild per callback):
         # take every IMU message already queued right here, so the IMU path keeps up at kHz rates.
         for _ in range(IMU_DRAIN_MAX):
-            queued = self._take_queued_imu()
+            queued, supported = take_queued(self._imu_sub) if self._imu_sub is not None else (None, True)
+            if not supported:  # another rclpy: one IMU message per callback
+                self.get_logger().info("IMU batch take unavailable: one IMU message per callback")
+                self._imu_sub = None
             if queued is None:
                 break
             self._ingest_imu(queued, estimator)
@@ -298,37 +156,15 @@ class DepthNode(Node):
         except DynaDepthError as err:
             self.bad.report("imu", str(err))
 
-    def _take_queued_imu(self) -> Imu | None:
-        """The next queued IMU message of the subscription, or None (rclpy's own take call)."""
-        sub = self._imu_sub
-        if sub is None:
-            return None
-        try:
-            with sub.handle:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-        except AttributeError as err:  # another rclpy: fall back to one message per callback
-            self.get_logger().info(f"IMU batch take unavailable ({err}); one IMU message per callback")
-            self._imu_sub = None
-            return None
-        return None if taken is None else taken[0]
-
     def _ingest_imu(self, msg: Imu, estimator: Any) -> None:
         try:
-            sample = conv.imu_to_arrays(msg)
-        except DynaDepthError as err:
-            self.bad.report("imu", str(err))
-            return
-        stats = self.stats
-        stats.imu.tick()
-        if stats.last_imu_ns is not None and sample[0] - stats.last_imu_ns > self._max_imu_gap_ns:
-            stats.imu_gaps_seen += 1
-        stats.last_imu_ns = sample[0]
-        try:
+            sample = imu_msg_arrays(msg, validate=True)
+            self.stats.count_imu(sample[0], self._max_imu_gap_ns)
             estimator.feed_imu(*sample)
         except DynaDepthError as err:
             self.bad.report("imu", str(err))
 
-    @_guarded("internal")
+    @guarded("internal")
     def _on_image(self, msg: Image | CompressedImage) -> None:
         self.stats.images.tick()
         with self._lock:
@@ -338,7 +174,7 @@ class DepthNode(Node):
             self._frames.append((msg, time.monotonic()))
         self._wake.set()
 
-    @_guarded("internal")
+    @guarded("internal")
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:
             info = camera_info_calibration(msg)  # a distorted camera is undistorted by the estimator
@@ -347,11 +183,6 @@ class DepthNode(Node):
             return
         with self._lock:
             self._camera_info = info
-
-    @_guarded("internal")
-    def _work(self) -> None:
-        """One round of inference work: never raises (a failure is counted and logged, the node goes on)."""
-        self.work_once()
 
     def _inference_loop(self) -> None:
         """The inference thread: wait for work (at most 0.1 s: frames waiting for IMU time out), do it."""
@@ -372,7 +203,6 @@ class DepthNode(Node):
                 self.get_logger().warning("the inference thread did not stop within 30 s")
         super().destroy_node()
 
-    # ----------------------------------------------------------------------------- processing
     def work_once(self) -> list[EstimatorResult]:
         """Apply pending parameters; submit the waiting frames one by one (oldest first), running and
         publishing every frame that becomes ready; return the results."""
@@ -395,18 +225,20 @@ class DepthNode(Node):
             if item is None:
                 return results
 
+    @guarded("internal")
+    def _work(self) -> None:  # one round of work_once; a failure is counted and logged, the node goes on
+        self.work_once()
+
     def _call(self, call: Any, kind: str, *args: Any) -> list[EstimatorResult]:
         try:
-            return _as_results(call(*args))
+            return list(call(*args) or [])
         except DynaDepthError as err:
             self.bad.report(kind, str(err))
             return []
 
-    def _submit_frame(
-        self, msg: Image | CompressedImage, received: float, info: CameraCalibration | None
-    ) -> None:
+    def _submit_frame(self, msg: Image | CompressedImage, received: float, info: CameraCalibration | None) -> None:
         try:
-            rgb = conv.compressed_to_rgb(msg) if isinstance(msg, CompressedImage) else conv.image_to_rgb(msg)
+            rgb = compressed_to_rgb(msg) if isinstance(msg, CompressedImage) else image_msg_to_rgb(msg)
         except DynaDepthError as err:
             self.bad.report("image", str(err))
             return
@@ -414,7 +246,7 @@ class DepthNode(Node):
             self.stats.no_camera_info += 1
             self.bad.report("no_camera_info", "image received before any valid camera_info: frame skipped")
             return
-        stamp_ns = conv.stamp_to_ns(msg.header.stamp)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
         self._frame_headers[stamp_ns] = (msg.header, received)
         while len(self._frame_headers) > 64:  # frames the estimator dropped never come back
             self._frame_headers.pop(next(iter(self._frame_headers)))
@@ -426,47 +258,13 @@ class DepthNode(Node):
         if header_received is None:
             return
         header, received = header_received
-        p, stats = self.params, self.stats
-        flags = result.flags
-        if flags.reset and stats.depth.total > 0:  # the node's very first frame is no news
-            stats.resets += 1
-            stats.last_reset_reason = flags.reset_reason
-            self.get_logger().warning(f"filter reset at stamp {result.stamp_ns} ns: {flags.reset_reason or 'reset'}")
-        stats.vision_only = bool(flags.vision_only)
-        stats.frames_vision_only += int(flags.vision_only)
-        depth = result.depth
-        self.pub_depth.publish(conv.depth_to_image(depth, header))
-        self.pub_depth_info.publish(conv.K_to_camera_info(result.K, depth.shape[1], depth.shape[0], header))
-        if self.pub_colored is not None and self.pub_colored.get_subscription_count() > 0:
-            self.pub_colored.publish(conv.rgb_to_image(conv.colorize_depth(depth), header))
-        if self.pub_points is not None and self.pub_points.get_subscription_count() > 0:
-            self.pub_points.publish(conv.depth_to_pointcloud(depth, result.K, header, p.points_stride))
-        odom_header = Header(stamp=header.stamp, frame_id=p.odom_frame)
-        self.pub_odom.publish(
-            conv.odometry_msg(result.T_odom_base, result.cov_pose, result.twist, result.cov_twist, odom_header,
-                              p.base_frame)
-        )
-        if not flags.first_frame:
-            self.pub_ego.publish(conv.pose_with_covariance_msg(result.T_ck_ck1, result.cov_ck_ck1, header))
-        if self._tf is not None:  # pragma: no cover - needs tf2_ros
-            self._broadcast_tf(result, odom_header)
-        stats.depth.tick()
-        stats.processing_s.append(time.monotonic() - received)
-        now_ns = self.get_clock().now().nanoseconds
-        stats.latency_s.append(max(now_ns - result.stamp_ns, 0) * 1e-9)
+        self.outputs.publish(result, header, self.params)
+        latency_s = (self.get_clock().now().nanoseconds - result.stamp_ns) * 1e-9
+        reset = self.stats.count_result(result.flags, time.monotonic() - received, latency_s)
+        if reset is not None:
+            self.get_logger().warning(f"filter reset at stamp {result.stamp_ns} ns: {reset}")
 
-    def _broadcast_tf(self, result: EstimatorResult, header: Header) -> None:  # pragma: no cover
-        from geometry_msgs.msg import TransformStamped
-
-        pose = conv.transform_to_pose(result.T_odom_base)
-        tf = TransformStamped(header=header, child_frame_id=self.params.base_frame)
-        tf.transform.translation.x = pose.position.x
-        tf.transform.translation.y = pose.position.y
-        tf.transform.translation.z = pose.position.z
-        tf.transform.rotation = pose.orientation
-        self._tf.sendTransform(tf)
-
-    @_guarded("internal")
+    @guarded("internal")
     def _publish_diagnostics(self) -> None:
         header = Header(stamp=self.get_clock().now().to_msg())
         msg = self.stats.diagnostics(header, f"{self.get_name()}: depth and odometry", self._estimator_stats,

@@ -7,10 +7,12 @@ latency uses the node clock (``/clock`` under ``use_sim_time``), as a user measu
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -52,7 +54,7 @@ class RateMeter:
 class BadInput:
     """Counts bad messages per kind and logs one warning per kind at most every ``period_s``."""
 
-    def __init__(self, warn: Callable[[str], None], period_s: float = 10.0) -> None:
+    def __init__(self, warn: Callable[[str], object], period_s: float = 10.0) -> None:
         self._warn = warn
         self.period_s = period_s
         self.counts: dict[str, int] = {}
@@ -90,6 +92,27 @@ class NodeStats:
         self.frames_vision_only = 0
         self.no_camera_info = 0
         self.last_imu_ns: int | None = None
+
+    def count_imu(self, stamp_ns: int, max_gap_ns: int) -> None:
+        """One IMU sample arrived: rate, and a gap longer than ``max_gap_ns`` since the previous one."""
+        self.imu.tick()
+        if self.last_imu_ns is not None and stamp_ns - self.last_imu_ns > max_gap_ns:
+            self.imu_gaps_seen += 1
+        self.last_imu_ns = stamp_ns
+
+    def count_result(self, flags: Any, processing_s: float, latency_s: float) -> str | None:
+        """One published result (``EstimatorFlags``); returns the reason of a filter reset worth a warning."""
+        news = None
+        if flags.reset and self.depth.total > 0:  # the node's very first frame is no news
+            self.resets += 1
+            self.last_reset_reason = flags.reset_reason
+            news = flags.reset_reason or "reset"
+        self.vision_only = bool(flags.vision_only)
+        self.frames_vision_only += int(flags.vision_only)
+        self.depth.tick()
+        self.processing_s.append(processing_s)
+        self.latency_s.append(max(latency_s, 0.0))
+        return news
 
     def latency_percentiles(self) -> tuple[float, float]:
         """(p50, p95) stamp-to-publish latency in ms (NaN before the first frame)."""
@@ -153,3 +176,35 @@ class NodeStats:
             status.level, status.message = DiagnosticStatus.OK, "running, camera-IMU fusion"
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         return DiagnosticArray(header=header, status=[status])
+
+
+_Callback = TypeVar("_Callback", bound=Callable[..., None])
+
+
+def guarded(kind: str) -> Callable[[_Callback], _Callback]:
+    """Wrap a node callback so no exception escapes into the executor (which would stop the node):
+    it is reported to the node's ``bad`` (:class:`BadInput`) under ``kind``."""
+
+    def wrap(fn: _Callback) -> _Callback:
+        @functools.wraps(fn)
+        def inner(self: Any, *args: Any) -> None:
+            try:
+                fn(self, *args)
+            except Exception as err:  # a bug or a library failure must not kill the node
+                self.bad.report(kind, f"{type(err).__name__}: {err}")
+
+        return inner  # type: ignore[return-value]
+
+    return wrap
+
+
+def take_queued(sub: Any) -> tuple[Any, bool]:
+    """The next queued message of an rclpy subscription (rclpy's own take call, no executor round):
+    ``(message or None, supported)``; ``supported`` is False on an rclpy without that call."""
+    try:
+        with sub.handle:
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+    except AttributeError:
+        return None, False
+    return (None if taken is None else taken[0]), True
+

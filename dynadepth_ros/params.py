@@ -12,6 +12,7 @@ the next frame; topics, QoS and frames are read only (restart the node to change
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,11 +31,12 @@ from dynadepth_core.estimator.config import (
     DEVICES,
     PARALLEL_NETS,
     PRECISIONS,
+    RANDOM_CHECKPOINT,
     VG_INITS,
     EstimatorConfig,
 )
+from dynadepth_core.geometry.so3_np import quat_to_matrix
 from dynadepth_core.imu.types import ImuNoise
-from dynadepth_ros.conversions import quat_to_rotation
 from dynadepth_ros.errors import ParameterError
 
 
@@ -229,7 +231,7 @@ def extrinsics_matrix(values: list[float], name: str = "T_cam_imu") -> np.ndarra
         if abs(norm - 1.0) > 1e-3:
             raise ParameterError(f"{name} quaternion [qx, qy, qz, qw] has norm {norm:.4f}; it must be unit")
         T_cb = np.eye(4)
-        T_cb[:3, :3] = quat_to_rotation(arr[3:])
+        T_cb[:3, :3] = quat_to_matrix(arr[3:])
         T_cb[:3, 3] = arr[:3]
         return T_cb
     raise ParameterError(f"{name} needs 16 values (row-major 4x4) or 7 ([x y z qx qy qz qw]), got {arr.size}")
@@ -368,3 +370,21 @@ def flatten_yaml_parameters(data: dict[str, Any], node_name: str = "depth_node")
 
     walk("", params)
     return flat
+
+
+def validate_changes(current: dict[str, Any], changes: dict[str, Any]) -> tuple[NodeParams | None, str]:
+    """Run-time parameter changes: ``(new NodeParams, "")`` or ``(None, reason)`` (bad value, missing checkpoint).
+
+    ``current``: every declared parameter's value; ``changes``: the changed ones (unknown names ignored).
+    """
+    values = dict(current)
+    values.update({k: v for k, v in changes.items() if k in SPECS})
+    try:
+        new = params_from_values(values)
+    except DynaDepthError as err:
+        return None, str(err)
+    ckpt = new.estimator.checkpoint
+    if ckpt not in (None, RANDOM_CHECKPOINT) and not Path(ckpt).is_file():
+        return None, f"checkpoint {ckpt} does not exist"
+    return new, ""
+

@@ -1,6 +1,10 @@
-"""ROS messages (as decoded by rosbags) -> numpy arrays. No cv_bridge (DESIGN.md section 7).
+"""ROS messages -> numpy arrays: the project's one conversion layer. No cv_bridge (DESIGN.md section 7).
 
-Works on ROS 1 and ROS 2 message objects (field names differ only in CameraInfo ``K``/``k``).
+Duck-typed: rosbags messages (ROS 1 and ROS 2; field names differ only in CameraInfo ``K``/``k``) and
+rclpy messages alike, so ``replay``, ``eval``, training (``BagDataset``) and the node share one set of
+encodings (``mono8``, ``mono16``, ``16UC1``, ``8UC1``, ``8UC3``, ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``,
+png/jpeg ``CompressedImage``) and one set of checks (sizes, steps, K, IMU ranges). Building rclpy
+messages is the node's side (:mod:`dynadepth_ros.conversions`).
 Row padding (``step > width * bytes_per_pixel``) and big-endian 16/32-bit data are handled with
 array views, no Python loops over pixels.
 """
@@ -8,15 +12,15 @@ array views, no Python loops over pixels.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numpy as np
-import torch
 
 from dynadepth_core.data.bag_reader import header_stamp_ns
 from dynadepth_core.data.errors import ConvertError
-from dynadepth_core.geometry.so3 import quat_to_matrix
+from dynadepth_core.geometry.so3_np import quat_to_matrix
 from dynadepth_core.geometry.undistort import CameraCalibration, calibration_from_arrays
 
 _F = TypeVar("_F", bound=Callable[..., Any])
@@ -42,6 +46,10 @@ def _expects(kind: str) -> Callable[[_F], _F]:
 
 MAX_FOCAL_PX = 1e6
 """Largest focal length / principal point coordinate [px] a CameraInfo may carry."""
+MAX_GYRO_RAD_S = 1e3
+"""Largest angular rate [rad/s] a real IMU reports (validated IMU samples beyond it are dropped)."""
+MAX_ACCEL_M_S2 = 1e5
+"""Largest specific force [m/s^2] a real IMU reports."""
 
 # encoding -> (channels, numpy dtype of one channel)
 _ENCODINGS: dict[str, tuple[int, str]] = {
@@ -56,6 +64,7 @@ _ENCODINGS: dict[str, tuple[int, str]] = {
     "16UC1": (1, "u2"),
     "32FC1": (1, "f4"),
 }
+SUPPORTED_ENCODINGS = tuple(_ENCODINGS)
 
 
 @_expects("sensor_msgs/Image")
@@ -68,8 +77,15 @@ def image_array(msg: Any) -> np.ndarray:
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     dtype = np.dtype(kind).newbyteorder(">" if msg.is_bigendian else "<")
     row_bytes = w * channels * dtype.itemsize
+    if h <= 0 or w <= 0:
+        raise ConvertError(f"{enc} image has zero size ({w}x{h}): the camera driver sent an empty frame")
+    if step < row_bytes:
+        raise ConvertError(
+            f"{enc} image {w}x{h}: step {step} is smaller than width x bytes per pixel = {row_bytes}: "
+            "the message's step field is wrong"
+        )
     data = np.frombuffer(memoryview(msg.data), dtype=np.uint8)
-    if step < row_bytes or data.size < h * step:
+    if data.size < h * step:
         raise ConvertError(
             f"{enc} image {w}x{h} with step {step} needs {h * max(step, row_bytes)} bytes, got {data.size}: "
             "the message is truncated or its step field is wrong"
@@ -106,9 +122,11 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
     fmt = str(msg.format).lower()
     if "compresseddepth" in fmt:
         raise ConvertError(f"compressed image format {msg.format!r} is a compressedDepth image, not colour")
+    if fmt and not any(codec in fmt for codec in ("jpeg", "jpg", "png")):
+        raise ConvertError(f"unsupported compressed image format {msg.format!r}: publish jpeg or png")
     buf = np.frombuffer(memoryview(msg.data), dtype=np.uint8)
     img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
-    if img is None:
+    if img is None or img.size == 0:
         raise ConvertError(f"cannot decode a CompressedImage ({msg.format!r}, {buf.size} bytes): corrupt data?")
     if img.dtype == np.uint16:
         img = np.right_shift(img, 8).astype(np.uint8)
@@ -185,22 +203,30 @@ def camera_info_size(msg: Any) -> tuple[int, int]:
 
 
 @_expects("sensor_msgs/Imu")
-def imu_msg_arrays(msg: Any) -> tuple[int, np.ndarray, np.ndarray]:
-    """sensor_msgs/Imu -> ``(stamp_ns, gyro (3,) rad/s, accel (3,) m/s^2)`` in the IMU frame."""
+def imu_msg_arrays(msg: Any, validate: bool = False) -> tuple[int, np.ndarray, np.ndarray]:
+    """sensor_msgs/Imu -> ``(stamp_ns, gyro (3,) rad/s, accel (3,) m/s^2)`` in the IMU frame.
+
+    ``validate``: raise :class:`ConvertError` for a NaN/inf value or one beyond any physical IMU's
+    range (:data:`MAX_GYRO_RAD_S`, :data:`MAX_ACCEL_M_S2`); the node validates every sample, bag
+    readers leave it to the estimator's intake, which counts non-finite samples.
+    """
     w, a = msg.angular_velocity, msg.linear_acceleration
-    return (
-        header_stamp_ns(msg, 0),
-        np.array([w.x, w.y, w.z], dtype=np.float64),
-        np.array([a.x, a.y, a.z], dtype=np.float64),
-    )
+    g3, a3 = (float(w.x), float(w.y), float(w.z)), (float(a.x), float(a.y), float(a.z))
+    if validate:
+        # plain float checks: this runs at the IMU rate (1 kHz and more), numpy reductions cost 10x more
+        if not all(math.isfinite(v) for v in g3 + a3):
+            raise ConvertError(f"IMU sample has non-finite values (gyro={g3}, accel={a3}); sample dropped")
+        if max(map(abs, g3)) > MAX_GYRO_RAD_S or max(map(abs, a3)) > MAX_ACCEL_M_S2:
+            raise ConvertError(f"IMU sample out of physical range (gyro={g3} rad/s, accel={a3} m/s^2); sample dropped")
+    return header_stamp_ns(msg, 0), np.array(g3, dtype=np.float64), np.array(a3, dtype=np.float64)
 
 
 def _transform_matrix(translation: Any, rotation: Any) -> np.ndarray:
-    q = torch.tensor([rotation.x, rotation.y, rotation.z, rotation.w], dtype=torch.float64)
-    if float(q.norm()) == 0.0:
-        raise ConvertError("transform with a zero quaternion: the bag's tf data is invalid")
+    q = np.array([rotation.x, rotation.y, rotation.z, rotation.w], dtype=np.float64)
+    if not np.isfinite(q).all() or float(np.linalg.norm(q)) == 0.0:
+        raise ConvertError("transform with a zero or non-finite quaternion: the bag's tf data is invalid")
     m = np.eye(4)
-    m[:3, :3] = quat_to_matrix(q).numpy()
+    m[:3, :3] = quat_to_matrix(q)
     m[:3, 3] = [translation.x, translation.y, translation.z]
     return m
 

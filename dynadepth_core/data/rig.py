@@ -33,6 +33,7 @@ import numpy as np
 
 from dynadepth_core.data.errors import RigError
 from dynadepth_core.data.schema import DEFAULT_FRAMES, FrameIds
+from dynadepth_core.geometry.so3_np import transform_inverse
 
 _RIG_KEYS = {"T_cb", "T_base_imu", "T_base_camera", "time_offset_s", "name", "description"}
 
@@ -67,12 +68,8 @@ def _check_transform(m: Any, name: str, where: str) -> np.ndarray:
     return arr
 
 
-def transform_inverse_np(t_ab: np.ndarray) -> np.ndarray:
-    """``T_ab (4, 4)`` -> ``T_ba`` using ``R^T``."""
-    out = np.eye(4)
-    out[:3, :3] = t_ab[:3, :3].T
-    out[:3, 3] = -t_ab[:3, :3].T @ t_ab[:3, 3]
-    return out
+transform_inverse_np = transform_inverse
+"""``T_ab (4, 4)`` -> ``T_ba`` (the numpy SO(3)/SE(3) set, :mod:`dynadepth_core.geometry.so3_np`)."""
 
 
 class TfTree:

@@ -107,6 +107,22 @@ class Estimator:
         self._state: fs.CarriedState | None = None
         self._reset_flag: str | None = None
 
+    def warm_up(self) -> str | None:
+        """One depth + pose pass on a black frame so the first real frame is not slowed by lazy init.
+
+        Filter, odometry and counters are untouched (two preprocess calls keep the runner's buffer
+        parity). Returns None, or why it was skipped (a failure only costs first-frame latency).
+        """
+        try:
+            runner = self.runner
+            blank = np.zeros((runner.height, runner.width, 3), np.uint8)
+            img_a, img_b = runner.preprocess(blank), runner.preprocess(blank)
+            runner.depth(img_b)
+            runner.pose(img_a, img_b, with_vg=True)
+        except Exception as err:  # any backend failure: report, never stop the caller
+            return f"inference warm-up skipped: {type(err).__name__}: {err}"
+        return None
+
     # ----------------------------------------------------------------------------------- inputs
     @property
     def precision(self) -> str:

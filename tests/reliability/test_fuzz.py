@@ -21,6 +21,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 
 from dynadepth_core.data import convert as core_conv
 from dynadepth_core.errors import DynaDepthError
+from dynadepth_core.geometry.undistort import scaled_to_image
 from dynadepth_ros import conversions as conv
 
 FUZZ = settings(max_examples=60, deadline=None, derandomize=True,
@@ -58,10 +59,10 @@ def _clean(fn: Any, *args: Any) -> Any:
 def test_ros_image_conversion(fields: dict[str, Any]) -> None:
     msg = Image(width=fields["width"], height=fields["height"], step=fields["step"], encoding=fields["encoding"],
                 is_bigendian=fields["is_bigendian"], data=fields["data"])
-    rgb = _clean(conv.image_to_rgb, msg)
+    rgb = _clean(core_conv.image_msg_to_rgb, msg)  # the one conversion layer, on an rclpy message
     if rgb is not None:
         assert rgb.shape == (msg.height, msg.width, 3) and rgb.dtype == np.uint8
-    depth = _clean(conv.depth_image_to_array, msg)
+    depth = _clean(core_conv.depth_msg_to_m, msg)
     if depth is not None:
         assert depth.shape == (msg.height, msg.width) and depth.dtype == np.float32
         assert not np.isinf(depth).any() or msg.encoding == "32FC1"
@@ -94,7 +95,7 @@ def test_compressed_conversion(fmt: str, kind: int, cut: int, junk: bytes, at: i
     data = data[: max(cut, 0)] if cut < len(data) else data
     pos = min(at, len(data))
     data[pos : pos + len(junk)] = junk
-    for fn, msg in ((conv.compressed_to_rgb, CompressedImage(format=fmt, data=bytes(data))),
+    for fn, msg in ((core_conv.compressed_to_rgb, CompressedImage(format=fmt, data=bytes(data))),
                     (core_conv.compressed_to_rgb, SimpleNamespace(format=fmt, data=bytes(data)))):
         rgb = _clean(fn, msg)
         if rgb is not None:
@@ -110,9 +111,9 @@ def _k_strategy() -> st.SearchStrategy[list[float]]:
 @FUZZ
 @given(_k_strategy(), st.integers(0, 2**32 - 1), st.integers(0, 2**32 - 1))
 def test_camera_info_conversion(k: list[float], width: int, height: int) -> None:
-    info = _clean(conv.camera_info_to_K, CameraInfo(k=k, width=width, height=height))
+    info = _clean(core_conv.camera_info_calibration, CameraInfo(k=k, width=width, height=height))
     if info is not None:
-        assert info[0].shape == (3, 3) and np.isfinite(info[0]).all() and info[0][0, 0] > 0 and info[0][1, 1] > 0
+        assert info.K.shape == (3, 3) and np.isfinite(info.K).all() and info.K[0, 0] > 0 and info.K[1, 1] > 0
     core = _clean(core_conv.camera_info_K, SimpleNamespace(k=k, width=width, height=height))
     if core is not None:
         assert np.isfinite(core).all() and core[0, 0] > 0 and core[1, 1] > 0
@@ -125,9 +126,9 @@ def test_camera_info_conversion(k: list[float], width: int, height: int) -> None
 def test_ros_camera_info_rescaled_K_is_a_valid_intrinsic_matrix(
     k: list[float], width: int, height: int, img_w: int, img_h: int
 ) -> None:
-    info = _clean(conv.camera_info_to_K, CameraInfo(k=k, width=width, height=height))
+    info = _clean(core_conv.camera_info_calibration, CameraInfo(k=k, width=width, height=height))
     if info is not None:
-        K = conv.K_for_image(info[0], info[1], (img_w, img_h))
+        K = scaled_to_image(info, (img_w, img_h)).K
         assert np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0
         np.testing.assert_array_equal(K[2], [0.0, 0.0, 1.0])
 
@@ -139,7 +140,7 @@ def test_imu_conversion(values: list[float], sec: int, nanosec: int) -> None:
     msg.header.stamp = Time(sec=sec, nanosec=nanosec)
     (msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z,
      msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z) = values
-    out = _clean(conv.imu_to_arrays, msg)
+    out = _clean(functools.partial(core_conv.imu_msg_arrays, validate=True), msg)
     if out is not None:
         assert np.isfinite(out[1]).all() and np.isfinite(out[2]).all() and isinstance(out[0], int)
     core = core_conv.imu_msg_arrays(SimpleNamespace(

@@ -15,6 +15,7 @@ import pytest
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Header
 
+from dynadepth_core.data.convert import depth_msg_to_m
 from dynadepth_ros import conversions as conv
 from tests.reliability.node_util import (
     T0_NS,
@@ -48,8 +49,8 @@ def _bad_images(t_ns: int) -> list[tuple[str, Image | CompressedImage]]:
     m.height = H * 2  # header says taller than the data
     out.append(("height inconsistent with data", m))
     m = image_msg(t_ns)
-    m.encoding = "16UC1"
-    out.append(("depth encoding on the colour topic", m))
+    m.encoding = "32FC1"  # (16UC1/mono16 decode as 16-bit grey, as replay and training read them)
+    out.append(("float depth encoding on the colour topic", m))
     return out
 
 
@@ -81,7 +82,7 @@ def test_broken_images_are_counted_warned_once_and_the_node_recovers(make_node: 
     image_warnings = [w for w in node.warnings if w.startswith("[image]")]
     assert len(image_warnings) == 1, node.warnings  # rate limited: one per kind per 10 s
     assert good_frames(node, 3, 3) == 3  # recovers: depth for every good frame afterwards
-    depth = conv.depth_image_to_array(node.depth_out.messages[-1])
+    depth = depth_msg_to_m(node.depth_out.messages[-1])
     assert depth.shape == (H, W) and np.isfinite(depth).all()
 
 

@@ -1,4 +1,4 @@
-"""Fuzz the message conversions with random field values: only ConversionError may escape (issue #10)."""
+"""Fuzz the one conversion layer with random rclpy field values: only its error may escape (issue #10)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 
-from dynadepth_ros import conversions as conv
-from dynadepth_ros.errors import ConversionError
+from dynadepth_core.data import convert as core
+from dynadepth_core.data.errors import ConvertError as ConversionError
+from dynadepth_core.geometry.undistort import calibration_from_arrays, scaled_to_image
 
-ENCODINGS = st.sampled_from([*conv.SUPPORTED_ENCODINGS, "32FC1", "16UC1", "yuv422", "", "bayer_rggb8"])
+ENCODINGS = st.sampled_from([*core.SUPPORTED_ENCODINGS, "yuv422", "", "bayer_rggb8"])
 FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
@@ -24,13 +25,13 @@ FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64)
 def test_image_fields(height: int, width: int, step: int, encoding: str, big: bool, size: int) -> None:
     msg = Image(height=height, width=width, step=step, encoding=encoding, is_bigendian=int(big))
     msg.data = array.array("B", bytes(range(256)) * 3)[:size]
-    for fn in (conv.image_to_rgb, conv.depth_image_to_array):
+    for fn in (core.image_msg_to_rgb, core.depth_msg_to_m):
         try:
             out = fn(msg)
         except ConversionError:
             continue
         assert out.shape[:2] == (height, width)
-        if fn is conv.image_to_rgb:
+        if fn is core.image_msg_to_rgb:
             assert out.shape[2] == 3 and out.dtype == np.uint8
 
 
@@ -40,7 +41,7 @@ def test_compressed_fields(data: bytes, fmt: str) -> None:
     msg = CompressedImage(format=fmt)
     msg.data = array.array("B", data)
     try:
-        out = conv.compressed_to_rgb(msg)
+        out = core.compressed_to_rgb(msg)
     except ConversionError:
         return
     assert out.ndim == 3 and out.shape[2] == 3
@@ -52,11 +53,11 @@ def test_camera_info_fields(k: list[float], w: int, h: int) -> None:
     msg = CameraInfo(width=w, height=h)
     msg.k = np.asarray(k)
     try:
-        K, _ = conv.camera_info_to_K(msg)
+        K = core.camera_info_K(msg)
     except ConversionError:
         return
     assert np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0
-    scaled = conv.K_for_image(K, (w, h), (640, 480))
+    scaled = scaled_to_image(calibration_from_arrays(K, w, h), (640, 480)).K
     assert np.isfinite(scaled).all() and scaled[0, 0] > 0 and scaled[2].tolist() == [0.0, 0.0, 1.0]
 
 
@@ -69,7 +70,7 @@ def test_imu_fields(values: list[float], sec: int, nanosec: int) -> None:
     (msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z,
      msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z) = values
     try:
-        stamp, gyro, accel = conv.imu_to_arrays(msg)
+        stamp, gyro, accel = core.imu_msg_arrays(msg, validate=True)
     except ConversionError:
         assert not np.isfinite(values).all() or np.abs(values).max() > 1e3
         return

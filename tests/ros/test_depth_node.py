@@ -13,6 +13,8 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import Image, Imu, PointCloud2
 from std_msgs.msg import Header
 
+from dynadepth_core.data.convert import depth_msg_to_m
+from dynadepth_core.evaluation.velodyne import pointcloud2_xyz
 from dynadepth_ros import conversions as conv
 from tests.ros.capture import Captured
 from tests.ros.node_factory import depth_node_factory
@@ -64,7 +66,7 @@ def test_depth_keeps_header_and_resolution_and_odometry_frames(make_node: Any) -
     msg: Image = depth.messages[-1]
     assert (msg.encoding, msg.width, msg.height, msg.header.frame_id) == ("32FC1", W, H, "cam_optical")
     assert conv.stamp_to_ns(msg.header.stamp) == 2_200_000_000
-    arr = conv.depth_image_to_array(msg)
+    arr = depth_msg_to_m(msg)
     assert np.isfinite(arr).all() and arr.min() > 0
     np.testing.assert_allclose(np.asarray(info.messages[-1].k).reshape(3, 3), _K())
     assert (odom.messages[-1].header.frame_id, odom.messages[-1].child_frame_id) == ("odom", "base_link")
@@ -108,7 +110,7 @@ def test_preview_and_points_only_while_subscribed(make_node: Any) -> None:
     assert len(colored.messages) == 1 and colored.messages[0].encoding == "rgb8"
     cloud = points.messages[0]
     assert cloud.width == (H // 4) * (W // 4)  # every valid pixel of the stride grid
-    assert conv.pointcloud_to_xyz(cloud)[:, 2].min() > 0
+    assert pointcloud2_xyz(cloud)[:, 2].min() > 0
 
 
 def _status(node: Any) -> DiagnosticStatus:
@@ -287,14 +289,3 @@ def test_the_inference_thread_processes_frames_by_itself_and_stops_with_the_node
     node.destroy_node()
     assert not worker.is_alive()
     node.destroy_node()  # the fixture's second call is harmless
-
-
-def test_threads_auto_leaves_one_core(monkeypatch: pytest.MonkeyPatch) -> None:
-    import os
-
-    from dynadepth_ros.depth_node import resolve_threads
-
-    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: set(range(8)))
-    assert (resolve_threads(0), resolve_threads(3)) == (7, 3)
-    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0})
-    assert resolve_threads(0) == 1

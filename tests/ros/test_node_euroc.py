@@ -21,7 +21,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
 from dynadepth_core.data.bag_reader import BagReader
-from dynadepth_core.data.convert import tf_static_to_transforms
+from dynadepth_core.data.convert import depth_msg_to_m, tf_static_to_transforms
 from dynadepth_core.data.euroc.converter import EurocOptions, convert_asl
 from dynadepth_core.data.rig import rig_from_tf
 from dynadepth_core.data.topic_mapping import load_mapping
@@ -115,7 +115,7 @@ def test_node_publishes_depth_of_every_frame_with_the_pinhole_camera_info(tmp_pa
     assert est_stats.frames_imu_timeout == 0
     msg = depth[image_stamps[-1]]
     assert (msg.encoding, msg.width, msg.height, msg.header.frame_id) == ("32FC1", 752, 480, "cam0_optical_frame")
-    arr = conv.depth_image_to_array(msg)
+    arr = depth_msg_to_m(msg)
     assert np.isfinite(arr).mean() > 0.99 and np.nanmin(arr) > 0
     info = infos[image_stamps[-1]]
     np.testing.assert_allclose(np.asarray(info.k).reshape(3, 3), P[:, :3])  # the undistorted pinhole image's K
