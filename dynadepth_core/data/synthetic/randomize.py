@@ -24,7 +24,7 @@ appearance:
 image:
     exposure: metering 0.95 / (ambient + 0.5 sun strength) times 0.7-1.35, white balance gains
     0.85-1.15 per channel (red, blue), shot+read noise sigma 0-0.02,
-    Gaussian blur sigma 0-0.8 px, vignetting 0-0.35, JPEG quality 35-95 (60 % of drives)
+    Gaussian blur sigma 0-0.8 px, vignetting 0-0.25, JPEG quality 35-95 (60 % of drives)
 
 :func:`heldout_settings` names the held-out settings a parameter set uses; for every ``randomized``
 draw it is empty (the ranges are disjoint by construction; tests/core/data/synthetic checks it).
@@ -255,7 +255,7 @@ def sample_world(seed: int, family: str) -> WorldParams:
         noise_shot=_u(rng, 0.0, 2e-4),
         noise_read=_u(rng, 0.0, 0.012),
         blur_sigma_px=_u(rng, 0.0, 0.8),
-        vignetting=_u(rng, 0.0, 0.35),
+        vignetting=_u(rng, 0.0, 0.25),
         jpeg_quality=int(rng.integers(35, 96)) if rng.random() < 0.6 else 0,
     )
     return WorldParams(family, seed, camera, look, layout, image)
