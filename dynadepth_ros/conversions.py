@@ -23,7 +23,6 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
-from dynadepth_core.geometry.so3_np import matrix_to_quat
 from dynadepth_ros.errors import ConversionError
 
 # encoding -> (channels, channel order giving RGB; None for mono)
@@ -183,6 +182,9 @@ def transform_to_pose(T_ab: np.ndarray) -> Pose:
     T_ab = np.asarray(T_ab, dtype=np.float64)
     if T_ab.shape != (4, 4) or not np.all(np.isfinite(T_ab)):
         raise ConversionError(f"expected a finite (4, 4) transform, got shape {T_ab.shape}")
+    # imported here: the geometry package imports torch, which the bag player must not pay for
+    from dynadepth_core.geometry.so3_np import matrix_to_quat
+
     q_xyzw = matrix_to_quat(T_ab[:3, :3])
     pose = Pose()
     pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T_ab[:3, 3])
