@@ -107,7 +107,8 @@ class EstimatorConfig:
             images and made degraded ones worse (docs/EKF.md).
         pose_scale_std: relative 1-sigma of the pose net's translation scale error, a *consider*
             term: the filter and the alignment use ``Gamma_t + pose_scale_std^2 p p^T`` for the
-            translation block (the error is a slowly varying scale, not white). 0 = off.
+            translation block (the error is a slowly varying scale, not white). 0 = off; 0.03 was
+            chosen on the validation drive (seed 50): fused NEES 6.3 -> 5.5, RPE unchanged (docs/EKF.md).
         ekf_backend: ``numpy`` (default) or ``torch``: the back end of the one EKF implementation
             (``ekf.run_filter_numpy`` / ``ekf.run_filter``; same numbers, torch ~10x slower per frame).
         p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis for the
@@ -157,7 +158,7 @@ class EstimatorConfig:
     align_fix_scale: float | None = 1.0
     align_min_condition: float = 10.0
     nis_gate: float | None = None
-    pose_scale_std: float = 0.0
+    pose_scale_std: float = 0.03
     ekf_backend: str = "numpy"
     p0_vel_var: float = 1.0
     p0_grav_var: float = 1e-4
