@@ -77,17 +77,29 @@ class PreviewCollector:
 
 
 def style_sheet(
-    seeds: list[int], width: int = 640, height: int = 192, t_s: float = 3.0, columns: int = 2
+    seeds: list[int],
+    width: int = 640,
+    height: int = 192,
+    t_s: float = 3.0,
+    columns: int = 2,
+    world: str = "default",
+    motion: str = "vehicle",
+    depth: bool = True,
 ) -> np.ndarray:
-    """One frame (at drive time ``t_s``) of each seed with its GT depth below, in a grid (uint8)."""
+    """One frame (at drive time ``t_s``; with ``t_s < 0`` a different time per seed in 2-13 s) of
+    each seed of ``world`` with its GT depth below (``depth``), in a grid (uint8)."""
     from dynadepth_core.data.synthetic.drive import DriveConfig, SyntheticDrive
 
     gap = 4
     tiles = []
     for seed in seeds:
-        drive = SyntheticDrive(DriveConfig(seed=seed, frames=int(t_s * 10) + 3, width=width, height=height))
-        fr = drive.render_frame(0, 0, t_s)
-        tiles.append(np.concatenate((fr.rgb, np.full((gap, width, 3), 255, np.uint8), colorize_depth(fr.depth)), 0))
+        t = t_s if t_s >= 0 else 2.0 + ((seed * 3.7) % 11.0)
+        cfg = DriveConfig(seed=seed, frames=int(t * 10) + 3, width=width, height=height, world=world, motion=motion)
+        fr = SyntheticDrive(cfg).render_frame(0, 0, t)
+        tile = fr.rgb
+        if depth:
+            tile = np.concatenate((fr.rgb, np.full((gap, width, 3), 255, np.uint8), colorize_depth(fr.depth)), 0)
+        tiles.append(tile)
     rows = []
     for i in range(0, len(tiles), columns):
         row = tiles[i : i + columns]
