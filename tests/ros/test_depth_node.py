@@ -119,7 +119,7 @@ def _status(node: Any) -> DiagnosticStatus:
 
 
 def test_diagnostics_report_fusion_then_vision_only(make_node: Any) -> None:
-    node = make_node()
+    node = make_node("estimator.vg_init:=nets")  # fused from the first pair (alignment waits ~1 s of frames)
     node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
     _frames(node, 3)
     node._estimator_stats = node._estimator.stats
