@@ -63,7 +63,7 @@ optim:
 
 run:
   seed: 0                 # initialisation, data order and augmentation
-  precision: bf16         # fp32, bf16 (autocast; CPU AMX) or fp16 (CUDA AMP)
+  precision: fp32         # fp32; bf16 (autocast) only pays on CPUs with AMX/AVX512-BF16 or CUDA (else 8-14x slower)
   channels_last: true     # NHWC convolutions (faster with bf16 on CPU)
   num_threads: 1          # torch threads per process (0 = torch default); 2 cores are shared here
   compile_losses: true    # torch.compile the photometric error (~2.5x faster loss, ~45 s compile)

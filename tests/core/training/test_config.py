@@ -56,12 +56,13 @@ def test_bad_values_are_named() -> None:
 def test_oracle_is_never_the_default() -> None:
     """Ground truth must never be the default scale source (issue #18): not in code, not in the configs."""
     from dynadepth_core.training.config import TrainConfig
+    from dynadepth_core.training.recipe import load_recipe
 
     assert TrainConfig().method.velocity_source != "oracle"
-    for name in ("train_cpu.yaml", "train_paper.yaml", "train_cpu_vision_only.yaml", "ship.yaml"):
-        path = REPO / "config" / name
-        if path.exists():
-            assert load_config(path).method.velocity_source in ("gnss", "imu"), name
+    for name in ("train_cpu.yaml", "train_paper.yaml", "train_cpu_vision_only.yaml"):
+        assert load_config(REPO / "config" / name).method.velocity_source in ("gnss", "imu"), name
+    recipe = load_recipe(REPO / "config" / "ship.yaml")  # also checks the recipe's config (check_recipe)
+    assert load_config(REPO / recipe.dynadepth_config).method.velocity_source in ("gnss", "imu")
     with pytest.raises(TrainConfigError, match="multiples of 32"):
         config_from_dict({"model": {"height": 100}})
 
