@@ -6,11 +6,12 @@ per seed from ``numpy.random.default_rng([seed, 7005])``:
 
 * gait: vertical bob at the step frequency 1.6-2.1 Hz, 2-4 cm (2-7 m/s^2), forward surge at the
   step frequency 1-2.5 cm, lateral sway at half the step frequency 2-4 cm;
-* hand/head rotations about all three axes: two sinusoids per axis at 1.5-5 s periods plus a
-  3-6 Hz hand tremor of 0.003-0.01 rad, scaled so that the axis' peak rate over the drive is a
-  drawn 0.5-1.0 rad/s, then capped to excursions of at most 0.6 rad (yaw, look-around), 0.3 rad
-  (pitch) and 0.25 rad (roll) (the cap can lower the peak rate); the walking turns add up to
-  0.5 rad/s about the vertical;
+* hand/head rotations about all three axes: two sinusoids per axis (periods 1.5-5 s for yaw,
+  1-3 s for pitch and roll) plus a 3-6 Hz hand tremor of 0.003-0.01 rad, scaled so that the axis'
+  peak rate over the drive is a drawn 0.5-1.0 rad/s, then capped to excursions of at most 0.6 rad
+  (yaw, look-around), 0.15 rad (pitch: wide images have a small vertical field of view) and 0.2 rad
+  (roll) (the cap can lower the peak rate); the walking turns add up to 0.5 rad/s about the
+  vertical;
 * camera height: the drawn height (or 1.3-1.8 m in the default world) plus a slow 0.1-0.3 m
   variation at 0.03-0.1 Hz.
 
@@ -31,9 +32,11 @@ HANDHELD_P_BC_M = (0.04, -0.02, 0.03)
 """Camera centre in the IMU frame for handheld motion [m]."""
 RATE_RANGE = (0.5, 1.0)
 """Peak body rate per axis over a drive [rad/s]."""
-AMP_RANGES_RAD = ((0.15, 0.45), (0.08, 0.2), (0.05, 0.15))
+AMP_RANGES_RAD = ((0.15, 0.45), (0.05, 0.12), (0.05, 0.12))
+PERIODS_S = ((1.5, 5.0), (1.0, 3.0), (1.0, 3.0))
+"""Periods of the two slow sinusoids of yaw, pitch and roll [s]."""
 """Amplitudes of the two slow sinusoids of yaw (look-around), pitch and roll [rad] before scaling."""
-ANGLE_CAPS_RAD = (0.6, 0.3, 0.25)
+ANGLE_CAPS_RAD = (0.6, 0.15, 0.2)
 """Largest excursion of yaw, pitch and roll from the walking direction / level [rad]."""
 
 
@@ -54,9 +57,9 @@ class HandheldTrajectory:
         self.sway = Sinusoids(np.array([rng.uniform(0.02, 0.04)]), np.array([step_w / 2]), ph[3:4])
         t = np.linspace(0.0, duration_s, max(400, int(duration_s * 400)))
         axes = []
-        for (amp_lo, amp_hi), cap in zip(AMP_RANGES_RAD, ANGLE_CAPS_RAD, strict=True):  # yaw, pitch, roll
+        for (amp_lo, amp_hi), (p_lo, p_hi), cap in zip(AMP_RANGES_RAD, PERIODS_S, ANGLE_CAPS_RAD, strict=True):
             amp = np.concatenate((rng.uniform(amp_lo, amp_hi, 2), rng.uniform(0.003, 0.01, 1)))
-            freq = 2 * np.pi / np.concatenate((rng.uniform(1.5, 5.0, 2), 1.0 / rng.uniform(3.0, 6.0, 1)))
+            freq = 2 * np.pi / np.concatenate((rng.uniform(p_lo, p_hi, 2), 1.0 / rng.uniform(3.0, 6.0, 1)))
             s = Sinusoids(amp, freq, rng.uniform(0, 2 * np.pi, 3))
             peak = float(np.abs(s.d(t, 1)).max())
             amp = amp * (float(rng.uniform(*RATE_RANGE)) / peak)
