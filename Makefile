@@ -9,7 +9,7 @@ export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test lint typecheck pytest bench clean
+.PHONY: setup demo test lint typecheck pytest bench model clean
 
 setup: $(STAMP)
 
@@ -47,6 +47,11 @@ test: setup
 
 bench: setup
 	$(PY) -m benchmarks.run_all
+
+# Reproduce the shipped models (renders its data, trains DynaDepth + the vision-only baseline, calibrates,
+# ships into dynadepth_core/models); resumable: run it again after an interruption. ~1-2 h on 2 cores.
+model: setup
+	$(PY) -m dynadepth_core.training.recipe --recipe config/ship.yaml --out runs/ship
 
 clean:
 	rm -rf $(VENV) build install log out .pytest_cache .mypy_cache .ruff_cache
