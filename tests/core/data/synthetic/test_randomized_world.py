@@ -59,6 +59,13 @@ def test_route_turns_have_documented_yaw_rates_and_lateral_accelerations() -> No
             assert np.abs(np.unwrap(heading)[-1] - heading[0]) > np.pi / 2 - 0.05 or len(tr.turns) > 1
     assert n_turns >= 6  # >= one turn per 25 s drive on average
     assert max(peaks_yaw) > 0.3 and max(peaks_lat) > 1.5
+    # The same in a generated drive's (noise-free) IMU: gyro z is the body yaw rate.
+    drive = small_drive(frames=200, seed=0, world="randomized", width=16, height=8)
+    imu = drive.imu()
+    assert 0.25 < np.abs(imu.gyro[:, 2]).max() <= YAW_RATE_MAX + 0.02
+    st = drive.trajectory.state((imu.stamps_ns - imu.stamps_ns[0]) * 1e-9 - 0.2)
+    lat = np.abs(np.einsum("nji,nj->ni", st.R_wb, st.a_w)[:, 1])
+    assert 1.0 < lat.max() <= LAT_ACC_MAX + 0.1
 
 
 def test_route_derivatives_are_exact() -> None:
