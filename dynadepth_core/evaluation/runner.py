@@ -113,6 +113,8 @@ class EvalRun:
     warnings: list[str] = field(default_factory=list)
     inference: dict[str, Any] = field(default_factory=dict)
     alignment: dict[str, Any] | None = None
+    odometry: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # stamp -> T_odom_base, cov
+    T_cb: np.ndarray = field(default_factory=lambda: np.eye(4))
 
     def warn(self, text: str) -> None:
         """Record a warning (kept in the JSON, and logged to stderr)."""
@@ -173,6 +175,8 @@ def _record_result(run: EvalRun, result: Any, previous_stamp: int | None) -> Non
     run.resets += int(bool(flags.reset))
     run.gated += int(bool(getattr(flags, "gated", False)))
     run.result_stamps_ns.append(int(result.stamp_ns))
+    run.odometry[int(result.stamp_ns)] = (np.asarray(result.T_odom_base, dtype=np.float64),
+                                          np.asarray(result.cov_pose, dtype=np.float64))
     if flags.first_frame or flags.reset or previous_stamp is None:
         return
     run.interval_stamps_ns.append((previous_stamp, int(result.stamp_ns)))
@@ -315,6 +319,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
         matcher.finish()
         run.unmatched_gt_depth = matcher.dropped_gts
         _set_child_to_camera(run, ctx)
+        run.T_cb = np.asarray(ctx.T_cb, dtype=np.float64)
     run.samples = [samples[i] for i in sorted(samples)]
     if run.frames < 2:
         raise EvaluationError(f"bag {options.bag} gave {run.frames} frame(s) on {ctx.image_topic}: need at least 2")

@@ -126,6 +126,40 @@ def _source_summary(arrays: MotionArrays, source: str) -> dict[str, Any]:
     return block
 
 
+def odometry_calibration(run: EvalRun, arrays: MotionArrays) -> dict[str, Any] | None:
+    """Is the published odometry pose covariance honest? Position error of the fused trajectory
+    (anchored at the first frame) against the growth of ``cov_pose``'s translation block since then,
+    in ``odom`` axes: mean NEES (3 dof, ideal 3) and the share of frames within 1 sigma per axis
+    (ideal 0.68). ``odom`` is related to the world by the first frame: ``R_w_odom = R_w_c0 R_cb
+    R_odom_b0^T`` (base_link = the IMU frame)."""
+    stamps = sorted(s for s in set(run.result_stamps_ns))
+    _, valid = run.gt_trajectory.camera_poses(stamps)
+    stamps = [s for s, ok in zip(stamps, valid) if ok]
+    if len(stamps) < 3 or any(s not in run.odometry for s in stamps) or len(arrays.T_w_gt) != len(stamps):
+        return None
+    T_o0, cov0 = run.odometry[stamps[0]]
+    R_w_odom = arrays.T_w_gt[0][:3, :3] @ run.T_cb[:3, :3] @ T_o0[:3, :3].T
+    errs, sig, nees_v = [], [], []
+    for k in range(1, len(stamps)):
+        e_w = arrays.T_w_est["fused"][k, :3, 3] - arrays.T_w_gt[k, :3, 3]
+        cov = run.odometry[stamps[k]][1][3:, 3:] - cov0[3:, 3:]
+        e_o = R_w_odom.T @ e_w
+        try:
+            nees_v.append(float(e_o @ np.linalg.solve(cov, e_o)))
+        except np.linalg.LinAlgError:
+            return None
+        errs.append(e_o)
+        sig.append(np.sqrt(np.clip(np.diag(cov), 1e-300, None)))
+    e, sg = np.array(errs), np.array(sig)
+    return {
+        "frames": len(errs),
+        "position_nees_mean": float(np.mean(nees_v)),
+        "within_1sigma_per_axis": [float(v) for v in np.mean(np.abs(e) <= sg, axis=0)],
+        "final_error_m": float(np.linalg.norm(e[-1])),
+        "final_sigma_m": float(np.sqrt((sg[-1] ** 2).sum())),
+    }
+
+
 def translation_uncertainty(arrays_est: np.ndarray, cov: np.ndarray | None) -> dict[str, Any] | None:
     """Paper Table 5: per-axis mean |t| [m] and mean variance [m^2] of the translation predictions."""
     ok = np.isfinite(arrays_est).all(axis=(1, 2))
@@ -185,6 +219,7 @@ def summarize(run: EvalRun) -> dict[str, Any]:
             "gated_intervals": run.gated,
             "alignment": run.alignment,
         },
+        "odometry_covariance": odometry_calibration(run, arrays) if arrays else None,
         "translation_uncertainty": {
             source: translation_uncertainty(arrays.est[source], arrays.cov[source]) if arrays else None
             for source in ("vision", "fused")

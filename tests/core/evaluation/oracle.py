@@ -61,7 +61,8 @@ class OracleEstimator:
         cov = np.diag([1e-4] * 3 + [1e-2] * 3)
         result = EstimatorResult(
             stamp_ns=stamp_ns, depth=np.nan_to_num(toy_depth(SPEC), nan=5.0) * self.scale, K=K, T_ck_ck1=motion,
-            cov_ck_ck1=cov, T_odom_base=np.eye(4), cov_pose=np.eye(6), twist=np.zeros(6), cov_twist=np.eye(6),
+            cov_ck_ck1=cov, T_odom_base=np.eye(4), cov_pose=np.eye(6) * (1.0 + self.count), twist=np.zeros(6),
+            cov_twist=np.eye(6),
             flags=flags, T_ck_ck1_vision=vision, cov_ck_ck1_vision=cov, T_ck_ck1_imu=imu,
             T_ck_ck1_dead_reckoning=imu,
         )

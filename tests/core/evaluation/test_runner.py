@@ -37,6 +37,10 @@ def test_oracle_estimator_scores_perfectly(toy_bag: Path, monkeypatch: pytest.Mo
     assert summary["depth"]["scale_ratio"]["mean"] == pytest.approx(1.0, abs=1e-6)
     fused, vision, imu = (summary["ego_motion"][s] for s in ("fused", "vision", "imu"))
     assert fused["intervals"] == SPEC.frames - 1
+    # perfect fused motion: no odometry position error against the (growing) published covariance
+    odo = summary["odometry_covariance"]
+    assert odo["frames"] == SPEC.frames - 1 and odo["final_error_m"] < 1e-3 and odo["position_nees_mean"] < 1e-3
+    assert fused["drift_ate_pct"] == pytest.approx(0.0, abs=0.05) and fused["path_length_m"] > 0
     # the odometry is interpolated linearly between 100 Hz poses on a circle: errors of ~1e-5 m remain
     assert fused["rpe_trans_m"] == pytest.approx(0.0, abs=1e-4)
     assert fused["rpe_rot_deg"] == pytest.approx(0.0, abs=1e-4)
