@@ -93,9 +93,9 @@ def style_sheet(
     gap = 4
     tiles = []
     for seed in seeds:
-        t = t_s if t_s >= 0 else 2.0 + ((seed * 3.7) % 11.0)
-        cfg = DriveConfig(seed=seed, frames=int(t * 10) + 3, width=width, height=height, world=world, motion=motion)
-        fr = SyntheticDrive(cfg).render_frame(0, 0, t)
+        when = t_s if t_s >= 0 else 2.0 + ((seed * 3.7) % 11.0)
+        cfg = DriveConfig(seed=seed, frames=int(when * 10) + 3, width=width, height=height, world=world, motion=motion)
+        fr = SyntheticDrive(cfg).render_frame(0, 0, when)
         tile = fr.rgb
         if depth:
             tile = np.concatenate((fr.rgb, np.full((gap, width, 3), 255, np.uint8), colorize_depth(fr.depth)), 0)

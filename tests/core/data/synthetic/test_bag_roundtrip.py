@@ -40,6 +40,7 @@ def test_bag_topics_counts_and_stamps(tmp_path: Path, storage: str) -> None:
         "/ground_truth/odom": ("nav_msgs/msg/Odometry", 4),
         "/imu/data": ("sensor_msgs/msg/Imu", len(imu.stamps_ns)),
         "/tf_static": ("tf2_msgs/msg/TFMessage", 1),
+        "/gnss/velocity": ("geometry_msgs/msg/TwistWithCovarianceStamped", len(drive.gnss()[0])),
     }
     assert counts["/imu/data"] == len(imu.stamps_ns) == 71  # 0.3 s + 2 x 0.2 s margins at 100 Hz, both ends included
     for topic in ("/camera/image_raw", "/camera/camera_info", "/ground_truth/depth", "/ground_truth/odom"):
