@@ -6,9 +6,10 @@ against the small set of primitives below. ``TORCH`` calls exactly what the torc
 code on float64 numpy arrays, where the per-operation dispatch is ~10x cheaper than torch's: the
 node's per-frame filter is ~1 ms instead of ~10-20 ms (docs/EKF.md, benchmarks/bench_ekf.py).
 
-Its SO(3) functions are the numpy transcription of ``geometry.so3`` (same formulas, same
-small-angle thresholds and series); ``tests/core/ekf/test_backends.py`` checks both back ends
-against each other on the functions and on whole filter runs.
+Its exp/log/skew are the project's numpy SO(3) set (``geometry.so3_np``); ``J_r^-1``, which that set
+lacks, is transcribed here from ``geometry.so3.left_jacobian_inv`` (same formula, threshold and
+series). ``tests/core/ekf/test_backends.py`` checks both back ends against each other on the
+functions and on whole filter runs.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 from dynadepth_core.geometry import so3 as torch_so3
+from dynadepth_core.geometry import so3_np
 
 Array = Any
 """A ``torch.Tensor`` (TORCH) or a float64 ``numpy.ndarray`` (NUMPY)."""
@@ -132,16 +134,7 @@ class _TorchOps:
         return P
 
 
-_SKEW_MAP = np.zeros((3, 3, 3))  # skew(v)[i, j] = sum_k _SKEW_MAP[i, j, k] v[k]
-_SKEW_MAP[0, 1, 2], _SKEW_MAP[0, 2, 1], _SKEW_MAP[1, 2, 0] = -1.0, 1.0, -1.0
-_SKEW_MAP[1, 0, 2], _SKEW_MAP[2, 0, 1], _SKEW_MAP[2, 1, 0] = 1.0, -1.0, 1.0
-_SKEW_9x3 = np.ascontiguousarray(_SKEW_MAP.reshape(9, 3).T)
 _EYE = {n: np.eye(n) for n in (3, 6, 18)}
-
-
-def _np_skew(v: np.ndarray) -> np.ndarray:
-    """``(..., 3) -> (..., 3, 3)`` as ``geometry.so3.skew``."""
-    return (v @ _SKEW_9x3).reshape(*v.shape[:-1], 3, 3)
 
 
 _SMALL = 1e-4  # geometry.so3._small_threshold for float64
@@ -153,47 +146,13 @@ def _np_theta(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return theta2, small, np.sqrt(np.where(small, 1.0, theta2))
 
 
-def _np_exp(phi: np.ndarray) -> np.ndarray:
-    """Rodrigues, the series of ``geometry.so3._coeffs`` below 1e-4 rad^2."""
-    theta2, small, theta = _np_theta(phi)
-    a = np.where(small, 1 - theta2 / 6 + theta2 * theta2 / 120, np.sin(theta) / theta)
-    b = np.where(small, 0.5 - theta2 / 24 + theta2 * theta2 / 720, (1 - np.cos(theta)) / (theta * theta))
-    k = _np_skew(phi)
-    return _EYE[3] + a[..., None, None] * k + b[..., None, None] * (k @ k)
-
-
-def _np_log(rot: np.ndarray) -> np.ndarray:
-    """``geometry.so3.so3_log`` (atan2 form, series near 0, symmetric part near pi)."""
-    w = 0.5 * np.stack((rot[..., 2, 1] - rot[..., 1, 2], rot[..., 0, 2] - rot[..., 2, 0],
-                        rot[..., 1, 0] - rot[..., 0, 1]), -1)
-    cos_t = ((rot[..., 0, 0] + rot[..., 1, 1] + rot[..., 2, 2]) - 1) * 0.5
-    sin2 = (w * w).sum(-1)
-    sin_t = np.sqrt(sin2)
-    theta = np.arctan2(sin_t, np.clip(cos_t, -1.0, 1.0))
-    near_zero = (sin2 < _SMALL) & (cos_t > 0)
-    safe_sin = np.where(near_zero | (sin2 <= 0), 1.0, sin_t)
-    factor = np.where(near_zero, 1 + sin2 / 6 + 3 * sin2 * sin2 / 40, theta / safe_sin)
-    out = w * factor[..., None]
-    near_pi = cos_t < -0.9
-    if near_pi.any():
-        sym = 0.5 * (rot + np.swapaxes(rot, -1, -2)) - cos_t[..., None, None] * np.eye(3)
-        nn_t = sym / np.maximum(1 - cos_t, 1e-12)[..., None, None]
-        diag = np.diagonal(nn_t, axis1=-2, axis2=-1)
-        idx = diag.argmax(-1)
-        col = np.take_along_axis(nn_t, idx[..., None, None].repeat(3, -2), -1)[..., 0]
-        axis = col / np.sqrt(np.maximum(np.take_along_axis(diag, idx[..., None], -1)[..., 0], 1e-12))[..., None]
-        sign = np.where((axis * w).sum(-1) < 0, -1.0, 1.0)
-        out = np.where(near_pi[..., None], axis * (sign * theta)[..., None], out)
-    return out
-
-
 def _np_right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     """``J_r(phi)^-1 = J_l(-phi)^-1 = I + phi^/2 + D (phi^)^2`` (``geometry.so3.left_jacobian_inv``)."""
     theta2, small, theta = _np_theta(phi)
     one_minus_c = np.where(small, 1.0, 1 - np.cos(theta))
     d = np.where(small, 1.0 / 12 + theta2 / 720 + theta2 * theta2 / 30240,
                  1 / (theta * theta) - np.sin(theta) / (2 * theta * one_minus_c))
-    k = _np_skew(-phi)
+    k = so3_np.skew(-phi)
     return np.eye(3) - 0.5 * k + d[..., None, None] * (k @ k)
 
 
@@ -212,9 +171,10 @@ def _np_solve_lower(L: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 class _NumpyOps:
     name = "numpy"
-    skew = staticmethod(_np_skew)
-    so3_exp = staticmethod(_np_exp)
-    so3_log = staticmethod(_np_log)
+    # exp/log/skew: the project's one numpy SO(3) set (geometry.so3_np, tested against geometry.so3)
+    skew = staticmethod(so3_np.skew)
+    so3_exp = staticmethod(so3_np.so3_exp)
+    so3_log = staticmethod(so3_np.so3_log)
     right_jacobian_inv = staticmethod(_np_right_jacobian_inv)
     make_transform = staticmethod(_np_make_transform)
 

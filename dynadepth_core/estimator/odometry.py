@@ -22,30 +22,12 @@ from __future__ import annotations
 import numpy as np
 
 from dynadepth_core.conventions import GRAVITY_M_S2
+from dynadepth_core.geometry import so3_np
 
-
-def skew_np(v: np.ndarray) -> np.ndarray:
-    """(3,) -> (3, 3) cross-product matrix."""
-    x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def so3_log_np(rot: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) of a (3, 3) rotation (float64, fine away from pi; used for twists)."""
-    cos = np.clip((np.trace(rot) - 1.0) * 0.5, -1.0, 1.0)
-    theta = float(np.arccos(cos))
-    w = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
-    if theta < 1e-6:
-        return 0.5 * w
-    return theta / (2.0 * np.sin(theta)) * w
-
-
-def transform_inverse_np(T_ab: np.ndarray) -> np.ndarray:
-    """(4, 4) -> its inverse using R^T."""
-    out = np.eye(4)
-    out[:3, :3] = T_ab[:3, :3].T
-    out[:3, 3] = -T_ab[:3, :3].T @ T_ab[:3, 3]
-    return out
+# One numpy SO(3)/SE(3) set (geometry.so3_np); the old names stay as aliases for callers.
+skew_np = so3_np.skew
+so3_log_np = so3_np.so3_log
+transform_inverse_np = so3_np.transform_inverse
 
 
 def relative_to_body(T_ck_ck1: np.ndarray, cov_ck_ck1: np.ndarray, T_cb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
