@@ -143,3 +143,37 @@ def test_bad_world_and_motion_are_refused() -> None:
         small_drive(world="moon")
     with pytest.raises(SynthError, match="--motion"):
         small_drive(motion="teleport")
+
+
+@pytest.mark.parametrize(("world", "motion", "seed"), [("randomized", "vehicle", 2), ("randomized", "handheld", 3)])
+def test_photometric_warp_holds_with_shadows_and_the_camera_model(world: str, motion: str, seed: int) -> None:
+    """Warping frame k+1 into k with GT depth and pose reproduces frame k (static shadows,
+    view-independent shading; what is left is the camera noise, JPEG and vignetting)."""
+    from dynadepth_core.geometry.warp import inverse_warp
+
+    drive = small_drive(frames=3, width=320, height=96, seed=seed, world=world, motion=motion)
+    stamps, times = drive.frame_times()
+    f0 = drive.render_frame(0, int(stamps[0]), float(times[0]))
+    f1 = drive.render_frame(1, int(stamps[1]), float(times[1]))
+    T_ck1_ck = torch.from_numpy(np.linalg.inv(camera_pose(drive, times[1])) @ camera_pose(drive, times[0]))
+    T_ck1_ck = T_ck1_ck.float()[None]
+    K = torch.from_numpy(drive.K).float()[None]
+    img0 = torch.from_numpy(f0.rgb).permute(2, 0, 1)[None].float() / 255.0
+    img1 = torch.from_numpy(f1.rgb).permute(2, 0, 1)[None].float() / 255.0
+    d0 = torch.from_numpy(np.nan_to_num(f0.depth, nan=0.0))[None, None]
+    d1 = torch.from_numpy(np.nan_to_num(f1.depth, nan=0.0))[None, None]
+    warped, valid = inverse_warp(img1, d0, T_ck1_ck, K)
+    warped_d1, _ = inverse_warp(d1, d0, T_ck1_ck, K, padding_mode="zeros")
+    ys, xs = torch.meshgrid(torch.arange(96.0), torch.arange(320.0), indexing="ij")
+    pts = torch.stack((xs, ys, torch.ones_like(xs)), 0).reshape(3, -1)
+    X0 = torch.linalg.inv(K[0]) @ pts * d0.reshape(1, -1)
+    z1 = (T_ck1_ck[0, :3, :3] @ X0 + T_ck1_ck[0, :3, 3:])[2].reshape(1, 1, 96, 320)
+    mask = (valid > 0) & (d0 > 0) & ((warped_d1 - z1).abs() < 0.03 * z1)
+    assert mask.float().mean() > 0.3
+    l1 = (warped - img0).abs().mean(1, keepdim=True)[mask].mean().item()
+    T_bad = T_ck1_ck.clone()
+    T_bad[0, 2, 3] += 0.5
+    bad, valid_bad = inverse_warp(img1, d0, T_bad, K)
+    m2 = mask & (valid_bad > 0)
+    l1_bad = (bad - img0).abs().mean(1, keepdim=True)[m2].mean().item()
+    assert l1 < 0.04 and l1_bad > 1.5 * l1, (l1, l1_bad)
