@@ -391,7 +391,17 @@ def _vehicle(
     rw = float(rng.uniform(0.3, 0.36)) * (1.4 if kind in ("truck", "bus") else 1.0)
     flag = 1.0 if axis == 1 else 0.0  # CAR_BODY param[1]: the vehicle runs along y
 
-    def add(a0: float, a1: float, c0: float, c1: float, z0: float, z1: float, mat: int, col, par=(0, 0, 0, 0)):  # type: ignore[no-untyped-def]
+    def add(
+        a0: float,
+        a1: float,
+        c0: float,
+        c1: float,
+        z0: float,
+        z1: float,
+        mat: int,
+        col: tuple[float, float, float],
+        par: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+    ) -> None:
         b.add([*list(_to_xy(axis, a0, a1, c0, c1)), z0, z1], mat, col, par)
 
     add(
@@ -434,7 +444,10 @@ def _vehicle(
                 CAR_GLASS,
                 color,
             )
-            box_col = color if rng.random() < 0.3 else tuple(float(v) for v in rng.uniform(0.6, 0.95) * np.ones(3))
+            box_col = color
+            if rng.random() >= 0.3:  # a white/grey cargo box (same draw order as before)
+                grey = float(rng.uniform(0.6, 0.95))
+                box_col = (grey, grey, grey)
             add(
                 front - heading * (L - 0.1),
                 front - heading * (cab + 0.3),
@@ -656,7 +669,10 @@ def generate_city(params: WorldParams, traj: RouteTrajectory) -> Scene:
     )
 
 
-def _cyl(city: _City, axis: int, along: float, across: float, r: float, h: float, mat: int, col) -> bool:  # type: ignore[no-untyped-def]
+def _cyl(
+    city: _City, axis: int, along: float, across: float, r: float, h: float, mat: int, col: tuple[float, float, float]
+) -> bool:
+    """A vertical cylinder on the sidewalk at (along, across) of an ``axis`` road, if it is clear."""
     cx, cy = (along, across) if axis == 0 else (across, along)
     if not city.path_clear((cx - r, cx + r, cy - r, cy + r), 1.4) or not city.off_asphalt(
         (cx - r, cx + r, cy - r, cy + r), -1
