@@ -71,6 +71,8 @@ class MethodConfig:
     sensor) or ``oracle`` (ground-truth odometry: upper-bound rows only). gnss_velocity (``gnss``
     only): ``vehicle`` (speed along the vehicle's forward axis) or ``nets`` (the paper's M_v/M_g).
     nhc_frac, nhc_floor_mps: across-track velocity std of ``vehicle``, ``frac * speed + floor``.
+    align_* (``imu`` only, :mod:`dynadepth_core.training.alignment_table`): window and stride
+    [intervals], first refresh and refresh period [steps], the solver's condition threshold.
     See :mod:`dynadepth_core.training.velocity`.
     """
 
@@ -82,6 +84,11 @@ class MethodConfig:
     gnss_velocity: str = "vehicle"
     nhc_frac: float = 0.03
     nhc_floor_mps: float = 0.05
+    align_window: int = 40
+    align_stride: int = 10
+    align_start: int = 200
+    align_refresh_every: int = 250
+    align_min_condition: float = 10.0
 
 
 @dataclass
@@ -163,6 +170,10 @@ class TrainConfig:
             )
         if m.gnss_velocity not in GNSS_VELOCITY:
             raise TrainConfigError(f"method.gnss_velocity must be one of {GNSS_VELOCITY}, got {m.gnss_velocity!r}")
+        if m.align_window < 3 or m.align_stride < 1 or m.align_refresh_every < 1 or m.align_start < 0:
+            raise TrainConfigError(
+                "need method.align_window >= 3, align_stride >= 1, align_refresh_every >= 1, align_start >= 0"
+            )
         if m.nhc_frac < 0 or m.nhc_floor_mps <= 0:
             raise TrainConfigError("method.nhc_frac must be >= 0 and method.nhc_floor_mps > 0")
         if self.run.precision not in PRECISIONS:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import random
 import sys
@@ -41,6 +42,7 @@ from dynadepth_core.losses import LossWeights, photometric_error
 from dynadepth_core.nets.errors import NetError
 from dynadepth_core.nets.model import DynaDepthModel, ModelConfig, build_model
 from dynadepth_core.nets.resnet import load_imagenet_weights
+from dynadepth_core.training.alignment_table import AlignmentTable
 from dynadepth_core.training.checkpoint import read_checkpoint, save_checkpoint
 from dynadepth_core.training.config import TrainConfig, save_config
 from dynadepth_core.training.data import CachedDataset, ResumableBatches, augment, open_bag_dataset
@@ -57,6 +59,8 @@ from dynadepth_core.training.logger import RunLogger
 from dynadepth_core.training.step import StepOptions, TrainForward, compute_losses
 from dynadepth_core.training.validation import validate_depth
 from dynadepth_core.training.velocity import NhcParams
+
+LOG = logging.getLogger("dynadepth.train")
 
 
 @dataclass
@@ -216,6 +220,15 @@ class Trainer:
         if datasets is None:
             datasets = self._open_datasets()
         self.train_set, self.val_set = datasets
+        m = cfg.method
+        self.align_table: AlignmentTable | None = (
+            AlignmentTable(m.align_window, m.align_stride, m.align_min_condition)
+            if cfg.uses_imu and m.velocity_source == "imu"
+            else None
+        )
+        align_state = getattr(self, "_align_state", None)
+        if self.align_table is not None and isinstance(align_state, dict):
+            self.align_table.load_state_dict(align_state)
         self.batches = ResumableBatches(
             self.train_set, cfg.optim.batch_size, cfg.run.seed, self.info.rank, self.info.world_size
         )
@@ -269,6 +282,7 @@ class Trainer:
         if self.scaler is not None and ckpt.get("scaler"):
             self.scaler.load_state_dict(ckpt["scaler"])
         self.step = int(ckpt["meta"]["step"])
+        self._align_state = ckpt.get("alignment_table")
         set_rng_state(ckpt["rng"])
         self._wall_before = float(ckpt["meta"].get("wall_time_s", 0.0))
 
@@ -315,6 +329,8 @@ class Trainer:
         for group in self.optimizer.param_groups:
             group["lr"] = learning_rate(cfg, self.step)
         gen = step_generator(cfg.run.seed, self.step, self.info.rank)
+        if self.align_table is not None:
+            batch = self.align_table.augment(batch)
         batch, net_images = augment(batch, gen, cfg.effective_flip_prob(), cfg.data.color_jitter)
         batch = self._to_device(batch)
         net_images = self._to_device({"images": net_images})["images"]
@@ -394,6 +410,8 @@ class Trainer:
             },
             "scaler": self.scaler.state_dict() if self.scaler is not None else {},
         }
+        if self.align_table is not None:
+            resume_state["alignment_table"] = self.align_table.state_dict()
         save_checkpoint(self.ckpt_path, self.model, self.cfg.to_dict(), self.meta(wall), resume_state)
 
     # ------------------------------------------------------------------ the loop
@@ -422,6 +440,7 @@ class Trainer:
         self.model.train()
         try:
             while self.step < cfg.optim.max_steps:
+                self._maybe_refresh_alignment(acc)
                 epoch, batch = next(it)
                 stepped, logs = self.train_step(batch)
                 if not stepped:
@@ -485,6 +504,22 @@ class Trainer:
             write_text_atomic(self.run_dir / "run.json", json.dumps(summary, indent=2, default=str))
         shutdown(info)
         return summary
+
+    def _maybe_refresh_alignment(self, acc: dict[str, list[float]]) -> None:
+        """``imu`` source: rebuild the alignment table at ``align_start`` and every ``align_refresh_every``."""
+        m = self.cfg.method
+        if self.align_table is None or self.step < m.align_start:
+            return
+        if (self.step - m.align_start) % m.align_refresh_every != 0:
+            return
+        stats = self.align_table.refresh(self.model, self.train_set).summary()
+        if self.info.is_main:
+            LOG.info("step %d: alignment table %s", self.step, stats)
+        acc.setdefault("align_windows_good", []).append(float(stats["good"]))
+        acc.setdefault("align_scale_median", []).append(float(stats["scale_median"]))
+        acc.setdefault("align_frames_covered", []).append(
+            float(stats["frames_covered"]) / max(1.0, float(stats["frames_total"]))
+        )
 
     def val_due(self) -> bool:
         """Validate every ``run.val_every`` steps and at the end (if there is a validation set)."""

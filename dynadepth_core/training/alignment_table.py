@@ -1,0 +1,220 @@
+"""``velocity_source: imu``: v and g from visual-inertial alignment over long windows (issue #18).
+
+No speed sensor: the metric scale comes from the IMU alone. Every ``refresh_every`` steps the trainer
+runs the current pose net (no gradient) over every training interval, and for each bag solves the
+linear alignment (:func:`dynadepth_core.imu.alignment.align_visual_inertial`: VINS-Mono Sec. V-B /
+Martinelli, errors-in-variables form weighted by the pose net's covariance) over sliding windows of
+``window`` intervals. Each window yields per-frame velocities (metric: the IMU fixes the scale),
+gravity and their covariances; windows the solver calls ill-conditioned (``ok = False``: constant
+velocity, too little excitation) are skipped and counted. A frame's v and g are the
+information-weighted mean over the good windows that contain it. Samples whose frames no good
+window covers get ``valid = False`` and the IMU terms skip them (``training.step``).
+
+Why a table and not a differentiable solve per step: scale is only observable over seconds (issue
+#18's measurements: ~1.5 % at 1 s on handheld motion, ~4 % at 4 s on cars even with a perfect
+IMU), far longer than a training triplet, and a per-step solve over 40 frames would multiply the
+pose-net cost by 40. No gradient flows through the alignment: it is a slowly refreshed target, like
+the GNSS speed of the ``gnss`` source. Before the first refresh with good windows (a random pose net
+gives none) the model trains on the vision terms alone.
+
+The table is saved in the checkpoint, so ``--resume`` continues exactly.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from dynadepth_core.training.errors import TrainingError
+
+
+@dataclass
+class AlignmentStats:
+    """What one refresh did: windows tried / good, skip reasons, scale statistics of good windows."""
+
+    windows: int = 0
+    good: int = 0
+    skipped: Counter[str] = field(default_factory=Counter)
+    scales: list[float] = field(default_factory=list)
+    frames_covered: int = 0
+    frames_total: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able summary (logged and stored in the checkpoint)."""
+        sc = np.asarray(self.scales) if self.scales else np.full(1, np.nan)
+        return {
+            "windows": self.windows, "good": self.good, "skipped": dict(self.skipped),
+            "scale_median": float(np.median(sc)), "scale_iqr": float(np.subtract(*np.percentile(sc, [75, 25]))),
+            "frames_covered": self.frames_covered, "frames_total": self.frames_total,
+        }
+
+
+class AlignmentTable:
+    """Per (bag, frame) velocity/gravity in that frame's camera axes from windowed alignment.
+
+    window, stride: intervals per window and between window starts; min_condition: the solver's
+    ``ok`` threshold (see ``imu.alignment``); batch_size: pose-net batch while refreshing.
+    """
+
+    def __init__(self, window: int = 40, stride: int = 10, min_condition: float = 10.0, batch_size: int = 16):
+        if window < 3 or stride < 1:
+            raise TrainingError(f"alignment window {window} / stride {stride}: use window >= 3, stride >= 1")
+        self.window, self.stride, self.min_condition, self.batch_size = window, stride, min_condition, batch_size
+        self.entries: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.stats = AlignmentStats()
+
+    # ------------------------------------------------------------------ refresh
+    @torch.no_grad()
+    def refresh(self, model: Any, dataset: Any) -> AlignmentStats:
+        """Rebuild the table from ``model``'s pose net over ``dataset`` (BagDataset or its cache)."""
+        from dynadepth_core.training.data import collate
+
+        was_training = model.training
+        model.eval()
+        per_bag: dict[int, dict[int, dict[str, np.ndarray]]] = {}
+        try:
+            for i in range(0, len(dataset), self.batch_size):
+                batch = collate([dataset[j] for j in range(i, min(i + self.batch_size, len(dataset)))])
+                imgs = batch["images"].float()
+                for which, (a, b), col in (("prev", (0, 1), 0), ("next", (1, 2), 1)):
+                    pose, _ = model.pose_with_vg(imgs[:, a], imgs[:, b])
+                    for r in range(imgs.shape[0]):
+                        bag = int(batch["bag_index"][r])
+                        k = int(batch["frame_index"][r, col])  # interval [k, k+1]
+                        per_bag.setdefault(bag, {})[k] = {
+                            "phi": pose.phi[r].double().numpy(), "p": pose.trans[r].double().numpy(),
+                            "cov": pose.cov[r].double().numpy(),
+                            "dR": batch[f"pre_{which}_delta_R"][r].double().numpy(),
+                            "alpha": batch[f"pre_{which}_alpha"][r].double().numpy(),
+                            "beta": batch[f"pre_{which}_beta"][r].double().numpy(),
+                            "dt": batch[f"pre_{which}_dt"][r].double().numpy(),
+                            "T_cb": batch["T_cb"][r].double().numpy(),
+                        }
+        finally:
+            model.train(was_training)
+        stats = AlignmentStats()
+        entries: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        for bag, intervals in per_bag.items():
+            self._align_bag(bag, intervals, stats, entries)
+        self.entries, self.stats = entries, stats
+        return stats
+
+    def _align_bag(
+        self, bag: int, intervals: dict[int, dict[str, np.ndarray]], stats: AlignmentStats,
+        entries: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    ) -> None:
+        from dynadepth_core.geometry.so3_np import so3_exp
+        from dynadepth_core.imu.alignment import align_visual_inertial
+        from dynadepth_core.imu.errors import ImuError
+
+        ks = sorted(intervals)
+        runs: list[list[int]] = []
+        for k in ks:  # contiguous runs of intervals (rejected intervals split a bag)
+            if runs and runs[-1][-1] == k - 1:
+                runs[-1].append(k)
+            else:
+                runs.append([k])
+        acc: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
+        frames = {k for k in ks} | {k + 1 for k in ks}
+        stats.frames_total += len(frames)
+        for run in runs:
+            starts = list(range(0, max(len(run) - self.window, 0) + 1, self.stride)) if len(run) >= 3 else []
+            if starts and starts[-1] + self.window < len(run):
+                starts.append(len(run) - self.window)
+            for s0 in starts:
+                win = run[s0 : s0 + self.window]
+                stats.windows += 1
+                iv = [intervals[k] for k in win]
+                try:
+                    res = align_visual_inertial(
+                        np.stack([so3_exp(x["phi"]) for x in iv]), np.stack([x["p"] for x in iv]),
+                        np.stack([x["dR"] for x in iv]), np.stack([x["alpha"] for x in iv]),
+                        np.stack([x["beta"] for x in iv]), np.array([float(x["dt"]) for x in iv]),
+                        iv[0]["T_cb"], pose_cov=np.stack([x["cov"] for x in iv]), min_condition=self.min_condition,
+                    )
+                except (ImuError, np.linalg.LinAlgError) as err:
+                    stats.skipped[f"solver error: {str(err)[:60]}"] += 1
+                    continue
+                if not res.ok:
+                    stats.skipped[res.reason.split(":")[0][:60] or "not ok"] += 1
+                    continue
+                stats.good += 1
+                stats.scales.append(float(res.scale))
+                # gravity in each frame's axes: G_k = R_{c_k c_0} from the gyro chain
+                R_cb = iv[0]["T_cb"][:3, :3]
+                G = np.eye(3)
+                for j, k in enumerate([*win, win[-1] + 1]):
+                    g_k = G @ res.g_c0
+                    cov_g = G @ res.cov_g_c0 @ G.T + 1e-4 * np.eye(3)
+                    acc.setdefault(k, []).append((res.v_ck[j], res.cov_v_ck[j], g_k, cov_g))
+                    if j < len(win):
+                        R_k = R_cb @ iv[j]["dR"] @ R_cb.T  # R_{c_k c_k+1}
+                        G = R_k.T @ G
+        for k, items in acc.items():
+            entries[(bag, k)] = _fuse(items)
+        stats.frames_covered += len(acc)
+
+    # ------------------------------------------------------------------ lookup
+    def augment(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Add ``align_{prev,next}_{v,g,cov_v,cov_g,valid}`` for the triplets of ``batch`` (in place)."""
+        n = batch["bag_index"].shape[0]
+        for which, col in (("prev", 0), ("next", 1)):
+            v = torch.zeros(n, 3, dtype=torch.float64)
+            g = torch.zeros(n, 3, dtype=torch.float64)
+            cv = torch.eye(3, dtype=torch.float64).repeat(n, 1, 1)
+            cg = torch.eye(3, dtype=torch.float64).repeat(n, 1, 1)
+            ok = torch.zeros(n, dtype=torch.bool)
+            for r in range(n):
+                e = self.entries.get((int(batch["bag_index"][r]), int(batch["frame_index"][r, col])))
+                if e is not None:
+                    v[r], cv[r], g[r], cg[r] = (torch.from_numpy(x) for x in e)
+                    ok[r] = True
+            batch[f"align_{which}_v"], batch[f"align_{which}_g"] = v, g
+            batch[f"align_{which}_cov_v"], batch[f"align_{which}_cov_g"] = cv, cg
+            batch[f"align_{which}_valid"] = ok
+        return batch
+
+    # ------------------------------------------------------------------ checkpoint
+    def state_dict(self) -> dict[str, Any]:
+        """Plain tensors (``weights_only`` checkpoints)."""
+        keys = sorted(self.entries)
+        if not keys:
+            return {"keys": torch.zeros(0, 2, dtype=torch.int64), "stats": self.stats.summary()}
+        vals = [self.entries[k] for k in keys]
+        return {
+            "keys": torch.tensor(keys, dtype=torch.int64),
+            "v": torch.from_numpy(np.stack([x[0] for x in vals])),
+            "cov_v": torch.from_numpy(np.stack([x[1] for x in vals])),
+            "g": torch.from_numpy(np.stack([x[2] for x in vals])),
+            "cov_g": torch.from_numpy(np.stack([x[3] for x in vals])),
+            "stats": self.stats.summary(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Inverse of :meth:`state_dict`."""
+        keys = state["keys"].tolist()
+        self.entries = {
+            (int(b), int(k)): (state["v"][i].numpy(), state["cov_v"][i].numpy(), state["g"][i].numpy(),
+                               state["cov_g"][i].numpy())
+            for i, (b, k) in enumerate(keys)
+        }
+
+
+def _fuse(
+    items: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Information-weighted mean of (v, cov_v, g, cov_g) estimates of one frame from several windows.
+
+    Overlapping windows share data, so the fused covariance is not shrunk: it is the mean of the
+    windows' covariances (conservative), while the mean is information-weighted."""
+    out: list[np.ndarray] = []
+    for xi, ci in ((0, 1), (2, 3)):
+        infos = [np.linalg.inv(it[ci] + 1e-9 * np.eye(3)) for it in items]
+        info = np.sum(infos, axis=0)
+        mean = np.linalg.solve(info, np.sum([I @ it[xi] for I, it in zip(infos, items)], axis=0))
+        out += [mean, np.mean([it[ci] for it in items], axis=0)]
+    return out[0], out[1], out[2], out[3]

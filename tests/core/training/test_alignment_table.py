@@ -1,0 +1,99 @@
+"""``velocity_source: imu``: the windowed alignment table (issue #18) recovers v and g without any speed sensor."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dynadepth_core.data.dataset import BagDataset
+from dynadepth_core.geometry.so3_np import so3_log
+from dynadepth_core.training.alignment_table import AlignmentTable
+from dynadepth_core.training.config import config_from_dict
+from dynadepth_core.training.data import collate
+from dynadepth_core.training.logger import read_metrics
+from dynadepth_core.training.trainer import Trainer, TrainRequest
+
+from .conftest import TINY_H, TINY_W, tiny_config_dict
+
+
+@pytest.fixture(scope="module")
+def handheld_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("hh") / "handheld"
+    subprocess.run([sys.executable, "-m", "dynadepth_core.cli.main", "synth", "--motion", "handheld", "--out", str(out),
+                    "--seed", "7", "--frames", "42", "--width", str(TINY_W), "--height", str(TINY_H),
+                    "--workers", "1", "--supersample", "1"], check=True, capture_output=True, timeout=600)
+    return out
+
+
+def _intervals_from_truth(ds: BagDataset, rel_noise: float, rng: np.random.Generator) -> dict[int, dict]:
+    """What the pose net would give if it were exact up to a scale of 0.5 plus 'rel_noise' of the step."""
+    out: dict[int, dict] = {}
+    for i in range(len(ds)):
+        s = ds[i]
+        k = int(s["frame_index"][1])
+        T = s["gt_T_ck_ck1"].double().numpy()
+        p = T[:3, 3] * 0.5
+        p = p + rng.normal(0.0, rel_noise * np.linalg.norm(p) + 1e-4, 3)
+        cov = np.diag([1e-6] * 3 + [(rel_noise * np.linalg.norm(p) + 1e-4) ** 2] * 3)
+        out[k] = {"phi": so3_log(T[:3, :3]), "p": p, "cov": cov,
+                  "dR": s["pre_next_delta_R"].double().numpy(), "alpha": s["pre_next_alpha"].double().numpy(),
+                  "beta": s["pre_next_beta"].double().numpy(), "dt": s["pre_next_dt"].double().numpy(),
+                  "T_cb": s["T_cb"].double().numpy()}
+    return out
+
+
+def test_table_recovers_metric_velocity_and_gravity_on_handheld_motion(handheld_bag: Path) -> None:
+    ds = BagDataset(handheld_bag, TINY_H, TINY_W, with_gt=True)
+    intervals = _intervals_from_truth(ds, 0.02, np.random.default_rng(0))
+    table = AlignmentTable(window=30, stride=5)
+    from dynadepth_core.training.alignment_table import AlignmentStats
+
+    stats = AlignmentStats()
+    table._align_bag(0, intervals, stats, table.entries)
+    assert stats.good >= 1, stats.summary()
+    assert np.median(stats.scales) == pytest.approx(2.0, rel=0.05)  # the visual poses were half-scale
+    batch = table.augment(collate([ds[i] for i in range(len(ds))]))
+    ok = batch["align_next_valid"]
+    assert float(ok.float().mean()) > 0.9
+    err_v = (batch["align_next_v"][ok] - batch["gt_v_ck"][ok].double()).norm(dim=1)
+    speed = batch["gt_v_ck"][ok].double().norm(dim=1)
+    assert float((err_v / speed).median()) < 0.1
+    cos = torch.nn.functional.cosine_similarity(batch["align_next_g"][ok], batch["gt_g_ck"][ok].double(), dim=1)
+    assert float(torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).max()) < 5.0
+
+
+def test_constant_velocity_windows_are_skipped_and_counted(handheld_bag: Path) -> None:
+    """Without excitation (a straight, constant-velocity clip: here faked by zero accelerometer terms) no
+    window is used; the reason is counted instead of a garbage scale."""
+    ds = BagDataset(handheld_bag, TINY_H, TINY_W, with_gt=True)
+    intervals = _intervals_from_truth(ds, 0.0, np.random.default_rng(1))
+    for x in intervals.values():  # a perfectly straight constant-velocity clip
+        x["phi"], x["dR"] = np.zeros(3), np.eye(3)
+        x["p"] = np.array([0.0, 0.0, 0.5])
+        dt = float(x["dt"])
+        g_b = x["T_cb"][:3, :3].T @ np.array([0.0, -9.80665, 0.0])
+        x["beta"], x["alpha"] = g_b * dt, 0.5 * g_b * dt * dt
+    table = AlignmentTable(window=20, stride=5)
+    from dynadepth_core.training.alignment_table import AlignmentStats
+
+    stats = AlignmentStats()
+    table._align_bag(0, intervals, stats, table.entries)
+    assert stats.windows >= 2 and stats.good == 0 and sum(stats.skipped.values()) == stats.windows
+    assert table.entries == {}
+
+
+def test_imu_mode_trains_real_steps_and_resumes_its_table(handheld_bag: Path, tmp_path: Path) -> None:
+    method = {"velocity_source": "imu", "align_window": 20, "align_stride": 10, "align_start": 0,
+              "align_refresh_every": 2}
+    cfg = config_from_dict(tiny_config_dict(method=method, optim={"max_steps": 3}))
+    trainer = Trainer(cfg, TrainRequest(bags=[str(handheld_bag)], out_dir=tmp_path, device="cpu", quiet=True))
+    trainer.run()
+    rows = read_metrics(tmp_path / "metrics.csv")
+    assert len(rows) == 3 and rows[0]["align_windows_good"] != ""
+    ckpt = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=True)
+    assert "alignment_table" in ckpt and ckpt["alignment_table"]["stats"]["windows"] >= 1
