@@ -229,9 +229,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.stage == "train":
             return 0
         from dynadepth_core.training.calibration import calibrate_run
+        from dynadepth_core.training.config import load_config
 
         if args.stage in ("all", "calibrate"):
-            calibrate_run(runs["dynadepth"], bags["val"])
+            if load_config(REPO / r.dynadepth_config).method.velocity_source == "gnss":
+                calibrate_run(runs["dynadepth"], bags["val"])
+            else:  # the sensor reference needs a speed sensor; imu models keep their learned covariance
+                print("recipe: no covariance calibration without a GNSS speed reference (velocity_source imu)")
         if args.stage in ("all", "ship"):
             from dynadepth_core.training.ship import MODELS_DIR, ship_run
 
