@@ -91,3 +91,25 @@ def vg_loss(v: torch.Tensor, g: torch.Tensor, speed: torch.Tensor | None) -> tor
         if bool(ok.any()):
             loss = loss + (v[ok].norm(dim=1) - speed[ok].to(v.dtype)).abs().mean()
     return loss
+
+
+def total_loss(
+    terms: dict[str, torch.Tensor], weights: LossWeights, imu_photo: bool = True, consistency: bool = True,
+    vg: bool = True,
+) -> torch.Tensor:
+    """The paper's total loss, ``L_vis + l1 L_s + l2 L_IMU + l3 L_cons + l4 L_vg`` (Sec. 4.1).
+
+    ``terms``: scalar tensors ``vis``, ``smooth``, ``imu``, ``cons``, ``vg`` (averaged over the
+    decoder scales); the switches drop a term (paper Table 3 ablations).
+    """
+    missing = [k for k in ("vis", "smooth") if k not in terms]
+    if missing:
+        raise LossError(f"total_loss needs the terms {missing}")
+    total = terms["vis"] + weights.smoothness * terms["smooth"]
+    if imu_photo:
+        total = total + weights.imu_photo * terms["imu"]
+    if consistency:
+        total = total + weights.consistency * terms["cons"]
+    if vg:
+        total = total + weights.vg * terms["vg"]
+    return total

@@ -32,7 +32,14 @@ from dynadepth_core.geometry.warp import inverse_warp
 from dynadepth_core.imu.motion import camera_centric_motion
 from dynadepth_core.imu.preintegration import Preintegration
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
-from dynadepth_core.losses import LossWeights, consistency_term, edge_aware_smoothness, photometric_term, vg_loss
+from dynadepth_core.losses import (
+    LossWeights,
+    consistency_term,
+    edge_aware_smoothness,
+    photometric_term,
+    total_loss,
+    vg_loss,
+)
 from dynadepth_core.losses.photometric import photometric_error
 from dynadepth_core.nets.model import DynaDepthModel
 from dynadepth_core.nets.pose_net import PoseOutput
@@ -306,18 +313,14 @@ def compute_losses(
         terms["smooth"] = terms["smooth"] + edge_aware_smoothness(disp, img_s) / (2**s)
     n = float(len(out.disps))
     terms = {k: v / n for k, v in terms.items()}
-    total = terms["vis"] + w8.smoothness * terms["smooth"]
-    if opts.imu_photo:
-        total = total + w8.imu_photo * terms["imu"]
-    if opts.consistency:
-        total = total + w8.consistency * terms["cons"]
     terms["vg"] = zero
-    if opts.vg and out.vg_prev is not None and out.vg_next is not None and opts.needs_vg_nets:
+    use_vg = opts.vg and out.vg_prev is not None and out.vg_next is not None and opts.needs_vg_nets
+    if use_vg and out.vg_prev is not None and out.vg_next is not None:
         speed = batch.get("gnss_speed")
         sp_prev = speed[:, 0].float() if speed is not None else None
         sp_next = speed[:, 1].float() if speed is not None else None
         terms["vg"] = 0.5 * (vg_loss(*out.vg_prev, sp_prev) + vg_loss(*out.vg_next, sp_next))
-        total = total + w8.vg * terms["vg"]
+    total = total_loss(terms, w8, opts.imu_photo, opts.consistency, use_vg)
 
     logs = {f"loss_{k}": float(v.detach()) for k, v in terms.items()}
     logs["loss"] = float(total.detach())
