@@ -12,6 +12,8 @@ model:
   rot_var_center: 1.0e-4  # [rad^2] pose-net rotation variance at zero output (bounds x 10^(+-range))
   trans_var_center: 1.0e-2  # [m^2] pose-net translation variance at zero output
   var_log10_range: 2.0    # variance bounds: center x 10^(+-range)
+  pose_trans_gain: 10.0   # the same gains as the DynaDepth model (x the 0.01-scaled translation head; at 1 the
+                          # tiny initial translation drove the depth to the 0.1 m bound: collapsed)
 
 data:
   time_offset_ns: null    # camera-IMU clock offset t_imu = t_cam + offset [ns]; null = the rig's
