@@ -13,6 +13,7 @@ inside. (The original DynaDepth dropped intervals with fewer than 11 samples or 
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -310,3 +311,19 @@ def check_intervals(
             check.detail = f"{n_inside + 2} with ends > max_imu_samples={max_samples}: raise max_imu_samples"
         out.append(check)
     return out
+
+
+def count_rejected_intervals(frame_stamps: list[int], imu_stamps: np.ndarray, max_gap_s: float) -> tuple[int, int]:
+    """(intervals, rejected) of a converter's frames: an interval is rejected when its IMU coverage
+    has a gap > ``max_gap_s`` or the IMU stream does not reach both ends (the kitti2bag/euroc2bag summary)."""
+    rejected = 0
+    for a, b in itertools.pairwise(frame_stamps):
+        lo = np.searchsorted(imu_stamps, a, side="right") - 1
+        hi = np.searchsorted(imu_stamps, b, side="left")
+        if lo < 0 or hi >= imu_stamps.size:
+            rejected += 1
+            continue
+        gaps = np.diff(imu_stamps[lo : hi + 1]) * 1e-9
+        if gaps.size == 0 or gaps.max() > max_gap_s:
+            rejected += 1
+    return max(len(frame_stamps) - 1, 0), rejected

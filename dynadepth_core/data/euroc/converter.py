@@ -24,7 +24,6 @@ final name only when complete (:class:`~dynadepth_core.data.bag_writer.BagWriter
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import logging
 import math
 import time
@@ -36,6 +35,7 @@ import cv2
 import numpy as np
 import torch
 
+from dynadepth_core.data.bag_index import count_rejected_intervals
 from dynadepth_core.data.bag_writer import (
     CAMERA_INFO,
     IMAGE,
@@ -263,21 +263,6 @@ def _write_ground_truth(bag: BagWriter, gt_dir: Path, summary: EurocSummary, dis
             twist_cov=twist_cov, typestore=ts))
     summary.gt_poses = int(stamps.size)
     return stamps
-
-
-def count_rejected_intervals(frame_stamps: list[int], imu_stamps: np.ndarray, max_gap_s: float) -> tuple[int, int]:
-    """(intervals, rejected): an interval is rejected when its IMU coverage has a gap > ``max_gap_s``."""
-    rejected = 0
-    for a, b in itertools.pairwise(frame_stamps):
-        lo = np.searchsorted(imu_stamps, a, side="right") - 1
-        hi = np.searchsorted(imu_stamps, b, side="left")
-        if lo < 0 or hi >= imu_stamps.size:
-            rejected += 1
-            continue
-        gaps = np.diff(imu_stamps[lo : hi + 1]) * 1e-9
-        if gaps.size == 0 or gaps.max() > max_gap_s:
-            rejected += 1
-    return max(len(frame_stamps) - 1, 0), rejected
 
 
 def convert_asl(opts: EurocOptions) -> EurocSummary:

@@ -26,7 +26,6 @@ its final name only when complete (:class:`~dynadepth_core.data.bag_writer.BagWr
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import logging
 import math
 import time
@@ -38,6 +37,7 @@ import cv2
 import numpy as np
 import torch
 
+from dynadepth_core.data.bag_index import count_rejected_intervals
 from dynadepth_core.data.bag_writer import (
     CAMERA_INFO,
     IMAGE,
@@ -271,21 +271,6 @@ def _write_oxts(bag: BagWriter, stamps: np.ndarray, rec: np.ndarray, rate_hz: fl
                   gnss_velocity_msg(s, DEFAULT_FRAMES.enu, v_enu[i], np.full(3, gnss_var[i])))
 
 
-def _count_rejected(frame_stamps: list[int], imu_stamps: np.ndarray) -> tuple[int, int]:
-    """(intervals, rejected): an interval is rejected when its IMU coverage has a gap > MAX_IMU_GAP_S."""
-    rejected = 0
-    for a, b in itertools.pairwise(frame_stamps):
-        lo = np.searchsorted(imu_stamps, a, side="right") - 1
-        hi = np.searchsorted(imu_stamps, b, side="left")
-        if lo < 0 or hi >= imu_stamps.size:
-            rejected += 1
-            continue
-        gaps = np.diff(imu_stamps[lo : hi + 1]) * 1e-9
-        if gaps.size == 0 or gaps.max() > MAX_IMU_GAP_S:
-            rejected += 1
-    return max(len(frame_stamps) - 1, 0), rejected
-
-
 def convert_drive(opts: ConvertOptions) -> ConversionSummary:
     """Convert one drive; returns the summary. Raises :class:`KittiError` on unusable input."""
     started = time.monotonic()
@@ -306,7 +291,7 @@ def convert_drive(opts: ConvertOptions) -> ConversionSummary:
         _write_oxts(bag, oxts_t, oxts_v, summary.imu_rate_hz)
         summary.imu_samples = int(oxts_t.size)
         _write_images(bag, opts, calib, frames, summary)
-    summary.intervals, summary.rejected_intervals = _count_rejected([s for _, s in ref], oxts_t)
+    summary.intervals, summary.rejected_intervals = count_rejected_intervals([s for _, s in ref], oxts_t, MAX_IMU_GAP_S)
     if summary.intervals and summary.rejected_intervals == summary.intervals:
         _warn(summary, "every frame interval has IMU gaps: training on this bag will have no IMU terms")
     summary.bytes_written = sum(p.stat().st_size for p in Path(opts.out_dir).rglob("*") if p.is_file())
