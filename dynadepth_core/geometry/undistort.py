@@ -86,7 +86,7 @@ def calibration_from_arrays(
                              str(distortion_model or "plumb_bob"), d, p_arr)
 
 
-def _scale_rows(M: np.ndarray, sx: float, sy: float) -> np.ndarray:
+def scale_intrinsic_rows(M: np.ndarray, sx: float, sy: float) -> np.ndarray:
     """Scale the first two rows of K (3, 3) or P (3, 4) for a resized image (pixel-centre convention)."""
     out = np.asarray(M, dtype=np.float64).copy()
     out[0, :] *= sx
@@ -103,8 +103,8 @@ def scaled_to_image(calib: CameraCalibration, image_wh: tuple[int, int]) -> Came
     if w <= 0 or h <= 0 or (w, h) == tuple(image_wh):
         return CameraCalibration(calib.K, int(image_wh[0]), int(image_wh[1]), calib.distortion_model, calib.D, calib.P)
     sx, sy = image_wh[0] / w, image_wh[1] / h
-    P = None if calib.P is None else _scale_rows(calib.P, sx, sy)
-    return CameraCalibration(_scale_rows(calib.K, sx, sy), int(image_wh[0]), int(image_wh[1]),
+    P = None if calib.P is None else scale_intrinsic_rows(calib.P, sx, sy)
+    return CameraCalibration(scale_intrinsic_rows(calib.K, sx, sy), int(image_wh[0]), int(image_wh[1]),
                              calib.distortion_model, calib.D, P)
 
 

@@ -60,6 +60,7 @@ from dynadepth_core.data.kitti.timestamps import read_timestamps
 from dynadepth_core.data.kitti.velodyne import POINT_CLOUD2, point_cloud2_msg, read_scan
 from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS
 from dynadepth_core.geometry.so3 import matrix_to_quat
+from dynadepth_core.geometry.undistort import scale_intrinsic_rows
 from dynadepth_core.imu.types import ImuNoise
 from dynadepth_core.progress import progress_bar
 
@@ -317,21 +318,11 @@ def intrinsics_for_image(
             f"(aspect {width / height:.3f} vs {cal.width / cal.height:.3f}): cropped images cannot use this "
             "calibration; convert the original rectified images or fix calib_cam_to_cam.txt"
         )
-    K = scale_intrinsics(cal.K, sx, sy)
-    P = scale_intrinsics(cal.P_rect, sx, sy)
+    K = scale_intrinsic_rows(cal.K, sx, sy)
+    P = scale_intrinsic_rows(cal.P_rect, sx, sy)
     _warn(summary, f"image_{cal.name}: PNGs are {width}x{height}, S_rect_{cal.name} is {cal.width}x{cal.height}: "
                    f"K and P scaled by {sx:.4f} x {sy:.4f} (fx {cal.K[0, 0]:.1f} -> {K[0, 0]:.1f} px)")
     return K, P
-
-
-def scale_intrinsics(M: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """K (3, 3) or P (3, 4) for the image resized by (sx, sy): rows scaled, principal point by pixel centres."""
-    out = np.asarray(M, dtype=np.float64).copy()
-    out[0, :] *= sx
-    out[1, :] *= sy
-    out[0, 2] += 0.5 * sx - 0.5
-    out[1, 2] += 0.5 * sy - 0.5
-    return out
 
 
 def _write_images(
