@@ -340,15 +340,7 @@ class Renderer:
     ) -> dict[int, torch.Tensor]:
         """(S, N) visibility of every primitive in every strip's azimuth wedge (from its corner rays,
         at the pixel *edges* so that supersamples are covered; azimuth is monotonic along lines)."""
-        c0 = torch.arange(self.n_strips, dtype=torch.float64) * self.strip - 0.5
-        c1 = torch.clamp(c0 + self.strip, max=self.width - 0.5)
-        xs = torch.stack((c0, c0, c1, c1), 1)
-        ys = torch.tensor([-0.5, self.height - 0.5, -0.5, self.height - 0.5], dtype=torch.float64).expand_as(xs)
-        corners_c = torch.stack(((xs - self.cx) / self.fx, (ys - self.cy) / self.fy, torch.ones_like(xs)), -1)
-        corners = corners_c.to(torch.float32) @ R_wc.T  # (S, 4, 3)
-        ch, sh = float(np.cos(heading)), float(np.sin(heading))
-        az = torch.atan2(-corners[..., 0] * sh + corners[..., 1] * ch, corners[..., 0] * ch + corners[..., 1] * sh)
-        az_lo, az_hi = az.amin(1) - 1e-4, az.amax(1) + 1e-4
+        az_lo, az_hi = self._wedges(R_wc, heading)
         return {
             k: _wedge_cull(_xy_aabb(k, p.geom), o, heading, az_lo, az_hi, self.max_dist)
             for k, p in prims.items()
