@@ -37,6 +37,7 @@ from dynadepth_core.data.synthetic.trajectory import (
     IMU_HEIGHT_M,
     Sinusoids,
     _euler_body_rate,
+    body_oscillations,
     euler_zyx_to_matrix,
 )
 from dynadepth_core.data.synthetic.world import (
@@ -166,15 +167,7 @@ class RouteTrajectory:
             turns.append(Turn(t0, float(dur), 1.0 if rng.random() < 0.5 else -1.0, u_t, brake))
             t = t0 + dur + brake + float(rng.uniform(1.0, 6.0))
         self.turns = tuple(turns)
-        self.heave = Sinusoids(
-            rng.uniform(0.004, 0.01, 2), 2 * np.pi / rng.uniform(0.6, 1.6, 2), rng.uniform(0, 6.3, 2)
-        )
-        self.pitch_osc = Sinusoids(
-            np.deg2rad(rng.uniform(0.15, 0.35, 2)), 2 * np.pi / rng.uniform(0.7, 2.0, 2), rng.uniform(0, 6.3, 2)
-        )
-        self.roll_osc = Sinusoids(
-            np.deg2rad(rng.uniform(0.1, 0.3, 2)), 2 * np.pi / rng.uniform(0.8, 2.5, 2), rng.uniform(0, 6.3, 2)
-        )
+        self.heave, self.pitch_osc, self.roll_osc = body_oscillations(rng)
         self.dive_rad_per_mps2 = float(np.deg2rad(0.25))
         self.lean_rad_per_mps2 = float(np.deg2rad(rng.uniform(0.4, 0.8)))
 

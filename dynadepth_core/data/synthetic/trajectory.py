@@ -42,6 +42,17 @@ class Sinusoids:
         return (self.amp * self.freq**order * trig(arg)).sum(-1)
 
 
+def body_oscillations(rng: np.random.Generator) -> tuple[Sinusoids, Sinusoids, Sinusoids]:
+    """``(heave [m], pitch [rad], roll [rad])`` suspension oscillations of a car body, two sinusoids each
+    (periods 0.6-2.5 s). Draws 18 numbers from ``rng`` in a fixed order (seeded worlds depend on it)."""
+    heave = Sinusoids(rng.uniform(0.004, 0.01, 2), 2 * np.pi / rng.uniform(0.6, 1.6, 2), rng.uniform(0, 6.3, 2))
+    pitch = Sinusoids(
+        np.deg2rad(rng.uniform(0.15, 0.35, 2)), 2 * np.pi / rng.uniform(0.7, 2.0, 2), rng.uniform(0, 6.3, 2)
+    )
+    roll = Sinusoids(np.deg2rad(rng.uniform(0.1, 0.3, 2)), 2 * np.pi / rng.uniform(0.8, 2.5, 2), rng.uniform(0, 6.3, 2))
+    return heave, pitch, roll
+
+
 def _euler_body_rate(
     yaw_d: np.ndarray, pitch: np.ndarray, pitch_d: np.ndarray, roll: np.ndarray, roll_d: np.ndarray
 ) -> np.ndarray:
@@ -101,15 +112,7 @@ class VehicleTrajectory:
         a *= min(1.0, max_lateral_m / a.sum())
         self.lane_y = lane_y
         self.lateral = Sinusoids(a, k, rng.uniform(0, 2 * np.pi, 2))
-        self.heave = Sinusoids(
-            rng.uniform(0.004, 0.01, 2), 2 * np.pi / rng.uniform(0.6, 1.6, 2), rng.uniform(0, 6.3, 2)
-        )
-        self.pitch_osc = Sinusoids(
-            np.deg2rad(rng.uniform(0.15, 0.35, 2)), 2 * np.pi / rng.uniform(0.7, 2.0, 2), rng.uniform(0, 6.3, 2)
-        )
-        self.roll_osc = Sinusoids(
-            np.deg2rad(rng.uniform(0.1, 0.3, 2)), 2 * np.pi / rng.uniform(0.8, 2.5, 2), rng.uniform(0, 6.3, 2)
-        )
+        self.heave, self.pitch_osc, self.roll_osc = body_oscillations(rng)
         self.dive_rad_per_mps2 = float(np.deg2rad(0.25))  # nose dips ~0.25 deg per m/s^2 of braking
         # Keep |yaw rate| <= max_yaw_rate by scaling the meander amplitude (yaw rate is ~linear in it).
         t = np.linspace(0.0, duration_s, max(200, int(duration_s * 200)))
