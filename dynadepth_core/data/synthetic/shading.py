@@ -218,14 +218,19 @@ class Shader:
     def _sky(self, d: torch.Tensor) -> torch.Tensor:
         if self.look is not None:
             return self._sky_city(d)
+        base, cover = self._sky_and_clouds(d, self.scene.style.cloudiness)
+        return torch.lerp(base, torch.tensor([0.95, 0.95, 0.96]).expand_as(base), (0.85 * cover)[:, None])
+
+    def _sky_and_clouds(self, d: torch.Tensor, cloudiness: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """Horizon-to-zenith gradient (R, 3) and cloud cover (R,) in [0, 1] along ray directions d (R, 3)."""
         dh = d / d.norm(dim=1, keepdim=True)
         elev = dh[:, 2].clamp(min=0.0)
         base = torch.lerp(self.horizon.expand(d.shape[0], 3), self.zenith.expand(d.shape[0], 3), (elev.sqrt())[:, None])
         k = 1.0 / (dh[:, 2].clamp(min=0.02) + 0.12)
         cu, cv = dh[:, 0] * k * 6.0, dh[:, 1] * k * 6.0
         cloud = self.noise.fbm(cu, cv, 4.0, 4, torch.full_like(cu, 0.05))
-        cover = ((cloud + 0.35 - 0.6 * (1 - self.scene.style.cloudiness)) * 2.5).clamp(0.0, 1.0)
-        return torch.lerp(base, torch.tensor([0.95, 0.95, 0.96]).expand_as(base), (0.85 * cover)[:, None])
+        cover = ((cloud + 0.35 - 0.6 * (1 - cloudiness)) * 2.5).clamp(0.0, 1.0)
+        return base, cover
 
     def _road(
         self, p: torch.Tensor, n: torch.Tensor, fp: torch.Tensor, c: torch.Tensor, q: torch.Tensor
@@ -425,14 +430,7 @@ class Shader:
 
     # ------------------------------------------------------------------ randomized-world materials
     def _sky_city(self, d: torch.Tensor) -> torch.Tensor:
-        lk = self.look
-        dh = d / d.norm(dim=1, keepdim=True)
-        elev = dh[:, 2].clamp(min=0.0)
-        base = torch.lerp(self.horizon.expand(d.shape[0], 3), self.zenith.expand(d.shape[0], 3), (elev.sqrt())[:, None])
-        k = 1.0 / (dh[:, 2].clamp(min=0.02) + 0.12)
-        cu, cv = dh[:, 0] * k * 6.0, dh[:, 1] * k * 6.0
-        cloud = self.noise.fbm(cu, cv, 4.0, 4, torch.full_like(cu, 0.05))
-        cover = ((cloud + 0.35 - 0.6 * (1 - lk.cloudiness)) * 2.5).clamp(0.0, 1.0)
+        base, cover = self._sky_and_clouds(d, self.look.cloudiness)
         return torch.lerp(base, self.cloud_rgb.expand_as(base), (0.9 * cover)[:, None])
 
     def _ground_city(
