@@ -10,7 +10,11 @@ from dynadepth_core.conventions import GRAVITY_M_S2
 from dynadepth_core.data.synthetic.trajectory import VehicleTrajectory
 from dynadepth_core.imu.motion import camera_centric_motion
 from dynadepth_core.imu.preintegration import preintegrate
-from tests.core.data.synthetic.conftest import camera_pose, small_drive
+from tests.core.data.synthetic.conftest import (
+    assert_derivatives_exact,
+    camera_pose,
+    small_drive,
+)
 
 
 def _rot_err_deg(R: np.ndarray) -> float:
@@ -53,14 +57,8 @@ def test_trajectory_is_kitti_like_and_derivatives_are_exact() -> None:
     accel_fwd = np.einsum("nji,nj->ni", st.R_wb, st.a_w)[:, 0]
     assert accel_fwd.min() < -0.3 and accel_fwd.max() > 0.3  # accelerates and brakes
     assert np.abs(st.p_wb[:, 1] + 2.0).max() <= 1.2 + 1e-9
-    dt = t[1] - t[0]
     # Central differences of position/velocity/attitude match the analytic derivatives.
-    np.testing.assert_allclose(np.gradient(st.p_wb, dt, axis=0)[1:-1], st.v_w[1:-1], atol=1e-5)
-    np.testing.assert_allclose(np.gradient(st.v_w, dt, axis=0)[1:-1], st.a_w[1:-1], atol=1e-4)
-    dR = np.gradient(st.R_wb, dt, axis=0)
-    W = np.einsum("nji,njk->nik", st.R_wb, dR)
-    omega_fd = np.stack((W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]), 1)
-    np.testing.assert_allclose(omega_fd[1:-1], st.omega_b[1:-1], atol=1e-5)
+    assert_derivatives_exact(st, t[1] - t[0], atol_v=1e-5, atol_a=1e-4, atol_omega=1e-5)
     # Camera ~1.65 m above the road.
     drive = small_drive(frames=3)
     assert camera_pose(drive, 0.0)[2, 3] == pytest.approx(1.65, abs=0.05)

@@ -5,16 +5,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
-from dynadepth_core.conventions import GRAVITY_M_S2
 from dynadepth_core.data.synthetic.city import LAT_ACC_MAX, YAW_RATE_MAX, RouteTrajectory
 from dynadepth_core.data.synthetic.errors import SynthError
 from dynadepth_core.data.synthetic.randomize import heldout_settings, sample_world
 from dynadepth_core.data.synthetic.sensor import jpeg_roundtrip
-from dynadepth_core.imu.motion import camera_centric_motion
-from dynadepth_core.imu.preintegration import preintegrate
-from tests.core.data.synthetic.conftest import camera_pose, small_drive
+from tests.core.data.synthetic.conftest import (
+    assert_derivatives_exact,
+    assert_imu_reproduces_gt_relative_pose,
+    camera_pose,
+    gt_photometric_warp,
+    small_drive,
+)
 
 
 def test_randomized_never_draws_a_heldout_setting_and_heldout_uses_all() -> None:
@@ -71,32 +73,12 @@ def test_route_turns_have_documented_yaw_rates_and_lateral_accelerations() -> No
 def test_route_derivatives_are_exact() -> None:
     tr = RouteTrajectory(4, 20.0, lane_y=-1.5)
     t = np.linspace(0.0, 20.0, 20001)
-    st = tr.state(t)
-    dt = t[1] - t[0]
-    np.testing.assert_allclose(np.gradient(st.p_wb, dt, axis=0)[1:-1], st.v_w[1:-1], atol=1e-5)
-    np.testing.assert_allclose(np.gradient(st.v_w, dt, axis=0)[1:-1], st.a_w[1:-1], atol=2e-4)
-    dR = np.gradient(st.R_wb, dt, axis=0)
-    W = np.einsum("nji,njk->nik", st.R_wb, dR)
-    omega_fd = np.stack((W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]), 1)
-    np.testing.assert_allclose(omega_fd[1:-1], st.omega_b[1:-1], atol=2e-5)
+    assert_derivatives_exact(tr.state(t), t[1] - t[0], atol_v=1e-5, atol_a=2e-4, atol_omega=2e-5)
 
 
 @pytest.mark.parametrize("world", ["randomized", "heldout"])
 def test_preintegrated_imu_reproduces_gt_relative_pose(world: str) -> None:
-    drive = small_drive(frames=8, seed=2, world=world)
-    imu = drive.imu()
-    stamps, times = drive.frame_times()
-    T_cb = torch.from_numpy(drive.cfg.rig.T_cb())
-    g_w = np.array([0.0, 0.0, GRAVITY_M_S2])
-    for k in range(len(stamps) - 1):
-        pre = preintegrate(
-            imu.stamps_ns, torch.from_numpy(imu.gyro), torch.from_numpy(imu.accel), int(stamps[k]), int(stamps[k + 1])
-        )
-        st = drive.trajectory.state(np.array([times[k]]))
-        R_cw = drive.cfg.rig.T_cb()[:3, :3] @ st.R_wb[0].T
-        T = camera_centric_motion(pre, T_cb, torch.from_numpy(R_cw @ st.v_w[0]), torch.from_numpy(R_cw @ g_w)).numpy()
-        T_gt = np.linalg.inv(camera_pose(drive, times[k])) @ camera_pose(drive, times[k + 1])
-        assert np.linalg.norm(T[:3, 3] - T_gt[:3, 3]) < 1e-3
+    assert_imu_reproduces_gt_relative_pose(small_drive(frames=8, seed=2, world=world), max_err_m=1e-3)
 
 
 def test_same_seed_is_identical_families_and_seeds_differ() -> None:
@@ -149,31 +131,7 @@ def test_bad_world_and_motion_are_refused() -> None:
 def test_photometric_warp_holds_with_shadows_and_the_camera_model(world: str, motion: str, seed: int) -> None:
     """Warping frame k+1 into k with GT depth and pose reproduces frame k (static shadows,
     view-independent shading; what is left is the camera noise, JPEG and vignetting)."""
-    from dynadepth_core.geometry.warp import inverse_warp
-
     drive = small_drive(frames=3, width=320, height=96, seed=seed, world=world, motion=motion)
-    stamps, times = drive.frame_times()
-    f0 = drive.render_frame(0, int(stamps[0]), float(times[0]))
-    f1 = drive.render_frame(1, int(stamps[1]), float(times[1]))
-    T_ck1_ck = torch.from_numpy(np.linalg.inv(camera_pose(drive, times[1])) @ camera_pose(drive, times[0]))
-    T_ck1_ck = T_ck1_ck.float()[None]
-    K = torch.from_numpy(drive.K).float()[None]
-    img0 = torch.from_numpy(f0.rgb).permute(2, 0, 1)[None].float() / 255.0
-    img1 = torch.from_numpy(f1.rgb).permute(2, 0, 1)[None].float() / 255.0
-    d0 = torch.from_numpy(np.nan_to_num(f0.depth, nan=0.0))[None, None]
-    d1 = torch.from_numpy(np.nan_to_num(f1.depth, nan=0.0))[None, None]
-    warped, valid = inverse_warp(img1, d0, T_ck1_ck, K)
-    warped_d1, _ = inverse_warp(d1, d0, T_ck1_ck, K, padding_mode="zeros")
-    ys, xs = torch.meshgrid(torch.arange(96.0), torch.arange(320.0), indexing="ij")
-    pts = torch.stack((xs, ys, torch.ones_like(xs)), 0).reshape(3, -1)
-    X0 = torch.linalg.inv(K[0]) @ pts * d0.reshape(1, -1)
-    z1 = (T_ck1_ck[0, :3, :3] @ X0 + T_ck1_ck[0, :3, 3:])[2].reshape(1, 1, 96, 320)
-    mask = (valid > 0) & (d0 > 0) & ((warped_d1 - z1).abs() < 0.03 * z1)
-    assert mask.float().mean() > 0.3
-    l1 = (warped - img0).abs().mean(1, keepdim=True)[mask].mean().item()
-    T_bad = T_ck1_ck.clone()
-    T_bad[0, 2, 3] += 0.5
-    bad, valid_bad = inverse_warp(img1, d0, T_bad, K)
-    m2 = mask & (valid_bad > 0)
-    l1_bad = (bad - img0).abs().mean(1, keepdim=True)[m2].mean().item()
-    assert l1 < 0.04 and l1_bad > 1.5 * l1, (l1, l1_bad)
+    w = gt_photometric_warp(drive, dz_bad_m=0.5)
+    assert w.mask_fraction > 0.3
+    assert w.l1 < 0.04 and w.l1_bad > 1.5 * w.l1, (w.l1, w.l1_bad)

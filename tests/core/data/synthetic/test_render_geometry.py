@@ -8,41 +8,15 @@ import torch
 
 from dynadepth_core.data.synthetic.renderer import Renderer
 from dynadepth_core.data.synthetic.world import generate_scene
-from dynadepth_core.geometry.warp import inverse_warp
-from tests.core.data.synthetic.conftest import camera_pose, small_drive
+from tests.core.data.synthetic.conftest import camera_pose, gt_photometric_warp, small_drive
 
 
 def test_warping_frame_k1_into_k_with_gt_depth_and_pose_reproduces_frame_k() -> None:
-    drive = small_drive(frames=3, width=320, height=96, seed=5)
-    stamps, times = drive.frame_times()
-    f0 = drive.render_frame(0, int(stamps[0]), float(times[0]))
-    f1 = drive.render_frame(1, int(stamps[1]), float(times[1]))
-    T_ck_ck1 = np.linalg.inv(camera_pose(drive, times[0])) @ camera_pose(drive, times[1])
-    T_ck1_ck = torch.from_numpy(np.linalg.inv(T_ck_ck1)).float()[None]
-    K = torch.from_numpy(drive.K).float()[None]
-    img0 = torch.from_numpy(f0.rgb).permute(2, 0, 1)[None].float() / 255.0
-    img1 = torch.from_numpy(f1.rgb).permute(2, 0, 1)[None].float() / 255.0
-    d0 = torch.from_numpy(np.nan_to_num(f0.depth, nan=0.0))[None, None]
-    d1 = torch.from_numpy(np.nan_to_num(f1.depth, nan=0.0))[None, None]
-    warped, valid = inverse_warp(img1, d0, T_ck1_ck, K)
-    # Occlusion check: the warped depth of frame k+1 at the projection must equal the point's depth in k+1.
-    warped_d1, _ = inverse_warp(d1, d0, T_ck1_ck, K, padding_mode="zeros")
-    ys, xs = torch.meshgrid(torch.arange(96.0), torch.arange(320.0), indexing="ij")
-    pts = torch.stack((xs, ys, torch.ones_like(xs)), 0).reshape(3, -1)
-    X0 = torch.linalg.inv(K[0]) @ pts * d0.reshape(1, -1)
-    z1 = (T_ck1_ck[0, :3, :3] @ X0 + T_ck1_ck[0, :3, 3:])[2].reshape(1, 1, 96, 320)
-    visible = (warped_d1 - z1).abs() < 0.03 * z1
-    mask = (valid > 0) & (d0 > 0) & visible
-    assert mask.float().mean() > 0.5
-    l1 = (warped - img0).abs().mean(1, keepdim=True)[mask].mean().item()
-    assert 0.0 <= img0.min() and img0.max() <= 1.0
-    assert l1 < 0.03
+    w = gt_photometric_warp(small_drive(frames=3, width=320, height=96, seed=5), dz_bad_m=1.0)
+    assert w.mask_fraction > 0.5
+    assert w.l1 < 0.03
     # A wrong motion (1 m too short) is much worse: the test can fail.
-    T_bad = T_ck1_ck.clone()
-    T_bad[0, 2, 3] += 1.0
-    bad, valid_bad = inverse_warp(img1, d0, T_bad, K)
-    m2 = mask & (valid_bad > 0)
-    assert (bad - img0).abs().mean(1, keepdim=True)[m2].mean().item() > 2 * l1
+    assert w.l1_bad > 2 * w.l1
 
 
 def test_road_depth_matches_the_ground_plane_and_nothing_lies_below_it() -> None:
