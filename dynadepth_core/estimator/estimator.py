@@ -37,12 +37,12 @@ from dynadepth_core.estimator.odometry import (
     OdometryChain,
     gravity_aligned_rotation,
     relative_to_body,
-    transform_inverse_np,
     twist_from_relative,
 )
 from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, EstimatorStats
 from dynadepth_core.estimator.vi_init import AlignmentWindow, InitOutcome
 from dynadepth_core.geometry.so3 import so3_exp
+from dynadepth_core.geometry.so3_np import transform_inverse as transform_inverse_np
 from dynadepth_core.geometry.undistort import CameraCalibration
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD

@@ -22,12 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from dynadepth_core.conventions import GRAVITY_M_S2
-from dynadepth_core.geometry import so3_np
-
-# One numpy SO(3)/SE(3) set (geometry.so3_np); the old names stay as aliases for callers.
-skew_np = so3_np.skew
-so3_log_np = so3_np.so3_log
-transform_inverse_np = so3_np.transform_inverse
+from dynadepth_core.geometry.so3_np import skew, so3_log, transform_inverse
 
 
 def relative_to_body(T_ck_ck1: np.ndarray, cov_ck_ck1: np.ndarray, T_cb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -36,12 +31,12 @@ def relative_to_body(T_ck_ck1: np.ndarray, cov_ck_ck1: np.ndarray, T_cb: np.ndar
     ``R_b = R_bc R_c R_cb`` so ``dtheta_b = R_bc dtheta_c``; ``p_b = R_bc (R_c p_cb + p_c) + p_bc`` so
     ``dp_b = -R_bc R_c [p_cb]x dtheta_c + R_bc dp_c``.
     """
-    T_bc = transform_inverse_np(T_cb)
+    T_bc = transform_inverse(T_cb)
     T_bk_bk1 = T_bc @ T_ck_ck1 @ T_cb
     R_bc = T_bc[:3, :3]
     J = np.zeros((6, 6))
     J[:3, :3] = R_bc
-    J[3:, :3] = -R_bc @ T_ck_ck1[:3, :3] @ skew_np(T_cb[:3, 3])
+    J[3:, :3] = -R_bc @ T_ck_ck1[:3, :3] @ skew(T_cb[:3, 3])
     J[3:, 3:] = R_bc
     return T_bk_bk1, J @ cov_ck_ck1 @ J.T
 
@@ -61,7 +56,7 @@ def gravity_aligned_rotation(g_b: np.ndarray) -> np.ndarray:
     s, c = np.linalg.norm(axis), float(u @ ez)
     if s < 1e-12:
         return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    K = skew_np(axis / s)
+    K = skew(axis / s)
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
@@ -87,7 +82,7 @@ class OdometryChain:
         R_ok = self.T_odom_base[:3, :3]
         T_new = self.T_odom_base @ T_bk_bk1
         J_prev = np.eye(6)
-        J_prev[3:, :3] = -skew_np(R_ok @ T_bk_bk1[:3, 3])
+        J_prev[3:, :3] = -skew(R_ok @ T_bk_bk1[:3, 3])
         J_rel = np.zeros((6, 6))
         J_rel[:3, :3] = T_new[:3, :3]
         J_rel[3:, 3:] = R_ok
@@ -108,7 +103,7 @@ def twist_from_relative(T_bk_bk1: np.ndarray, cov_bk_bk1: np.ndarray, dt_s: floa
     R_b^T)/dt`` (the rotation-vs-log Jacobian is ~I at frame rate).
     """
     R_b = T_bk_bk1[:3, :3]
-    twist = np.concatenate([so3_log_np(R_b), R_b.T @ T_bk_bk1[:3, 3]]) / dt_s
+    twist = np.concatenate([so3_log(R_b), R_b.T @ T_bk_bk1[:3, 3]]) / dt_s
     J = np.zeros((6, 6))
     J[:3, :3] = np.eye(3) / dt_s
     J[3:, 3:] = R_b.T / dt_s

@@ -9,23 +9,15 @@ from dynadepth_core.estimator.odometry import (
     OdometryChain,
     gravity_aligned_rotation,
     relative_to_body,
-    so3_log_np,
     twist_from_relative,
 )
+from dynadepth_core.geometry.so3_np import so3_exp, so3_log
 from tests.core.estimator.sim import T_CB, inv
-
-
-def exp_np(phi: np.ndarray) -> np.ndarray:
-    th = np.linalg.norm(phi)
-    K = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * K @ K
 
 
 def make(phi: np.ndarray, p: np.ndarray) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = exp_np(phi), p
+    T[:3, :3], T[:3, 3] = so3_exp(phi), p
     return T
 
 
@@ -41,10 +33,10 @@ def test_relative_to_body_is_conjugation_with_consistent_cov() -> None:
     for _ in range(4000):
         d = L @ rng.standard_normal(6)
         Tp = T_c.copy()
-        Tp[:3, :3] = T_c[:3, :3] @ exp_np(d[:3])
+        Tp[:3, :3] = T_c[:3, :3] @ so3_exp(d[:3])
         Tp[:3, 3] += d[3:]
         Tb = inv(T_CB) @ Tp @ T_CB
-        errs.append(np.concatenate([so3_log_np(T_b[:3, :3].T @ Tb[:3, :3]), Tb[:3, 3] - T_b[:3, 3]]))
+        errs.append(np.concatenate([so3_log(T_b[:3, :3].T @ Tb[:3, :3]), Tb[:3, 3] - T_b[:3, 3]]))
     emp = np.cov(np.array(errs).T)
     np.testing.assert_allclose(emp, cov_b, atol=0.08 * np.abs(cov_b).max())
 
@@ -52,7 +44,7 @@ def test_relative_to_body_is_conjugation_with_consistent_cov() -> None:
 def test_compounding_matches_monte_carlo() -> None:
     rng = np.random.default_rng(1)
     chain = OdometryChain(initial_cov=0.0)
-    chain.start(exp_np(np.array([0.0, 0.0, 0.7])))
+    chain.start(so3_exp(np.array([0.0, 0.0, 0.7])))
     chain.cov_pose = np.diag([1e-3, 1e-3, 2e-3, 1e-2, 1e-2, 1e-2])  # a pose with uncertainty
     T0, P0 = chain.T_odom_base.copy(), chain.cov_pose.copy()
     T_rel = make(np.array([0.02, 0.01, 0.1]), np.array([1.0, 0.2, 0.05]))
@@ -64,20 +56,20 @@ def test_compounding_matches_monte_carlo() -> None:
     for _ in range(6000):
         d0, d1 = L0 @ rng.standard_normal(6), L1 @ rng.standard_normal(6)
         Tk = T0.copy()
-        Tk[:3, :3] = exp_np(d0[:3]) @ T0[:3, :3]  # left perturbation in odom
+        Tk[:3, :3] = so3_exp(d0[:3]) @ T0[:3, :3]  # left perturbation in odom
         Tk[:3, 3] += d0[3:]
         Tr = T_rel.copy()
-        Tr[:3, :3] = T_rel[:3, :3] @ exp_np(d1[:3])  # right perturbation of the relative motion
+        Tr[:3, :3] = T_rel[:3, :3] @ so3_exp(d1[:3])  # right perturbation of the relative motion
         Tr[:3, 3] += d1[3:]
         Tn = Tk @ Tr
-        errs.append(np.concatenate([so3_log_np(Tn[:3, :3] @ T1[:3, :3].T), Tn[:3, 3] - T1[:3, 3]]))
+        errs.append(np.concatenate([so3_log(Tn[:3, :3] @ T1[:3, :3].T), Tn[:3, 3] - T1[:3, 3]]))
     emp = np.cov(np.array(errs).T)
     np.testing.assert_allclose(emp, P1, atol=0.06 * np.abs(P1).max())
     assert np.allclose(P1, P1.T) and np.linalg.eigvalsh(P1).min() > 0
 
 
 def test_gravity_alignment_and_twist() -> None:
-    g_b = exp_np(np.array([0.1, -0.2, 0.5])).T @ np.array([0, 0, 9.81])  # a tilted, yawed IMU at rest
+    g_b = so3_exp(np.array([0.1, -0.2, 0.5])).T @ np.array([0, 0, 9.81])  # a tilted, yawed IMU at rest
     R_ob = gravity_aligned_rotation(g_b)
     np.testing.assert_allclose(R_ob @ g_b, [0, 0, 9.81], atol=1e-9)
     np.testing.assert_allclose(R_ob @ R_ob.T, np.eye(3), atol=1e-12)
