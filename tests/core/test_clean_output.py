@@ -26,6 +26,15 @@ def test_progress_bar_off_a_terminal_writes_a_few_lines_not_hundreds() -> None:
     assert quiet.getvalue() == ""
 
 
+def test_synthetic_rendering_progress_is_rate_limited_off_a_terminal(capsys: pytest.CaptureFixture[str]) -> None:
+    from dynadepth_core.data.synthetic.drive import DriveConfig, SyntheticDrive
+
+    drive = SyntheticDrive(DriveConfig(frames=8, width=16, height=8))
+    assert sum(1 for _ in drive.frames(progress=True)) == 8
+    err = capsys.readouterr().err  # captured: not a terminal (a plain tqdm bar redraws every 0.1 s)
+    assert err.count("\r") <= 3 and "8/8" in err, err
+
+
 class _ShapeChecked(torch.nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.shape[-1] != 4:  # a Python shape check: TracerWarning when traced

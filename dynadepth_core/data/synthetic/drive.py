@@ -20,7 +20,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
 from dynadepth_core.data.synthetic.degrade import DEGRADATIONS, Degrader
@@ -32,6 +31,7 @@ from dynadepth_core.data.synthetic.trajectory import VehicleTrajectory, pose_mat
 from dynadepth_core.data.synthetic.world import Scene, ego_lane, generate_scene, style_for_seed
 from dynadepth_core.imu.simulate import ImuSamples, imu_from_trajectory
 from dynadepth_core.imu.types import TrajectoryState
+from dynadepth_core.progress import progress_bar
 
 if TYPE_CHECKING:
     from dynadepth_core.data.synthetic.sensor import SensorModel
@@ -185,7 +185,7 @@ class SyntheticDrive:
         return Frame(index, int(stamp_ns), float(t_s), rgb8, depth.astype(np.float32), T_wb, state, right)
 
     def frames(self, progress: bool = False, workers: int = 1) -> Iterator[Frame]:
-        """Render every frame in order (a tqdm bar when ``progress``).
+        """Render every frame in order (a :func:`~dynadepth_core.progress.progress_bar` when ``progress``).
 
         ``workers > 1`` renders in that many forked processes with one torch thread each (frames
         are independent and deterministic, so the output is identical; on a shared 2-core machine
@@ -193,7 +193,7 @@ class SyntheticDrive:
         """
         stamps, times = self.frame_times()
         jobs = [(k, int(stamps[k]), float(times[k])) for k in range(self.cfg.frames)]
-        bar = tqdm(total=len(jobs), desc="synth: rendering", unit="frame", disable=not progress)
+        bar = progress_bar(total=len(jobs), desc="synth: rendering", unit="frame", enabled=progress)
         if workers <= 1:
             for job in jobs:
                 yield self.render_frame(*job)
