@@ -27,8 +27,7 @@ import dataclasses
 import logging
 import math
 import time
-from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -49,6 +48,7 @@ from dynadepth_core.data.bag_writer import (
     tf_static_msg,
     typestore_for,
 )
+from dynadepth_core.data.converter_summary import ConverterSummary
 from dynadepth_core.data.euroc.asl import T_BS as read_T_BS
 from dynadepth_core.data.euroc.asl import AslCamera, csv_rows, find_mav0, read_camera, read_imu, read_sensor_yaml
 from dynadepth_core.data.euroc.errors import EurocError
@@ -78,36 +78,20 @@ class EurocOptions:
 
 
 @dataclass
-class EurocSummary:
+class EurocSummary(ConverterSummary):
     """What was written and what was skipped (and why)."""
 
-    frames: dict[str, int] = field(default_factory=dict)
-    imu_samples: int = 0
-    imu_rate_hz: float = 0.0
     gt_poses: int = 0
     gt_covers_frames: int = 0
-    intervals: int = 0
-    rejected_intervals: int = 0
-    skipped: Counter[str] = field(default_factory=Counter)
-    warnings: list[str] = field(default_factory=list)
-    seconds: float = 0.0
-    bytes_written: int = 0
 
     def format(self) -> str:
         """A few human-readable lines."""
         cams = ", ".join(f"{k}: {v} frames" for k, v in self.frames.items())
-        n_frames = sum(self.frames.values())
-        lines = [
+        return self._format(
             f"{cams}; IMU: {self.imu_samples} samples at {self.imu_rate_hz:.1f} Hz; ground truth: {self.gt_poses} "
             f"poses (covering {self.gt_covers_frames} of the cam0 frames)",
-            f"frame intervals: {self.intervals}, rejected for IMU gaps > {MAX_IMU_GAP_S * 1e3:.0f} ms: "
-            f"{self.rejected_intervals}",
-            f"{self.seconds:.1f} s, {self.bytes_written / 1e6:.1f} MB"
-            f" ({n_frames / max(self.seconds, 1e-9):.1f} frames/s)",
-        ]
-        if self.skipped:
-            lines.append("skipped: " + ", ".join(f"{k}: {v}" for k, v in sorted(self.skipped.items())))
-        return "\n".join(lines)
+            MAX_IMU_GAP_S,
+        )
 
 
 def _warn(summary: EurocSummary, text: str) -> None:
@@ -295,8 +279,7 @@ def convert_asl(opts: EurocOptions) -> EurocSummary:
             _warn(summary, "the ground truth does not overlap the cam0 frames: `dynadepth eval` has nothing to score")
     if summary.intervals and summary.rejected_intervals == summary.intervals:
         _warn(summary, "every frame interval has IMU gaps: training on this bag will have no IMU terms")
-    summary.bytes_written = sum(p.stat().st_size for p in Path(opts.out_dir).rglob("*") if p.is_file())
-    summary.seconds = time.monotonic() - started
+    summary.finish(opts.out_dir, started)
     return summary
 
 

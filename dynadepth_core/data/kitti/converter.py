@@ -29,8 +29,7 @@ import dataclasses
 import logging
 import math
 import time
-from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -53,6 +52,7 @@ from dynadepth_core.data.bag_writer import (
     odometry_msg,
     tf_static_msg,
 )
+from dynadepth_core.data.converter_summary import ConverterSummary
 from dynadepth_core.data.kitti import oxts
 from dynadepth_core.data.kitti.calib import CameraCalib, KittiCalib, load_calib
 from dynadepth_core.data.kitti.errors import KittiError
@@ -98,36 +98,21 @@ class ConvertOptions:
 
 
 @dataclass
-class ConversionSummary:
+class ConversionSummary(ConverterSummary):
     """What was written and what was skipped (and why)."""
 
-    frames: dict[str, int] = field(default_factory=dict)
-    imu_samples: int = 0
     imu_source: str = ""
-    imu_rate_hz: float = 0.0
     scans: int = 0
-    intervals: int = 0
-    rejected_intervals: int = 0
-    skipped: Counter[str] = field(default_factory=Counter)
-    warnings: list[str] = field(default_factory=list)
-    seconds: float = 0.0
-    bytes_written: int = 0
 
     def format(self) -> str:
         """A few human-readable lines."""
         cams = ", ".join(f"camera {k}: {v} frames" for k, v in self.frames.items())
-        lines = [
+        return self._format(
             f"{cams}; IMU: {self.imu_samples} samples at {self.imu_rate_hz:.1f} Hz from {self.imu_source} OXTS;"
             f" velodyne scans: {self.scans}",
-            f"frame intervals: {self.intervals}, rejected for IMU gaps > {MAX_IMU_GAP_S * 1e3:.0f} ms: "
-            f"{self.rejected_intervals}",
-            f"{self.seconds:.1f} s, {self.bytes_written / 1e6:.1f} MB"
-            f" ({sum(self.frames.values()) / max(self.seconds, 1e-9):.1f} frames/s,"
-            f" {self.bytes_written / 1e6 / max(self.seconds, 1e-9):.1f} MB/s)",
-        ]
-        if self.skipped:
-            lines.append("skipped: " + ", ".join(f"{k}: {v}" for k, v in sorted(self.skipped.items())))
-        return "\n".join(lines)
+            MAX_IMU_GAP_S,
+            mb_per_s=True,
+        )
 
 
 def _warn(summary: ConversionSummary, text: str) -> None:
@@ -295,8 +280,7 @@ def convert_drive(opts: ConvertOptions) -> ConversionSummary:
     summary.intervals, summary.rejected_intervals = count_rejected_intervals([s for _, s in ref], oxts_t, MAX_IMU_GAP_S)
     if summary.intervals and summary.rejected_intervals == summary.intervals:
         _warn(summary, "every frame interval has IMU gaps: training on this bag will have no IMU terms")
-    summary.bytes_written = sum(p.stat().st_size for p in Path(opts.out_dir).rglob("*") if p.is_file())
-    summary.seconds = time.monotonic() - started
+    summary.finish(opts.out_dir, started)
     return summary
 
 
