@@ -24,10 +24,12 @@ from dynadepth_core.data.bag_writer import (
     IMU,
     ODOMETRY,
     TF_MESSAGE,
+    TWIST_COV,
     BagWriter,
     camera_info_msg,
     compressed_image_msg,
     depth_msg,
+    gnss_velocity_msg,
     image_msg,
     imu_msg,
     odometry_msg,
@@ -82,6 +84,7 @@ class ToyBagSpec:
     gap_start_s: float | None = None
     gap_s: float = 0.0
     with_gt: bool = True
+    with_gnss: bool = True  # /gnss/velocity at 10 Hz (exact ENU velocity, variance 0.05^2 per axis)
     t0_ns: int = 1_700_000_000_000_000_000
     seed: int = 0
 
@@ -154,6 +157,9 @@ def write_toy_bag(out_dir: str | os.PathLike[str], spec: ToyBagSpec | None = Non
     events: list[tuple[int, int, str]] = [(int(t), 1, "imu") for t in imu_ns] + [(int(t), 0, "cam") for t in cam_ns]
     if spec.with_gt:
         events += [(int(t), 2, "odom") for t in odom_ns]
+    if spec.with_gnss:
+        step = max(1, round(spec.imu_rate_hz / 10.0))
+        events += [(int(t), 3, "gnss") for t in odom_ns[::step]]
     events.sort()
     with BagWriter(out_dir, storage=spec.storage, distro=spec.distro, overwrite=True) as bag:
         ts = bag.typestore
@@ -165,6 +171,12 @@ def write_toy_bag(out_dir: str | os.PathLike[str], spec: ToyBagSpec | None = Non
             if kind == "imu":
                 bag.write(topics.imu, IMU, stamp, imu_msg(stamp, frames.imu, gyro[i_imu], accel[i_imu], typestore=ts))
                 i_imu += 1
+                continue
+            if kind == "gnss":
+                pose, _ = toy_pose(spec, np.array([(stamp - spec.t0_ns) * 1e-9]))
+                v_enu = pose[0, :3, :3] @ np.array([spec.speed_m_s, 0.0, 0.0])
+                bag.write(topics.gnss_velocity, TWIST_COV, stamp,
+                          gnss_velocity_msg(stamp, frames.enu, v_enu, np.full(3, 0.0025), typestore=ts))
                 continue
             if kind == "odom":
                 pose, yaw = toy_pose(spec, np.array([(stamp - spec.t0_ns) * 1e-9]))

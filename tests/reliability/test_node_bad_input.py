@@ -209,7 +209,8 @@ def test_clock_jumps_reset_the_filter_and_publishing_goes_on(make_node: Any, jum
 
 
 def test_camera_60hz_and_imu_2khz_every_frame_is_published(make_node: Any) -> None:
-    node = make_node()
+    # vg_init nets: fused from the first pair (the default alignment waits ~1 s = 60 frames here)
+    node = make_node("estimator.vg_init:=nets")
     node._on_camera_info(camera_info())
     period = round(1e9 / 60)
     n = good_frames(node, 0, 12, period_ns=period, imu_rate_hz=2000.0)

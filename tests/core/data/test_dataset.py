@@ -46,7 +46,8 @@ def test_sample_contract(toy_bag: Path) -> None:
     assert int(s["imu_prev_stamps_ns"][0]) == s["stamps_ns"][0] and int(s["imu_next_stamps_ns"][0]) == s["stamps_ns"][1]
     assert torch.allclose(s["K"], torch.from_numpy(toy_K(64, 32)).float())
     assert s["gt_depth"].shape == (1, 32, 64) and torch.isnan(s["gt_depth"][0, :10]).all()
-    assert s["speed"].shape == (3,) and torch.allclose(s["speed"], torch.full((3,), 9.9254), atol=1e-3)
+    assert s["gnss_speed"].shape == (3,) and torch.allclose(s["gnss_speed"], torch.full((3,), 10.0), atol=1e-3)
+    assert torch.allclose(s["gnss_speed_var"], torch.full((3,), 0.0025))
     assert torch.allclose(s["gt_g_ck"].norm(), torch.tensor(9.80665))
 
 
@@ -80,7 +81,7 @@ def test_imu_gap_rejects_exactly_the_affected_triplets(tmp_path: Path) -> None:
     assert sorted(ds.sample_info(i)[1] for i in range(len(ds))) == [1, 2, 3, 4, 5, 13, 14, 15, 16, 17, 18]
     assert ds.rejection_counts() == {"IMU gap": 6}
     assert ds.rejection_summary() == "rejected 6 intervals (6 x IMU gap), 7 triplets"
-    assert "gt_depth" not in ds[0] and torch.isnan(ds[0]["speed"]).all()
+    assert "gt_depth" not in ds[0] and torch.isfinite(ds[0]["gnss_speed"]).all()
     # a generous threshold still rejects the intervals with no sample inside ...
     loose = BagDataset(tmp_path / "gap", 16, 32, max_imu_gap_s=0.6)
     # ([0.6, 0.7] keeps 2 samples < the default minimum 4 = half of the 9 expected)
