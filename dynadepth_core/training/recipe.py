@@ -249,11 +249,15 @@ def main(argv: list[str] | None = None) -> int:
                 "train_bags": [b.name for b in bags["train"]], "val_bags": [b.name for b in bags["val"]],
                 "evaluation_seeds_never_trained_on": f">= {EVAL_SEEDS_FROM}; world 'heldout' never trained on",
             }
+            if not _finished(runs["dynadepth"], r.max_steps):
+                raise TrainingError(f"{runs['dynadepth']} has not reached {r.max_steps} steps: run the train stage")
             ship_run(runs["dynadepth"], r.model_name, data, checkpoint="checkpoints/calibrated.pt"
                      if (runs["dynadepth"] / "checkpoints" / "calibrated.pt").exists() else "checkpoints/last.pt",
                      models_dir=models)
-            if "baseline" in runs and (runs["baseline"] / "checkpoints" / "last.pt").exists():
+            if "baseline" in runs and _finished(runs["baseline"], r.max_steps):
                 ship_run(runs["baseline"], r.baseline_name, data, models_dir=models)
+            elif "baseline" in runs and r.baseline_config:
+                print(f"recipe: the baseline run in {runs['baseline']} has not finished: not shipped")
     except (TrainingError, subprocess.CalledProcessError) as err:
         print(f"recipe: error: {err}", file=sys.stderr)
         return 2
