@@ -10,7 +10,7 @@ the training velocity source (GNSS speed + vehicle model, :mod:`.velocity`), who
 choose ``k_i`` so that a fraction 0.683 (Gaussian 1 sigma) of ``r^2 <= k_i sigma_net^2 + C_ref``
 (quantile matching is robust to the heavy tails of a pose net's errors, unlike a mean of squares).
 Where the reference alone already explains 68.3 % of the residuals, the net's variance is not
-observable from these sensors on that axis and ``k_i`` is the smallest factor tried (reported).
+observable from these sensors on that axis and ``k_i`` stays 1 (reported as ``reference_dominates``).
 
 The gyro makes the rotation reference far better than the net, so rotation is calibrated well;
 the translation reference is good along the motion (GNSS speed) and limited across it by the
@@ -96,11 +96,14 @@ def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size
 
 def calibrate(res: dict[str, np.ndarray]) -> dict[str, Any]:
     """Per-axis factors and the 1-sigma fractions against the sensor reference before/after."""
-    k = [fit_scale(res["r2"][:, i], res["var_net"][:, i], res["var_ref"][:, i]) for i in range(6)]
+    ref_dominates = np.mean(res["r2"] <= res["var_ref"], axis=0) >= TARGET_FRACTION
+    # where the reference alone explains the residuals the net's variance is not observable from these
+    # sensors: keep it as trained (factor 1) rather than shrinking it to the bound
+    k = [1.0 if ref_dominates[i] else fit_scale(res["r2"][:, i], res["var_net"][:, i], res["var_ref"][:, i])
+         for i in range(6)]
     kk = np.asarray(k)
     before = np.mean(res["r2"] <= res["var_net"] + res["var_ref"], axis=0)
     after = np.mean(res["r2"] <= kk * res["var_net"] + res["var_ref"], axis=0)
-    ref_dominates = np.mean(res["r2"] <= res["var_ref"], axis=0) >= TARGET_FRACTION
     return {
         "pose_cov_scale": k,
         "axes": list(AXES),
