@@ -140,7 +140,8 @@ class AlignmentTable:
                     stats.skipped[f"solver error: {str(err)[:60]}"] += 1
                     continue
                 if not res.ok:
-                    stats.skipped[res.reason.split(":")[0][:60] or "not ok"] += 1
+                    # one counter per kind of reason (the numbers in it differ per window)
+                    stats.skipped[res.reason.split("(")[0].split(":")[0].strip()[:60] or "not ok"] += 1
                     continue
                 stats.good += 1
                 stats.scales.append(float(res.scale))
