@@ -43,6 +43,7 @@ def test_toy_bag_reads_back_topics_counts_and_stamps(tmp_path: Path, storage: st
             TOPICS.gt_depth: ("sensor_msgs/msg/Image", 8),
             TOPICS.imu: ("sensor_msgs/msg/Imu", n_imu),
             TOPICS.gt_odom: ("nav_msgs/msg/Odometry", n_imu),
+            TOPICS.gnss_velocity: ("geometry_msgs/msg/TwistWithCovarianceStamped", 8),  # every 10th odom stamp
         }
         cam = [s for t, s, _ in reader.messages([TOPICS.image])]
         imu = [s for t, s, _ in reader.messages([TOPICS.imu])]
