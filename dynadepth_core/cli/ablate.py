@@ -38,8 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--synth-size", type=int, nargs=2, metavar=("H", "W"), default=None,
                         help="synthetic image size (default: synth's 192x640)")
     parser.add_argument("--eval-frames", type=int, default=None, help="evaluate only the first N test frames")
-    parser.add_argument("--vg-source", default="net", choices=["net", "gt_odom"],
-                        help="where IMU variants take v and g from in training (paper: net = M_v/M_g)")
+    parser.add_argument("--vg-source", default="vehicle", choices=["vehicle", "nets", "imu", "oracle"],
+                        help="where IMU variants take v and g from in training: vehicle (GNSS speed along "
+                        "base_link x, the default), nets (the paper: M_v/M_g + L_vg), imu (alignment), oracle (GT)")
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="training/eval device")
     parser.add_argument("--train-arg", action="append", default=[],
                         help="extra argument passed to `dynadepth train` (repeatable), e.g. --train-arg=--threads=2")

@@ -40,6 +40,15 @@ Runner = Callable[[list[str], Path], None]
 """Runs one command (argv) with its output appended to a log file; raises on failure."""
 
 
+VG_SOURCES: dict[str, dict[str, str]] = {
+    "vehicle": {"velocity_source": "gnss", "gnss_velocity": "vehicle"},
+    "nets": {"velocity_source": "gnss", "gnss_velocity": "nets"},
+    "imu": {"velocity_source": "imu"},
+    "oracle": {"velocity_source": "oracle"},
+}
+"""``--vg-source`` -> the ``method`` keys of every IMU variant (``oracle``: upper bound only)."""
+
+
 @dataclass(frozen=True)
 class Variant:
     """One row of Table 3 or 4: the training switches and the degradation of train/test images."""
@@ -104,7 +113,7 @@ class AblationOptions:
     synth_size: tuple[int, int] | None = None  # (H, W); None = synth's default
     eval_frames: int | None = None
     device: str = "auto"
-    vg_source: str = "net"
+    vg_source: str = "vehicle"
     extra_train_args: tuple[str, ...] = ()
     python: str = field(default_factory=lambda: sys.executable)
 
@@ -198,8 +207,9 @@ def _variant_config(plan: _Plan, variant: Variant) -> Path:
     method = base.setdefault("method", {})
     method.update(variant.method())
     if not variant.vision_only:
-        # the paper's M_v / M_g predict v and g (supervised by L_vg when it is on); the ablation keeps that
-        method["velocity_source"] = method["gravity_source"] = plan.opts.vg_source
+        # where v, g come from in every IMU variant (training.velocity; L_vg only trains the 'nets' source)
+        method.pop("gravity_source", None)
+        method.update(VG_SOURCES[plan.opts.vg_source])
     base.setdefault("optim", {})["max_steps"] = int(plan.opts.steps)
     path = plan.root / "configs" / f"{variant.name}.yaml"
     header = f"# ablation variant {variant.name} (table {variant.table}, degrade {variant.degrade}) from {base_path}\n"
@@ -250,8 +260,8 @@ def run_ablation(opts: AblationOptions, run: Runner = subprocess_runner,
     """
     if opts.steps < 1:
         raise EvaluationError(f"--steps must be >= 1, got {opts.steps}")
-    if opts.vg_source not in ("net", "gt_odom"):
-        raise EvaluationError(f"--vg-source must be net or gt_odom, got {opts.vg_source!r}")
+    if opts.vg_source not in VG_SOURCES:
+        raise EvaluationError(f"--vg-source must be one of {', '.join(VG_SOURCES)}, got {opts.vg_source!r}")
     variants = select_variants(opts.tables, opts.variants)
     plan = _Plan(opts)
     plan.root.mkdir(parents=True, exist_ok=True)

@@ -45,7 +45,7 @@ class FakeRunner:
 @pytest.fixture
 def base_config(tmp_path: Path) -> Path:
     path = tmp_path / "base.yaml"
-    path.write_text("model:\n  preset: cpu\nmethod:\n  use_ekf: true\n  velocity_source: gt_odom\n"
+    path.write_text("model:\n  preset: cpu\nmethod:\n  use_ekf: true\n  velocity_source: oracle\n"
                     "optim:\n  lr: 1.0e-4\n")
     return path
 
@@ -63,8 +63,8 @@ def test_ablation_writes_configs_tables_and_resumes(tmp_path: Path, base_config:
     eval_mo = next(a for a in runner.calls if a[3] == "eval" and "t4_mo_ekf_novg" in " ".join(a))
     assert eval_mo[eval_mo.index("--degrade") + 1] == "moving-objects"
     full = yaml.safe_load((tmp_path / "abl" / "configs" / "t3_full.yaml").read_text())
-    assert full["method"] == {"use_ekf": True, "velocity_source": "net", "imu_photo": True, "consistency": True,
-                              "vg": True, "gravity_source": "net"}
+    assert full["method"] == {"use_ekf": True, "velocity_source": "gnss", "imu_photo": True, "consistency": True,
+                              "vg": True, "gnss_velocity": "vehicle"}
     assert full["optim"] == {"lr": 1e-4, "max_steps": 7} and full["model"] == {"preset": "cpu"}
     vision = yaml.safe_load((tmp_path / "abl" / "configs" / "t3_vision_only.yaml").read_text())
     assert not any(vision["method"][k] for k in ("use_ekf", "imu_photo", "consistency", "vg"))
