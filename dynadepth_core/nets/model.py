@@ -237,7 +237,7 @@ class DynaDepthModel(nn.Module):
         pose-encoder pass. Raises :class:`NetError` if the model has no velocity/gravity nets.
         """
         if self.cfg.vg_net == "none":
-            raise NetError("this model was built with vg_net='none': velocity/gravity come from the data (gt_odom)")
+            raise NetError("this model was built with vg_net='none': v and g come from the data (GNSS, alignment)")
         if self.cfg.vg_net == "shared":
             if shared_raw is None:
                 shared_raw = self.pose_with_vg(img_a, img_b)[1]
