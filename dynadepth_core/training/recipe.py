@@ -133,13 +133,9 @@ def check_recipe(r: Recipe) -> None:
         )
 
 
-def _run(cmd: list[str], log: Path | None = None) -> None:
+def _run(cmd: list[str]) -> None:
     print("+", shlex.join(cmd), flush=True)
-    if log is None:
-        subprocess.run(cmd, check=True)
-        return
-    with open(log, "a") as f:
-        subprocess.run(cmd, check=True, stdout=f, stderr=subprocess.STDOUT)
+    subprocess.run(cmd, check=True)
 
 
 def _dynadepth() -> list[str]:

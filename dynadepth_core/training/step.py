@@ -314,8 +314,9 @@ def compute_losses(
     n = float(len(out.disps))
     terms = {k: v / n for k, v in terms.items()}
     terms["vg"] = zero
-    use_vg = opts.vg and out.vg_prev is not None and out.vg_next is not None and opts.needs_vg_nets
-    if use_vg and out.vg_prev is not None and out.vg_next is not None:
+    use_vg = False
+    if opts.vg and opts.needs_vg_nets and out.vg_prev is not None and out.vg_next is not None:
+        use_vg = True
         speed = batch.get("gnss_speed")
         sp_prev = speed[:, 0].float() if speed is not None else None
         sp_next = speed[:, 1].float() if speed is not None else None
