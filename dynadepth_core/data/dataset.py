@@ -531,6 +531,21 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         """Bags with no usable GNSS speed at any frame (``/gnss/velocity`` missing or out of span)."""
         return [e.path for e in self._entries if not np.isfinite(e.gnss_speed).any()]
 
+    def mean_gnss_step_c(self) -> np.ndarray | None:
+        """(3,) [m] mean over the samples of the GNSS step ``speed * dt`` along each bag's forward axis in
+        camera axes: the sensor-only expectation of the pose net's ``T_{k-1,k}`` translation (the
+        translation-head initialisation, ``method.pose_trans_init``). None when no bag has GNSS speed."""
+        total, count = np.zeros(3), 0
+        for b, k in self._samples:
+            e = self._entries[int(b)]
+            speed = e.gnss_speed[int(k) - 1 : int(k) + 1]
+            if not np.isfinite(speed).all():
+                continue
+            dt = 1e-9 * float(e.frame_stamps_ns[int(k)] - e.frame_stamps_ns[int(k) - 1])
+            total += float(speed.mean()) * dt * e.fwd_c
+            count += 1
+        return total / count if count else None
+
     @property
     def bags(self) -> list[Path]:
         """The bag paths, in ``bag_index`` order."""

@@ -119,6 +119,15 @@ class PoseNet(nn.Module):
         self.var_log10_range = var_log10_range
         self._last_feat: torch.Tensor | None = None
 
+    @torch.no_grad()
+    def init_translation(self, trans: torch.Tensor) -> None:
+        """Set the translation head's bias so the first outputs are ``trans`` (3,) [m] for every pair
+        (the weights stay random): the pose net then starts at the expected step length instead of
+        ~0 and does not spend its first hundreds of steps growing to the metric scale."""
+        bias = self.decoder.conv2.bias
+        assert bias is not None
+        bias[3:6] = trans.to(bias) / (HEAD_SCALE * self.trans_gain)
+
     def _cov_scale(self) -> torch.Tensor:
         scale = self.cov_scale
         assert isinstance(scale, torch.Tensor)

@@ -24,6 +24,7 @@ from dynadepth_core.nets.model import PRESETS, ModelConfig, preset_config
 from dynadepth_core.training.errors import TrainConfigError
 from dynadepth_core.training.velocity import GNSS_VELOCITY, VELOCITY_SOURCES
 
+POSE_TRANS_INIT = ("auto", "gnss", "none")
 RENAMED_SOURCES = {"gt_odom": "oracle", "net": "gnss (with gnss_velocity: nets)"}
 PRECISIONS = ("fp32", "bf16", "fp16")
 
@@ -73,6 +74,9 @@ class MethodConfig:
     nhc_frac, nhc_floor_mps: across-track velocity std of ``vehicle``, ``frac * speed + floor``.
     align_* (``imu`` only, :mod:`dynadepth_core.training.alignment_table`): window and stride
     [intervals], first refresh and refresh period [steps], the solver's condition threshold.
+    pose_trans_init: the pose net's translation head at step 0: ``gnss`` (bias = the training bags'
+    mean GNSS step along the vehicle's forward axis, ``BagDataset.mean_gnss_step_c``), ``none`` (zero, the
+    original), ``auto`` (``gnss`` when the IMU terms use the ``gnss`` source, else ``none``).
     See :mod:`dynadepth_core.training.velocity`.
     """
 
@@ -89,6 +93,7 @@ class MethodConfig:
     align_start: int = 200
     align_refresh_every: int = 250
     align_min_condition: float = 10.0
+    pose_trans_init: str = "auto"
 
 
 @dataclass
@@ -173,6 +178,10 @@ class TrainConfig:
         if m.align_window < 3 or m.align_stride < 1 or m.align_refresh_every < 1 or m.align_start < 0:
             raise TrainConfigError(
                 "need method.align_window >= 3, align_stride >= 1, align_refresh_every >= 1, align_start >= 0"
+            )
+        if m.pose_trans_init not in POSE_TRANS_INIT:
+            raise TrainConfigError(
+                f"method.pose_trans_init must be one of {POSE_TRANS_INIT}, got {m.pose_trans_init!r}"
             )
         if m.nhc_frac < 0 or m.nhc_floor_mps <= 0:
             raise TrainConfigError("method.nhc_frac must be >= 0 and method.nhc_floor_mps > 0")

@@ -58,7 +58,7 @@ from dynadepth_core.training.errors import TrainingError
 from dynadepth_core.training.logger import RunLogger
 from dynadepth_core.training.step import StepOptions, TrainForward, compute_losses
 from dynadepth_core.training.validation import validate_depth
-from dynadepth_core.training.velocity import NhcParams
+from dynadepth_core.training.velocity import NhcParams, mean_gnss_step
 
 LOG = logging.getLogger("dynadepth.train")
 
@@ -189,6 +189,7 @@ class Trainer:
         random.seed(cfg.run.seed)
         self.model: DynaDepthModel = build_model(cfg.model)
         self.step = 0
+        self.pose_trans_init: list[float] | None = None  # [m] the translation head's start (a fresh run)
         if cfg.run.imagenet_weights:
             load_imagenet_weights(self.model.depth_encoder, cfg.run.imagenet_weights)
             load_imagenet_weights(self.model.pose_net.encoder, cfg.run.imagenet_weights)
@@ -229,11 +230,31 @@ class Trainer:
         align_state = getattr(self, "_align_state", None)
         if self.align_table is not None and isinstance(align_state, dict):
             self.align_table.load_state_dict(align_state)
+        if not req.resume and req.init_from is None:
+            self._init_pose_translation()
         self.batches = ResumableBatches(
             self.train_set, cfg.optim.batch_size, cfg.run.seed, self.info.rank, self.info.world_size
         )
 
     # ------------------------------------------------------------------ set-up helpers
+    def _init_pose_translation(self) -> None:
+        """``method.pose_trans_init``: start the translation head at the bags' mean GNSS step (a fresh run)."""
+        mode = self.cfg.method.pose_trans_init
+        if mode == "auto":
+            mode = "gnss" if self.cfg.uses_imu and self.cfg.method.velocity_source == "gnss" else "none"
+        if mode == "none":
+            return
+        step = mean_gnss_step(self.train_set)
+        if step is None:
+            raise TrainingError(
+                "method.pose_trans_init 'gnss' needs a GNSS speed (/gnss/velocity) in the training bags; "
+                "set it to 'none'"
+            )
+        self.model.pose_net.init_translation(step.to(self.info.device))
+        self.pose_trans_init = [float(x) for x in step]
+        if self.info.is_main and not self.req.quiet:
+            print(f"pose net translation head starts at the mean GNSS step {np.round(step.numpy(), 3).tolist()} m")
+
     def _open_datasets(self) -> tuple[Dataset, Dataset | None]:
         cfg, h, w = self.cfg, self.cfg.model.height, self.cfg.model.width
         show = self.info.is_main and not self.req.quiet
@@ -282,6 +303,7 @@ class Trainer:
         if self.scaler is not None and ckpt.get("scaler"):
             self.scaler.load_state_dict(ckpt["scaler"])
         self.step = int(ckpt["meta"]["step"])
+        self.pose_trans_init = ckpt["meta"].get("pose_trans_init")
         self._align_state = ckpt.get("alignment_table")
         set_rng_state(ckpt["rng"])
         self._wall_before = float(ckpt["meta"].get("wall_time_s", 0.0))
@@ -388,6 +410,7 @@ class Trainer:
             "command": self.req.command,
             "torch": str(torch.__version__),
             "input_size": [self.cfg.model.height, self.cfg.model.width],
+            "pose_trans_init": self.pose_trans_init,
         }
 
     def save(self, wall: float) -> None:

@@ -166,3 +166,30 @@ def prior_covariance(P0: torch.Tensor, prior: VgPrior) -> torch.Tensor:
     P[:, SL_V, SL_V] = prior.cov_v.to(P)
     P[:, SL_G, SL_G] = prior.cov_g.to(P)
     return P
+
+
+def mean_gnss_step(dataset: object, max_items: int = 20000) -> torch.Tensor | None:
+    """(3,) [m] the training set's mean GNSS step ``speed * dt * f_c`` (``method.pose_trans_init``).
+
+    A :class:`~dynadepth_core.data.dataset.BagDataset` answers from its index
+    (``mean_gnss_step_c``, no image decoding); a cached dataset from its samples' ``gnss_speed``,
+    ``stamps_ns`` and ``fwd_c``. None when no sample has a GNSS speed at both ends of ``[k-1, k]``.
+    """
+    direct = getattr(dataset, "mean_gnss_step_c", None)
+    if callable(direct):
+        step = direct()
+        return None if step is None else torch.as_tensor(step, dtype=torch.float32)
+    items = getattr(dataset, "items", None)
+    if not isinstance(items, list):
+        return None
+    total, count = torch.zeros(3, dtype=torch.float64), 0
+    for item in items[:max_items]:
+        if not all(k in item for k in ("gnss_speed", "stamps_ns", "fwd_c")):
+            return None
+        speed = item["gnss_speed"][:2].double()
+        if not bool(torch.isfinite(speed).all()):
+            continue
+        dt = 1e-9 * float(item["stamps_ns"][1] - item["stamps_ns"][0])
+        total += float(speed.mean()) * dt * torch.nn.functional.normalize(item["fwd_c"].double(), dim=0)
+        count += 1
+    return (total / count).float() if count else None

@@ -11,11 +11,11 @@ import pytest
 import torch
 
 from dynadepth_core.training.config import config_from_dict
-from dynadepth_core.training.data import collate, open_bag_dataset
+from dynadepth_core.training.data import CachedDataset, collate, open_bag_dataset
 from dynadepth_core.training.errors import TrainingError
 from dynadepth_core.training.logger import read_metrics
 from dynadepth_core.training.trainer import Trainer, TrainRequest
-from dynadepth_core.training.velocity import NhcParams, gnss_vehicle_vg, oracle_vg
+from dynadepth_core.training.velocity import NhcParams, gnss_vehicle_vg, mean_gnss_step, oracle_vg
 
 from .conftest import TINY_H, TINY_W, tiny_config_dict
 
@@ -76,3 +76,31 @@ def test_each_mode_trains_real_steps(tiny_bag: Path, tmp_path: Path, method: dic
     assert float(rows[-1]["loss_imu"]) > 0
     if method.get("gnss_velocity") == "nets":
         assert float(rows[-1]["loss_vg"]) > 0  # |v| tied to the GNSS speed
+
+
+def test_pose_translation_starts_at_the_mean_gnss_step(tiny_bag: Path, tmp_path: Path) -> None:
+    """method.pose_trans_init 'auto' (gnss source): the translation head starts at the bags' mean GNSS
+    step along the forward axis (no ground truth); the cached and the indexed dataset agree; 'none'
+    leaves the original near-zero start."""
+    ds = open_bag_dataset([tiny_bag], TINY_H, TINY_W)
+    direct = mean_gnss_step(ds)
+    cached = mean_gnss_step(CachedDataset(ds, show_progress=False))
+    assert direct is not None and cached is not None
+    assert torch.allclose(direct, cached, atol=1e-4), (direct, cached)
+    assert 0.3 < float(direct.norm()) < 3.0  # ~1 m per 10 Hz frame of the simulated drive
+    cfg = config_from_dict(tiny_config_dict(optim={"max_steps": 2}))
+    trainer = Trainer(cfg, TrainRequest(bags=[str(tiny_bag)], out_dir=tmp_path / "a", device="cpu", quiet=True))
+    assert trainer.pose_trans_init is not None
+    assert torch.allclose(torch.tensor(trainer.pose_trans_init), direct, atol=1e-4)
+    pose = trainer.model.pose_net
+    with torch.no_grad():
+        pose.decoder.conv2.weight[3:6].zero_()  # bias only: the head outputs exactly the init
+        img = torch.rand(2, 3, TINY_H, TINY_W)
+        out, _ = pose(img, img.flip(0))
+    assert torch.allclose(out.trans, direct.expand(2, 3), atol=1e-5)
+    off = config_from_dict(tiny_config_dict(method={"pose_trans_init": "none"}, optim={"max_steps": 2}))
+    t_off = Trainer(off, TrainRequest(bags=[str(tiny_bag)], out_dir=tmp_path / "b", device="cpu", quiet=True))
+    assert t_off.pose_trans_init is None
+    with torch.no_grad():
+        out_off, _ = t_off.model.pose_net(img, img.flip(0))
+    assert float(out_off.trans.norm(dim=1).max()) < 0.3 * float(direct.norm())
