@@ -18,6 +18,7 @@ need ``T_cj_ck`` (points of k into j): ``T_ckm1_ck`` directly for j = k-1 and
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -29,6 +30,7 @@ from dynadepth_core.ekf import EkfConfig, fuse_interval
 from dynadepth_core.ekf.config import initial_covariance
 from dynadepth_core.geometry.so3 import make_transform, so3_exp, transform_inverse
 from dynadepth_core.geometry.warp import inverse_warp
+from dynadepth_core.imu.constant_velocity import gravity_only_interval
 from dynadepth_core.imu.motion import camera_centric_motion
 from dynadepth_core.imu.preintegration import Preintegration
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
@@ -65,7 +67,8 @@ class StepOptions:
     (GNSS speed along the forward axis) or ``nets`` (the paper's M_v/M_g with L_vg); nhc: the
     vehicle model's across-track noise.
     automask: monodepth2 auto-masking. ekf_dtype: dtype the filter runs in. error_fn: the
-    photometric error (:func:`photometric_error` or a ``torch.compile`` of it).
+    photometric error (:func:`photometric_error` or a ``torch.compile`` of it). imu_accel: False =
+    the "constant velocity" ablation (:mod:`dynadepth_core.imu.constant_velocity`).
     """
 
     weights: LossWeights = field(default_factory=LossWeights)
@@ -80,6 +83,7 @@ class StepOptions:
     ekf: EkfConfig = field(default_factory=lambda: EkfConfig(check_finite=False))
     ekf_dtype: torch.dtype = torch.float32
     error_fn: Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor] = photometric_error
+    imu_accel: bool = True
 
     @property
     def uses_imu(self) -> bool:
@@ -213,6 +217,17 @@ class ImuMotions:
     valid_next: torch.Tensor | None = None
 
 
+def _constant_velocity(
+    interval: ImuInterval, pre: Preintegration, T_cb: torch.Tensor, g_c: torch.Tensor
+) -> tuple[ImuInterval, Preintegration]:
+    """The ablation without the accelerometer's motion part: gravity-only samples and preintegration."""
+    R_bc = T_cb[..., :3, :3].transpose(-1, -2).to(g_c)
+    g_b = (R_bc @ g_c[..., None])[..., 0]
+    dt = pre.dt.to(g_b)[:, None]
+    pre_cv = dataclasses.replace(pre, alpha=(0.5 * g_b * dt**2).to(pre.alpha), beta=(g_b * dt).to(pre.beta))
+    return gravity_only_interval(interval, g_b), pre_cv
+
+
 def imu_motions(opts: StepOptions, batch: dict[str, torch.Tensor], out: NetOutputs, noise: ImuNoise) -> ImuMotions:
     """Paper Eq. 4-5 per pair, EKF-fused with the pose net (Sec. 3.2) when ``opts.use_ekf``.
 
@@ -228,11 +243,15 @@ def imu_motions(opts: StepOptions, batch: dict[str, torch.Tensor], out: NetOutpu
         prior = select_vg(opts, batch, net_out, which)
         priors.append(prior)
         v, g = prior.v, prior.g
+        interval = interval_from_batch(batch, which)
+        pre = cached_preintegration(batch, which)
+        if not opts.imu_accel:
+            interval, pre = _constant_velocity(interval, pre, T_cb, g)
         if opts.use_ekf:
             dt = opts.ekf_dtype
             P0 = prior_covariance(initial_covariance(opts.ekf, v.shape[0], dt, v.device), prior)
             fused = fuse_interval(
-                interval_from_batch(batch, which).to(dtype=dt),
+                interval.to(dtype=dt),
                 T_cb.to(dt),
                 v.to(dt),
                 g.to(dt),
@@ -247,7 +266,7 @@ def imu_motions(opts: StepOptions, batch: dict[str, torch.Tensor], out: NetOutpu
             gains.append(fused.gain_norm.float())
             gains_t.append(translation_gain(fused.cov_pose_prior.detach(), pose.cov.detach().to(dt)).float())
         else:
-            result.append(camera_centric_motion(cached_preintegration(batch, which), T_cb, v, g).float())
+            result.append(camera_centric_motion(pre, T_cb, v, g).float())
     gain = torch.cat(gains).mean().detach() if gains else None
     gain_t = torch.cat(gains_t).detach() if gains_t else None
     p, n = priors

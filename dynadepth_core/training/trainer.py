@@ -90,6 +90,7 @@ def step_options(cfg: TrainConfig) -> StepOptions:
         velocity_source=m.velocity_source,
         gnss_velocity=m.gnss_velocity,
         nhc=NhcParams(m.nhc_frac, m.nhc_floor_mps),
+        imu_accel=m.imu_accel,
         automask=lw.automask,
         ekf=EkfConfig(
             var_vel=cfg.ekf.var_vel,

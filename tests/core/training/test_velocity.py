@@ -62,8 +62,9 @@ def test_gnss_mode_without_a_gnss_topic_is_a_one_line_error(tmp_path: Path) -> N
         {"velocity_source": "gnss", "gnss_velocity": "vehicle"},
         {"velocity_source": "gnss", "gnss_velocity": "nets"},
         {"velocity_source": "oracle"},
+        {"velocity_source": "gnss", "gnss_velocity": "vehicle", "imu_accel": False},
     ],
-    ids=["gnss-vehicle", "gnss-nets", "oracle"],
+    ids=["gnss-vehicle", "gnss-nets", "oracle", "constant-velocity"],
 )
 def test_each_mode_trains_real_steps(tiny_bag: Path, tmp_path: Path, method: dict[str, Any]) -> None:
     cfg = config_from_dict(tiny_config_dict(method=method, optim={"max_steps": 3}))
