@@ -2,8 +2,8 @@
 # by dynadepth_ros/params.py (`ros2 param describe /depth_node <name>` shows the same text).
 # Use: ros2 run dynadepth_ros depth_node --ros-args --params-file config/depth_node.yaml
 #      (wheel installs: .venv/bin/depth_node --ros-args --params-file config/depth_node.yaml)
-# Topics (remap with -r): subscribes image (or image/compressed), camera_info, imu; publishes ~/depth,
-# ~/depth/camera_info, ~/depth/colored, ~/points, ~/odometry, ~/ego_motion, /diagnostics. See docs/NODE.md.
+# Topics (remap with -r): subscribes image (or image/compressed), camera_info, imu, gnss/velocity (optional);
+# publishes ~/depth, ~/depth/camera_info, ~/depth/colored, ~/points, ~/odometry, ~/ego_motion, /diagnostics. See docs/NODE.md.
 # 'dynamic' keys can be changed at run time (ros2 param set): the estimator is rebuilt before the next
 # frame; 'read only' keys need a restart. Lengths m, times s, angles rad.
 depth_node:
@@ -81,6 +81,45 @@ depth_node:
       # [m/s^2/sqrt(Hz)] added in quadrature to noise.accel_noise in the filter: the correlated velocity errors a
       #   white-noise IMU model leaves out (keeps the fused covariance honest); 0 = off; range 0..100; dynamic
       unmodelled_accel: 1.0
+      # visual-inertial alignment window [s] that starts the filter (the pose net alone until then); range 0.1..60;
+      #   dynamic
+      align_window_s: 1.0
+      # an ill-conditioned alignment grows its window up to this [s], then slides; range 0.1..600; dynamic
+      align_max_window_s: 3.0
+      # scale of the pose net's translations in the alignment (1.0: metric nets); 0 = estimate it (needs excitation:
+      #   handheld/drone motion); range 0..100; dynamic
+      align_fix_scale: 1.0
+      # conditioning the alignment needs (1/condition ~ worst 1-sigma of gravity direction [rad]); range 0..1e+06;
+      #   dynamic
+      align_min_condition: 10.0
+      # chi^2 (6 dof) gate on a pose-net update's NIS (22.46 = 99.9 %); 0 = never gate; range 0..1e+06; dynamic
+      nis_gate: 0.0
+      # relative 1-sigma of the pose net's translation scale error (consider term Gamma_t + s^2 p p^T); range 0..0.99;
+      #   dynamic
+      pose_scale_std: 0.03
+      # use GNSS velocity messages on gnss/velocity (geometry_msgs/TwistWithCovarianceStamped) as speed updates |v| of
+      #   the filter; without messages nothing changes; dynamic
+      use_gnss: true
+      # GNSS receiver clock offset [s]: t_gnss = t_camera + offset; range -10..10; dynamic
+      gnss_time_offset_s: 0.0
+      # no GNSS speed update below this speed [m/s] (|v| is biased near 0); range 0..100; dynamic
+      gnss_min_speed_m_s: 1.0
+      # chi^2 (1 dof) gate on a GNSS speed update's NIS (10.83 = 99.9 %); 0 = never gate; range 0..1e+06; dynamic
+      gnss_gate: 10.83
+      # lower bound [(m/s)^2] of the speed variance from the message covariance (also for 'unknown'); range
+      #   1e-12..100; dynamic
+      gnss_var_floor: 0.0001
+      # unmodelled_accel [m/s^2/sqrt(Hz)] of the filter while GNSS speed arrives; -1 = same as
+      #   estimator.unmodelled_accel; range -1..100; dynamic
+      gnss_unmodelled_accel: -1.0
+      # pose_scale_std of the filter while GNSS speed arrives; -1 = same as estimator.pose_scale_std; range -1..0.99;
+      #   dynamic
+      gnss_pose_scale_std: -1.0
+      # re-solve the alignment's gravity/velocity with the GNSS speeds of its window; dynamic
+      gnss_refine_alignment: true
+      # [m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement of the
+      #   GNSS-aided filter; 0 = off (handheld rigs and drones violate it); range 0..100; dynamic
+      nonholonomic_std: 0.0
       # run the pose net in a second thread beside the depth net: auto = on for the CPU when it has at least
       #   twice the torch threads in cores; one of: auto, parallel, serial; dynamic
       parallel_nets: "auto"
@@ -129,6 +168,12 @@ depth_node:
         reliability: "best_effort"
         # QoS history depth (keep last) [messages]; range 1..100000; read only
         depth: 1000
+      # qos.gnss.*: see the keys below
+      gnss:
+        # QoS reliability of the gnss subscription; one of: best_effort, reliable; read only
+        reliability: "best_effort"
+        # QoS history depth (keep last) [messages]; range 1..100000; read only
+        depth: 10
       # qos.outputs.*: see the keys below
       outputs:
         # QoS reliability of the published topics; one of: best_effort, reliable; read only

@@ -23,6 +23,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistWithCovarianceStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.context import Context
@@ -33,7 +34,13 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 from std_msgs.msg import Header
 
-from dynadepth_core.data.convert import camera_info_calibration, compressed_to_rgb, image_msg_to_rgb, imu_msg_arrays
+from dynadepth_core.data.convert import (
+    camera_info_calibration,
+    compressed_to_rgb,
+    gnss_velocity_msg_arrays,
+    image_msg_to_rgb,
+    imu_msg_arrays,
+)
 from dynadepth_core.errors import DynaDepthError
 from dynadepth_core.estimator.runtime import build_runtime_estimator, resolve_threads
 from dynadepth_core.estimator.types import EstimatorResult, EstimatorStats
@@ -81,6 +88,9 @@ class DepthNode(Node):
                                  callback_group=inputs)
         self._imu_sub: Any = self.create_subscription(Imu, "imu", self._on_imu, p.qos["imu"].profile(),
                                                       callback_group=imu_group)
+        # optional: GNSS velocity (speed updates of the filter, estimator.use_gnss); the node runs without it
+        self.create_subscription(TwistWithCovarianceStamped, "gnss/velocity", self._on_gnss, p.qos["gnss"].profile(),
+                                 callback_group=inputs)
         self.outputs = NodeOutputs(self, p, p.qos["outputs"].profile())
         self.pub_depth, self.pub_depth_info = self.outputs.depth, self.outputs.depth_info
         self.pub_colored, self.pub_points = self.outputs.colored, self.outputs.points
@@ -163,6 +173,15 @@ class DepthNode(Node):
             estimator.feed_imu(*sample)
         except DynaDepthError as err:
             self.bad.report("imu", str(err))
+
+    @guarded("internal")
+    def _on_gnss(self, msg: TwistWithCovarianceStamped) -> None:
+        try:
+            stamp_ns, v_enu, var = gnss_velocity_msg_arrays(msg)
+            if not self._estimator.feed_gnss(stamp_ns, v_enu, var):
+                self.bad.report("gnss", "GNSS velocity message dropped (non-finite or out of order)")
+        except (DynaDepthError, ValueError, AttributeError) as err:
+            self.bad.report("gnss", f"bad GNSS velocity message: {err}")
 
     @guarded("internal")
     def _on_image(self, msg: Image | CompressedImage) -> None:

@@ -53,7 +53,7 @@ class ParamSpec:
     dynamic: bool = False
 
 
-_QOS_TOPICS = ("image", "camera_info", "imu", "outputs")
+_QOS_TOPICS = ("image", "camera_info", "imu", "gnss", "outputs")
 
 _EST = EstimatorConfig()
 _NOISE = ImuNoise()
@@ -139,6 +139,52 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "[m/s^2/sqrt(Hz)] added in quadrature to noise.accel_noise in the filter: the correlated "
               "velocity errors a white-noise IMU model leaves out (keeps the fused covariance honest); 0 = off",
               float_range=(0.0, 100.0), dynamic=True),
+    ParamSpec("estimator.align_window_s", _EST.align_window_s,
+              "visual-inertial alignment window [s] that starts the filter (the pose net alone until then)",
+              float_range=(0.1, 60.0), dynamic=True),
+    ParamSpec("estimator.align_max_window_s", _EST.align_max_window_s,
+              "an ill-conditioned alignment grows its window up to this [s], then slides",
+              float_range=(0.1, 600.0), dynamic=True),
+    ParamSpec("estimator.align_fix_scale", float(_EST.align_fix_scale or 0.0),
+              "scale of the pose net's translations in the alignment (1.0: metric nets); 0 = estimate it "
+              "(needs excitation: handheld/drone motion)", float_range=(0.0, 100.0), dynamic=True),
+    ParamSpec("estimator.align_min_condition", _EST.align_min_condition,
+              "conditioning the alignment needs (1/condition ~ worst 1-sigma of gravity direction [rad])",
+              float_range=(0.0, 1e6), dynamic=True),
+    ParamSpec("estimator.nis_gate", float(_EST.nis_gate or 0.0),
+              "chi^2 (6 dof) gate on a pose-net update's NIS (22.46 = 99.9 %); 0 = never gate",
+              float_range=(0.0, 1e6), dynamic=True),
+    ParamSpec("estimator.pose_scale_std", _EST.pose_scale_std,
+              "relative 1-sigma of the pose net's translation scale error (consider term Gamma_t + s^2 p p^T)",
+              float_range=(0.0, 0.99), dynamic=True),
+    ParamSpec("estimator.use_gnss", _EST.use_gnss,
+              "use GNSS velocity messages on gnss/velocity (geometry_msgs/TwistWithCovarianceStamped) as speed "
+              "updates |v| of the filter; without messages nothing changes", dynamic=True),
+    ParamSpec("estimator.gnss_time_offset_s", _EST.gnss_time_offset_ns * 1e-9,
+              "GNSS receiver clock offset [s]: t_gnss = t_camera + offset", float_range=(-10.0, 10.0), dynamic=True),
+    ParamSpec("estimator.gnss_min_speed_m_s", _EST.gnss_min_speed_m_s,
+              "no GNSS speed update below this speed [m/s] (|v| is biased near 0)", float_range=(0.0, 100.0),
+              dynamic=True),
+    ParamSpec("estimator.gnss_gate", float(_EST.gnss_gate or 0.0),
+              "chi^2 (1 dof) gate on a GNSS speed update's NIS (10.83 = 99.9 %); 0 = never gate",
+              float_range=(0.0, 1e6), dynamic=True),
+    ParamSpec("estimator.gnss_var_floor", _EST.gnss_var_floor,
+              "lower bound [(m/s)^2] of the speed variance from the message covariance (also for 'unknown')",
+              float_range=(1e-12, 100.0), dynamic=True),
+    ParamSpec("estimator.gnss_unmodelled_accel", -1.0 if _EST.gnss_unmodelled_accel is None
+              else _EST.gnss_unmodelled_accel,
+              "unmodelled_accel [m/s^2/sqrt(Hz)] of the filter while GNSS speed arrives; -1 = same as "
+              "estimator.unmodelled_accel", float_range=(-1.0, 100.0), dynamic=True),
+    ParamSpec("estimator.gnss_pose_scale_std", -1.0 if _EST.gnss_pose_scale_std is None
+              else _EST.gnss_pose_scale_std,
+              "pose_scale_std of the filter while GNSS speed arrives; -1 = same as estimator.pose_scale_std",
+              float_range=(-1.0, 0.99), dynamic=True),
+    ParamSpec("estimator.gnss_refine_alignment", _EST.gnss_refine_alignment,
+              "re-solve the alignment's gravity/velocity with the GNSS speeds of its window", dynamic=True),
+    ParamSpec("estimator.nonholonomic_std", float(_EST.nonholonomic_std or 0.0),
+              "[m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement "
+              "of the GNSS-aided filter; 0 = off (handheld rigs and drones violate it)",
+              float_range=(0.0, 100.0), dynamic=True),
     ParamSpec("estimator.parallel_nets", _EST.parallel_nets,
               "run the pose net in a second thread beside the depth net: auto = on for the CPU when it has at "
               "least twice the torch threads in cores", choices=PARALLEL_NETS, dynamic=True),
@@ -170,7 +216,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
                 choices=("best_effort", "reliable"),
             ),
             ParamSpec(
-                f"qos.{topic}.depth", 1000 if topic == "imu" else (10 if topic == "outputs" else 5),
+                f"qos.{topic}.depth", 1000 if topic == "imu" else (10 if topic in ("outputs", "gnss") else 5),
                 "QoS history depth (keep last) [messages]", int_range=(1, 100000, 1),
             ),
         )
@@ -301,6 +347,15 @@ def estimator_config_from_values(merged: dict[str, Any]) -> EstimatorConfig:
     for name, value in merged.items():
         if name.startswith("estimator.") and name != "estimator.random_preset":
             values[name.split(".", 1)[1]] = value
+    # ROS parameters have no null: 0 / -1 mean "off" / "the same" (see the descriptions)
+    for name in ("align_fix_scale", "nis_gate", "gnss_gate", "nonholonomic_std"):
+        if name in values and float(values[name]) <= 0:
+            values[name] = None
+    for name in ("gnss_unmodelled_accel", "gnss_pose_scale_std"):
+        if name in values and float(values[name]) < 0:
+            values[name] = None
+    if "gnss_time_offset_s" in values:
+        values["gnss_time_offset_ns"] = round(float(values.pop("gnss_time_offset_s")) * 1e9)
     try:
         return EstimatorConfig.from_dict(values)
     except DynaDepthError as err:

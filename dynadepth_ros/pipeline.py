@@ -76,6 +76,7 @@ def input_remaps(topics: BagTopics = DEFAULT_TOPICS) -> list[str]:
         "image/compressed": topics.image_compressed,
         "camera_info": topics.camera_info,
         "imu": topics.imu,
+        "gnss/velocity": topics.gnss_velocity,
     }
     out: list[str] = []
     for src, dst in pairs.items():

@@ -9,7 +9,14 @@ the node's per-frame step (``run_filter_numpy``, ~1 ms).
 
 from dynadepth_core.ekf.config import ORIGINAL_NOISE, STATE_DIM, EkfConfig, initial_covariance
 from dynadepth_core.ekf.errors import EkfError
-from dynadepth_core.ekf.fusion import FusionResult, carry_covariance, fuse_interval, run_filter, run_filter_numpy
+from dynadepth_core.ekf.fusion import (
+    FusionResult,
+    VelocityAiding,
+    carry_covariance,
+    fuse_interval,
+    run_filter,
+    run_filter_numpy,
+)
 from dynadepth_core.ekf.recursive import CarriedState, RecursiveEkf, carry_state
 
 __all__ = [
@@ -20,6 +27,7 @@ __all__ = [
     "EkfError",
     "FusionResult",
     "RecursiveEkf",
+    "VelocityAiding",
     "carry_covariance",
     "carry_state",
     "fuse_interval",

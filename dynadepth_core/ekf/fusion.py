@@ -11,6 +11,7 @@ Everything is batched over B intervals and differentiable (w.r.t. the measuremen
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -31,10 +32,44 @@ from dynadepth_core.ekf.config import (
 from dynadepth_core.ekf.errors import EkfError
 from dynadepth_core.ekf.ops import NUMPY, TORCH, Array, Ops
 from dynadepth_core.ekf.propagation import NominalState, propagate
-from dynadepth_core.ekf.update import measurement_jacobian, measurement_model, update
+from dynadepth_core.ekf.update import (
+    measurement_jacobian,
+    measurement_model,
+    nonholonomic_model,
+    speed_model,
+    update,
+    vertical_speed_model,
+)
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
 
-__all__ = ["FusionResult", "carry_covariance", "fuse_interval", "run_filter", "run_filter_numpy"]
+__all__ = ["FusionResult", "VelocityAiding", "carry_covariance", "fuse_interval", "run_filter", "run_filter_numpy"]
+
+
+@dataclass
+class VelocityAiding:
+    """Velocity measurements of one batch of intervals, applied after the pose-net update (node mode).
+
+    speed (B,) [m/s]: a speed sensor (GNSS ``|v|``: frame-free, needs no heading) read at the IMU
+        sample ``speed_index`` (B,) int of the interval, ``speed_tau_s`` (B,) [s] before its end;
+        ``speed_var`` (B,) [(m/s)^2]; ``speed_gate``: chi^2 (1 dof) gate on its NIS (None: never).
+    vertical_speed (B,) [m/s], vertical_var (B,): the GNSS's up component at the same time, along the
+        filter's gravity (frame-free too; :func:`.update.vertical_speed_model`), gated alike; or None.
+    R_base_b (B,3,3): base_link-from-IMU rotation for the wheeled-vehicle pseudo-measurement "no
+        side slip, no vertical speed" (:func:`.update.nonholonomic_model`) with variance
+        ``nonholonomic_var`` [(m/s)^2] per axis; None = off (handheld rigs and drones violate it).
+    All arrays of the back end in use (torch tensors for :func:`run_filter`, numpy for
+    :func:`run_filter_numpy`, where a leading batch axis of 1 is added if missing).
+    """
+
+    speed: Array | None = None
+    speed_var: Array | None = None
+    speed_index: Array | None = None
+    speed_tau_s: Array | None = None
+    speed_gate: float | None = None
+    vertical_speed: Array | None = None
+    vertical_var: Array | None = None
+    R_base_b: Array | None = None
+    nonholonomic_var: float = 0.01
 
 
 @dataclass
@@ -54,6 +89,8 @@ class FusionResult:
     innovation (B,6): ``xi - h(x_prior)``; nis (B,): ``innovation^T S^-1 innovation`` (chi^2, 6 dof).
     dt_s (B,): interval length [s].
     accepted (B,) bool: the measurement was used (False: none given, or rejected by ``gate_nis``).
+    speed_innovation (B,) [m/s], speed_nis (B,), speed_accepted (B,) bool: the speed update of
+    :class:`VelocityAiding` (None without one).
     Arrays are torch tensors from :func:`run_filter`/:func:`fuse_interval` and float64 numpy
     arrays from :func:`run_filter_numpy` (the same code, :mod:`.ops`).
     """
@@ -74,6 +111,9 @@ class FusionResult:
     nis: Array
     dt_s: Array
     accepted: Array | None = None
+    speed_innovation: Array | None = None
+    speed_nis: Array | None = None
+    speed_accepted: Array | None = None
 
 
 def _batched(x: torch.Tensor | None, name: str, tail: tuple[int, ...], batch: int) -> torch.Tensor | None:
@@ -111,6 +151,7 @@ def run_filter(
     bias_accel: torch.Tensor | None = None,
     config: EkfConfig | None = None,
     gate_nis: float | None = None,
+    aiding: VelocityAiding | None = None,
 ) -> FusionResult:
     """:func:`fuse_interval` with an optional measurement: all three ``meas_*`` None means
     propagation only (the result's fused fields then equal the prior, gain 0, NaN innovation/NIS).
@@ -163,14 +204,14 @@ def run_filter(
     return _filter_core(
         TORCH, cast(gyro), cast(accel), dt, cast(T_cb_b), cast(v0), cast(g0), bg, ba, P_init,
         noise_diagonal(noise, dtype, device), None if mphi is None else cast(mphi), None if mp is None else cast(mp),
-        None if mcov is None else cast(mcov), config.qd_rule, config.jitter_for(dtype), gate_nis,
+        None if mcov is None else cast(mcov), config.qd_rule, config.jitter_for(dtype), gate_nis, aiding,
     )
 
 
 def _filter_core(
     ops: Ops, gyro: Array, accel: Array, dt: Array, T_cb: Array, v0: Array, g0: Array, bg: Array, ba: Array,
     P_init: Array, q_diag: Array, mphi: Array | None, mp: Array | None, mcov: Array | None, qd_rule: str,
-    jitter: float, gate_nis: float | None,
+    jitter: float, gate_nis: float | None, aiding: VelocityAiding | None = None,
 ) -> FusionResult:
     """Propagate, update (optionally NIS-gated), inject and carry: the one implementation of the
     filter step, for either back end (:mod:`.ops`). Inputs already validated, batched, same dtype."""
@@ -202,6 +243,9 @@ def _filter_core(
             P_post = ops.where(accepted[:, None, None], P_post, P_prior)
             gain = ops.where(accepted, gain, 0.0 * gain)
         post = _inject(nominal, dx, ops)
+    speed_innov = speed_nis = speed_acc = None
+    if aiding is not None:
+        post, P_post, speed_innov, speed_nis, speed_acc = _apply_aiding(nominal, post, P_post, aiding, jitter, ops)
 
     phi_post, p_post = measurement_model(post.R_ck_bt, post.p_ck_bt, R_bc, p_bc, ops)
     H_post = measurement_jacobian(phi_post, post.R_ck_bt, R_cb, p_bc, ops)
@@ -227,7 +271,52 @@ def _filter_core(
         nis=nis,
         dt_s=nominal.dt_s,
         accepted=accepted,
+        speed_innovation=speed_innov,
+        speed_nis=speed_nis,
+        speed_accepted=speed_acc,
     )
+
+
+def _take_sample(x: Array, index: Array) -> Array:
+    """``x[b, index[b]]`` for x (B,N,3) and an int index (B,) of either back end."""
+    if isinstance(x, np.ndarray):
+        return x[np.arange(x.shape[0]), np.asarray(index, dtype=np.int64)]
+    return x[torch.arange(x.shape[0], device=x.device), index.to(device=x.device, dtype=torch.long)]
+
+
+def _apply_aiding(
+    nominal: NominalState, post: NominalState, P: Array, aid: VelocityAiding, jitter: float, ops: Ops
+) -> tuple[NominalState, Array, Array | None, Array | None, Array | None]:
+    """Sequential updates with the speed and the non-holonomic pseudo-measurement (after the pose net's)."""
+    innov_out = nis_out = acc_out = None
+    if aid.speed is not None:
+        assert aid.speed_var is not None and aid.speed_index is not None and aid.speed_tau_s is not None
+        assert nominal.v_samples is not None
+        dv_after = nominal.v_ck - _take_sample(nominal.v_samples, aid.speed_index)
+        h, H = speed_model(post.v_ck, dv_after, aid.speed_tau_s, ops)
+        innovation = aid.speed[:, None] - h
+        upd = update(P, H, innovation, aid.speed_var[:, None, None], jitter, ops)
+        accepted = ops.full(upd.nis.shape, 1.0, upd.nis) > 0.5
+        if aid.speed_gate is not None:
+            accepted = upd.nis <= aid.speed_gate
+        dx = ops.where(accepted[:, None], upd.dx, 0.0 * upd.dx)
+        P = ops.where(accepted[:, None, None], upd.P, P)
+        post = _inject(post, dx, ops)
+        innov_out, nis_out, acc_out = innovation[:, 0], upd.nis, accepted
+        if aid.vertical_speed is not None and aid.vertical_var is not None:
+            hv, Hv = vertical_speed_model(post.v_ck, dv_after, aid.speed_tau_s, post.g_ck, ops)
+            upd_v = update(P, Hv, aid.vertical_speed[:, None] - hv, aid.vertical_var[:, None, None], jitter, ops)
+            ok = ops.full(upd_v.nis.shape, 1.0, upd_v.nis) > 0.5
+            if aid.speed_gate is not None:
+                ok = upd_v.nis <= aid.speed_gate
+            P = ops.where(ok[:, None, None], upd_v.P, P)
+            post = _inject(post, ops.where(ok[:, None], upd_v.dx, 0.0 * upd_v.dx), ops)
+    if aid.R_base_b is not None:
+        h2, H2 = nonholonomic_model(post.R_ck_bt, post.v_ck, aid.R_base_b, ops)
+        R2 = ops.eye(2, h2) * aid.nonholonomic_var + 0.0 * H2[:, :, :2]
+        upd2 = update(P, H2, -h2, R2, jitter, ops)
+        post, P = _inject(post, upd2.dx, ops), upd2.P
+    return post, P, innov_out, nis_out, acc_out
 
 
 def run_filter_numpy(
@@ -246,13 +335,15 @@ def run_filter_numpy(
     bias_accel: np.ndarray | None = None,
     config: EkfConfig | None = None,
     gate_nis: float | None = None,
+    aiding: VelocityAiding | None = None,
 ) -> FusionResult:
     """:func:`run_filter` for ONE interval on float64 numpy (the node's per-frame path): the same
     code (:func:`_filter_core`) on the numpy back end, ~10x less dispatch overhead than torch.
 
     stamps_ns (N,) int ns exactly spanning [t_k, t_k+1] (endpoints interpolated, as
     ``imu.slice_interval``), gyro/accel (N,3); T_cb (4,4); v_ck, g_ck, biases (3,); P0 (18,18);
-    meas_phi, meas_p (3,), meas_cov (6,6) or all None (propagation only). Returns a
+    meas_phi, meas_p (3,), meas_cov (6,6) or all None (propagation only); aiding: optional
+    :class:`VelocityAiding` of scalars / (3,3) (batched here). Returns a
     :class:`FusionResult` of numpy arrays with a leading batch axis of 1.
     """
     config = config or EkfConfig()
@@ -292,7 +383,39 @@ def run_filter_numpy(
         NUMPY, g, a, dt, T, v, gr, zeros if bg is None else bg, zeros if ba is None else ba, P,
         noise_diagonal_np(noise), f64(meas_phi, (3,), "meas_phi"), f64(meas_p, (3,), "meas_p"),
         f64(meas_cov, (6, 6), "meas_cov"), config.qd_rule, config.jitter_for(torch.float64), gate_nis,
+        None if aiding is None else _aiding_np(aiding, stamps.shape[0]),
     )
+
+
+def _aiding_np(aid: VelocityAiding, samples: int) -> VelocityAiding:
+    """Batch (axis of 1) and check a numpy :class:`VelocityAiding` for :func:`run_filter_numpy`."""
+
+    def vec(x: Any, name: str) -> np.ndarray:
+        arr = np.asarray(x, dtype=np.float64).reshape(-1)
+        if arr.shape != (1,) or not np.isfinite(arr).all():
+            raise EkfError(f"VelocityAiding.{name} must be one finite number, got {x!r}")
+        return arr
+
+    speed = var = index = tau = None
+    if aid.speed is not None:
+        speed, var, tau = vec(aid.speed, "speed"), vec(aid.speed_var, "speed_var"), vec(aid.speed_tau_s, "speed_tau_s")
+        if not var[0] > 0:
+            raise EkfError(f"VelocityAiding.speed_var must be > 0, got {var[0]}")
+        index = np.asarray(aid.speed_index, dtype=np.int64).reshape(-1)
+        if index.shape != (1,) or not 0 <= int(index[0]) < samples:
+            raise EkfError(f"VelocityAiding.speed_index must be a sample index in [0, {samples}), "
+                           f"got {aid.speed_index}")
+    vs = vv = None
+    if aid.speed is not None and aid.vertical_speed is not None:
+        vs, vv = vec(aid.vertical_speed, "vertical_speed"), vec(aid.vertical_var, "vertical_var")
+        if not vv[0] > 0:
+            raise EkfError(f"VelocityAiding.vertical_var must be > 0, got {vv[0]}")
+    R = None
+    if aid.R_base_b is not None:
+        R = np.asarray(aid.R_base_b, dtype=np.float64).reshape(1, 3, 3)
+        if not aid.nonholonomic_var > 0:
+            raise EkfError(f"VelocityAiding.nonholonomic_var must be > 0, got {aid.nonholonomic_var}")
+    return VelocityAiding(speed, var, index, tau, aid.speed_gate, vs, vv, R, float(aid.nonholonomic_var))
 
 
 def fuse_interval(

@@ -38,7 +38,8 @@ class NominalState:
     """Nominal filter state at the end of an interval, all in c_k (biases in b).
 
     R_ck_bt (B,3,3), p_ck_bt (B,3), v_ck (B,3) velocity at the end time in c_k axes, g_ck (B,3),
-    bias_gyro (B,3), bias_accel (B,3), dt_s (B,) interval length in seconds.
+    bias_gyro (B,3), bias_accel (B,3), dt_s (B,) interval length in seconds;
+    v_samples (B,N,3): the nominal velocity at every IMU sample (for measurements read inside the interval).
     """
 
     R_ck_bt: Array
@@ -48,6 +49,7 @@ class NominalState:
     bias_gyro: Array
     bias_accel: Array
     dt_s: Array
+    v_samples: Array | None = None
 
 
 def _transition(omega: Array, accel: Array, R_mid: Array, dt: Array, ops: Ops = TORCH) -> Array:
@@ -95,7 +97,7 @@ def propagate(
     """
     steps = gyro.shape[1] - 1
     if steps == 0:
-        nominal = NominalState(R_cb, p_cb, v_ck, g_ck, bias_gyro, bias_accel, dt.sum(-1))
+        nominal = NominalState(R_cb, p_cb, v_ck, g_ck, bias_gyro, bias_accel, dt.sum(-1), v_ck[:, None])
         return nominal, 0.5 * (P0 + ops.swap(P0))
     omega = 0.5 * (gyro[:, :-1] + gyro[:, 1:]) - bias_gyro[:, None]  # (B,S,3) midpoint rates
     acc_b = accel - bias_accel[:, None]  # (B,N,3) bias-corrected specific force
@@ -119,7 +121,9 @@ def propagate(
     dv = acc_ck * dt[..., None]
     v_before = v_ck[:, None] + ops.cumsum(dv, 1) - dv  # velocity at the start of each step
     dp = v_before * dt[..., None] + 0.5 * acc_ck * (dt * dt)[..., None]
+    v_end = v_ck + dv.sum(1)
     nominal = NominalState(
-        R_all[:, -1], p_cb + dp.sum(1), v_ck + dv.sum(1), g_ck, bias_gyro, bias_accel, dt.sum(-1)
+        R_all[:, -1], p_cb + dp.sum(1), v_end, g_ck, bias_gyro, bias_accel, dt.sum(-1),
+        ops.cat((v_before, v_end[:, None]), 1),
     )
     return nominal, P

@@ -26,11 +26,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from dynadepth_core.ekf.config import SL_P, SL_PHI, STATE_DIM
+from dynadepth_core.ekf.config import SL_G, SL_P, SL_PHI, SL_V, STATE_DIM
 from dynadepth_core.ekf.errors import EkfError
 from dynadepth_core.ekf.ops import TORCH, Array, LinAlgFailure, Ops
 
-__all__ = ["UpdateResult", "measurement_jacobian", "measurement_model", "update"]
+__all__ = ["UpdateResult", "measurement_jacobian", "measurement_model", "nonholonomic_model", "speed_model", "update",
+           "vertical_speed_model"]
 
 
 def measurement_model(
@@ -67,7 +68,8 @@ class UpdateResult:
 
 
 def update(P: Array, H: Array, innovation: Array, meas_cov: Array, jitter: float, ops: Ops = TORCH) -> UpdateResult:
-    """Kalman update (paper Eq. ekf_update_0-1). P (B,18,18), H (B,6,18), innovation (B,6), meas_cov (B,6,6).
+    """Kalman update (paper Eq. ekf_update_0-1). P (B,18,18), H (B,m,18), innovation (B,m), meas_cov (B,m,m)
+    (m = 6 for the pose net; the velocity measurements of :func:`velocity_measurements` use m = 1, 2).
 
     ``gain_norm`` is ``||H K||_F / sqrt(6)``: the measurement-space gain ``H K = C (C + Gamma)^-1``
     (``C = H P H^T``) has eigenvalues in [0, 1), so this is about the fraction of the measurement
@@ -78,8 +80,7 @@ def update(P: Array, H: Array, innovation: Array, meas_cov: Array, jitter: float
     S = 0.5 * (S + ops.swap(S))
     # Floor for diagonal standard deviations: squares stay far above the dtype's smallest normal.
     d = ops.clamp_min(ops.sqrt(ops.clamp_min(ops.diagonal(S), 0.0)), ops.tiny(S))  # (B,6)
-    eye6 = ops.eye(6, S)
-    S_n = S / (d[..., :, None] * d[..., None, :]) + jitter * eye6
+    S_n = S / (d[..., :, None] * d[..., None, :]) + jitter * ops.eye(S.shape[-1], S)
     L, failed = ops.cholesky_ex(S_n)
     if failed:
         # Indefinite (e.g. a non-PSD Gamma): retry the failing items with a jitter that dominates.
@@ -101,3 +102,60 @@ def update(P: Array, H: Array, innovation: Array, meas_cov: Array, jitter: float
     P_post = 0.5 * (P_post + ops.swap(P_post))
     gain_norm = ops.gain_norm(H @ K)
     return UpdateResult(dx, P_post, innovation, nis, gain_norm)
+
+
+def speed_model(v_end: Array, dv_after: Array, tau_s: Array, ops: Ops = TORCH) -> tuple[Array, Array]:
+    """A speed sensor (GNSS ``|v|``, no heading needed) read at ``t_m`` inside the interval.
+
+    v_end (B,3): nominal IMU velocity at t_k+1 in c_k axes; dv_after (B,3): the nominal velocity
+    change from t_m to t_k+1 (``v_end - v(t_m)`` of the propagation); tau_s (B,): ``t_k+1 - t_m``.
+    Model ``h = |v(t_m)|`` with ``v(t_m) = v_end - dv_after`` and, to first order,
+    ``dv(t_m) = dv_end + tau dg`` (``v(t_m) = v_end - int (R a - g) dt``; the tilt and bias terms
+    over tau << 1 s are second order). Returns ``h (B,1)`` and ``H (B,1,18)``.
+    """
+    v_m = v_end - dv_after
+    speed = ops.sqrt(ops.clamp_min((v_m * v_m).sum(-1), 1e-24))
+    u = v_m / speed[..., None]
+    H = ops.zeros((v_m.shape[0], 1, STATE_DIM), v_m)
+    H[:, 0, SL_V] = u
+    H[:, 0, SL_G] = u * tau_s[..., None]
+    return speed[..., None], H
+
+
+def vertical_speed_model(
+    v_end: Array, dv_after: Array, tau_s: Array, g: Array, ops: Ops = TORCH
+) -> tuple[Array, Array]:
+    """The vertical (up) speed of a GNSS velocity, ``h = g_hat^T v(t_m)`` with the filter's gravity
+    (pointing up) as the vertical: frame-free like the speed (no heading needed).
+
+    v_end, dv_after (B,3), tau_s (B,) as :func:`speed_model`; g (B,3) gravity in c_k axes.
+    ``dh = g_hat^T (dv + tau dg)``: the direction of gravity is taken as known here (the full
+    linearisation adds ``v_m^T (I - g_hat g_hat^T) dg / |g|``, which let the vertical speed's noise
+    tilt the filter's gravity: lateral error 3.1 -> 7.0 mm per frame on the validation drive, docs/EKF.md).
+    Returns ``h (B,1)``, ``H (B,1,18)``.
+    """
+    v_m = v_end - dv_after
+    gn = ops.sqrt(ops.clamp_min((g * g).sum(-1), 1e-24))
+    gh = g / gn[..., None]
+    h = (gh * v_m).sum(-1)
+    H = ops.zeros((v_m.shape[0], 1, STATE_DIM), v_m)
+    H[:, 0, SL_V] = gh
+    H[:, 0, SL_G] = gh * tau_s[..., None]
+    return h[..., None], H
+
+
+def nonholonomic_model(R_ck_bt: Array, v_end: Array, R_base_b: Array, ops: Ops = TORCH) -> tuple[Array, Array]:
+    """Wheeled-vehicle pseudo-measurement: no side slip, no vertical speed at the end of the interval.
+
+    ``v_base = R_base_b R_ck_bt^T v`` (the IMU velocity in base_link axes; lever arm neglected);
+    ``h = v_base[1:3]`` (y left, z up of REP 103) measured as 0. With ``R = R_bar Exp(dphi)``:
+    ``d(R^T v) = [R_bar^T v]x dphi + R_bar^T dv``. R_ck_bt (B,3,3), v_end (B,3), R_base_b (B,3,3).
+    Returns ``h (B,2)`` and ``H (B,2,18)``.
+    """
+    Rt = ops.swap(R_ck_bt)
+    v_b = (Rt @ v_end[..., None])[..., 0]
+    v_base = (R_base_b @ v_b[..., None])[..., 0]
+    H = ops.zeros((v_end.shape[0], 2, STATE_DIM), v_end)
+    H[:, :, SL_PHI] = (R_base_b @ ops.skew(v_b))[:, 1:3]
+    H[:, :, SL_V] = (R_base_b @ Rt)[:, 1:3]
+    return v_base[:, 1:3], H

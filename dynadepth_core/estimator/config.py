@@ -109,6 +109,11 @@ class EstimatorConfig:
             term: the filter and the alignment use ``Gamma_t + pose_scale_std^2 p p^T`` for the
             translation block (the error is a slowly varying scale, not white). 0 = off; 0.03 was
             chosen on the validation drive (seed 50): fused NEES 6.3 -> 5.5, RPE unchanged (docs/EKF.md).
+        pose_var_scale: six factors on the diagonal of the pose net's covariance as the filter uses it,
+            ``[rx, ry, rz, tx, ty, tz]`` in camera axes (``Gamma <- D Gamma D``, ``D = diag(sqrt(f))``):
+            a per-axis calibration. The default scales the lateral axis (tx) by 0.0016: the shipped
+            net's lateral sigma was 25x its error on the validation drive (its training calibration
+            leaves that axis at 1: not observable from the vehicle model, RESULTS.md); chosen on seed 50.
         ekf_backend: ``numpy`` (default) or ``torch``: the back end of the one EKF implementation
             (``ekf.run_filter_numpy`` / ``ekf.run_filter``; same numbers, torch ~10x slower per frame).
         p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis for the
@@ -122,6 +127,28 @@ class EstimatorConfig:
             test drives it brought NEES to 9-15 and the fused RPE from 0.110 to 0.093 m mean
             (docs/EKF.md). 0 = the sensor noise alone.
         p0_bias_gyro_var, p0_bias_accel_var: initial bias variances per axis.
+
+    GNSS velocity (optional sensor, ``Estimator.feed_gnss``; docs/ESTIMATOR.md)
+        use_gnss: apply a speed update ``|v|`` from each GNSS velocity message (frame-free: no heading
+            needed) to the interval it falls in; the filter without GNSS keeps running beside it
+            (``EstimatorResult.T_ck_ck1_vio``). Without messages nothing changes.
+        gnss_vertical: also update with the GNSS's vertical (up) speed along the filter's gravity
+            (frame-free as well: the level frame's up is gravity; no heading needed).
+        gnss_time_offset_ns: GNSS-receiver clock offset, ``t_gnss = t_cam + gnss_time_offset_ns``.
+        gnss_min_speed_m_s: below this speed no update (|v| is biased and its direction undefined near 0).
+        gnss_gate: chi^2 (1 dof) gate on the speed update's NIS; 10.83 = 99.9 %; ``None`` never gates.
+        gnss_var_floor: [(m/s)^2] lower bound of the speed variance taken from the message covariance
+            (also used when the message says "unknown").
+        gnss_unmodelled_accel: [m/s^2/sqrt(Hz)] the filter's ``unmodelled_accel`` while GNSS speed
+            arrives (the speed pins the velocity, so less process noise is needed); ``None`` = the same.
+        gnss_pose_scale_std: ``pose_scale_std`` of the GNSS-aided filter (``None`` = the same).
+        gnss_nis_gate: ``nis_gate`` of the GNSS-aided filter (``None`` = the same as ``nis_gate``): with
+            the speed pinning the velocity, its prior can reject a failing pose net.
+        gnss_refine_alignment: re-solve the alignment's start (gravity, velocity) with the GNSS speeds
+            of its window for the GNSS-aided filter (``vi_init.refine_with_speeds``).
+        nonholonomic_std: [m/s] wheeled-vehicle pseudo-measurement "no side slip, no vertical speed"
+            of base_link (``T_base_imu``) on the GNSS-aided filter; ``None`` (default) = off
+            (handheld rigs and drones violate it).
         gravity_align_odom: start ``odom`` gravity-aligned (z up, REP 103) from the first gravity
             estimate, yaw 0; otherwise ``odom`` = the first ``base_link`` pose.
         seed: RNG seed of the ``"random"`` model.
@@ -153,18 +180,30 @@ class EstimatorConfig:
     long_gap_s: float = 1.0
 
     vg_init: str = "alignment"
-    align_window_s: float = 1.0
+    align_window_s: float = 2.0
     align_max_window_s: float = 3.0
     align_fix_scale: float | None = 1.0
     align_min_condition: float = 10.0
     nis_gate: float | None = None
-    pose_scale_std: float = 0.03
+    pose_scale_std: float = 0.2
+    pose_var_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 0.0016, 1.0, 1.0)
     ekf_backend: str = "numpy"
     p0_vel_var: float = 1.0
     p0_grav_var: float = 1e-4
     p0_bias_gyro_var: float = 1e-8
     p0_bias_accel_var: float = 1e-2
-    unmodelled_accel: float = 1.0
+    unmodelled_accel: float = 0.3
+    use_gnss: bool = True
+    gnss_vertical: bool = True
+    gnss_time_offset_ns: int = 0
+    gnss_min_speed_m_s: float = 1.0
+    gnss_gate: float | None = 10.83
+    gnss_var_floor: float = 1e-4
+    gnss_unmodelled_accel: float | None = 0.5
+    gnss_pose_scale_std: float | None = None
+    gnss_refine_alignment: bool = True
+    gnss_nis_gate: float | None = 22.46
+    nonholonomic_std: float | None = None
     gravity_align_odom: bool = True
     seed: int = 0
     random_preset: str = "cpu"
@@ -207,12 +246,25 @@ class EstimatorConfig:
             raise EstimatorConfigError(
                 f"need 0 < align_window_s <= align_max_window_s, got {self.align_window_s}, {self.align_max_window_s}"
             )
-        for name in ("align_fix_scale", "nis_gate"):
+        for name in ("align_fix_scale", "nis_gate", "gnss_gate", "nonholonomic_std", "gnss_nis_gate"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise EstimatorConfigError(f"{name} must be a positive number or null, got {value}")
-        if not (np.isfinite(self.pose_scale_std) and 0 <= self.pose_scale_std < 1):
-            raise EstimatorConfigError(f"pose_scale_std must be in [0, 1) (relative), got {self.pose_scale_std}")
+        for name in ("pose_scale_std", "gnss_pose_scale_std"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and 0 <= value < 1):
+                raise EstimatorConfigError(f"{name} must be in [0, 1) (relative), got {value}")
+        for name in ("gnss_min_speed_m_s", "gnss_unmodelled_accel"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value >= 0):
+                raise EstimatorConfigError(f"{name} must be >= 0, got {value}")
+        if not (np.isfinite(self.gnss_var_floor) and self.gnss_var_floor > 0):
+            raise EstimatorConfigError(f"gnss_var_floor must be > 0 ((m/s)^2), got {self.gnss_var_floor}")
+        self.pose_var_scale = tuple(float(x) for x in self.pose_var_scale)
+        if len(self.pose_var_scale) != 6 or not all(np.isfinite(x) and x > 0 for x in self.pose_var_scale):
+            raise EstimatorConfigError(
+                f"pose_var_scale needs 6 positive factors [rx, ry, rz, tx, ty, tz], got {list(self.pose_var_scale)}"
+            )
         if not (np.isfinite(self.align_min_condition) and self.align_min_condition >= 0):
             raise EstimatorConfigError(f"align_min_condition must be >= 0, got {self.align_min_condition}")
         if not (np.isfinite(self.unmodelled_accel) and self.unmodelled_accel >= 0):
@@ -259,6 +311,7 @@ class EstimatorConfig:
         out["T_base_imu"] = self.T_base_imu.reshape(-1).tolist()
         out["imu_noise"] = dataclasses.asdict(self.imu_noise)
         out["input_size"] = list(self.input_size) if self.input_size is not None else None
+        out["pose_var_scale"] = list(self.pose_var_scale)
         return out
 
 

@@ -25,6 +25,14 @@ from dynadepth_core.ekf import EkfConfig
 from dynadepth_core.estimator import filter_state as fs
 from dynadepth_core.estimator.config import EstimatorConfig
 from dynadepth_core.estimator.errors import EstimatorConfigError
+from dynadepth_core.estimator.gnss import (
+    GnssBuffer,
+    GnssDeadReckoning,
+    gnss_displacement,
+    gnss_distance,
+    speed_and_variance,
+    speeds_at,
+)
 from dynadepth_core.estimator.inference import (
     ModelRunner,
     load_estimator_model,
@@ -40,13 +48,14 @@ from dynadepth_core.estimator.odometry import (
     twist_from_relative,
 )
 from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, EstimatorStats
-from dynadepth_core.estimator.vi_init import AlignmentWindow, InitOutcome
+from dynadepth_core.estimator.vi_init import AlignmentWindow, InitOutcome, refine_with_speeds
 from dynadepth_core.geometry.so3 import so3_exp
 from dynadepth_core.geometry.so3_np import transform_inverse as transform_inverse_np
 from dynadepth_core.geometry.undistort import CameraCalibration
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
 _NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
+_GNSS_TIMEOUT_S = 1.0  # the GNSS-aided settings apply while the newest epoch is at most this old
 
 
 @dataclass
@@ -88,6 +97,16 @@ class Estimator:
         self._filter_noise = dataclasses.replace(
             cfg.imu_noise, accel_noise=float(np.hypot(cfg.imu_noise.accel_noise, cfg.unmodelled_accel))
         )
+        gnss_accel = cfg.unmodelled_accel if cfg.gnss_unmodelled_accel is None else cfg.gnss_unmodelled_accel
+        self._gnss_noise = dataclasses.replace(
+            cfg.imu_noise, accel_noise=float(np.hypot(cfg.imu_noise.accel_noise, gnss_accel))
+        )
+        self._gnss_scale_std = cfg.pose_scale_std if cfg.gnss_pose_scale_std is None else cfg.gnss_pose_scale_std
+        self._gnss_nis_gate = cfg.nis_gate if cfg.gnss_nis_gate is None else cfg.gnss_nis_gate
+        self._R_base_b = cfg.T_base_imu[:3, :3].copy()
+        self._gnss = GnssBuffer()
+        self._vio_state: fs.CarriedState | None = None  # camera + IMU only, beside the GNSS-aided filter
+        self._gnss_dr: GnssDeadReckoning | None = None  # GNSS dead reckoning (a baseline, never fused)
         self._p0 = fs.initial_state(np.zeros(3), np.zeros(3), cfg.p0_vel_var, cfg.p0_grav_var,
                                     cfg.p0_bias_gyro_var, cfg.p0_bias_accel_var)
         # vg_init="alignment": the first ~1 s of IMU-covered pairs start the filter (vi_init).
@@ -158,6 +177,20 @@ class Estimator:
         requests a reset. Never blocks behind inference.
         """
         self._intake.push_imu(stamp_ns, gyro, accel)
+
+    def feed_gnss(self, stamp_ns: int, v_enu: np.ndarray, var: np.ndarray | None = None) -> bool:
+        """Buffer one GNSS velocity epoch: stamp int ns (receiver clock, ``t_gnss = t_cam +
+        gnss_time_offset_ns``), v_enu (3,) m/s in the receiver's level frame, var (3,) (m/s)^2 per axis
+        (None/NaN: unknown, ``gnss_var_floor`` is used). Only the speed ``|v|`` is used, so the frame's
+        heading does not matter. A non-finite or out-of-order message is dropped and counted
+        (``stats.gnss_rejected``); returns whether it was kept. Any thread; never blocks.
+        """
+        cov = np.full(3, np.nan) if var is None else var
+        why = self._gnss.push(int(stamp_ns) - self.config.gnss_time_offset_ns, v_enu, cov)
+        with self._stats_lock:
+            self._stats.gnss_in += 1
+            self._stats.gnss_rejected += int(why is not None)
+        return why is None
 
     def submit_image(self, stamp_ns: int, image: np.ndarray, K: np.ndarray | CameraCalibration) -> None:
         """Queue one frame without running the networks (cheap; pair with :meth:`poll`).
@@ -243,6 +276,8 @@ class Estimator:
         self._prev = None
         self._state = None
         self._dr_state = None
+        self._vio_state = None
+        self._gnss_dr = None
         self._align.clear()
         if odometry:
             self._odom = OdometryChain()
@@ -349,6 +384,10 @@ class Estimator:
         t1_imu = frame.stamp_ns + cfg.time_offset_ns
         fused: fs.FusedStep | None = None
         T_dr, cov_dr = np.full((4, 4), np.nan), np.full((6, 6), np.nan)
+        T_vio, cov_vio = np.full((4, 4), np.nan), np.full((6, 6), np.nan)
+        T_gnss, cov_gnss = np.full((4, 4), np.nan), np.full((6, 6), np.nan)
+        gnss_nis = float("nan")
+        T_init, cov_init = T_vis, cov_vis
         if use_imu:
             window = self._buffer.window(t0_imu, t1_imu)
             if window is None or window.max_gap_s > cfg.max_imu_gap_s:
@@ -360,22 +399,58 @@ class Estimator:
                 flags.initialising = True
                 outcome = self._align.add(window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu, T_vis,
                                           self._measurement_cov(cov_vis, trans))
+                T_init, cov_init = self._gyro_rotation(T_vis, cov_vis)
                 if outcome is not None:  # the state at this frame: the filter runs from the next pair
                     self.alignment = outcome
                     self._state = outcome.state
                     self._dr_state = outcome.state
+                    self._vio_state = outcome.state
+                    refined = self._refine_start_with_gnss(outcome)
+                    if refined is not None:  # the GNSS-aided filter starts from it (the IMU-only baseline not)
+                        self._state = refined
+                        self._gnss_dr = self._gnss_baseline_from_window(outcome, refined)
             else:
                 if self._state is None:
                     self._state = self._init_state(vg, window.accel)
                     self._dr_state = self._state
+                if self._vio_state is None:
+                    self._vio_state = self._state
+                newest = self._gnss.at_or_before(frame.stamp_ns) if cfg.use_gnss else None
+                gnss_on = newest is not None and (frame.stamp_ns - newest.stamp_ns) * 1e-9 <= _GNSS_TIMEOUT_S
+                aid = self._aiding(self._prev.stamp_ns, frame.stamp_ns) if gnss_on else None
+                if gnss_on and self._gnss_dr is None:
+                    self._start_gnss_dead_reckoning(self._prev.stamp_ns)
+                noise, scale_std, gate = (self._gnss_noise, self._gnss_scale_std, self._gnss_nis_gate) if gnss_on \
+                    else (self._filter_noise, cfg.pose_scale_std, cfg.nis_gate)
                 fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
-                                     self._T_cb_np, phi, trans, self._measurement_cov(cov_vis, trans),
-                                     self._filter_noise, self._ekf_config, cfg.ekf_backend, cfg.nis_gate)
+                                     self._T_cb_np, phi, trans, self._measurement_cov(cov_vis, trans, scale_std),
+                                     noise, self._ekf_config, cfg.ekf_backend, gate, aid)
+                if aid is not None and aid.speed is not None:
+                    flags.gnss_aided, flags.gnss_gated = fused.speed_accepted, not fused.speed_accepted
+                    gnss_nis = fused.speed_nis
+                    with self._stats_lock:
+                        self._stats.gnss_updates += int(fused.speed_accepted)
+                        self._stats.gnss_gated += int(not fused.speed_accepted)
+                if gnss_on:
+                    vio = fs.fuse_step(self._vio_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
+                                       self._T_cb_np, phi, trans, self._measurement_cov(cov_vis, trans),
+                                       self._filter_noise, self._ekf_config, cfg.ekf_backend, cfg.nis_gate)
+                    self._vio_state = vio.next_state
+                    T_vio, cov_vio = vio.T_ck_ck1, vio.cov_ck_ck1
+                else:
+                    self._vio_state = fused.next_state
                 if self._dr_state is not None:
                     dead = fs.fuse_step(self._dr_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                         self._T_cb_np, None, None, None, cfg.imu_noise, self._ekf_config)
                     self._dr_state = dead.next_state
                     T_dr, cov_dr = dead.T_ck_ck1, dead.cov_ck_ck1
+                    if self._gnss_dr is not None:
+                        step = self._gnss_dr.step(self._prev.stamp_ns, frame.stamp_ns,
+                                                  self._gnss.in_interval(self._prev.stamp_ns, frame.stamp_ns),
+                                                  self._gnss.at_or_before(self._prev.stamp_ns), T_dr[:3, :3],
+                                                  cov_dr[:3, :3])
+                        if step is not None:
+                            T_gnss, cov_gnss = step
             self._buffer.discard_before(t1_imu)
         else:
             flags.imu_timeout = True  # timed out waiting, or IMU absent
@@ -383,9 +458,19 @@ class Estimator:
         if fused is None:
             flags.vision_only = True
             T_rel, cov_rel, T_imu = T_vis, cov_vis, np.full((4, 4), np.nan)
+            if flags.initialising:  # the gyro's rotation, the pose net's translation (camera + IMU)
+                T_rel, cov_rel = T_init, cov_init
+            if flags.initialising and cfg.use_gnss:
+                scaled = self._gnss_scaled_vision(self._prev.stamp_ns, frame.stamp_ns, T_init, cov_init)
+                if scaled is not None:  # the published motion: the pose net's direction, the GNSS distance
+                    T_vio, cov_vio = T_init, cov_init
+                    T_rel, cov_rel = scaled
+                    flags.gnss_aided = True
             if self._state is not None and not flags.initialising:
                 self._state = fs.carry_without_imu(self._state, T_vis, dt_s, self._p0)
+                self._vio_state = self._state
                 self._dr_state = None  # the IMU-only chain is broken
+                self._gnss_dr = None
             elif not flags.initialising:
                 self._align.clear()  # the alignment needs consecutive IMU-covered pairs
             gain, nis = float("nan"), float("nan")
@@ -398,6 +483,7 @@ class Estimator:
             if not (np.isfinite(T_rel).all() and np.isfinite(cov_rel).all()):
                 flags.vision_only, T_rel, cov_rel, gain, nis = True, T_vis, cov_vis, float("nan"), float("nan")
                 self._state = None  # re-initialised on the next fused pair
+                self._vio_state = None
                 flags.reset, flags.reset_reason = True, "filter diverged (non-finite state); restarted"
                 with self._stats_lock:
                     self._stats.resets += 1
@@ -410,17 +496,117 @@ class Estimator:
             T_ck_ck1=T_rel, cov_ck_ck1=cov_rel, T_odom_base=T_ob, cov_pose=cov_ob, twist=twist,
             cov_twist=cov_twist, flags=flags, gain_norm=gain, nis=nis, T_ck_ck1_vision=T_vis,
             cov_ck_ck1_vision=cov_vis, T_ck_ck1_imu=T_imu, cov_ck_ck1_imu=cov_imu, T_ck_ck1_dead_reckoning=T_dr,
-            cov_ck_ck1_dead_reckoning=cov_dr, dt_s=dt_s,
+            cov_ck_ck1_dead_reckoning=cov_dr, T_ck_ck1_vio=T_vio, cov_ck_ck1_vio=cov_vio, T_ck_ck1_gnss=T_gnss,
+            cov_ck_ck1_gnss=cov_gnss, gnss_speed_nis=gnss_nis, dt_s=dt_s,
         )
 
-    def _measurement_cov(self, cov_vis: np.ndarray, trans: np.ndarray) -> np.ndarray:
-        """The pose net's covariance as the filter uses it: plus ``pose_scale_std^2 p p^T`` on the
-        translation, a consider term for its slowly varying scale error (docs/EKF.md)."""
-        s = self.config.pose_scale_std
-        if s <= 0:
-            return cov_vis
-        out = np.array(cov_vis, dtype=np.float64, copy=True)
-        out[3:, 3:] += (s * s) * np.outer(trans, trans)
+    def _aiding(self, t0_cam_ns: int, t1_cam_ns: int) -> fs.Aiding | None:
+        """The GNSS-aided filter's velocity measurements for the interval (camera clock stamps): the
+        speed of the newest GNSS epoch inside it (at its own time), and the optional no-side-slip term."""
+        cfg = self.config
+        aid = fs.Aiding()
+        samples = self._gnss.in_interval(t0_cam_ns, t1_cam_ns)
+        if samples:
+            speed, var = speed_and_variance(samples[-1], cfg.gnss_var_floor)
+            if speed >= cfg.gnss_min_speed_m_s:
+                aid.speed, aid.speed_var, aid.speed_gate = speed, var, cfg.gnss_gate
+                aid.speed_t_ns = samples[-1].stamp_ns + cfg.time_offset_ns
+                if cfg.gnss_vertical:
+                    up_var = samples[-1].var[2]
+                    aid.vertical_speed = float(samples[-1].v_enu[2])
+                    aid.vertical_var = float(up_var) if np.isfinite(up_var) and up_var > cfg.gnss_var_floor \
+                        else cfg.gnss_var_floor
+        if cfg.nonholonomic_std is not None:
+            aid.R_base_b, aid.nonholonomic_var = self._R_base_b, cfg.nonholonomic_std**2
+        return aid if aid.speed is not None or aid.R_base_b is not None else None
+
+    def _gyro_rotation(self, T_vis: np.ndarray, cov_vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """While the filter initialises: the pose net's motion with the gyro's rotation of the same interval
+        (``R_cb dR R_bc``, right perturbation ``R_cb dphi``; the gyro is far better than the pose net)."""
+        last = self._align.last_rotation
+        if last is None:
+            return T_vis, cov_vis
+        R_cb = self._T_cb_np[:3, :3]
+        T = T_vis.copy()
+        T[:3, :3] = R_cb @ last[0] @ R_cb.T
+        cov = cov_vis.copy()
+        cov[:3, :3] = R_cb @ last[1] @ R_cb.T
+        cov[:3, 3:] = 0.0
+        cov[3:, :3] = 0.0
+        return T, cov
+
+    def _gnss_scaled_vision(
+        self, t0_ns: int, t1_ns: int, T_vis: np.ndarray, cov_vis: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """While the filter initialises: the pose net's motion with its translation scaled to the distance
+        the GNSS speed integrates to over [t0, t1] (camera clock), the along-track variance then the
+        GNSS's. None without GNSS epochs or below ``gnss_min_speed_m_s``."""
+        cfg = self.config
+        dist = gnss_distance(self._gnss.in_interval(t0_ns, t1_ns), self._gnss.at_or_before(t0_ns), t0_ns, t1_ns,
+                             cfg.gnss_var_floor)
+        p = T_vis[:3, 3]
+        norm = float(np.linalg.norm(p))
+        dt = (t1_ns - t0_ns) * 1e-9
+        if dist is None or norm < 1e-6 or dist[0] < cfg.gnss_min_speed_m_s * dt:
+            return None
+        T = T_vis.copy()
+        T[:3, 3] = p * (dist[0] / norm)
+        u = p / norm
+        perp = np.eye(3) - np.outer(u, u)
+        cov = cov_vis.copy()
+        cov[3:, 3:] = perp @ cov_vis[3:, 3:] @ perp + dist[1] * np.outer(u, u)
+        cov[:3, 3:] = cov_vis[:3, 3:] @ perp
+        cov[3:, :3] = cov[:3, 3:].T
+        return T, cov
+
+    def _refine_start_with_gnss(self, outcome: InitOutcome) -> fs.CarriedState | None:
+        """The alignment's start re-solved with the GNSS speeds of its window (``vi_init.refine_with_speeds``:
+        fixes the gravity pitch a forward acceleration hides), or None without GNSS covering the window."""
+        cfg = self.config
+        if not cfg.use_gnss or not cfg.gnss_refine_alignment:
+            return None
+        speeds = speeds_at(self._gnss.snapshot(), outcome.frame_stamps_ns - cfg.time_offset_ns, cfg.gnss_var_floor)
+        if speeds is None or float(np.min(speeds[0])) < cfg.gnss_min_speed_m_s:
+            return None
+        try:
+            state = refine_with_speeds(outcome, self._T_cb_np, speeds[0], speeds[1])
+        except np.linalg.LinAlgError:
+            return None
+        if not (np.isfinite(state.v_ck).all() and np.isfinite(state.g_ck).all() and np.isfinite(state.P0).all()):
+            return None
+        outcome.speed_refined = True
+        return state
+
+    def _gnss_baseline_from_window(self, outcome: InitOutcome, state: fs.CarriedState) -> GnssDeadReckoning | None:
+        """The GNSS baseline's start at the window's last frame (``GnssDeadReckoning.start_from_window``)."""
+        R_cb = self._T_cb_np[:3, :3]
+        R_c0_ck, disp = np.eye(3), np.zeros(3)
+        for k in range(outcome.trans.shape[0]):
+            disp = disp + R_c0_ck @ outcome.trans[k]
+            R_c0_ck = R_c0_ck @ (R_cb @ outcome.delta_R[k] @ R_cb.T)
+        off = self.config.time_offset_ns
+        disp_enu = gnss_displacement(self._gnss.snapshot(), int(outcome.frame_stamps_ns[0]) - off,
+                                     int(outcome.frame_stamps_ns[-1]) - off)
+        if disp_enu is None:
+            return None
+        return GnssDeadReckoning.start_from_window(state.g_ck, R_c0_ck, disp, disp_enu, self._T_cb_np[:3, 3])
+
+    def _start_gnss_dead_reckoning(self, t_cam_ns: int) -> None:
+        """Start the GNSS baseline at frame t from the filter's state there and the GNSS epoch at/before it."""
+        sample = self._gnss.at_or_before(t_cam_ns)
+        if self._state is None or sample is None or (t_cam_ns - sample.stamp_ns) * 1e-9 > 0.2:
+            return
+        self._gnss_dr = GnssDeadReckoning.start(self._state.g_ck, self._state.v_ck, sample.v_enu, self._T_cb_np[:3, 3])
+
+    def _measurement_cov(self, cov_vis: np.ndarray, trans: np.ndarray, scale_std: float | None = None) -> np.ndarray:
+        """The pose net's covariance as the filter uses it: scaled per axis (``pose_var_scale``), plus
+        ``pose_scale_std^2 p p^T`` on the translation, a consider term for its slowly varying scale
+        error (docs/EKF.md)."""
+        s = self.config.pose_scale_std if scale_std is None else scale_std
+        d = np.sqrt(np.asarray(self.config.pose_var_scale, dtype=np.float64))
+        out = np.array(cov_vis, dtype=np.float64, copy=True) * np.outer(d, d)  # per-axis calibration
+        if s > 0:
+            out[3:, 3:] += (s * s) * np.outer(trans, trans)
         return out
 
     def _init_state(self, vg: tuple[np.ndarray, np.ndarray] | None, accel: np.ndarray) -> fs.CarriedState:

@@ -23,14 +23,34 @@ import numpy as np
 import torch
 
 from dynadepth_core.conventions import GRAVITY_M_S2
-from dynadepth_core.ekf import CarriedState, EkfConfig, FusionResult, run_filter, run_filter_numpy
+from dynadepth_core.ekf import CarriedState, EkfConfig, FusionResult, VelocityAiding, run_filter, run_filter_numpy
 from dynadepth_core.imu import slice_interval
 from dynadepth_core.imu.types import ImuNoise
 
 __all__ = [
-    "CarriedState", "FusedStep", "carry_without_imu", "fuse_step", "initial_state", "interval_samples",
-    "static_gravity_c",
+    "Aiding", "CarriedState", "FusedStep", "carry_without_imu", "fuse_step", "initial_state", "insert_sample",
+    "interval_samples", "static_gravity_c",
 ]
+
+
+@dataclass
+class Aiding:
+    """Velocity aiding of one interval (:class:`dynadepth_core.ekf.VelocityAiding` in estimator terms).
+
+    speed [m/s], speed_var [(m/s)^2], speed_t_ns: when it was measured (IMU clock, inside the
+    interval) or speed None; speed_gate: chi^2 (1 dof) or None; vertical_speed [m/s] (up, same time)
+    and vertical_var, or None; R_base_b (3, 3) and
+    nonholonomic_var [(m/s)^2] for the no-side-slip pseudo-measurement, or R_base_b None.
+    """
+
+    speed: float | None = None
+    speed_var: float = 0.0
+    speed_t_ns: int = 0
+    speed_gate: float | None = None
+    vertical_speed: float | None = None
+    vertical_var: float = 0.0
+    R_base_b: np.ndarray | None = None
+    nonholonomic_var: float = 0.01
 
 
 @dataclass
@@ -46,6 +66,8 @@ class FusedStep:
     nis: float
     accepted: bool
     next_state: CarriedState
+    speed_nis: float = float("nan")
+    speed_accepted: bool = False
 
 
 def initial_state(
@@ -98,12 +120,34 @@ def _step(res: FusionResult) -> FusedStep:
         return np.array(x[0], dtype=np.float64)  # type: ignore[index]
 
     accepted = res.accepted[0] if res.accepted is not None else True
+    speed_nis = float("nan") if res.speed_nis is None else float(res.speed_nis[0])
+    speed_ok = False if res.speed_accepted is None else bool(res.speed_accepted[0])
     return FusedStep(
         T_ck_ck1=n(res.T_ck_ck1), cov_ck_ck1=n(res.cov_pose), T_ck_ck1_prior=n(res.T_ck_ck1_prior),
         cov_ck_ck1_prior=n(res.cov_pose_prior), gain_norm=float(res.gain_norm[0]), nis=float(res.nis[0]),
         accepted=bool(accepted),
         next_state=CarriedState(n(res.P_next), n(res.v_ck1), n(res.g_ck1), n(res.bias_gyro), n(res.bias_accel)),
+        speed_nis=speed_nis, speed_accepted=speed_ok,
     )
+
+
+def insert_sample(
+    stamps_ns: np.ndarray, gyro: np.ndarray, accel: np.ndarray, t_ns: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The IMU window with a linearly interpolated sample at ``t_ns`` (unchanged if one is there).
+
+    stamps (M,) sorted int64 bracketing t; gyro, accel (M, 3). A measurement read between IMU samples
+    (a GNSS epoch) then has a sample of its own, at which the filter's nominal velocity is known.
+    """
+    pos = int(np.searchsorted(stamps_ns, t_ns))
+    if pos < len(stamps_ns) and int(stamps_ns[pos]) == int(t_ns):
+        return stamps_ns, gyro, accel
+    rel = (stamps_ns - stamps_ns[0]).astype(np.float64)
+    x = float(t_ns - stamps_ns[0])
+    g_t = np.array([np.interp(x, rel, gyro[:, j]) for j in range(3)])
+    a_t = np.array([np.interp(x, rel, accel[:, j]) for j in range(3)])
+    return (np.insert(stamps_ns, pos, np.int64(t_ns)), np.insert(gyro, pos, g_t, axis=0),
+            np.insert(accel, pos, a_t, axis=0))
 
 
 def fuse_step(
@@ -121,18 +165,37 @@ def fuse_step(
     ekf_config: EkfConfig,
     backend: str = "numpy",
     gate_nis: float | None = None,
+    aiding: Aiding | None = None,
 ) -> FusedStep:
     """Propagate over the IMU window [t0, t1] (IMU clock) and update with the pose-net measurement
-    (all three ``meas_*`` None: IMU only), on the ``numpy`` or ``torch`` back end of the one EKF.
+    (all three ``meas_*`` None: IMU only), then with the velocity ``aiding`` (GNSS speed,
+    no-side-slip) if given, on the ``numpy`` or ``torch`` back end of the one EKF.
 
     stamps_ns (M,) int64 bracketing [t0, t1]; gyro, accel (M, 3); T_cb (4, 4); meas_phi, meas_p (3,),
     meas_cov (6, 6) [rot, trans]; gate_nis: chi^2 (6 dof) gate on the update, None = never gate.
     """
+    aid = None
+    if aiding is not None and (aiding.speed is not None or aiding.R_base_b is not None):
+        index, tau = np.zeros(1, np.int64), np.zeros(1)
+        if aiding.speed is not None:
+            t_m = min(max(int(aiding.speed_t_ns), int(t0_ns) + 1), int(t1_ns))
+            stamps_ns, gyro, accel = insert_sample(stamps_ns, gyro, accel, t_m)
+            inside = stamps_ns[(stamps_ns > t0_ns) & (stamps_ns < t1_ns)]
+            index[0] = 1 + int(np.count_nonzero(inside < t_m)) if t_m < t1_ns else len(inside) + 1
+            tau[0] = (int(t1_ns) - t_m) * 1e-9
+        aid = VelocityAiding(
+            speed=None if aiding.speed is None else np.array([aiding.speed]),
+            speed_var=np.array([aiding.speed_var]), speed_index=index, speed_tau_s=tau,
+            speed_gate=aiding.speed_gate,
+            vertical_speed=None if aiding.vertical_speed is None else np.array([aiding.vertical_speed]),
+            vertical_var=np.array([aiding.vertical_var]),
+            R_base_b=aiding.R_base_b, nonholonomic_var=aiding.nonholonomic_var,
+        )
     if backend == "numpy":
         s, g, a = interval_samples(stamps_ns, gyro, accel, t0_ns, t1_ns)
         res = run_filter_numpy(s, g, a, T_cb, state.v_ck, state.g_ck, noise, meas_phi, meas_p, meas_cov,
                                P0=state.P0, bias_gyro=state.bias_gyro, bias_accel=state.bias_accel,
-                               config=ekf_config, gate_nis=gate_nis)
+                               config=ekf_config, gate_nis=gate_nis, aiding=aid)
         return _step(res)
     interval = slice_interval(
         torch.from_numpy(stamps_ns), torch.from_numpy(gyro), torch.from_numpy(accel), t0_ns, t1_ns
@@ -144,10 +207,20 @@ def fuse_step(
     def opt(x: np.ndarray | None) -> torch.Tensor | None:
         return None if x is None else t(x)
 
+    aid_t = None
+    if aid is not None:
+        aid_t = VelocityAiding(
+            speed=None if aid.speed is None else torch.from_numpy(aid.speed),
+            speed_var=torch.from_numpy(aid.speed_var), speed_index=torch.from_numpy(aid.speed_index),
+            speed_tau_s=torch.from_numpy(aid.speed_tau_s), speed_gate=aid.speed_gate,
+            vertical_speed=None if aid.vertical_speed is None else torch.from_numpy(aid.vertical_speed),
+            vertical_var=None if aid.vertical_var is None else torch.from_numpy(aid.vertical_var),
+            R_base_b=None if aid.R_base_b is None else t(aid.R_base_b), nonholonomic_var=aid.nonholonomic_var,
+        )
     res = run_filter(
         interval, torch.from_numpy(np.ascontiguousarray(T_cb, dtype=np.float64)), t(state.v_ck), t(state.g_ck),
         noise, opt(meas_phi), opt(meas_p), opt(meas_cov), P0=t(state.P0), bias_gyro=t(state.bias_gyro),
-        bias_accel=t(state.bias_accel), config=ekf_config, gate_nis=gate_nis,
+        bias_accel=t(state.bias_accel), config=ekf_config, gate_nis=gate_nis, aiding=aid_t,
     )
     return _step(res)
 

@@ -46,6 +46,8 @@ class EstimatorFlags:
     initialising: the filter waits for its visual-inertial alignment (``vg_init='alignment'``):
         the pose net alone (also ``vision_only``).
     gated: the pose-net update was rejected by the NIS gate (``nis_gate``): the IMU prior is used.
+    gnss_aided: a GNSS speed update was applied to this frame's interval (``use_gnss``).
+    gnss_gated: a GNSS speed was rejected by ``gnss_gate`` (an outlier for the filter).
     """
 
     vision_only: bool = False
@@ -57,6 +59,8 @@ class EstimatorFlags:
     bad_measurement: bool = False
     initialising: bool = False
     gated: bool = False
+    gnss_aided: bool = False
+    gnss_gated: bool = False
     reset_reason: str = ""
 
 
@@ -88,6 +92,11 @@ class EstimatorResult:
         when vision-only); cov_ck_ck1_imu (6, 6) its covariance.
     T_ck_ck1_dead_reckoning, cov_ck_ck1_dead_reckoning: IMU-only strapdown dead reckoning started
         from the same initialisation and never updated by vision (a baseline; NaN before it starts).
+    T_ck_ck1_vio, cov_ck_ck1_vio: camera + IMU only: the same filter without GNSS (a shadow run
+        beside the GNSS-aided one while ``use_gnss``; NaN otherwise, ``T_ck_ck1`` is then camera + IMU).
+    T_ck_ck1_gnss, cov_ck_ck1_gnss: GNSS dead reckoning (GNSS velocity integrated with the gyro
+        attitude, heading and tilt from the initialisation; a baseline; NaN without GNSS).
+    gnss_speed_nis: NIS (1 dof) of this frame's GNSS speed update (NaN without one).
     dt_s: seconds since the previous processed frame (0 on a first frame).
     latency_s: wall-clock seconds from the frame entering the estimator to this result.
     timing_s: wall-clock seconds per stage: ``preprocess``, ``nets``, ``imu_ekf``, ``postprocess``.
@@ -111,6 +120,11 @@ class EstimatorResult:
     cov_ck_ck1_imu: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
     T_ck_ck1_dead_reckoning: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
     cov_ck_ck1_dead_reckoning: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
+    T_ck_ck1_vio: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    cov_ck_ck1_vio: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
+    T_ck_ck1_gnss: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    cov_ck_ck1_gnss: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
+    gnss_speed_nis: float = float("nan")
     dt_s: float = 0.0
     latency_s: float = 0.0
     timing_s: dict[str, float] = field(default_factory=dict)
@@ -128,6 +142,8 @@ class EstimatorStats:
     gap > max_imu_gap_s. resets: filter resets; last_reset_reason.
     latency_last_s / latency_mean_s / latency_max_s: feed-to-result wall time;
     nets_mean_s / imu_ekf_mean_s: mean per-frame stage costs; last_gain_norm, last_nis: EKF health.
+    gnss_in: GNSS velocity messages handed in; gnss_rejected: dropped (non-finite, out of order);
+    gnss_updates: speed updates applied; gnss_gated: speeds rejected by ``gnss_gate``.
     """
 
     frames_in: int = 0
@@ -150,6 +166,10 @@ class EstimatorStats:
     imu_ekf_mean_s: float = 0.0
     last_gain_norm: float = float("nan")
     last_nis: float = float("nan")
+    gnss_in: int = 0
+    gnss_rejected: int = 0
+    gnss_updates: int = 0
+    gnss_gated: int = 0
 
     @property
     def imu_rejected(self) -> int:

@@ -26,7 +26,7 @@ from dynadepth_core.imu import preintegrate_interval, slice_interval
 from dynadepth_core.imu.alignment import AlignmentResult, align_visual_inertial
 from dynadepth_core.imu.types import ImuNoise
 
-__all__ = ["AlignmentWindow", "InitOutcome"]
+__all__ = ["AlignmentWindow", "InitOutcome", "refine_with_speeds"]
 
 _MIN_VEL_VAR = 1e-4  # (m/s)^2 floor: the solve's covariance assumes the pose net's stated noise
 _MIN_GRAV_VAR = 1e-4  # (m/s^2)^2 floor: the sphere solve has no radial variance, but a tilt error
@@ -42,6 +42,13 @@ class InitOutcome:
     free: AlignmentResult | None
     intervals: int
     window_s: float
+    frame_stamps_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (N+1,) IMU clock
+    delta_R: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))  # (N, 3, 3) R_bk_bk+1
+    beta: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) velocity preintegration in b_k
+    dt: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) s
+    speed_refined: bool = False
+    rot: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))  # (N, 3, 3) pose net R_ck_ck+1
+    trans: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) pose net p_ck_ck+1
 
 
 @dataclass
@@ -64,8 +71,10 @@ class AlignmentWindow:
     _trans: list[np.ndarray] = field(default_factory=list)
     _cov: list[np.ndarray] = field(default_factory=list)
     _pre: list[tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]] = field(default_factory=list)
+    _t: list[tuple[int, int]] = field(default_factory=list)
     last: AlignmentResult | None = None
     attempts: int = 0
+    last_rotation: tuple[np.ndarray, np.ndarray] | None = None  # the newest interval's gyro R_bk_bk+1, cov (3, 3)
 
     def clear(self) -> None:
         """Drop everything (reset, IMU gap, vision-only frame: the chain of intervals is broken)."""
@@ -73,6 +82,7 @@ class AlignmentWindow:
         self._trans.clear()
         self._cov.clear()
         self._pre.clear()
+        self._t.clear()
 
     @property
     def span_s(self) -> float:
@@ -89,11 +99,14 @@ class AlignmentWindow:
         pre = preintegrate_interval(iv, noise=self.noise)
         self._pre.append((pre.delta_R[0].numpy().copy(), pre.alpha[0].numpy().copy(), pre.beta[0].numpy().copy(),
                           float(pre.dt[0]), pre.cov[0].numpy().copy()))
+        self.last_rotation = (self._pre[-1][0], self._pre[-1][4][:3, :3] + self.p0_bias_gyro_var
+                              * self._pre[-1][3] ** 2 * np.eye(3))
         self._rot.append(np.asarray(T_vis[:3, :3], float).copy())
         self._trans.append(np.asarray(T_vis[:3, 3], float).copy())
         self._cov.append(np.asarray(cov_vis, float).copy())
+        self._t.append((int(t0_ns), int(t1_ns)))
         while len(self._pre) > 2 and self.span_s > self.max_window_s + 1e-9:
-            for lst in (self._rot, self._trans, self._cov, self._pre):
+            for lst in (self._rot, self._trans, self._cov, self._pre, self._t):  # type: ignore[attr-defined]
                 lst.pop(0)
         if self.span_s < self.window_s - 1e-6 or len(self._pre) < 2:
             return None
@@ -120,6 +133,84 @@ class AlignmentWindow:
         cov_g = G_N @ res.cov_g_c0 @ G_N.T + _MIN_GRAV_VAR * np.eye(3)
         state = initial_state(res.v_ck[-1], G_N @ res.g_c0, 1.0, 1.0, self.p0_bias_gyro_var, self.p0_bias_accel_var,
                               cov_v=cov_v, cov_g=cov_g)
-        outcome = InitOutcome(state, res, free, len(self._pre), self.span_s)
+        stamps = np.array([self._t[0][0]] + [t1 for _, t1 in self._t], dtype=np.int64)
+        outcome = InitOutcome(state, res, free, len(self._pre), self.span_s, stamps, dR.copy(), be.copy(), dt.copy(),
+                              rot=np.array(self._rot), trans=np.array(self._trans))
         self.clear()
         return outcome
+
+
+def refine_with_speeds(
+    outcome: InitOutcome, T_cb: np.ndarray, speeds: np.ndarray, speed_var: np.ndarray,
+    dir_std: float = 0.02, grav_prior_std: float = 1.0,
+) -> CarriedState:
+    """Re-solve the start's gravity and velocity with a speed sensor (GNSS ``|v|``) at the window's frames.
+
+    On car-like motion the visual-inertial alignment cannot tell a forward acceleration from a
+    pitch of gravity: the pose net's slowly varying scale error (docs/EKF.md, diagnosis) looks like
+    an acceleration and tilts g by several degrees (measured 6.6 and 11 deg). With the speeds the
+    along-track kinematics fix it. In c_0 axes, with ``B_k = sum_{j<k} R_c0_bj beta_j`` (the IMU's
+    velocity preintegration) and ``t_k`` the time since frame 0, ``V_k = V_0 + B_k - g t_k``; the
+    speeds give ``u_k^T V_k = s_k`` with ``u_k`` the alignment's velocity direction (the pose
+    net's direction is good to ~1 %, its scale is not). Unknowns ``x = [V_0, g]``, weighted least
+    squares with the speed rows (``speed_var``), the alignment's ``V_0`` across track
+    (``dir_std`` relative) and its g (``grav_prior_std`` [m/s^2] per axis) as priors; g then goes back
+    onto the 9.81 sphere. Returns the state at the window's last frame (v, g in c_N axes with the
+    solve's covariance, biases as the alignment's).
+
+    speeds, speed_var: (N+1,) [m/s], [(m/s)^2] at ``outcome.frame_stamps_ns``.
+    """
+    from dynadepth_core.conventions import GRAVITY_M_S2
+
+    R_cb = T_cb[:3, :3]
+    n = outcome.dt.shape[0]
+    R_c0_ck = [np.eye(3)]
+    for k in range(n):
+        R_c0_ck.append(R_c0_ck[-1] @ (R_cb @ outcome.delta_R[k] @ R_cb.T))
+    B = [np.zeros(3)]
+    for k in range(n):
+        B.append(B[-1] + R_c0_ck[k] @ R_cb @ outcome.beta[k])
+    t = np.concatenate([[0.0], np.cumsum(outcome.dt)])
+    V = np.array([R_c0_ck[k] @ outcome.fixed.v_ck[k] for k in range(n + 1)])
+    u = V / np.maximum(np.linalg.norm(V, axis=1, keepdims=True), 1e-9)
+    rows, rhs, w = [], [], []
+    for k in range(n + 1):  # u_k^T (V_0 - g t_k) = s_k - u_k^T B_k
+        rows.append(np.concatenate([u[k], -t[k] * u[k]]))
+        rhs.append(speeds[k] - u[k] @ B[k])
+        w.append(1.0 / max(float(speed_var[k]), 1e-8))
+    s0 = float(np.linalg.norm(V[0]))
+    for e in np.eye(3):  # V_0 across its direction, from the alignment
+        e_perp = e - (e @ u[0]) * u[0]
+        if np.linalg.norm(e_perp) > 1e-6:
+            rows.append(np.concatenate([e_perp, np.zeros(3)]))
+            rhs.append(e_perp @ V[0])
+            w.append(1.0 / (dir_std * max(s0, 1.0)) ** 2)
+    for e in np.eye(3):  # the alignment's gravity, loosely
+        rows.append(np.concatenate([np.zeros(3), e]))
+        rhs.append(e @ outcome.fixed.g_c0)
+        w.append(1.0 / grav_prior_std**2)
+    A, b, W = np.array(rows), np.array(rhs), np.array(w)
+    N = A.T @ (A * W[:, None])
+    cov = np.linalg.inv(N)
+    x = cov @ (A.T @ (W * b))
+    g = x[3:] / np.linalg.norm(x[3:]) * GRAVITY_M_S2
+    v_c0 = x[:3] + B[n] - g * t[n]
+    J = np.hstack([np.eye(3), -t[n] * np.eye(3)])
+    R_cN_c0 = R_c0_ck[n].T
+    cov_v = R_cN_c0 @ (J @ cov @ J.T) @ R_cN_c0.T + _MIN_VEL_VAR * np.eye(3)
+    cov_g = R_cN_c0 @ cov[3:, 3:] @ R_cN_c0.T + _MIN_GRAV_VAR * np.eye(3)
+    st = outcome.state
+    return CarriedState(
+        _block_p(st.P0, cov_v, cov_g), R_cN_c0 @ v_c0, R_cN_c0 @ g, st.bias_gyro.copy(), st.bias_accel.copy()
+    )
+
+
+def _block_p(P0: np.ndarray, cov_v: np.ndarray, cov_g: np.ndarray) -> np.ndarray:
+    P = np.array(P0, dtype=np.float64, copy=True)
+    P[6:9, :] = 0.0
+    P[:, 6:9] = 0.0
+    P[9:12, :] = 0.0
+    P[:, 9:12] = 0.0
+    P[6:9, 6:9] = 0.5 * (cov_v + cov_v.T)
+    P[9:12, 9:12] = 0.5 * (cov_g + cov_g.T)
+    return P

@@ -124,6 +124,8 @@ class BagContext:
                 self.T_cb = self.tree.lookup(self.camera_frame, self.imu_frame)
             except EvaluationError as err:
                 warn(f"{err}; using T_cam_imu = identity, the IMU-only and fused motion will be wrong")
+        # GNSS velocity (optional sensor; the estimator uses its speed when the topic exists)
+        self.gnss_topic = topics.gnss_velocity if topics.gnss_velocity in self.available else None
         self._pick_ground_truth(gt_topic, found.velodyne if found is not None else None,
                                 found.gt_tf if found is not None else None, warn)
 
@@ -149,6 +151,6 @@ class BagContext:
             warn(f"no ground-truth odometry ({self.topics.gt_odom}) in the bag: ego-motion is not scored")
 
     def topics_to_read(self) -> list[str]:
-        """The streamed topics (image, IMU, ground truth), without duplicates."""
-        names = [self.image_topic, self.imu_topic, self.gt_topic, self.odom_topic, self.gt_tf_topic]
+        """The streamed topics (image, IMU, GNSS velocity, ground truth), without duplicates."""
+        names = [self.image_topic, self.imu_topic, self.gnss_topic, self.gt_topic, self.odom_topic, self.gt_tf_topic]
         return list(dict.fromkeys(n for n in names if n is not None))

@@ -35,11 +35,15 @@ from dynadepth_core.evaluation.velodyne import pointcloud2_xyz, project_velodyne
 
 __all__ = ["EvalOptions", "EvalRun", "SampleFrame", "run_evaluation"]
 
-MOTION_SOURCES = ("fused", "vision", "imu", "filter_prior")
-"""``fused`` the estimator's filter; ``vision`` the pose net alone; ``imu`` IMU-only strapdown dead
-reckoning from the filter's initialisation (the visual-inertial alignment of the first ~1 s, never
-updated by vision: ``EstimatorResult.T_ck_ck1_dead_reckoning``); ``filter_prior`` the filter's own
-IMU prediction of each interval from the fused state (``T_ck_ck1_imu``)."""
+MOTION_SOURCES = ("fused", "fused_gnss", "vision", "imu", "gnss", "filter_prior")
+"""``fused`` the estimator's camera + IMU filter (without GNSS: what a VIO user gets;
+``EstimatorResult.T_ck_ck1_vio`` while the GNSS-aided filter runs beside it); ``fused_gnss`` the
+published, GNSS-speed-aided filter (only when the bag has GNSS velocity and it was used);
+``vision`` the pose net alone; ``imu`` IMU-only strapdown dead reckoning from the filter's
+initialisation (the visual-inertial alignment of the first ~1 s, never updated by vision:
+``T_ck_ck1_dead_reckoning``); ``gnss`` GNSS velocity integrated with the gyro attitude
+(``T_ck_ck1_gnss``); ``filter_prior`` the filter's own IMU prediction of each interval from the
+fused state (``T_ck_ck1_imu``)."""
 _LOG = logging.getLogger("dynadepth.eval")
 
 
@@ -106,6 +110,9 @@ class EvalRun:
     vision_only: int = 0
     resets: int = 0
     gated: int = 0
+    gnss_aided: int = 0
+    gnss_gated: int = 0
+    gnss_messages: int = 0
     gt_trajectory: GroundTruthTrajectory = field(default_factory=GroundTruthTrajectory)
     gt_depth_kind: str = "none"
     samples: list[SampleFrame] = field(default_factory=list)
@@ -135,6 +142,11 @@ def _make_estimator(options: EvalOptions, ctx: BagContext) -> Any:
     from dynadepth_core.estimator import Estimator, EstimatorConfig
 
     values: dict[str, Any] = {"checkpoint": options.checkpoint, "device": options.device, "T_cb": ctx.T_cb}
+    if ctx.imu_frame:  # base_link axes for the optional wheeled-vehicle constraint (as ``dynadepth replay``)
+        try:
+            values["T_base_imu"] = ctx.tree.lookup(ctx.frames.base.lstrip("/"), ctx.imu_frame)
+        except EvaluationError:
+            pass
     values.update(options.estimator_options)
     return Estimator(EstimatorConfig(**values))
 
@@ -180,12 +192,19 @@ def _record_result(run: EvalRun, result: Any, previous_stamp: int | None) -> Non
     if flags.first_frame or flags.reset or previous_stamp is None:
         return
     run.interval_stamps_ns.append((previous_stamp, int(result.stamp_ns)))
-    run.motions["fused"].append(np.asarray(result.T_ck_ck1, dtype=np.float64))
-    run.covs["fused"].append(np.asarray(result.cov_ck_ck1, dtype=np.float64))
+    run.gnss_aided += int(bool(getattr(flags, "gnss_aided", False)))
+    run.gnss_gated += int(bool(getattr(flags, "gnss_gated", False)))
+    vio = np.asarray(getattr(result, "T_ck_ck1_vio", np.full((4, 4), np.nan)), dtype=np.float64)
+    has_vio = bool(np.isfinite(vio).all())  # a GNSS-aided filter ran beside the camera + IMU one
+    run.motions["fused"].append(vio if has_vio else np.asarray(result.T_ck_ck1, dtype=np.float64))
+    run.covs["fused"].append(np.asarray(result.cov_ck_ck1_vio if has_vio else result.cov_ck_ck1, dtype=np.float64))
+    run.motions["fused_gnss"].append(np.asarray(result.T_ck_ck1, dtype=np.float64))
+    run.covs["fused_gnss"].append(np.asarray(result.cov_ck_ck1, dtype=np.float64))
     run.motions["vision"].append(np.asarray(result.T_ck_ck1_vision, dtype=np.float64))
     run.covs["vision"].append(np.asarray(result.cov_ck_ck1_vision, dtype=np.float64))
     nan4 = np.full((4, 4), np.nan)
     for source, T_name, cov_name in (("imu", "T_ck_ck1_dead_reckoning", "cov_ck_ck1_dead_reckoning"),
+                                     ("gnss", "T_ck_ck1_gnss", "cov_ck_ck1_gnss"),
                                      ("filter_prior", "T_ck_ck1_imu", "cov_ck_ck1_imu")):
         run.motions[source].append(np.asarray(getattr(result, T_name, nan4), dtype=np.float64))
         cov = getattr(result, cov_name, None)
@@ -206,6 +225,7 @@ def _alignment_info(outcome: Any) -> dict[str, Any] | None:
         "free_scale": None if free is None else float(free.scale),
         "free_scale_std": None if free is None else float(free.scale_std),
         "free_scale_ok": None if free is None else bool(free.ok),
+        "gnss_refined": bool(getattr(outcome, "speed_refined", False)),
     }
 
 
@@ -223,6 +243,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
     from dynadepth_core.data.convert import (
         compressed_to_rgb,
         depth_msg_to_m,
+        gnss_velocity_msg_arrays,
         image_msg_to_rgb,
         imu_msg_arrays,
         odometry_msg_arrays,
@@ -298,6 +319,11 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
                 # a frame waiting for IMU coverage is processed as soon as the IMU reaches it (node behaviour)
                 if estimator.has_ready_frame():
                     handle_results(_as_list(estimator.poll()))
+            elif topic == ctx.gnss_topic:
+                t_ns, v_enu, var = gnss_velocity_msg_arrays(msg)
+                run.gnss_messages += 1
+                if hasattr(estimator, "feed_gnss"):
+                    estimator.feed_gnss(t_ns, v_enu, var)
             elif topic == ctx.odom_topic:
                 t_ns, t_w_child, _, _ = odometry_msg_arrays(msg)
                 if not run.gt_trajectory.child_frame:
@@ -315,6 +341,10 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
                 if pair is not None:
                     score(*pair)
         handle_results(_as_list(estimator.flush()))
+        if run.gnss_aided == 0:  # no GNSS used: the published filter is the camera + IMU one (row ``fused``)
+            nan4 = np.full((4, 4), np.nan)
+            run.motions["fused_gnss"] = [nan4] * len(run.motions["fused_gnss"])
+            run.covs["fused_gnss"] = [None] * len(run.covs["fused_gnss"])
         run.alignment = _alignment_info(getattr(estimator, "alignment", None))
         matcher.finish()
         run.unmatched_gt_depth = matcher.dropped_gts

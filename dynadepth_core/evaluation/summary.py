@@ -11,12 +11,13 @@ Contract (issue #7; other tools read these keys, extra keys are allowed)::
 A value that cannot be computed (no ground truth of that kind, no covariance for the IMU-only
 motion) is ``null`` with a ``note``; NaN never reaches the JSON.
 
-Ego-motion per source (``fused`` = the EKF output the node publishes, ``vision`` = the pose net
-alone, ``imu`` = the IMU preintegration prior alone): RPE over the intervals where the source and
-the ground truth exist; ATE of the chained motion started at the ground-truth first pose, SE(3)
-aligned without scale (``ate_alignment``), intervals the source lacks (vision-only frames for
-``imu``, filter resets) bridged with the ground-truth motion and counted in ``bridged_intervals``;
-NEES and 1/2/3-sigma shares (chi-square, 6 dof) of the 6-DoF relative pose.
+Ego-motion per source (``fused`` = the camera + IMU EKF, ``fused_gnss`` = the GNSS-speed-aided EKF
+the node publishes when GNSS velocity arrives, ``vision`` = the pose net alone, ``imu`` = IMU-only
+dead reckoning, ``gnss`` = GNSS velocity + gyro dead reckoning; runner.MOTION_SOURCES): RPE over the
+intervals where the source and the ground truth exist; ATE of the chained motion started at the
+ground-truth first pose, SE(3) aligned without scale (``ate_alignment``), intervals the source lacks
+(vision-only frames for ``imu``, filter resets) bridged with the ground-truth motion and counted in
+``bridged_intervals``; NEES and 1/2/3-sigma shares (chi-square, 6 dof) of the 6-DoF relative pose.
 """
 
 from __future__ import annotations
@@ -217,6 +218,9 @@ def summarize(run: EvalRun) -> dict[str, Any]:
             "gain_norm_mean": float(np.mean(finite_gain)) if finite_gain else None,
             "nis_mean": float(np.mean(finite_nis)) if finite_nis else None,
             "gated_intervals": run.gated,
+            "gnss_messages": run.gnss_messages,
+            "gnss_aided_intervals": run.gnss_aided,
+            "gnss_gated_intervals": run.gnss_gated,
             "alignment": run.alignment,
         },
         "odometry_covariance": odometry_calibration(run, arrays) if arrays else None,

@@ -136,6 +136,26 @@ def test_diagnostics_report_fusion_then_vision_only(make_node: Any) -> None:
     assert "vision-only" in status.message
 
 
+def test_bad_gnss_messages_are_counted_and_the_node_keeps_running(make_node: Any) -> None:
+    from geometry_msgs.msg import TwistWithCovarianceStamped
+
+    node = make_node("estimator.vg_init:=nets")
+    node._on_camera_info(conv.K_to_camera_info(_K(), W, H, Header()))
+    bad = TwistWithCovarianceStamped()
+    bad.header.stamp = conv.ns_to_stamp(2_000_000_000)
+    bad.twist.twist.linear.x = float("nan")
+    node._on_gnss(bad)
+    good = TwistWithCovarianceStamped()
+    good.header.stamp = conv.ns_to_stamp(2_050_000_000)
+    good.twist.twist.linear.x = 1.5
+    node._on_gnss(good)
+    node._on_gnss(good)  # the same stamp again: out of order, dropped
+    results = _frames(node, 3)
+    assert len(results) == 3
+    stats = node._estimator.stats
+    assert stats.gnss_in == 3 and stats.gnss_rejected == 2
+
+
 def test_image_before_camera_info_is_skipped_and_counted(make_node: Any) -> None:
     node = make_node()
     assert _frames(node, 2) == []

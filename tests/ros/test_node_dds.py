@@ -60,6 +60,8 @@ NODE_PARAMS = {
     "qos.image.depth": 32,
     "qos.camera_info.reliability": "reliable",
     "qos.imu.reliability": "reliable",
+    "qos.gnss.reliability": "reliable",
+    "estimator.align_window_s": 1.0,  # the toy bag is 1.6 s long (the default window is 2 s)
 }
 
 
@@ -157,6 +159,13 @@ def test_time_jump_back_resets_filter_with_warning_and_keeps_publishing(run: Run
     assert len(second_loop) >= 0.9 * (FRAMES - WARMUP)
     assert int(run.with_imu.diagnostics["filter_resets"]) >= 1
     assert run.with_imu.diagnostics["vision_only"] == "false"  # fused again after the reset
+
+
+def test_gnss_velocity_reaches_the_filter_over_dds(run: Run) -> None:
+    """Phase A plays the toy bag's /gnss/velocity (remapped onto the node's gnss/velocity): speed updates."""
+    diag = run.with_imu.diagnostics
+    assert int(diag["estimator_gnss_in"]) > 0 and int(diag["estimator_gnss_rejected"]) == 0, diag
+    assert int(diag["estimator_gnss_updates"]) > 0, diag
 
 
 def test_use_sim_time_stamps_diagnostics_with_bag_time(run: Run) -> None:

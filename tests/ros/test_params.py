@@ -200,3 +200,18 @@ def test_bad_parameter_types_and_choices_are_refused_at_declaration() -> None:
                 DepthNode(context=context)
         finally:
             rclpy.shutdown(context=context)
+
+
+def test_filter_and_gnss_parameters_map_onto_the_estimator() -> None:
+    """0 / -1 stand for the estimator's None ('off' / 'the same'); the GNSS offset is in seconds."""
+    cfg = params_from_values({}).estimator
+    assert cfg.nis_gate is None and cfg.nonholonomic_std is None and cfg.use_gnss
+    assert cfg.gnss_gate == pytest.approx(10.83) and cfg.align_fix_scale == 1.0
+    cfg = params_from_values({
+        "estimator.nis_gate": 22.46, "estimator.align_fix_scale": 0.0, "estimator.align_window_s": 1.5,
+        "estimator.gnss_gate": 0.0, "estimator.gnss_time_offset_s": 0.037, "estimator.gnss_unmodelled_accel": -1.0,
+        "estimator.nonholonomic_std": 0.1, "estimator.pose_scale_std": 0.05, "estimator.use_gnss": False,
+    }).estimator
+    assert cfg.nis_gate == 22.46 and cfg.align_fix_scale is None and cfg.align_window_s == 1.5
+    assert cfg.gnss_gate is None and cfg.gnss_time_offset_ns == 37_000_000 and cfg.gnss_unmodelled_accel is None
+    assert cfg.nonholonomic_std == 0.1 and cfg.pose_scale_std == 0.05 and not cfg.use_gnss

@@ -36,7 +36,8 @@ def _inputs(dtype: torch.dtype, cov_scale: float, batch: int = 2) -> dict[str, t
 
 
 def _all_finite(res: object) -> bool:
-    return all(bool(torch.isfinite(v).all()) for k, v in vars(res).items() if k not in ("innovation", "nis"))
+    return all(bool(torch.isfinite(v).all()) for k, v in vars(res).items()
+               if k not in ("innovation", "nis") and v is not None)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

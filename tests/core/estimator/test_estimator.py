@@ -239,10 +239,11 @@ def test_unmodelled_accel_widens_the_fused_covariance_and_is_validated() -> None
 
 
 def test_default_alignment_initialisation_starts_the_filter_after_one_second() -> None:
-    """vg_init='alignment' (default): the pose net alone for the first ~1 s of pairs, then the
-    filter starts from the visual-inertial alignment (fix_scale 1) - never from the v/g heads."""
+    """vg_init='alignment' (default): the pose net alone for the first ~1 s of pairs (align_window_s;
+    the default is 2 s), then the filter starts from the visual-inertial alignment (fix_scale 1) -
+    never from the v/g heads."""
     sim = simulate(n_frames=20, speed=2.0)
-    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32"), model=StubModel(sim))
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0), model=StubModel(sim))
     res = feed_stream(est, sim)
     init = [r for r in res[1:] if r.flags.initialising]
     assert len(init) == 10 and all(r.flags.vision_only for r in init)  # 10 pairs at 10 Hz = 1 s
@@ -264,7 +265,7 @@ def test_default_alignment_initialisation_starts_the_filter_after_one_second() -
 
 def test_alignment_window_restarts_after_a_reset() -> None:
     sim = simulate(n_frames=16)
-    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32"), model=StubModel(sim))
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0), model=StubModel(sim))
     res = feed_stream(est, sim)
     assert est.alignment is not None and not res[-1].flags.initialising
     est.reset("test")
@@ -290,7 +291,7 @@ def test_nis_gate_rejects_a_pose_net_outlier() -> None:
 
 def test_pose_scale_std_widens_the_translation_covariance_along_the_motion() -> None:
     sim = simulate(n_frames=6)
-    plain = feed_stream(make(sim), sim)
+    plain = feed_stream(make(sim, pose_scale_std=0.0), sim)
     wide = feed_stream(make(sim, pose_scale_std=0.05), sim)
     d = sim.T_ck_ck1[3][:3, 3] / np.linalg.norm(sim.T_ck_ck1[3][:3, 3])
     along = [float(d @ r.cov_ck_ck1[3:, 3:] @ d) for r in (plain[3], wide[3])]

@@ -1,0 +1,206 @@
+"""The fused-odometry table of issue #15 (docs/EKF.md, RESULTS.md): one command, every drive, every row.
+
+    python -m benchmarks.eval_odometry --bag NAME=BAG [NAME=BAG ...] [--checkpoint CKPT]
+        [--degrade none illumination ...] [--estimator-config EST.yaml] [--set key=value ...]
+        [--cache DIR] [--max-frames N] [--json OUT.json]
+
+For every bag and degradation, ``dynadepth eval``'s pass (:func:`evaluation.runner.run_evaluation`,
+the node's :class:`~dynadepth_core.estimator.Estimator`, GNSS velocity fed when the bag has it) is
+run and the ego-motion rows are printed as a Markdown table: ``fused`` (camera + IMU: what a VIO
+user gets), ``fused_gnss`` (camera + IMU + GNSS speed), ``vision`` (the pose net alone), ``imu``
+(IMU-only dead reckoning from the alignment), ``gnss`` (GNSS velocity integrated with the gyro
+attitude): RPE translation [m] and in % of the mean step, drift (SE(3)-aligned ATE / path length),
+NEES (6 dof) and the per-axis 1-sigma shares (rx ry rz tx ty tz, camera axes).
+
+``--cache DIR`` memoises the pose net's outputs per (bag, degradation, checkpoint, frames) so that
+filter settings can be compared in seconds (``--set unmodelled_accel=0.3``): the first run records
+(depth net skipped: this command scores ego-motion only), later runs replay the recorded outputs
+through the very same estimator. Without ``--cache`` the networks run every time. Ground truth is
+read by the evaluator only, for the scores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import pickle
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dynadepth_core.files import write_json_atomic
+
+ROWS = ("fused", "fused_gnss", "vision", "imu", "gnss")
+LAST_ESTIMATOR: list[Any] = [None]  # the estimator of the last cached pass (diagnostics)
+
+
+class _Key:
+    """What ``preprocess`` hands back in cache mode: the image's hash (+ the real tensor when recording)."""
+
+    __slots__ = ("digest", "tensor")
+
+    def __init__(self, digest: str, tensor: Any) -> None:
+        self.digest, self.tensor = digest, tensor
+
+
+class CachedRunner:
+    """Wraps ``ModelRunner``: pose outputs recorded into / replayed from ``store`` (keyed by image hashes).
+
+    The depth net is never run (ego-motion only): ``depth`` returns None and ``depth_to_numpy`` a
+    constant 10 m image, so the eval's depth scores of such a run are meaningless (not reported).
+    """
+
+    def __init__(self, real: Any, store: dict[str, Any], record: bool) -> None:
+        self._real, self._store, self._record = real, store, record
+        self.height, self.width = real.height, real.width
+        self.precision_name, self.backend, self.backend_note = real.precision_name, real.backend, real.backend_note
+        self.parallel = False
+
+    def preprocess(self, image: np.ndarray) -> _Key:
+        digest = hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=16).hexdigest()
+        tensor = self._real.preprocess(image).clone() if self._record else None
+        return _Key(digest, tensor)
+
+    def pose_async(self, a: _Key, b: _Key, with_vg: bool = False) -> Any:
+        key = f"{a.digest}:{b.digest}:{int(with_vg)}"
+        if key not in self._store:
+            if not self._record:
+                raise KeyError(f"pose-net cache miss ({key}): delete the cache file to record again")
+            self._store[key] = self._real.pose(a.tensor, b.tensor, with_vg)
+        out = self._store[key]
+        return lambda: out
+
+    def depth(self, img: Any) -> None:
+        return None
+
+    def depth_to_numpy(self, depth: Any, out_size: tuple[int, int] | None, max_depth_m: float | None) -> np.ndarray:
+        return np.full(out_size or (self.height, self.width), 10.0, np.float32)
+
+
+def _checkpoint_tag(checkpoint: str | None) -> str:
+    from dynadepth_core.training.checkpoint import default_checkpoint_path
+
+    path = Path(checkpoint) if checkpoint else Path(default_checkpoint_path())
+    st = path.stat()
+    return hashlib.blake2b(f"{path.resolve()}:{st.st_size}:{st.st_mtime_ns}".encode(), digest_size=6).hexdigest()
+
+
+def evaluate(bag: Path, checkpoint: str | None, degrade: str, estimator_options: dict[str, Any],
+             cache: Path | None, max_frames: int | None) -> dict[str, Any]:
+    """One ``dynadepth eval`` pass (optionally through the pose-net cache); returns its JSON summary."""
+    from dynadepth_core.evaluation.summary import summarize
+
+    return summarize(run_pass(bag, checkpoint, degrade, estimator_options, cache, max_frames))
+
+
+def run_pass(bag: Path, checkpoint: str | None, degrade: str, estimator_options: dict[str, Any],
+             cache: Path | None, max_frames: int | None) -> Any:
+    """One ``dynadepth eval`` pass (optionally through the pose-net cache); returns the ``EvalRun``."""
+    from dynadepth_core.evaluation import runner as runner_mod
+    from dynadepth_core.evaluation.runner import EvalOptions, run_evaluation
+
+    options = EvalOptions(bag=bag, checkpoint=checkpoint, degrade=degrade, max_frames=max_frames,
+                          estimator_options=dict(estimator_options), progress=False)
+    if cache is None:
+        return run_evaluation(options)
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / f"{bag.name}_{degrade}_{max_frames or 'all'}_{_checkpoint_tag(checkpoint)}.pkl"
+    record = not path.exists()
+    store: dict[str, Any] = {} if record else pickle.loads(path.read_bytes())
+    original = runner_mod._make_estimator
+
+    def make(opts: Any, ctx: Any) -> Any:
+        est = original(opts, ctx)
+        est.runner = CachedRunner(est.runner, store, record)
+        LAST_ESTIMATOR[0] = est
+        return est
+
+    runner_mod._make_estimator = make  # type: ignore[assignment]
+    try:
+        run = run_evaluation(options)
+    finally:
+        runner_mod._make_estimator = original  # type: ignore[assignment]
+    if record:
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(pickle.dumps(store))
+        tmp.replace(path)
+    return run
+
+
+def _fmt(x: Any, spec: str = ".3f") -> str:
+    return "–" if x is None else format(float(x), spec)
+
+
+def table_rows(name: str, summary: dict[str, Any]) -> list[str]:
+    """Markdown rows of one drive's ego-motion block."""
+    out = []
+    ego = summary["ego_motion"]
+    for source in ROWS:
+        block = ego.get(source)
+        if block is None or block.get("rpe_trans_m") is None:
+            continue
+        step = block.get("gt_step_m") or float("nan")
+        axes = block.get("within_sigma_per_axis", {}).get("1sigma")
+        axes_s = " ".join(f"{v:.2f}" for v in axes) if axes else "–"
+        out.append(
+            f"| {name} | {source} | {block['rpe_trans_m']:.3f} ({100 * block['rpe_trans_m'] / step:.1f} %) "
+            f"| {_fmt(block.get('drift_ate_pct'), '.2f')} | {_fmt(block.get('nees'), '.2f')} "
+            f"| {_fmt(block.get('within_sigma', {}).get('1sigma'), '.2f')} | {axes_s} |"
+        )
+    return out
+
+
+HEADER = ("| drive | source | RPE t [m] (% of step) | drift ATE/len [%] | NEES | ≤1σ (6-DoF) "
+          "| ≤1σ per axis rx ry rz tx ty tz |\n|---|---|---|---|---|---|---|")
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set {item!r}: use key=value (an EstimatorConfig field)")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--bag", nargs="+", required=True, help="NAME=BAG_DIR (or BAG_DIR: its folder name)")
+    parser.add_argument("--checkpoint", default=None, help="model .pt (default: the shipped model)")
+    parser.add_argument("--degrade", nargs="+", default=["none"])
+    parser.add_argument("--estimator-config", default=None, help="YAML of EstimatorConfig fields")
+    parser.add_argument("--set", nargs="*", default=[], help="EstimatorConfig overrides key=value (YAML values)")
+    parser.add_argument("--cache", type=Path, default=None, help="pose-net output cache folder (see module doc)")
+    parser.add_argument("--max-frames", type=int, default=None)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    options: dict[str, Any] = {}
+    if args.estimator_config:
+        from dynadepth_core.estimator.config import read_estimator_yaml
+
+        options.update(read_estimator_yaml(args.estimator_config))
+    options.update(_parse_set(args.set))
+    results: dict[str, Any] = {"checkpoint": args.checkpoint or "default", "estimator_options": options, "drives": {}}
+    print(HEADER)
+    for item in args.bag:
+        name, sep, path = item.partition("=")
+        bag = Path(path if sep else name)
+        name = name if sep else bag.name
+        for degrade in args.degrade:
+            label = name if degrade == "none" else f"{name}_{degrade}"
+            summary = evaluate(bag, args.checkpoint, degrade, options, args.cache, args.max_frames)
+            results["drives"][label] = {"ego_motion": summary["ego_motion"], "estimator": summary["estimator"],
+                                        "odometry_covariance": summary.get("odometry_covariance")}
+            print("\n".join(table_rows(label, summary)), flush=True)
+    if args.json:
+        write_json_atomic(args.json, results)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

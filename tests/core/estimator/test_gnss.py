@@ -1,0 +1,94 @@
+"""GNSS velocity in the estimator: speed updates of the filter, the camera+IMU shadow, bad messages."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dynadepth_core.estimator import Estimator, EstimatorConfig
+from dynadepth_core.estimator.gnss import GnssBuffer, GnssSample, speed_and_variance, speeds_at, triad_rotation
+from tests.core.estimator.sim import K_TEST, T_CB, SimStream, StubModel, index_image, simulate
+
+
+def _feed(est: Estimator, sim: SimStream, gnss: list[tuple[int, np.ndarray]]) -> list:  # type: ignore[type-arg]
+    """IMU, GNSS and images in stamp order (GNSS epochs 37 ms after the frames, like the synthetic bags)."""
+    events = [(int(t), 1, k) for k, t in enumerate(sim.frame_ns)] + [(int(t), 0, i) for i, t in enumerate(sim.imu_ns)]
+    events += [(int(t), 2, j) for j, (t, _) in enumerate(gnss)]
+    events.sort()
+    out = []
+    for stamp, kind, i in events:
+        if kind == 0:
+            est.feed_imu(stamp, sim.gyro[i], sim.accel[i])
+            out += est.poll()
+        elif kind == 2:
+            est.feed_gnss(stamp, gnss[i][1], np.full(3, 0.05**2))
+        else:
+            out += est.feed_image(stamp, index_image(i), K_TEST)
+    return out + est.flush()
+
+
+def _gnss_epochs(sim: SimStream, scale: float = 1.0) -> list[tuple[int, np.ndarray]]:
+    """Velocity epochs in a level frame (world = ENU here) at frame + 37 ms, interpolated from the truth."""
+    v_w = np.einsum("nij,nj->ni", sim.T_w_b[:, :3, :3], np.einsum("ij,nj->ni", T_CB[:3, :3].T, sim.v_ck))
+    t = sim.frame_ns[:-1] + 37_000_000
+    return [(int(tt), scale * np.array([np.interp(tt, sim.frame_ns, v_w[:, j]) for j in range(3)])) for tt in t]
+
+
+def test_gnss_speed_corrects_a_biased_pose_net_and_keeps_the_camera_imu_shadow() -> None:
+    sim = simulate(n_frames=40, speed=8.0)
+    # a pose net 10 % long along the motion: the camera + IMU filter inherits the scale, GNSS fixes it
+    model = StubModel(sim, meas_std=(1e-3, 2e-2))
+    model.pose_bias = 0.1 * sim.T_ck_ck1[1][:3, 3]
+    cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0)
+    res = _feed(Estimator(cfg, model=model), sim, _gnss_epochs(sim))
+    filt = [r for r in res[12:] if not r.flags.initialising]
+    assert filt and all(r.flags.gnss_aided for r in filt) and all(np.isfinite(r.T_ck_ck1_vio).all() for r in filt)
+    truth = np.array([np.linalg.norm(sim.T_ck_ck1[round((r.stamp_ns - sim.frame_ns[0]) / 1e8)][:3, 3])
+                      for r in filt])
+    err_gnss = np.abs(np.array([np.linalg.norm(r.T_ck_ck1[:3, 3]) for r in filt]) - truth).mean()
+    err_vio = np.abs(np.array([np.linalg.norm(r.T_ck_ck1_vio[:3, 3]) for r in filt]) - truth).mean()
+    assert err_gnss < 0.3 * err_vio, (err_gnss, err_vio)
+    assert err_gnss < 0.02  # m per 0.8 m frame
+    assert np.isfinite(filt[-1].gnss_speed_nis)
+    # the GNSS dead-reckoning baseline exists once the filter runs
+    assert np.isfinite(filt[-1].T_ck_ck1_gnss).all()
+
+
+def test_without_gnss_messages_nothing_changes() -> None:
+    sim = simulate(n_frames=16, speed=4.0)
+    cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0)
+    res = _feed(Estimator(cfg, model=StubModel(sim)), sim, [])
+    assert not any(r.flags.gnss_aided for r in res)
+    assert all(not np.isfinite(r.T_ck_ck1_vio).any() for r in res)  # no shadow: T_ck_ck1 is camera + IMU
+
+
+def test_bad_gnss_messages_are_counted_not_raised_and_an_outlier_is_gated() -> None:
+    sim = simulate(n_frames=30, speed=8.0)
+    epochs = _gnss_epochs(sim)
+    epochs[20] = (epochs[20][0], epochs[20][1] * 2.0)  # one epoch twice the speed
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0), model=StubModel(sim))
+    assert not est.feed_gnss(int(sim.frame_ns[0]) - 1, np.array([np.nan, 0.0, 0.0]))
+    assert not est.feed_gnss(int(sim.frame_ns[0]) - 1, np.zeros(2))
+    res = _feed(est, sim, epochs)
+    assert not est.feed_gnss(int(sim.frame_ns[0]), np.ones(3))  # older than the newest: out of order
+    stats = est.stats
+    assert stats.gnss_rejected == 3 and stats.gnss_gated == 1 and stats.gnss_updates > 10
+    gated = [r for r in res if r.flags.gnss_gated]
+    assert len(gated) == 1 and gated[0].stamp_ns == sim.frame_ns[21]
+
+
+def test_gnss_helpers() -> None:
+    s = GnssSample(0, np.array([3.0, 4.0, 0.0]), np.array([0.01, 0.04, np.nan]))
+    speed, var = speed_and_variance(s, 1e-4)
+    assert speed == pytest.approx(5.0) and var == pytest.approx(0.36 * 0.01 + 0.64 * 0.04)
+    buf = GnssBuffer()
+    for k in range(3):
+        assert buf.push(k * 100_000_000, np.array([10.0 + k, 0.0, 0.0]), np.full(3, 0.01)) is None
+    out = speeds_at(buf.snapshot(), np.array([-50_000_000, 50_000_000, 250_000_000]), 1e-4)
+    assert out is not None
+    np.testing.assert_allclose(out[0], [9.5, 10.5, 12.5])  # extrapolated linearly at both ends
+    assert out[1][0] > 0.01 and out[1][2] > 0.01
+    a1, a2 = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    R = triad_rotation(a1, a2, np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_allclose(R @ np.array([0.0, 1.0, 0.0]), a1, atol=1e-12)
+    np.testing.assert_allclose(R @ np.array([0.0, 0.0, 1.0]), a2, atol=1e-12)
