@@ -80,10 +80,10 @@ depth_node:
       gravity_align_odom: true
       # [m/s^2/sqrt(Hz)] added in quadrature to noise.accel_noise in the filter: the correlated velocity errors a
       #   white-noise IMU model leaves out (keeps the fused covariance honest); 0 = off; range 0..100; dynamic
-      unmodelled_accel: 1.0
+      unmodelled_accel: 0.3
       # visual-inertial alignment window [s] that starts the filter (the pose net alone until then); range 0.1..60;
       #   dynamic
-      align_window_s: 1.0
+      align_window_s: 2.0
       # an ill-conditioned alignment grows its window up to this [s], then slides; range 0.1..600; dynamic
       align_max_window_s: 3.0
       # scale of the pose net's translations in the alignment (1.0: metric nets); 0 = estimate it (needs excitation:
@@ -96,10 +96,18 @@ depth_node:
       nis_gate: 0.0
       # relative 1-sigma of the pose net's translation scale error (consider term Gamma_t + s^2 p p^T); range 0..0.99;
       #   dynamic
-      pose_scale_std: 0.03
+      pose_scale_std: 0.2
+      # six factors on the diagonal of the pose net's covariance [rx, ry, rz, tx, ty, tz] (camera axes) as the filter
+      #   uses it: a per-axis calibration (default: lateral tx x0.0016, chosen on validation); dynamic
+      pose_var_scale: [1.0, 1.0, 1.0, 0.0016, 1.0, 1.0]
       # use GNSS velocity messages on gnss/velocity (geometry_msgs/TwistWithCovarianceStamped) as speed updates |v| of
       #   the filter; without messages nothing changes; dynamic
       use_gnss: true
+      # also use the GNSS's vertical speed (along the filter's gravity: frame-free too); dynamic
+      gnss_vertical: true
+      # nis_gate of the filter while GNSS speed arrives (chi^2 6 dof); 0 = never gate; -1 = same as
+      #   estimator.nis_gate; range -1..1e+06; dynamic
+      gnss_nis_gate: 22.46
       # GNSS receiver clock offset [s]: t_gnss = t_camera + offset; range -10..10; dynamic
       gnss_time_offset_s: 0.0
       # no GNSS speed update below this speed [m/s] (|v| is biased near 0); range 0..100; dynamic
@@ -111,7 +119,7 @@ depth_node:
       gnss_var_floor: 0.0001
       # unmodelled_accel [m/s^2/sqrt(Hz)] of the filter while GNSS speed arrives; -1 = same as
       #   estimator.unmodelled_accel; range -1..100; dynamic
-      gnss_unmodelled_accel: -1.0
+      gnss_unmodelled_accel: 0.5
       # pose_scale_std of the filter while GNSS speed arrives; -1 = same as estimator.pose_scale_std; range -1..0.99;
       #   dynamic
       gnss_pose_scale_std: -1.0
@@ -120,6 +128,11 @@ depth_node:
       # [m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement of the
       #   GNSS-aided filter; 0 = off (handheld rigs and drones violate it); range 0..100; dynamic
       nonholonomic_std: 0.0
+      # relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the published pose
+      #   covariance adds s^2 p p^T so it grows with the distance like the drift; 0 = off; range 0..1; dynamic
+      odom_scale_std: 0.03
+      # odom_scale_std while GNSS speed arrives; range 0..1; dynamic
+      gnss_odom_scale_std: 0.005
       # run the pose net in a second thread beside the depth net: auto = on for the CPU when it has at least
       #   twice the torch threads in cores; one of: auto, parallel, serial; dynamic
       parallel_nets: "auto"

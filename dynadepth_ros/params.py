@@ -157,9 +157,18 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("estimator.pose_scale_std", _EST.pose_scale_std,
               "relative 1-sigma of the pose net's translation scale error (consider term Gamma_t + s^2 p p^T)",
               float_range=(0.0, 0.99), dynamic=True),
+    ParamSpec("estimator.pose_var_scale", list(_EST.pose_var_scale),
+              "six factors on the diagonal of the pose net's covariance [rx, ry, rz, tx, ty, tz] (camera axes) as "
+              "the filter uses it: a per-axis calibration (default: lateral tx x0.0016, chosen on validation)",
+              dynamic=True),
     ParamSpec("estimator.use_gnss", _EST.use_gnss,
               "use GNSS velocity messages on gnss/velocity (geometry_msgs/TwistWithCovarianceStamped) as speed "
               "updates |v| of the filter; without messages nothing changes", dynamic=True),
+    ParamSpec("estimator.gnss_vertical", _EST.gnss_vertical,
+              "also use the GNSS's vertical speed (along the filter's gravity: frame-free too)", dynamic=True),
+    ParamSpec("estimator.gnss_nis_gate", -1.0 if _EST.gnss_nis_gate is None else _EST.gnss_nis_gate,
+              "nis_gate of the filter while GNSS speed arrives (chi^2 6 dof); 0 = never gate; -1 = same as "
+              "estimator.nis_gate", float_range=(-1.0, 1e6), dynamic=True),
     ParamSpec("estimator.gnss_time_offset_s", _EST.gnss_time_offset_ns * 1e-9,
               "GNSS receiver clock offset [s]: t_gnss = t_camera + offset", float_range=(-10.0, 10.0), dynamic=True),
     ParamSpec("estimator.gnss_min_speed_m_s", _EST.gnss_min_speed_m_s,
@@ -185,6 +194,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "[m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement "
               "of the GNSS-aided filter; 0 = off (handheld rigs and drones violate it)",
               float_range=(0.0, 100.0), dynamic=True),
+    ParamSpec("estimator.odom_scale_std", _EST.odom_scale_std,
+              "relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the "
+              "published pose covariance adds s^2 p p^T so it grows with the distance like the drift; 0 = off",
+              float_range=(0.0, 1.0), dynamic=True),
+    ParamSpec("estimator.gnss_odom_scale_std", _EST.gnss_odom_scale_std,
+              "odom_scale_std while GNSS speed arrives", float_range=(0.0, 1.0), dynamic=True),
     ParamSpec("estimator.parallel_nets", _EST.parallel_nets,
               "run the pose net in a second thread beside the depth net: auto = on for the CPU when it has at "
               "least twice the torch threads in cores", choices=PARALLEL_NETS, dynamic=True),
@@ -351,9 +366,11 @@ def estimator_config_from_values(merged: dict[str, Any]) -> EstimatorConfig:
     for name in ("align_fix_scale", "nis_gate", "gnss_gate", "nonholonomic_std"):
         if name in values and float(values[name]) <= 0:
             values[name] = None
-    for name in ("gnss_unmodelled_accel", "gnss_pose_scale_std"):
+    for name in ("gnss_unmodelled_accel", "gnss_pose_scale_std", "gnss_nis_gate"):
         if name in values and float(values[name]) < 0:
             values[name] = None
+    if values.get("gnss_nis_gate") is not None and float(values["gnss_nis_gate"]) == 0:
+        values["gnss_nis_gate"] = 1e12  # "never gate" even when nis_gate is set
     if "gnss_time_offset_s" in values:
         values["gnss_time_offset_ns"] = round(float(values.pop("gnss_time_offset_s")) * 1e9)
     try:

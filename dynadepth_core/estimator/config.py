@@ -149,6 +149,10 @@ class EstimatorConfig:
         nonholonomic_std: [m/s] wheeled-vehicle pseudo-measurement "no side slip, no vertical speed"
             of base_link (``T_base_imu``) on the GNSS-aided filter; ``None`` (default) = off
             (handheld rigs and drones violate it).
+        odom_scale_std, gnss_odom_scale_std: relative 1-sigma of the correlated (scale-like) part of the
+            odometry's translation error, without / with GNSS speed: the published pose covariance adds
+            ``s^2 p p^T`` (p: position since the origin) to the chained per-frame covariance, so it grows
+            with the distance like the drift (chosen on the validation drive, docs/EKF.md). 0 = off.
         gravity_align_odom: start ``odom`` gravity-aligned (z up, REP 103) from the first gravity
             estimate, yaw 0; otherwise ``odom`` = the first ``base_link`` pose.
         seed: RNG seed of the ``"random"`` model.
@@ -204,6 +208,8 @@ class EstimatorConfig:
     gnss_refine_alignment: bool = True
     gnss_nis_gate: float | None = 22.46
     nonholonomic_std: float | None = None
+    odom_scale_std: float = 0.03
+    gnss_odom_scale_std: float = 0.005
     gravity_align_odom: bool = True
     seed: int = 0
     random_preset: str = "cpu"
@@ -254,7 +260,7 @@ class EstimatorConfig:
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and 0 <= value < 1):
                 raise EstimatorConfigError(f"{name} must be in [0, 1) (relative), got {value}")
-        for name in ("gnss_min_speed_m_s", "gnss_unmodelled_accel"):
+        for name in ("gnss_min_speed_m_s", "gnss_unmodelled_accel", "odom_scale_std", "gnss_odom_scale_std"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value >= 0):
                 raise EstimatorConfigError(f"{name} must be >= 0, got {value}")

@@ -56,6 +56,7 @@ from dynadepth_core.geometry.undistort import CameraCalibration
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
 _NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
 _GNSS_TIMEOUT_S = 1.0  # the GNSS-aided settings apply while the newest epoch is at most this old
+_GNSS_REACQUIRE = 3  # speeds gated in a row before the next one is taken ungated
 
 
 @dataclass
@@ -105,6 +106,7 @@ class Estimator:
         self._gnss_nis_gate = cfg.nis_gate if cfg.gnss_nis_gate is None else cfg.gnss_nis_gate
         self._R_base_b = cfg.T_base_imu[:3, :3].copy()
         self._gnss = GnssBuffer()
+        self._gnss_gated_run = 0
         self._vio_state: fs.CarriedState | None = None  # camera + IMU only, beside the GNSS-aided filter
         self._gnss_dr: GnssDeadReckoning | None = None  # GNSS dead reckoning (a baseline, never fused)
         self._p0 = fs.initial_state(np.zeros(3), np.zeros(3), cfg.p0_vel_var, cfg.p0_grav_var,
@@ -186,7 +188,11 @@ class Estimator:
         (``stats.gnss_rejected``); returns whether it was kept. Any thread; never blocks.
         """
         cov = np.full(3, np.nan) if var is None else var
-        why = self._gnss.push(int(stamp_ns) - self.config.gnss_time_offset_ns, v_enu, cov)
+        t_cam = int(stamp_ns) - self.config.gnss_time_offset_ns
+        newest = self._gnss.newest_stamp()
+        if newest is not None and (newest - t_cam) * 1e-9 > self.config.backwards_jump_s:
+            self._gnss.clear()  # a time jump (bag loop, clock reset): start over, like the other streams
+        why = self._gnss.push(t_cam, v_enu, cov)
         with self._stats_lock:
             self._stats.gnss_in += 1
             self._stats.gnss_rejected += int(why is not None)
@@ -278,6 +284,9 @@ class Estimator:
         self._dr_state = None
         self._vio_state = None
         self._gnss_dr = None
+        self._gnss_gated_run = 0
+        if not keep_pending:
+            self._gnss.clear()
         self._align.clear()
         if odometry:
             self._odom = OdometryChain()
@@ -427,6 +436,9 @@ class Estimator:
                                      noise, self._ekf_config, cfg.ekf_backend, gate, aid)
                 if aid is not None and aid.speed is not None:
                     flags.gnss_aided, flags.gnss_gated = fused.speed_accepted, not fused.speed_accepted
+                    # a gate must not lock the filter out: after _GNSS_REACQUIRE rejections in a row the
+                    # next speed is taken ungated (the filter's velocity is the outlier then)
+                    self._gnss_gated_run = 0 if fused.speed_accepted else self._gnss_gated_run + 1
                     gnss_nis = fused.speed_nis
                     with self._stats_lock:
                         self._stats.gnss_updates += int(fused.speed_accepted)
@@ -490,6 +502,14 @@ class Estimator:
                     self._stats.last_reset_reason = flags.reset_reason
         T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_c_base)
         T_ob, cov_ob = self._odom.step(T_b, cov_b)
+        # A correlated (scale-like) translation error does not average over frames: the published
+        # position covariance adds s^2 p p^T (p: the position since the odometry's origin) on top of the
+        # chained per-frame covariance, so it grows with the distance like the drift does.
+        s_odom = cfg.gnss_odom_scale_std if flags.gnss_aided else cfg.odom_scale_std
+        if s_odom > 0:
+            p_o = T_ob[:3, 3]
+            cov_ob = cov_ob.copy()
+            cov_ob[3:, 3:] += (s_odom * s_odom) * np.outer(p_o, p_o)
         twist, cov_twist = twist_from_relative(T_b, cov_b, dt_s)
         return EstimatorResult(
             stamp_ns=frame.stamp_ns, depth=np.empty((0, 0), np.float32), K=frame.K,
@@ -505,11 +525,14 @@ class Estimator:
         speed of the newest GNSS epoch inside it (at its own time), and the optional no-side-slip term."""
         cfg = self.config
         aid = fs.Aiding()
-        samples = self._gnss.in_interval(t0_cam_ns, t1_cam_ns)
+        # [t0, t1]: an epoch at the frame time itself that arrived after that frame was processed
+        # still updates the next interval (at its start)
+        samples = self._gnss.in_interval(t0_cam_ns - 1, t1_cam_ns)
         if samples:
             speed, var = speed_and_variance(samples[-1], cfg.gnss_var_floor)
             if speed >= cfg.gnss_min_speed_m_s:
-                aid.speed, aid.speed_var, aid.speed_gate = speed, var, cfg.gnss_gate
+                gate = cfg.gnss_gate if self._gnss_gated_run < _GNSS_REACQUIRE else None
+                aid.speed, aid.speed_var, aid.speed_gate = speed, var, gate
                 aid.speed_t_ns = samples[-1].stamp_ns + cfg.time_offset_ns
                 if cfg.gnss_vertical:
                     up_var = samples[-1].var[2]

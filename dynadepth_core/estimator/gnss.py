@@ -121,6 +121,11 @@ class GnssBuffer:
         with self._lock:
             return len(self._items)
 
+    def newest_stamp(self) -> int | None:
+        """Stamp of the newest epoch (camera clock), or None."""
+        with self._lock:
+            return self._items[-1].stamp_ns if self._items else None
+
     def snapshot(self) -> list[GnssSample]:
         """All buffered epochs, oldest first."""
         with self._lock:

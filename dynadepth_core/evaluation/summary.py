@@ -141,8 +141,10 @@ def odometry_calibration(run: EvalRun, arrays: MotionArrays) -> dict[str, Any] |
     T_o0, cov0 = run.odometry[stamps[0]]
     R_w_odom = arrays.T_w_gt[0][:3, :3] @ run.T_cb[:3, :3] @ T_o0[:3, :3].T
     errs, sig, nees_v = [], [], []
+    # the published odometry is the GNSS-aided filter when GNSS was used (row ``fused_gnss``), else ``fused``
+    source = "fused_gnss" if getattr(run, "gnss_aided", 0) > 0 and "fused_gnss" in arrays.T_w_est else "fused"
     for k in range(1, len(stamps)):
-        e_w = arrays.T_w_est["fused"][k, :3, 3] - arrays.T_w_gt[k, :3, 3]
+        e_w = arrays.T_w_est[source][k, :3, 3] - arrays.T_w_gt[k, :3, 3]
         cov = run.odometry[stamps[k]][1][3:, 3:] - cov0[3:, 3:]
         e_o = R_w_odom.T @ e_w
         try:
@@ -153,6 +155,7 @@ def odometry_calibration(run: EvalRun, arrays: MotionArrays) -> dict[str, Any] |
         sig.append(np.sqrt(np.clip(np.diag(cov), 1e-300, None)))
     e, sg = np.array(errs), np.array(sig)
     return {
+        "source": source,
         "frames": len(errs),
         "position_nees_mean": float(np.mean(nees_v)),
         "within_1sigma_per_axis": [float(v) for v in np.mean(np.abs(e) <= sg, axis=0)],

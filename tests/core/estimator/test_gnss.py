@@ -70,7 +70,7 @@ def test_bad_gnss_messages_are_counted_not_raised_and_an_outlier_is_gated() -> N
     assert not est.feed_gnss(int(sim.frame_ns[0]) - 1, np.array([np.nan, 0.0, 0.0]))
     assert not est.feed_gnss(int(sim.frame_ns[0]) - 1, np.zeros(2))
     res = _feed(est, sim, epochs)
-    assert not est.feed_gnss(int(sim.frame_ns[0]), np.ones(3))  # older than the newest: out of order
+    assert not est.feed_gnss(epochs[-1][0] - 50_000_000, np.ones(3))  # older than the newest: out of order
     stats = est.stats
     assert stats.gnss_rejected == 3 and stats.gnss_gated == 1 and stats.gnss_updates > 10
     gated = [r for r in res if r.flags.gnss_gated]
