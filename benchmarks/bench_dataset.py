@@ -30,6 +30,7 @@ from torch.utils.data import DataLoader
 from dynadepth_core.data.bag_reader import BagReader
 from dynadepth_core.data.convert import compressed_to_rgb, image_msg_to_rgb
 from dynadepth_core.data.dataset import BagDataset
+from dynadepth_core.data.sample import collate
 from dynadepth_core.data.schema import DEFAULT_TOPICS
 from dynadepth_core.data.toy_bag import ToyBagSpec, write_toy_bag
 from dynadepth_core.files import write_json_atomic
@@ -62,13 +63,13 @@ def bench_bag(bag: Path, out_hw: tuple[int, int], samples: int, workers: list[in
     getitem_sps = idx.size / (time.perf_counter() - t)
     loader_sps: dict[str, float] = {}
     for w in workers:
-        loader = DataLoader(ds, batch_size=4, shuffle=True, num_workers=w, persistent_workers=False)
+        loader = DataLoader(ds, batch_size=4, shuffle=True, num_workers=w, persistent_workers=False, collate_fn=collate)
         n, t = 0, 0.0
         for i, batch in enumerate(loader):
             if i == 0:  # worker start-up and the first batch are not timed
                 t = time.perf_counter()
                 continue
-            n += batch["images"].shape[0]
+            n += batch.images.shape[0]
             if n >= samples:
                 break
         loader_sps[str(w)] = n / max(time.perf_counter() - t, 1e-9)

@@ -28,18 +28,19 @@ import numpy as np
 import torch
 
 from dynadepth_core.data.dataset import BagDataset
+from dynadepth_core.data.sample import Sample, collate
 from dynadepth_core.files import write_json_atomic
 from dynadepth_core.imu.motion import camera_centric_motion
-from dynadepth_core.training.data import collate
-from dynadepth_core.training.step import cached_preintegration
 from dynadepth_core.training.velocity import NhcParams, gnss_vehicle_vg, oracle_vg
 
 
-def source_errors(batch: dict[str, torch.Tensor]) -> dict[str, dict[str, float]]:
-    """Interval-translation errors of each source against ``gt_T_ck_ck1`` for one collated batch."""
-    T_cb = batch["T_cb"].double()
-    pre = cached_preintegration({k: (v.double() if v.is_floating_point() else v) for k, v in batch.items()}, "next")
-    p_gt = batch["gt_T_ck_ck1"].double()[:, :3, 3]
+def source_errors(batch: Sample) -> dict[str, dict[str, float]]:
+    """Interval-translation errors of each source against the GT ``T_ck_ck1`` for one collated batch."""
+    if batch.gt is None or batch.gt.T_ck_ck1 is None:
+        raise SystemExit("the bags have no /ground_truth/odom to compare the sources with")
+    T_cb = batch.T_cb.double()
+    pre = batch.to(dtype=torch.float64).next.preintegration()
+    p_gt = batch.gt.T_ck_ck1.double()[:, :3, 3]
     gn = gnss_vehicle_vg(batch, "next", NhcParams())
     orc = oracle_vg(batch, "next", 1e-4, 1e-8)
     out: dict[str, dict[str, float]] = {}

@@ -3,7 +3,8 @@
 Modules: ``schema`` (topic names, frame ids), ``bag_writer`` (atomic rosbag2 writer + message
 builders), ``bag_reader`` (ROS 1 / ROS 2 reading via rosbags), ``convert`` (messages -> arrays),
 ``rig`` (T_cb from /tf_static or a rig YAML), ``bag_index`` (one pass + IMU interval checks),
-``ground_truth`` (GT camera motion from odometry), ``dataset`` (``BagDataset``), ``bag_inspect``
+``ground_truth`` (GT camera motion from odometry), ``dataset`` (``BagDataset``), ``sample`` (its
+typed ``Sample`` records and ``collate``), ``bag_inspect``
 (``dynadepth inspect``), ``toy_bag`` (a tiny analytic bag for tests), ``synthetic/`` (the world).
 
 The main names are importable from here; they load lazily, so ``import dynadepth_core.data.schema``
@@ -28,6 +29,8 @@ _LAZY = {
     "BagReader": "bag_reader",
     "BagDataset": "dataset",
     "Rejection": "dataset",
+    "Sample": "sample",
+    "collate": "sample",
     "Rig": "rig",
     "load_rig_yaml": "rig",
     "rig_from_tf": "rig",

@@ -8,18 +8,10 @@ preintegration, batched, with ``preintegrate_interval`` (paper Sec. 3.2.1), cach
 ``__getitem__`` only reads and decodes the three images (and GT depth) with a bag-time range read
 through a reader opened once per process, so memory is bounded and DataLoader workers work.
 
-Sample dict (docs/ARCHITECTURE.md; ``F`` = ``dtype``, default float32):
-``images (3, 3, H, W)`` float32 in [0, 1] (frames k-1, k, k+1); ``K (3, 3)`` at (H, W); ``T_cb (4, 4)``;
-``imu_prev_stamps_ns (N,)`` int64 (IMU clock), ``imu_prev_gyro (N, 3)``, ``imu_prev_accel (N, 3)``,
-``imu_prev_mask (N,)`` bool for [k-1, k], ``imu_next_*`` for [k, k+1]; ``pre_prev_delta_R (3, 3)``,
-``pre_prev_alpha (3,)``, ``pre_prev_beta (3,)``, ``pre_prev_dt ()``, ``pre_prev_cov (9, 9)``, and
-``pre_next_*``; ``gnss_speed (3,)`` [m/s] and ``gnss_speed_var (3,)`` [(m/s)^2]: the GNSS receiver's
-speed at k-1, k, k+1 (``/gnss/velocity`` interpolated to the frame stamps on the IMU clock; NaN
-where the bag has none or no epoch lies within 0.5 s); ``fwd_c (3,)``: the vehicle's forward axis
-(``base_link`` x) in camera axes (the IMU's x when the rig has no ``base_link``);
-``stamps_ns (3,)`` camera header stamps; ``frame_index (3,)``; ``bag_index ()``; with ``with_gt`` and
-GT in the bags: ``gt_depth (1, H, W)`` metres (NaN invalid, nearest-neighbour resized),
-``gt_T_ck_ckm1``, ``gt_T_ck_ck1 (4, 4)``, ``gt_v_ck (3,)``, ``gt_g_ck (3,)`` (NaN where unknown).
+Each sample is a :class:`~dynadepth_core.data.sample.Sample` (shapes and units there): the three
+images, K at the output size, ``T_cb``, the two IMU intervals with their preintegration, the GNSS
+speed at the three frames (NaN where the bag has none), the vehicle's forward axis in camera axes
+and, with ``with_gt`` and GT in the bags, a :class:`~dynadepth_core.data.sample.GroundTruth`.
 """
 
 from __future__ import annotations
@@ -42,6 +34,7 @@ from dynadepth_core.data.errors import DatasetError
 from dynadepth_core.data.ground_truth import camera_motion_gt, interpolate_odometry, relative_pose
 from dynadepth_core.data.mcap_offsets import mcap_files, message_offsets, read_message
 from dynadepth_core.data.rig import Rig, load_rig_yaml, rig_from_tf
+from dynadepth_core.data.sample import GnssSpeed, GroundTruth, ImuIntervalBatch, Sample
 from dynadepth_core.data.schema import DEFAULT_FRAMES, DEFAULT_TOPICS, BagTopics, FrameIds
 from dynadepth_core.geometry.camera import resize_intrinsics
 from dynadepth_core.geometry.undistort import CameraCalibration, Undistorter, pinhole_K, scaled_to_image
@@ -50,7 +43,6 @@ from dynadepth_core.imu.preintegration import preintegrate_interval
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
 
 PathLike = str | os.PathLike[str]
-_PRE_FIELDS = ("delta_R", "alpha", "beta", "dt", "cov")
 _UNDISTORT = Undistorter()  # remap tables of distorted cameras, built once per calibration
 
 
@@ -140,8 +132,8 @@ class _BagEntry:
     calibration: CameraCalibration | None = None  # set for a distorted camera: images undistorted on decode
 
 
-class BagDataset(Dataset[dict[str, torch.Tensor]]):
-    """Triplets from one or many bags (see the module docstring for the sample dict).
+class BagDataset(Dataset[Sample]):
+    """Triplets from one or many bags as :class:`~dynadepth_core.data.sample.Sample` records.
 
     Args:
         bags: bag path(s): rosbag2 directories, ``.mcap``/``.db3`` files or ROS 1 ``.bag`` files.
@@ -152,7 +144,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         max_imu_gap_s: reject intervals with a gap between IMU samples longer than this.
         max_imu_samples: pad length N of the IMU intervals; default from the rates (1.5 frame
             periods of samples + 2). Intervals holding more are rejected.
-        with_gt: add the ``gt_*`` keys when the bags hold GT depth / odometry.
+        with_gt: add the :class:`GroundTruth` part when the bags hold GT depth / odometry.
         frames: frame ids for the tf lookups.
         min_imu_samples: minimum samples strictly inside an interval; default half the expected.
         K: intrinsics at the bags' image size, when the bags have no CameraInfo.
@@ -333,17 +325,28 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         return camera_motion_gt(pose, v_lin, v_ang, t_base_cam, t_base_imu)
 
     def _cache_preintegration(self, intervals: list[ImuInterval], noise: ImuNoise | None, chunk: int = 4096) -> None:
+        """Every accepted interval's samples and preintegration as one (M, ...) :class:`ImuIntervalBatch`."""
         batch = stack_intervals(intervals)
-        self._imu = {"stamps_ns": batch.stamps_ns, "gyro": batch.gyro, "accel": batch.accel, "mask": batch.mask}
-        parts: dict[str, list[torch.Tensor]] = {f: [] for f in _PRE_FIELDS}
+        pre_fields = ("delta_R", "alpha", "beta", "dt", "cov")
+        parts: dict[str, list[torch.Tensor]] = {f: [] for f in pre_fields}
         for i in range(0, batch.stamps_ns.shape[0], chunk):
             sub = ImuInterval(*(x[i : i + chunk] for x in (batch.stamps_ns, batch.gyro, batch.accel, batch.mask)))
             pre = preintegrate_interval(sub, noise=noise)
-            for f in _PRE_FIELDS:
+            for f in pre_fields:
                 parts[f].append(getattr(pre, f))
-        self._pre = {f: torch.cat(v).to(self.dtype) for f, v in parts.items()}
-        self._imu["gyro"] = self._imu["gyro"].to(self.dtype)
-        self._imu["accel"] = self._imu["accel"].to(self.dtype)
+        pre_cat = {f: torch.cat(v).to(self.dtype) for f, v in parts.items()}
+        self._intervals = ImuIntervalBatch(
+            batch.stamps_ns, batch.gyro.to(self.dtype), batch.accel.to(self.dtype), batch.mask,
+            pre_cat["delta_R"], pre_cat["alpha"], pre_cat["beta"], pre_cat["dt"], pre_cat["cov"],
+        )
+
+    def _interval(self, row: int) -> ImuIntervalBatch:
+        """The cached interval of row ``row`` (views into the cache)."""
+        c = self._intervals
+        return ImuIntervalBatch(
+            c.stamps_ns[row], c.gyro[row], c.accel[row], c.mask[row], c.delta_R[row], c.alpha[row], c.beta[row],
+            c.dt[row], c.cov[row],
+        )
 
     # ------------------------------------------------------------------ reporting
     def rejection_counts(self) -> dict[str, int]:
@@ -478,7 +481,7 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
             raise DatasetError(f"bag {e.path}: image(s) of frame(s) {missing} could not be read back (bag changed?)")
         return [x for x in rgb if x is not None], depth
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+    def __getitem__(self, index: int) -> Sample:
         b, k = (int(x) for x in self._samples[index])
         e = self._entries[b]
         ks = [k - 1, k, k + 1]
@@ -487,39 +490,47 @@ class BagDataset(Dataset[dict[str, torch.Tensor]]):
         # intra-op threads only add contention inside a data-loading call)
         chw = np.ascontiguousarray(np.stack(rgb).transpose(0, 3, 1, 2)).astype(np.float32)
         images = torch.from_numpy(np.divide(chw, np.float32(255.0), out=chw))
-        out: dict[str, torch.Tensor] = {
-            "images": images,
-            "K": torch.from_numpy(e.K).to(self.dtype),
-            "T_cb": torch.from_numpy(e.T_cb).to(self.dtype),
-            "stamps_ns": torch.from_numpy(e.frame_stamps_ns[ks].copy()),
-            "frame_index": torch.tensor(ks, dtype=torch.int64),
-            "bag_index": torch.tensor(b, dtype=torch.int64),
-        }
-        for name, row in (("prev", e.interval_row[k - 1]), ("next", e.interval_row[k])):
-            for f, v in self._imu.items():
-                out[f"imu_{name}_{f}"] = v[row]
-            for f, v in self._pre.items():
-                out[f"pre_{name}_{f}"] = v[row]
-        gt = e.gt
-        out["gnss_speed"] = torch.from_numpy(e.gnss_speed[ks].copy()).to(self.dtype)
-        out["gnss_speed_var"] = torch.from_numpy(e.gnss_speed_var[ks].copy()).to(self.dtype)
-        out["fwd_c"] = torch.from_numpy(e.fwd_c).to(self.dtype)
+        return Sample(
+            images=images,
+            K=torch.from_numpy(e.K).to(self.dtype),
+            T_cb=torch.from_numpy(e.T_cb).to(self.dtype),
+            fwd_c=torch.from_numpy(e.fwd_c).to(self.dtype),
+            stamps_ns=torch.from_numpy(e.frame_stamps_ns[ks].copy()),
+            frame_index=torch.tensor(ks, dtype=torch.int64),
+            bag_index=torch.tensor(b, dtype=torch.int64),
+            prev=self._interval(e.interval_row[k - 1]),
+            next=self._interval(e.interval_row[k]),
+            gnss=GnssSpeed(
+                torch.from_numpy(e.gnss_speed[ks].copy()).to(self.dtype),
+                torch.from_numpy(e.gnss_speed_var[ks].copy()).to(self.dtype),
+            ),
+            gt=self._ground_truth(e, k, depth),
+        )
+
+    def _ground_truth(self, e: _BagEntry, k: int, depth: np.ndarray | None) -> GroundTruth | None:
+        """GT depth of frame k and GT motion around it (NaN where this bag lacks what others have)."""
+        if not (self._has_depth or self._has_odom):
+            return None
+        gt_depth = None
         if self._has_depth:
             nan = np.full((self.height, self.width), np.nan, dtype=np.float32)
-            out["gt_depth"] = torch.from_numpy(depth if depth is not None else nan)[None].contiguous()
-        if self._has_odom:
-            if gt is not None:
-                t_ck = gt["T_odom_c"][k]
-                poses = (relative_pose(t_ck, gt["T_odom_c"][k - 1]), relative_pose(t_ck, gt["T_odom_c"][k + 1]))
-                v_ck, g_ck = gt["v_c"][k], gt["g_c"][k]
-            else:
-                poses = (np.full((4, 4), np.nan), np.full((4, 4), np.nan))
-                v_ck = g_ck = np.full(3, np.nan)
-            out["gt_T_ck_ckm1"] = torch.from_numpy(poses[0]).to(self.dtype)
-            out["gt_T_ck_ck1"] = torch.from_numpy(poses[1]).to(self.dtype)
-            out["gt_v_ck"] = torch.from_numpy(np.asarray(v_ck)).to(self.dtype)
-            out["gt_g_ck"] = torch.from_numpy(np.asarray(g_ck)).to(self.dtype)
-        return out
+            gt_depth = torch.from_numpy(depth if depth is not None else nan)[None].contiguous()
+        if not self._has_odom:
+            return GroundTruth(depth=gt_depth)
+        if e.gt is not None:
+            t_ck = e.gt["T_odom_c"][k]
+            poses = (relative_pose(t_ck, e.gt["T_odom_c"][k - 1]), relative_pose(t_ck, e.gt["T_odom_c"][k + 1]))
+            v_ck, g_ck = e.gt["v_c"][k], e.gt["g_c"][k]
+        else:
+            poses = (np.full((4, 4), np.nan), np.full((4, 4), np.nan))
+            v_ck = g_ck = np.full(3, np.nan)
+        return GroundTruth(
+            depth=gt_depth,
+            T_ck_ckm1=torch.from_numpy(poses[0]).to(self.dtype),
+            T_ck_ck1=torch.from_numpy(poses[1]).to(self.dtype),
+            v_ck=torch.from_numpy(np.asarray(v_ck)).to(self.dtype),
+            g_ck=torch.from_numpy(np.asarray(g_ck)).to(self.dtype),
+        )
 
     def sample_info(self, index: int) -> tuple[str, int]:
         """``(bag path, k)`` of sample ``index`` (k = middle frame)."""

@@ -22,6 +22,7 @@ The table is saved in the checkpoint, so ``--resume`` continues exactly.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from dynadepth_core.data.sample import Sample, VgPrior, collate
 from dynadepth_core.training.errors import TrainingError
 
 
@@ -71,28 +73,26 @@ class AlignmentTable:
     @torch.no_grad()
     def refresh(self, model: Any, dataset: Any) -> AlignmentStats:
         """Rebuild the table from ``model``'s pose net over ``dataset`` (BagDataset or its cache)."""
-        from dynadepth_core.training.data import collate
-
         was_training = model.training
         model.eval()
         per_bag: dict[int, dict[int, dict[str, np.ndarray]]] = {}
         try:
             for i in range(0, len(dataset), self.batch_size):
                 batch = collate([dataset[j] for j in range(i, min(i + self.batch_size, len(dataset)))])
-                imgs = batch["images"].float()
-                for which, (a, b), col in (("prev", (0, 1), 0), ("next", (1, 2), 1)):
+                imgs = batch.images.float()
+                for iv, (a, b), col in ((batch.prev, (0, 1), 0), (batch.next, (1, 2), 1)):
                     pose, _ = model.pose_with_vg(imgs[:, a], imgs[:, b])
                     for r in range(imgs.shape[0]):
-                        bag = int(batch["bag_index"][r])
-                        k = int(batch["frame_index"][r, col])  # interval [k, k+1]
+                        bag = int(batch.bag_index[r])
+                        k = int(batch.frame_index[r, col])  # interval [k, k+1]
                         per_bag.setdefault(bag, {})[k] = {
                             "phi": pose.phi[r].double().numpy(), "p": pose.trans[r].double().numpy(),
                             "cov": pose.cov[r].double().numpy(),
-                            "dR": batch[f"pre_{which}_delta_R"][r].double().numpy(),
-                            "alpha": batch[f"pre_{which}_alpha"][r].double().numpy(),
-                            "beta": batch[f"pre_{which}_beta"][r].double().numpy(),
-                            "dt": batch[f"pre_{which}_dt"][r].double().numpy(),
-                            "T_cb": batch["T_cb"][r].double().numpy(),
+                            "dR": iv.delta_R[r].double().numpy(),
+                            "alpha": iv.alpha[r].double().numpy(),
+                            "beta": iv.beta[r].double().numpy(),
+                            "dt": iv.dt[r].double().numpy(),
+                            "T_cb": batch.T_cb[r].double().numpy(),
                         }
         finally:
             model.train(was_training)
@@ -160,24 +160,30 @@ class AlignmentTable:
         stats.frames_covered += len(acc)
 
     # ------------------------------------------------------------------ lookup
-    def augment(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Add ``align_{prev,next}_{v,g,cov_v,cov_g,valid}`` for the triplets of ``batch`` (in place)."""
-        n = batch["bag_index"].shape[0]
-        for which, col in (("prev", 0), ("next", 1)):
+    def augment(self, batch: Sample) -> Sample:
+        """``batch`` with both intervals' ``align`` priors (float64) looked up for its triplets.
+
+        A triplet whose frame no good window covered gets ``valid`` False (and v = g = 0, identity
+        covariances)."""
+        n = batch.bag_index.shape[0]
+        priors = []
+        for col in (0, 1):  # the interval [k, k+1] starts at frame_index[:, col]
             v = torch.zeros(n, 3, dtype=torch.float64)
             g = torch.zeros(n, 3, dtype=torch.float64)
             cv = torch.eye(3, dtype=torch.float64).repeat(n, 1, 1)
             cg = torch.eye(3, dtype=torch.float64).repeat(n, 1, 1)
             ok = torch.zeros(n, dtype=torch.bool)
             for r in range(n):
-                e = self.entries.get((int(batch["bag_index"][r]), int(batch["frame_index"][r, col])))
+                e = self.entries.get((int(batch.bag_index[r]), int(batch.frame_index[r, col])))
                 if e is not None:
                     v[r], cv[r], g[r], cg[r] = (torch.from_numpy(x) for x in e)
                     ok[r] = True
-            batch[f"align_{which}_v"], batch[f"align_{which}_g"] = v, g
-            batch[f"align_{which}_cov_v"], batch[f"align_{which}_cov_g"] = cv, cg
-            batch[f"align_{which}_valid"] = ok
-        return batch
+            priors.append(VgPrior(v, g, cv, cg, ok))
+        return dataclasses.replace(
+            batch,
+            prev=dataclasses.replace(batch.prev, align=priors[0]),
+            next=dataclasses.replace(batch.next, align=priors[1]),
+        )
 
     # ------------------------------------------------------------------ checkpoint
     def state_dict(self) -> dict[str, Any]:

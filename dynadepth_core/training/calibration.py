@@ -58,11 +58,11 @@ def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size
 
     Returns ``r2 (M, 6)``, ``var_net (M, 6)`` (uncalibrated), ``var_ref (M, 6)``.
     """
+    from dynadepth_core.data.sample import collate
     from dynadepth_core.ekf.config import initial_covariance
     from dynadepth_core.ekf.fusion import run_filter
     from dynadepth_core.geometry.so3 import so3_log
-    from dynadepth_core.training.data import collate
-    from dynadepth_core.training.step import interval_from_batch, select_vg
+    from dynadepth_core.training.step import select_vg
     from dynadepth_core.training.velocity import prior_covariance
 
     model.eval()
@@ -72,12 +72,12 @@ def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size
     try:
         for i in range(0, len(dataset), batch_size):
             batch = collate([dataset[j] for j in range(i, min(i + batch_size, len(dataset)))])
-            imgs = batch["images"].float()
+            imgs = batch.images.float()
             pose, _ = model.pose_with_vg(imgs[:, 1], imgs[:, 2])
             prior = select_vg(opts, batch, None, "next")
             dt = torch.float64
             P0 = prior_covariance(initial_covariance(opts.ekf, imgs.shape[0], dt), prior)
-            ref = run_filter(interval_from_batch(batch, "next").to(dtype=dt), batch["T_cb"].to(dt),
+            ref = run_filter(batch.next.imu().to(dtype=dt), batch.T_cb.to(dt),
                              prior.v.to(dt), prior.g.to(dt), noise, None, None, None, P0=P0, config=opts.ekf)
             T_ref = ref.T_ck_ck1_prior
             xi_ref = torch.cat((so3_log(T_ref[:, :3, :3]), T_ref[:, :3, 3]), -1)

@@ -1,5 +1,8 @@
 """Training data plumbing: bag datasets, an in-memory cache, resumable batching, augmentation.
 
+Samples and batches are :class:`~dynadepth_core.data.sample.Sample` records (stacked by
+:func:`~dynadepth_core.data.sample.collate`).
+
 * :class:`CachedDataset` decodes every sample once (images stored as uint8) so epochs on small
   synthetic sets cost nothing but the networks.
 * :class:`ResumableBatches` draws batches from a :class:`~torch.utils.data.DistributedSampler`
@@ -15,21 +18,25 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
 
 import torch
 from torch.utils.data import Dataset, DistributedSampler
 from tqdm import tqdm
 
+from dynadepth_core.data.sample import GroundTruth, Sample, collate
 from dynadepth_core.training.errors import TrainingError
 
-IMU_KEYS = ("stamps_ns", "gyro", "accel", "mask")
-
+__all__ = [
+    "CachedDataset", "ResumableBatches", "augment", "collate", "color_jitter", "flip_batch", "mirror_motion",
+    "open_bag_dataset",
+]
 
 LOG = logging.getLogger("dynadepth.train")
+
 
 def open_bag_dataset(
     bags: Sequence[str | Path],
@@ -39,7 +46,7 @@ def open_bag_dataset(
     max_imu_gap_s: float = 0.05,
     with_gt: bool = True,
     topics: str | None = None,
-) -> Dataset:
+) -> Dataset[Sample]:
     """A ``BagDataset`` over ``bags`` at the model's input size (imported lazily).
 
     ``topics``: a topic mapping (``config/mappings`` preset name or YAML path) for bags made by other
@@ -74,13 +81,26 @@ def open_bag_dataset(
     return ds
 
 
-class CachedDataset(Dataset):
-    """Materialise ``base`` once: images as uint8, ``drop`` keys removed, the rest as is."""
+def _cached_gt(gt: GroundTruth | None, drop_gt_depth: bool) -> GroundTruth | None:
+    """GT as the cache stores it: depth in float16 (or dropped); None when nothing is left."""
+    if gt is None or gt.depth is None:
+        return gt
+    if not drop_gt_depth:
+        return dataclasses.replace(gt, depth=gt.depth.half())
+    rest = dataclasses.replace(gt, depth=None)
+    return None if all(getattr(rest, f.name) is None for f in dataclasses.fields(rest)) else rest
+
+
+class CachedDataset(Dataset[Sample]):
+    """Materialise ``base`` once: images as uint8, GT depth as float16 (or dropped), the rest as is.
+
+    drop_gt_depth: leave the ground-truth depth out (the training set: only validation reads it).
+    """
 
     def __init__(
         self,
-        base: Dataset,
-        drop: Sequence[str] = (),
+        base: Dataset[Sample],
+        drop_gt_depth: bool = False,
         desc: str = "caching samples",
         show_progress: bool = True,
         limit: int | None = None,
@@ -88,50 +108,34 @@ class CachedDataset(Dataset):
         n = len(base)  # type: ignore[arg-type]
         if limit is not None:
             n = min(n, limit)
-        self.items: list[dict[str, torch.Tensor]] = []
+        self.items: list[Sample] = []
         for i in tqdm(range(n), desc=desc, disable=not show_progress, mininterval=5.0):
-            item = {k: v for k, v in base[i].items() if k not in drop}
-            img = item["images"]
-            item["images"] = (img.clamp(0, 1) * 255.0).round().to(torch.uint8)
-            if "gt_depth" in item:
-                item["gt_depth"] = item["gt_depth"].half()
-            self.items.append(item)
+            item = base[i]
+            self.items.append(
+                dataclasses.replace(
+                    item,
+                    images=(item.images.clamp(0, 1) * 255.0).round().to(torch.uint8),
+                    gt=_cached_gt(item.gt, drop_gt_depth),
+                )
+            )
 
     def __len__(self) -> int:
         return len(self.items)
 
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        item = dict(self.items[i])
-        item["images"] = item["images"].float() / 255.0
-        if "gt_depth" in item:
-            item["gt_depth"] = item["gt_depth"].float()
-        return item
-
-
-def collate(samples: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
-    """Stack samples; IMU intervals of different lengths are padded with their last sample (mask False)."""
-    out: dict[str, torch.Tensor] = {}
-    for key in samples[0]:
-        values = [s[key] for s in samples]
-        if not isinstance(values[0], torch.Tensor):
-            continue
-        if key.startswith(("imu_prev_", "imu_next_")):
-            n = max(v.shape[0] for v in values)
-            padded = []
-            for v in values:
-                if v.shape[0] < n:
-                    fill = torch.zeros_like(v[-1:]) if key.endswith("_mask") else v[-1:]
-                    v = torch.cat([v, fill.expand(n - v.shape[0], *v.shape[1:])], dim=0)
-                padded.append(v)
-            values = padded
-        out[key] = torch.stack(values)
-    return out
+    def __getitem__(self, i: int) -> Sample:
+        item = self.items[i]
+        gt = item.gt
+        if gt is not None and gt.depth is not None:
+            gt = dataclasses.replace(gt, depth=gt.depth.float())
+        return dataclasses.replace(item, images=item.images.float() / 255.0, gt=gt)
 
 
 class ResumableBatches:
     """Deterministic per-rank batches: epoch e uses ``DistributedSampler(seed).set_epoch(e)``."""
 
-    def __init__(self, dataset: Dataset, batch_size: int, seed: int, rank: int = 0, world_size: int = 1) -> None:
+    def __init__(
+        self, dataset: Dataset[Sample], batch_size: int, seed: int, rank: int = 0, world_size: int = 1
+    ) -> None:
         self.dataset = dataset
         self.batch_size = batch_size
         self.sampler: DistributedSampler[int] = DistributedSampler(
@@ -148,7 +152,7 @@ class ResumableBatches:
         """(epoch, batch index inside the epoch) of global step ``step``."""
         return divmod(step, self.steps_per_epoch)
 
-    def iterate(self, start_step: int) -> Iterator[tuple[int, dict[str, torch.Tensor]]]:
+    def iterate(self, start_step: int) -> Iterator[tuple[int, Sample]]:
         """Yield (epoch, batch) forever, starting at ``start_step``."""
         epoch, offset = self.position(start_step)
         while True:
@@ -170,23 +174,28 @@ def mirror_motion(T_a_b: torch.Tensor) -> torch.Tensor:
     return M @ T_a_b @ M
 
 
-def flip_batch(batch: dict[str, torch.Tensor], flip: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Flip the samples where ``flip (B,)`` is True: images, GT depth, principal point, GT motions."""
+def flip_batch(batch: Sample, flip: torch.Tensor) -> Sample:
+    """Flip the samples where ``flip (B,)`` is True: images, GT depth, principal point, GT motions.
+
+    The IMU intervals are left as they are (flips are off while IMU terms are on, module docstring).
+    """
     if not bool(flip.any()):
         return batch
-    out = dict(batch)
-    f5 = flip.view(-1, 1, 1, 1, 1)
-    out["images"] = torch.where(f5, batch["images"].flip(-1), batch["images"])
-    width = batch["images"].shape[-1]
-    K = batch["K"].clone()
+    images = torch.where(flip.view(-1, 1, 1, 1, 1), batch.images.flip(-1), batch.images)
+    width = batch.images.shape[-1]
+    K = batch.K.clone()
     K[flip, 0, 2] = (width - 1) - K[flip, 0, 2]
-    out["K"] = K
-    if "gt_depth" in batch:
-        out["gt_depth"] = torch.where(flip.view(-1, 1, 1, 1), batch["gt_depth"].flip(-1), batch["gt_depth"])
-    for key in ("gt_T_ck_ckm1", "gt_T_ck_ck1"):
-        if key in batch:
-            out[key] = torch.where(flip.view(-1, 1, 1), mirror_motion(batch[key]), batch[key])
-    return out
+    gt = batch.gt
+    if gt is not None:
+
+        def mirrored(T: torch.Tensor | None) -> torch.Tensor | None:
+            return None if T is None else torch.where(flip.view(-1, 1, 1), mirror_motion(T), T)
+
+        depth = gt.depth
+        if depth is not None:
+            depth = torch.where(flip.view(-1, 1, 1, 1), depth.flip(-1), depth)
+        gt = dataclasses.replace(gt, depth=depth, T_ck_ckm1=mirrored(gt.T_ck_ckm1), T_ck_ck1=mirrored(gt.T_ck_ck1))
+    return dataclasses.replace(batch, images=images, K=K, gt=gt)
 
 
 def color_jitter(images: torch.Tensor, gen: torch.Generator, strength: float = 0.2) -> torch.Tensor:
@@ -207,12 +216,10 @@ def color_jitter(images: torch.Tensor, gen: torch.Generator, strength: float = 0
     return x.clamp(0.0, 1.0)
 
 
-def augment(
-    batch: dict[str, torch.Tensor], gen: torch.Generator, flip_prob: float, jitter: bool
-) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+def augment(batch: Sample, gen: torch.Generator, flip_prob: float, jitter: bool) -> tuple[Sample, torch.Tensor]:
     """-> (batch for the losses, maybe flipped; network input images (B,3,3,H,W), also jittered)."""
-    b = batch["images"].shape[0]
+    b = batch.images.shape[0]
     flip = torch.rand(b, generator=gen) < flip_prob if flip_prob > 0 else torch.zeros(b, dtype=torch.bool)
     batch = flip_batch(batch, flip)
-    net_images = color_jitter(batch["images"], gen) if jitter else batch["images"]
+    net_images = color_jitter(batch.images, gen) if jitter else batch.images
     return batch, net_images

@@ -25,13 +25,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dynadepth_core.data.sample import Sample, Which
 from dynadepth_core.ekf import EkfConfig, fuse_interval
 from dynadepth_core.ekf.config import initial_covariance
 from dynadepth_core.geometry.so3 import make_transform, so3_exp, transform_inverse
 from dynadepth_core.geometry.warp import inverse_warp
 from dynadepth_core.imu.motion import camera_centric_motion
-from dynadepth_core.imu.preintegration import Preintegration
-from dynadepth_core.imu.types import ImuInterval, ImuNoise
+from dynadepth_core.imu.types import ImuNoise
 from dynadepth_core.losses import (
     LossWeights,
     consistency_term,
@@ -130,44 +130,8 @@ def pose_to_transform(pose: PoseOutput) -> torch.Tensor:
     return make_transform(so3_exp(pose.phi), pose.trans)
 
 
-def interval_from_batch(batch: dict[str, torch.Tensor], which: str) -> ImuInterval:
-    """``imu_prev_*`` / ``imu_next_*`` batch entries -> :class:`ImuInterval` (B, N)."""
-    return ImuInterval(
-        batch[f"imu_{which}_stamps_ns"],
-        batch[f"imu_{which}_gyro"],
-        batch[f"imu_{which}_accel"],
-        batch[f"imu_{which}_mask"],
-    )
-
-
-def cached_preintegration(batch: dict[str, torch.Tensor], which: str) -> Preintegration:
-    """The dataset's cached preintegration (``pre_prev_*`` / ``pre_next_*``) as a :class:`Preintegration`.
-
-    Only ``delta_R``, ``alpha``, ``beta`` and ``dt`` are cached; covariance and bias Jacobians are
-    zero here (used only for the IMU-only motion of Eq. 4-5, which does not need them).
-    """
-    dR = batch[f"pre_{which}_delta_R"]
-    z33 = torch.zeros_like(dR)
-    z3 = torch.zeros_like(batch[f"pre_{which}_alpha"])
-    cov = torch.zeros(*dR.shape[:-2], 9, 9, dtype=dR.dtype, device=dR.device)
-    return Preintegration(
-        dR,
-        batch[f"pre_{which}_alpha"],
-        batch[f"pre_{which}_beta"],
-        batch[f"pre_{which}_dt"],
-        cov,
-        z33,
-        z33,
-        z33,
-        z33,
-        z33,
-        z3,
-        z3,
-    )
-
-
 def select_vg(
-    opts: StepOptions, batch: dict[str, torch.Tensor], net_out: tuple[torch.Tensor, torch.Tensor] | None, which: str
+    opts: StepOptions, batch: Sample, net_out: tuple[torch.Tensor, torch.Tensor] | None, which: Which
 ) -> VgPrior:
     """v, g and their covariances for one interval from ``opts.velocity_source`` (:mod:`.velocity`)."""
     if opts.velocity_source == "gnss":
@@ -213,18 +177,22 @@ class ImuMotions:
     valid_next: torch.Tensor | None = None
 
 
-def imu_motions(opts: StepOptions, batch: dict[str, torch.Tensor], out: NetOutputs, noise: ImuNoise) -> ImuMotions:
+def imu_motions(opts: StepOptions, batch: Sample, out: NetOutputs, noise: ImuNoise) -> ImuMotions:
     """Paper Eq. 4-5 per pair, EKF-fused with the pose net (Sec. 3.2) when ``opts.use_ekf``.
 
     The filter starts from the velocity source's v, g *and their covariances* (:mod:`.velocity`),
     so its gain reflects how good that source really is (DESIGN.md section 6, pitfall 7).
     """
-    T_cb = batch["T_cb"].float()
+    T_cb = batch.T_cb.float()
     result: list[torch.Tensor] = []
     gains: list[torch.Tensor] = []
     gains_t: list[torch.Tensor] = []
     priors: list[VgPrior] = []
-    for which, pose, net_out in (("prev", out.pose_prev, out.vg_prev), ("next", out.pose_next, out.vg_next)):
+    pairs: tuple[tuple[Which, PoseOutput, tuple[torch.Tensor, torch.Tensor] | None], ...] = (
+        ("prev", out.pose_prev, out.vg_prev),
+        ("next", out.pose_next, out.vg_next),
+    )
+    for which, pose, net_out in pairs:
         prior = select_vg(opts, batch, net_out, which)
         priors.append(prior)
         v, g = prior.v, prior.g
@@ -232,7 +200,7 @@ def imu_motions(opts: StepOptions, batch: dict[str, torch.Tensor], out: NetOutpu
             dt = opts.ekf_dtype
             P0 = prior_covariance(initial_covariance(opts.ekf, v.shape[0], dt, v.device), prior)
             fused = fuse_interval(
-                interval_from_batch(batch, which).to(dtype=dt),
+                batch.interval(which).imu().to(dtype=dt),
                 T_cb.to(dt),
                 v.to(dt),
                 g.to(dt),
@@ -247,7 +215,7 @@ def imu_motions(opts: StepOptions, batch: dict[str, torch.Tensor], out: NetOutpu
             gains.append(fused.gain_norm.float())
             gains_t.append(translation_gain(fused.cov_pose_prior.detach(), pose.cov.detach().to(dt)).float())
         else:
-            result.append(camera_centric_motion(cached_preintegration(batch, which), T_cb, v, g).float())
+            result.append(camera_centric_motion(batch.interval(which).preintegration(), T_cb, v, g).float())
     gain = torch.cat(gains).mean().detach() if gains else None
     gain_t = torch.cat(gains_t).detach() if gains_t else None
     p, n = priors
@@ -257,13 +225,13 @@ def imu_motions(opts: StepOptions, batch: dict[str, torch.Tensor], out: NetOutpu
 def compute_losses(
     opts: StepOptions,
     model: DynaDepthModel,
-    batch: dict[str, torch.Tensor],
+    batch: Sample,
     out: NetOutputs,
     noise: ImuNoise,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's total loss for one batch, and scalars to log. Runs in float32 (outside autocast)."""
-    images = batch["images"].float()
-    K = batch["K"].float()
+    images = batch.images.float()
+    K = batch.K.float()
     i_km1, i_k, i_k1 = images[:, 0], images[:, 1], images[:, 2]
     h, w = i_k.shape[-2:]
     w8 = opts.weights
@@ -317,7 +285,7 @@ def compute_losses(
     use_vg = False
     if opts.vg and opts.needs_vg_nets and out.vg_prev is not None and out.vg_next is not None:
         use_vg = True
-        speed = batch.get("gnss_speed")
+        speed = batch.gnss.speed if batch.gnss is not None else None
         sp_prev = speed[:, 0].float() if speed is not None else None
         sp_next = speed[:, 1].float() if speed is not None else None
         terms["vg"] = 0.5 * (vg_loss(*out.vg_prev, sp_prev) + vg_loss(*out.vg_next, sp_next))

@@ -34,6 +34,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from dynadepth_core.data.sample import Sample
 from dynadepth_core.data.schema import DEFAULT_TOPICS
 from dynadepth_core.ekf import EkfConfig, EkfError
 from dynadepth_core.files import write_text_atomic
@@ -155,7 +156,12 @@ def step_generator(seed: int, step: int, rank: int) -> torch.Generator:
 class Trainer:
     """Builds everything from a :class:`TrainConfig` and runs the loop (see module docstring)."""
 
-    def __init__(self, cfg: TrainConfig, req: TrainRequest, datasets: tuple[Dataset, Dataset | None] | None = None):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        req: TrainRequest,
+        datasets: tuple[Dataset[Sample], Dataset[Sample] | None] | None = None,
+    ):
         if req.max_steps is not None:
             cfg.optim.max_steps = int(req.max_steps)
         opts = step_options(cfg)
@@ -255,7 +261,7 @@ class Trainer:
         if self.info.is_main and not self.req.quiet:
             print(f"pose net translation head starts at the mean GNSS step {np.round(step.numpy(), 3).tolist()} m")
 
-    def _open_datasets(self) -> tuple[Dataset, Dataset | None]:
+    def _open_datasets(self) -> tuple[Dataset[Sample], Dataset[Sample] | None]:
         cfg, h, w = self.cfg, self.cfg.model.height, self.cfg.model.width
         show = self.info.is_main and not self.req.quiet
         # Ground truth is read from the training bags only for the oracle upper bound (issue #18).
@@ -272,12 +278,12 @@ class Trainer:
                     f"geometry_msgs/TwistWithCovarianceStamped) in every bag; missing in {', '.join(missing)}. "
                     "Record one, or train with method.velocity_source: imu (no speed sensor)"
                 )
-        train: Dataset = (
-            CachedDataset(base, drop=("gt_depth",), desc="caching training samples", show_progress=show)
+        train: Dataset[Sample] = (
+            CachedDataset(base, drop_gt_depth=True, desc="caching training samples", show_progress=show)
             if cfg.data.cache_in_memory
             else base
         )
-        val: Dataset | None = None
+        val: Dataset[Sample] | None = None
         if self.req.val_bags:
             vbase = open_bag_dataset(
                 self.req.val_bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s, topics=cfg.data.topics
@@ -338,14 +344,15 @@ class Trainer:
             return torch.autocast(device_type="cuda", dtype=torch.float16)
         return nullcontext()
 
-    def _to_device(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def _to_device(self, batch: Sample, net_images: torch.Tensor) -> tuple[Sample, torch.Tensor]:
         if self.info.device.type != "cuda":
-            return batch
+            return batch, net_images
         # pinned host memory makes the copies asynchronous (overlap with the previous step's kernels)
-        return {k: v.pin_memory().to(self.info.device, non_blocking=True) for k, v in batch.items()}
+        dev = self.info.device
+        return batch.pin_memory().to(dev, non_blocking=True), net_images.pin_memory().to(dev, non_blocking=True)
 
     # ------------------------------------------------------------------ one step
-    def train_step(self, batch: dict[str, torch.Tensor]) -> tuple[bool, dict[str, float]]:
+    def train_step(self, batch: Sample) -> tuple[bool, dict[str, float]]:
         """Forward, loss, backward and (unless non-finite) an Adam step. Returns (stepped, logs)."""
         cfg = self.cfg
         for group in self.optimizer.param_groups:
@@ -354,8 +361,7 @@ class Trainer:
         if self.align_table is not None:
             batch = self.align_table.augment(batch)
         batch, net_images = augment(batch, gen, cfg.effective_flip_prob(), cfg.data.color_jitter)
-        batch = self._to_device(batch)
-        net_images = self._to_device({"images": net_images})["images"]
+        batch, net_images = self._to_device(batch, net_images)
         if cfg.run.channels_last:
             b, f, c, h, w = net_images.shape
             net_images = net_images.reshape(b * f, c, h, w).contiguous(memory_format=torch.channels_last)

@@ -13,15 +13,15 @@ import math
 import torch
 from torch.utils.data import Dataset
 
+from dynadepth_core.data.sample import Sample, collate
 from dynadepth_core.nets.model import DynaDepthModel
-from dynadepth_core.training.data import collate
 
 EVAL_MAX_DEPTH = 80.0
 
 
 @torch.no_grad()
 def validate_depth(
-    model: DynaDepthModel, dataset: Dataset, device: torch.device, max_samples: int = 64, batch_size: int = 8
+    model: DynaDepthModel, dataset: Dataset[Sample], device: torch.device, max_samples: int = 64, batch_size: int = 8
 ) -> dict[str, float]:
     """-> ``{val_abs_rel, val_scale_mean, val_scale_std, val_samples}`` (NaN if no sample has GT)."""
     was_training = model.training
@@ -33,11 +33,11 @@ def validate_depth(
     ratios: list[float] = []
     for start in range(0, len(idx), batch_size):
         batch = collate([dataset[i] for i in idx[start : start + batch_size]])
-        if "gt_depth" not in batch:
+        if batch.gt is None or batch.gt.depth is None:
             break
-        img = batch["images"][:, 1].to(device)
+        img = batch.images[:, 1].to(device)
         pred = model.predict_depth(img).float().cpu().clamp(model.cfg.min_depth, EVAL_MAX_DEPTH)
-        gt = batch["gt_depth"].float()
+        gt = batch.gt.depth.float()
         for p, g in zip(pred, gt):
             m = torch.isfinite(g) & (g > 1e-3) & (g <= EVAL_MAX_DEPTH)
             if int(m.sum()) < 10:

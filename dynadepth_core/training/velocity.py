@@ -24,8 +24,9 @@ whoever supplies v supplies the metric scale. The sources (``method.velocity_sou
 * ``oracle`` -- the bag's ground-truth odometry (``/ground_truth/odom``): an **upper bound** for the
   results table only, never the default, never shipped.
 
-Every function returns a :class:`VgPrior` for one interval of the triplet: ``which = "prev"`` is
-[k-1, k] with v, g in c_k-1, ``"next"`` is [k, k+1] in c_k.
+Every function returns a :class:`~dynadepth_core.data.sample.VgPrior` (B, ...) for one interval of a
+batch (:class:`~dynadepth_core.data.sample.Sample`): ``which = "prev"`` is [k-1, k] with v, g in
+c_k-1, ``"next"`` is [k, k+1] in c_k.
 """
 
 from __future__ import annotations
@@ -34,7 +35,13 @@ from dataclasses import dataclass
 
 import torch
 
+from dynadepth_core.data.sample import Sample, VgPrior, Which
 from dynadepth_core.training.errors import TrainingError
+
+__all__ = [
+    "GNSS_VELOCITY", "GRAVITY_NORM", "VELOCITY_SOURCES", "NhcParams", "VgPrior", "alignment_vg", "gnss_vehicle_vg",
+    "gt_vg_prev", "mean_gnss_step", "net_vg", "oracle_vg", "prior_covariance",
+]
 
 VELOCITY_SOURCES = ("gnss", "imu", "oracle")
 GNSS_VELOCITY = ("vehicle", "nets")
@@ -50,41 +57,28 @@ class NhcParams:
     floor_mps: float = 0.05
 
 
-@dataclass
-class VgPrior:
-    """v (B, 3) [m/s], g (B, 3) [m/s^2] in the interval's first camera frame and their covariances
-    (B, 3, 3); ``valid`` (B,) bool: False where the source has no value (e.g. no GNSS epoch)."""
-
-    v: torch.Tensor
-    g: torch.Tensor
-    cov_v: torch.Tensor
-    cov_g: torch.Tensor
-    valid: torch.Tensor
-
-
 def _iso(var: float, like: torch.Tensor) -> torch.Tensor:
     eye = torch.eye(3, dtype=like.dtype, device=like.device)
     return (var * eye).expand(like.shape[0], 3, 3).clone()
 
 
-def _R_cam(batch: dict[str, torch.Tensor], which: str) -> torch.Tensor:
+def _R_cam(batch: Sample, which: Which) -> torch.Tensor:
     """``R_c_c'`` (B, 3, 3) of the interval from the gyro preintegration: ``R_cb dR R_bc``."""
-    R_cb = batch["T_cb"][..., :3, :3].float()
-    return R_cb @ batch[f"pre_{which}_delta_R"].float() @ R_cb.transpose(-1, -2)
+    R_cb = batch.T_cb[..., :3, :3].float()
+    return R_cb @ batch.interval(which).delta_R.float() @ R_cb.transpose(-1, -2)
 
 
-def gnss_vehicle_vg(batch: dict[str, torch.Tensor], which: str, nhc: NhcParams) -> VgPrior:
+def gnss_vehicle_vg(batch: Sample, which: Which, nhc: NhcParams) -> VgPrior:
     """``gnss`` + ``vehicle``: v from GNSS speed along the forward axis, g from Eq. 5 (module docstring).
 
-    Uses ``gnss_speed (B, 3)``, ``gnss_speed_var (B, 3)`` at k-1, k, k+1, ``fwd_c (B, 3)``, ``T_cb``
-    and the cached preintegration ``pre_{which}_{delta_R, beta, dt}``.
+    Uses the GNSS speed and variance (B, 3) at k-1, k, k+1, ``fwd_c (B, 3)``, ``T_cb`` and the
+    interval's cached preintegration (``delta_R``, ``beta``, ``dt``).
     """
-    for key in ("gnss_speed", "gnss_speed_var", "fwd_c"):
-        if key not in batch:
-            raise TrainingError(f"velocity_source 'gnss' needs '{key}' in the batch (a BagDataset sample)")
-    speed = batch["gnss_speed"].float()
-    svar = batch["gnss_speed_var"].float()
-    f = torch.nn.functional.normalize(batch["fwd_c"].float(), dim=-1)
+    if batch.gnss is None:
+        raise TrainingError("velocity_source 'gnss' needs the GNSS speed in the batch (a BagDataset sample)")
+    speed = batch.gnss.speed.float()
+    svar = batch.gnss.var.float()
+    f = torch.nn.functional.normalize(batch.fwd_c.float(), dim=-1)
     i0, i1 = (0, 1) if which == "prev" else (1, 2)
     s0, s1 = speed[:, i0], speed[:, i1]
     valid = torch.isfinite(s0) & torch.isfinite(s1)
@@ -92,9 +86,9 @@ def gnss_vehicle_vg(batch: dict[str, torch.Tensor], which: str, nhc: NhcParams) 
     v0 = s0[:, None] * f
     R = _R_cam(batch, which)
     v1_in_c0 = (R @ (s1[:, None] * f)[..., None])[..., 0]
-    R_cb = batch["T_cb"][..., :3, :3].float()
-    beta_c = (R_cb @ batch[f"pre_{which}_beta"].float()[..., None])[..., 0]
-    dt = batch[f"pre_{which}_dt"].float().clamp_min(1e-3)[:, None]
+    R_cb = batch.T_cb[..., :3, :3].float()
+    beta_c = (R_cb @ batch.interval(which).beta.float()[..., None])[..., 0]
+    dt = batch.interval(which).dt.float().clamp_min(1e-3)[:, None]
     g = (beta_c - v1_in_c0 + v0) / dt  # velocity part of Eq. 5: v1 = v0 + R_cb beta - g dt
     g = GRAVITY_NORM * torch.nn.functional.normalize(g, dim=-1)
     var_s = torch.nan_to_num(svar[:, i0], nan=1.0)
@@ -116,46 +110,53 @@ def net_vg(net: tuple[torch.Tensor, torch.Tensor] | None, var_vel: float, var_gr
     return VgPrior(v, g, _iso(var_vel, v), _iso(var_grav, v), torch.ones(v.shape[0], dtype=torch.bool))
 
 
-def oracle_vg(batch: dict[str, torch.Tensor], which: str, var_vel: float, var_grav: float) -> VgPrior:
-    """``oracle``: ground-truth v, g (upper-bound row only). At k-1 they are derived from k and the IMU."""
-    if "gt_v_ck" not in batch or "gt_g_ck" not in batch:
+def _gt_vg(batch: Sample) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ground-truth ``v_ck``, ``g_ck`` (B, 3) of the batch, or the error that names the missing topic."""
+    gt = batch.gt
+    if gt is None or gt.v_ck is None or gt.g_ck is None:
         raise TrainingError(
             "velocity_source 'oracle' needs ground-truth odometry (/ground_truth/odom) in the bags; "
             "use 'gnss' (a /gnss/velocity topic) or 'imu'"
         )
+    return gt.v_ck, gt.g_ck
+
+
+def oracle_vg(batch: Sample, which: Which, var_vel: float, var_grav: float) -> VgPrior:
+    """``oracle``: ground-truth v, g (upper-bound row only). At k-1 they are derived from k and the IMU."""
+    v_ck, g_ck = _gt_vg(batch)
     if which == "next":
-        v, g = batch["gt_v_ck"].float(), batch["gt_g_ck"].float()
+        v, g = v_ck.float(), g_ck.float()
     else:
         v, g = gt_vg_prev(batch)
     valid = torch.isfinite(v).all(-1) & torch.isfinite(g).all(-1)
     return VgPrior(torch.nan_to_num(v), torch.nan_to_num(g), _iso(var_vel, v), _iso(var_grav, v), valid)
 
 
-def gt_vg_prev(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+def gt_vg_prev(batch: Sample) -> tuple[torch.Tensor, torch.Tensor]:
     """v, g at k-1 in c_k-1 from the ground truth at k and the IMU over [k-1, k] (oracle only).
 
     In c_k-1 axes ``v_k = v_km1 + R_cb beta - g dt`` (Eq. 5, velocity part) and
     ``g_ckm1 = R_ckm1_ck g_ck``, so ``v_km1 = R_ckm1_ck v_ck - R_cb beta + g_ckm1 dt``.
     """
-    R_cb = batch["T_cb"][..., :3, :3].float()
+    v_ck, g_ck = _gt_vg(batch)
+    R_cb = batch.T_cb[..., :3, :3].float()
     R = _R_cam(batch, "prev")
-    g_ckm1 = (R @ batch["gt_g_ck"].float()[..., None])[..., 0]
-    v_k_in_km1 = (R @ batch["gt_v_ck"].float()[..., None])[..., 0]
-    beta_c = (R_cb @ batch["pre_prev_beta"].float()[..., None])[..., 0]
-    dt = batch["pre_prev_dt"].float()[..., None]
+    g_ckm1 = (R @ g_ck.float()[..., None])[..., 0]
+    v_k_in_km1 = (R @ v_ck.float()[..., None])[..., 0]
+    beta_c = (R_cb @ batch.prev.beta.float()[..., None])[..., 0]
+    dt = batch.prev.dt.float()[..., None]
     return v_k_in_km1 - beta_c + g_ckm1 * dt, g_ckm1
 
 
-def alignment_vg(batch: dict[str, torch.Tensor], which: str) -> VgPrior:
-    """``imu``: v, g (and covariances) looked up from the alignment table (``align_*`` batch keys)."""
-    keys = [f"align_{which}_{n}" for n in ("v", "g", "cov_v", "cov_g", "valid")]
-    if any(k not in batch for k in keys):
+def alignment_vg(batch: Sample, which: Which) -> VgPrior:
+    """``imu``: v, g (and covariances) the alignment table attached to the interval (``align``)."""
+    prior = batch.interval(which).align
+    if prior is None:
         raise TrainingError(
-            "velocity_source 'imu' needs the visual-inertial alignment table in the batch (align_* keys); "
-            "the trainer builds it (training.alignment_table)"
+            "velocity_source 'imu' needs the visual-inertial alignment table's priors in the batch; "
+            "the trainer attaches them (training.alignment_table.AlignmentTable.augment)"
         )
-    v, g, cov_v, cov_g, valid = (batch[k] for k in keys)
-    return VgPrior(v.float(), g.float(), cov_v.float(), cov_g.float(), valid.bool())
+    return VgPrior(prior.v.float(), prior.g.float(), prior.cov_v.float(), prior.cov_g.float(), prior.valid.bool())
 
 
 def prior_covariance(P0: torch.Tensor, prior: VgPrior) -> torch.Tensor:
@@ -172,7 +173,7 @@ def mean_gnss_step(dataset: object, max_items: int = 20000) -> torch.Tensor | No
     """(3,) [m] the training set's mean GNSS step ``speed * dt * f_c`` (``method.pose_trans_init``).
 
     A :class:`~dynadepth_core.data.dataset.BagDataset` answers from its index
-    (``mean_gnss_step_c``, no image decoding); a cached dataset from its samples' ``gnss_speed``,
+    (``mean_gnss_step_c``, no image decoding); a cached dataset from its samples' GNSS speed,
     ``stamps_ns`` and ``fwd_c``. None when no sample has a GNSS speed at both ends of ``[k-1, k]``.
     """
     direct = getattr(dataset, "mean_gnss_step_c", None)
@@ -184,12 +185,12 @@ def mean_gnss_step(dataset: object, max_items: int = 20000) -> torch.Tensor | No
         return None
     total, count = torch.zeros(3, dtype=torch.float64), 0
     for item in items[:max_items]:
-        if not all(k in item for k in ("gnss_speed", "stamps_ns", "fwd_c")):
+        if not isinstance(item, Sample) or item.gnss is None:
             return None
-        speed = item["gnss_speed"][:2].double()
+        speed = item.gnss.speed[:2].double()
         if not bool(torch.isfinite(speed).all()):
             continue
-        dt = 1e-9 * float(item["stamps_ns"][1] - item["stamps_ns"][0])
-        total += float(speed.mean()) * dt * torch.nn.functional.normalize(item["fwd_c"].double(), dim=0)
+        dt = 1e-9 * float(item.stamps_ns[1] - item.stamps_ns[0])
+        total += float(speed.mean()) * dt * torch.nn.functional.normalize(item.fwd_c.double(), dim=0)
         count += 1
     return (total / count).float() if count else None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -12,6 +11,7 @@ from torch.utils.data import DataLoader
 
 from dynadepth_core.data.dataset import BagDataset
 from dynadepth_core.data.errors import DatasetError
+from dynadepth_core.data.sample import collate
 from dynadepth_core.data.schema import BagTopics
 from dynadepth_core.data.toy_bag import ToyBagSpec, toy_image, toy_K, write_toy_bag
 from dynadepth_core.geometry.so3 import so3_log
@@ -29,42 +29,46 @@ def test_sample_contract(toy_bag: Path) -> None:
     ds = BagDataset(toy_bag, 32, 64)
     assert len(ds) == 6 and ds.rejected == [] and ds.pad_to == 17
     s = ds[2]
-    assert s["images"].shape == (3, 3, 32, 64) and s["images"].dtype == torch.float32
+    assert s.images.shape == (3, 3, 32, 64) and s.images.dtype == torch.float32
     # frames k-1, k, k+1 = 2, 3, 4, decoded exactly
     for j, k in enumerate((2, 3, 4)):
         want = torch.from_numpy(toy_image(SPEC, k)).permute(2, 0, 1).float() / 255
-        assert torch.equal(s["images"][j], want)
-    assert s["stamps_ns"].tolist() == [SPEC.t0_ns + k * 100_000_000 for k in (2, 3, 4)]
+        assert torch.equal(s.images[j], want)
+    assert s.stamps_ns.tolist() == [SPEC.t0_ns + k * 100_000_000 for k in (2, 3, 4)]
+    assert s.frame_index.tolist() == [2, 3, 4] and int(s.bag_index) == 0
     for side in ("prev", "next"):
-        assert s[f"imu_{side}_stamps_ns"].shape == (17,) and s[f"imu_{side}_gyro"].shape == (17, 3)
-        mask = s[f"imu_{side}_mask"]
-        assert int(mask.sum()) == 12  # 10 samples inside + 2 interpolated ends
-        stamps = s[f"imu_{side}_stamps_ns"][mask]
+        iv = s.interval(side)  # type: ignore[arg-type]
+        assert iv.stamps_ns.shape == (17,) and iv.gyro.shape == (17, 3) and iv.accel.shape == (17, 3)
+        assert int(iv.mask.sum()) == 12  # 10 samples inside + 2 interpolated ends
+        stamps = iv.stamps_ns[iv.mask]
         assert int(stamps[-1] - stamps[0]) == 100_000_000
-        assert s[f"pre_{side}_delta_R"].shape == (3, 3) and s[f"pre_{side}_cov"].shape == (9, 9)
-        assert float(s[f"pre_{side}_dt"]) == pytest.approx(0.1)
-    assert int(s["imu_prev_stamps_ns"][0]) == s["stamps_ns"][0] and int(s["imu_next_stamps_ns"][0]) == s["stamps_ns"][1]
-    assert torch.allclose(s["K"], torch.from_numpy(toy_K(64, 32)).float())
-    assert s["gt_depth"].shape == (1, 32, 64) and torch.isnan(s["gt_depth"][0, :10]).all()
-    assert s["gnss_speed"].shape == (3,) and torch.allclose(s["gnss_speed"], torch.full((3,), 10.0), atol=1e-3)
-    assert torch.allclose(s["gnss_speed_var"], torch.full((3,), 0.0025))
-    assert torch.allclose(s["gt_g_ck"].norm(), torch.tensor(9.80665))
+        assert iv.delta_R.shape == (3, 3) and iv.cov.shape == (9, 9) and iv.align is None
+        assert float(iv.dt) == pytest.approx(0.1)
+    assert int(s.prev.stamps_ns[0]) == s.stamps_ns[0] and int(s.next.stamps_ns[0]) == s.stamps_ns[1]
+    assert torch.allclose(s.K, torch.from_numpy(toy_K(64, 32)).float())
+    assert s.gt is not None and s.gt.depth is not None and s.gt.g_ck is not None
+    assert s.gt.depth.shape == (1, 32, 64) and torch.isnan(s.gt.depth[0, :10]).all()
+    assert s.gnss is not None and s.gnss.speed.shape == (3,)
+    assert torch.allclose(s.gnss.speed, torch.full((3,), 10.0), atol=1e-3)
+    assert torch.allclose(s.gnss.var, torch.full((3,), 0.0025))
+    assert torch.allclose(s.gt.g_ck.norm(), torch.tensor(9.80665))
+    assert BagDataset(toy_bag, 32, 64, with_gt=False)[2].gt is None  # training bags: no ground truth
 
 
 def test_imu_integration_reproduces_gt_motion(toy_bag: Path) -> None:
     ds = BagDataset(toy_bag, 32, 64, dtype=torch.float64)
     s = ds[3]
-    pre = SimpleNamespace(delta_R=s["pre_next_delta_R"], alpha=s["pre_next_alpha"], dt=s["pre_next_dt"])
-    t_ck_ck1 = camera_centric_motion(pre, s["T_cb"], s["gt_v_ck"], s["gt_g_ck"])  # type: ignore[arg-type]
-    gt = s["gt_T_ck_ck1"]
+    assert s.gt is not None and s.gt.v_ck is not None and s.gt.g_ck is not None and s.gt.T_ck_ck1 is not None
+    t_ck_ck1 = camera_centric_motion(s.next.preintegration(), s.T_cb, s.gt.v_ck, s.gt.g_ck)
+    gt = s.gt.T_ck_ck1
     assert float((t_ck_ck1[:3, 3] - gt[:3, 3]).norm()) < 1e-4  # metres (0.1 mm)
     rot_err = so3_log(t_ck_ck1[:3, :3].T @ gt[:3, :3]).norm()
     assert float(rot_err) < np.deg2rad(0.001)
     # 1 m forward at 10 m/s, yaw 0.03 rad: in the optical frame the motion is along +z
     assert gt[2, 3] == pytest.approx(0.9995, abs=1e-3)
     # the backward motion is the inverse of the forward one from the previous sample
-    prev = ds[2]["gt_T_ck_ck1"]
-    assert torch.allclose(s["gt_T_ck_ckm1"] @ prev, torch.eye(4, dtype=torch.float64), atol=1e-9)
+    prev = ds[2].gt.T_ck_ck1
+    assert torch.allclose(s.gt.T_ck_ckm1 @ prev, torch.eye(4, dtype=torch.float64), atol=1e-9)
 
 
 def test_imu_gap_rejects_exactly_the_affected_triplets(tmp_path: Path) -> None:
@@ -81,7 +85,7 @@ def test_imu_gap_rejects_exactly_the_affected_triplets(tmp_path: Path) -> None:
     assert sorted(ds.sample_info(i)[1] for i in range(len(ds))) == [1, 2, 3, 4, 5, 13, 14, 15, 16, 17, 18]
     assert ds.rejection_counts() == {"IMU gap": 6}
     assert ds.rejection_summary() == "rejected 6 intervals (6 x IMU gap), 7 triplets"
-    assert "gt_depth" not in ds[0] and torch.isfinite(ds[0]["gnss_speed"]).all()
+    assert (ds[0].gt is None or ds[0].gt.depth is None) and torch.isfinite(ds[0].gnss.speed).all()
     # a generous threshold still rejects the intervals with no sample inside ...
     loose = BagDataset(tmp_path / "gap", 16, 32, max_imu_gap_s=0.6)
     # ([0.6, 0.7] keeps 2 samples < the default minimum 4 = half of the 9 expected)
@@ -95,11 +99,11 @@ def test_resize_scales_intrinsics_and_keeps_depth_nan(toy_bag: Path) -> None:
     ds = BagDataset(toy_bag, 16, 32)
     s = ds[0]
     K = toy_K(64, 32)
-    assert s["images"].shape == (3, 3, 16, 32)
+    assert s.images.shape == (3, 3, 16, 32)
     # half size: f halves, pixel centres map (c + 0.5) / 2 - 0.5
-    assert torch.allclose(s["K"], torch.tensor([[K[0, 0] / 2, 0, (K[0, 2] + 0.5) / 2 - 0.5],
+    assert torch.allclose(s.K, torch.tensor([[K[0, 0] / 2, 0, (K[0, 2] + 0.5) / 2 - 0.5],
                                                 [0, K[1, 1] / 2, (K[1, 2] + 0.5) / 2 - 0.5], [0, 0, 1]]).float())
-    d = s["gt_depth"][0]
+    d = s.gt.depth[0]
     assert torch.isnan(d[:5]).all() and not torch.isnan(d[6:]).any()
 
 
@@ -109,20 +113,20 @@ def test_storages_and_compressed(tmp_path: Path, storage: str, compressed: str |
     ds = BagDataset(write_toy_bag(tmp_path / "b", spec), 16, 32)
     assert len(ds) == 2
     want = torch.from_numpy(toy_image(spec, 2)).permute(2, 0, 1).float() / 255
-    assert torch.equal(ds[1]["images"][1], want)
+    assert torch.equal(ds[1].images[1], want)
 
 
 def test_dataloader_with_two_workers(toy_bag: Path) -> None:
     ds = BagDataset(toy_bag, 32, 64)
     first = ds[0]  # the parent opens its reader before the workers fork: they must open their own
-    loader = DataLoader(ds, batch_size=2, num_workers=2, shuffle=False)
+    loader = DataLoader(ds, batch_size=2, num_workers=2, shuffle=False, collate_fn=collate)
     batches = list(loader)
     assert len(batches) == 3
-    assert batches[0]["images"].shape == (2, 3, 3, 32, 64)
-    stamps = torch.cat([b["stamps_ns"][:, 1] for b in batches])
+    assert batches[0].images.shape == (2, 3, 3, 32, 64)
+    stamps = torch.cat([b.stamps_ns[:, 1] for b in batches])
     assert stamps.tolist() == [SPEC.t0_ns + k * 100_000_000 for k in range(1, 7)]
-    assert torch.equal(batches[1]["images"][0], ds[2]["images"])
-    assert torch.equal(batches[0]["images"][0], first["images"])
+    assert torch.equal(batches[1].images[0], ds[2].images)
+    assert torch.equal(batches[0].images[0], first.images)
 
 
 def test_many_bags_in_one_dataset(tmp_path: Path, toy_bag: Path) -> None:
@@ -130,15 +134,15 @@ def test_many_bags_in_one_dataset(tmp_path: Path, toy_bag: Path) -> None:
     ds = BagDataset([toy_bag, other], 32, 64)
     assert len(ds) == 6 + 3 and [p.name for p in ds.bags] == ["bag", "other"]
     s = ds[7]
-    assert int(s["bag_index"]) == 1 and s["frame_index"].tolist() == [1, 2, 3]
+    assert int(s.bag_index) == 1 and s.frame_index.tolist() == [1, 2, 3]
     want = torch.from_numpy(toy_image(ToyBagSpec(seed=7), 2)).permute(2, 0, 1).float() / 255
-    assert torch.equal(s["images"][1], want)
+    assert torch.equal(s.images[1], want)
 
 
 def test_time_offset_shifts_the_imu_window(toy_bag: Path) -> None:
     ds = BagDataset(toy_bag, 32, 64, time_offset_ns=3_000_000)
     s = ds[0]
-    assert int(s["imu_next_stamps_ns"][0]) == int(s["stamps_ns"][1]) + 3_000_000
+    assert int(s.next.stamps_ns[0]) == int(s.stamps_ns[1]) + 3_000_000
 
 
 def test_errors(tmp_path: Path, toy_bag: Path) -> None:
@@ -160,6 +164,6 @@ def test_direct_mcap_reads_match_range_reads(toy_bag: Path) -> None:
     entry.image_loc = entry.image_loc + 1  # wrong offsets are detected and fall back to range reads
     assert ds._direct_read(0, [2, 3, 4], 3) is None
     fallback = ds[3]
-    for key in ("images", "gt_depth"):
-        assert torch.allclose(direct[key], fallback[key], equal_nan=True, rtol=0, atol=0)
+    for a, b in ((direct.images, fallback.images), (direct.gt.depth, fallback.gt.depth)):
+        assert torch.allclose(a, b, equal_nan=True, rtol=0, atol=0)
     ds.close()

@@ -182,14 +182,14 @@ def test_training_dataset_reads_undistorted_images_with_the_pinhole_K(euroc_bag:
     ds = BagDataset(bag, 96, 160, topics=mapping.topics, frames=mapping.frames, with_gt=False)
     with BagReader(bag) as r:
         info = next(iter(r.messages(["/cam0/camera_info"])))[2]
-        img = next(m for _, s, m in r.messages(["/cam0/image_raw"]) if s == int(ds[0]["stamps_ns"][1]))
+        img = next(m for _, s, m in r.messages(["/cam0/image_raw"]) if s == int(ds[0].stamps_ns[1]))
     P = np.asarray(info.p).reshape(3, 4)
     sample = ds[0]
-    np.testing.assert_allclose(sample["K"].numpy(), resize_K(P[:, :3], (480, 752), (96, 160)), rtol=1e-5)
+    np.testing.assert_allclose(sample.K.numpy(), resize_K(P[:, :3], (480, 752), (96, 160)), rtol=1e-5)
     grey = np.repeat(image_array(img), 3, axis=2)
     und, _ = Undistorter()(grey, calibration_from_arrays(camera_info_K(info), 752, 480, "plumb_bob", info.d, info.p))
     expected = cv2.resize(und, (160, 96), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-    got = sample["images"][1].permute(1, 2, 0).numpy()
+    got = sample.images[1].permute(1, 2, 0).numpy()
     assert np.abs(got - expected).max() < 2e-2  # the undistorted frame, not the raw one
     raw = cv2.resize(grey, (160, 96), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
     assert np.abs(got - raw).mean() > 5 * np.abs(got - expected).mean()

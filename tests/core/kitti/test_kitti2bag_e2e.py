@@ -226,5 +226,5 @@ def test_converted_bag_trains_through_the_detected_mapping(drive: dict[str, Path
     ds = open_bag_dataset([drive["root"] / "conv"], 64, 160)
     assert len(ds) == 6  # 8 frames -> 6 triplets, none rejected at 100 Hz
     sample = ds[0]
-    assert tuple(sample["images"].shape) == (3, 3, 64, 160)
-    assert int(sample["imu_next_mask"].sum()) >= 10
+    assert tuple(sample.images.shape) == (3, 3, 64, 160)
+    assert int(sample.next.mask.sum()) >= 10

@@ -68,4 +68,4 @@ def tiny_datasets(tiny_bag: Path) -> tuple[Any, Any]:
     from dynadepth_core.training.data import CachedDataset, open_bag_dataset
 
     base = open_bag_dataset([tiny_bag], TINY_H, TINY_W)
-    return (CachedDataset(base, drop=("gt_depth",), show_progress=False), CachedDataset(base, show_progress=False))
+    return (CachedDataset(base, drop_gt_depth=True, show_progress=False), CachedDataset(base, show_progress=False))

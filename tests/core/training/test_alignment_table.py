@@ -35,15 +35,15 @@ def _intervals_from_truth(ds: BagDataset, rel_noise: float, rng: np.random.Gener
     out: dict[int, dict] = {}
     for i in range(len(ds)):
         s = ds[i]
-        k = int(s["frame_index"][1])
-        T = s["gt_T_ck_ck1"].double().numpy()
+        k = int(s.frame_index[1])
+        T = s.gt.T_ck_ck1.double().numpy()
         p = T[:3, 3] * 0.5
         p = p + rng.normal(0.0, rel_noise * np.linalg.norm(p) + 1e-4, 3)
         cov = np.diag([1e-6] * 3 + [(rel_noise * np.linalg.norm(p) + 1e-4) ** 2] * 3)
         out[k] = {"phi": so3_log(T[:3, :3]), "p": p, "cov": cov,
-                  "dR": s["pre_next_delta_R"].double().numpy(), "alpha": s["pre_next_alpha"].double().numpy(),
-                  "beta": s["pre_next_beta"].double().numpy(), "dt": s["pre_next_dt"].double().numpy(),
-                  "T_cb": s["T_cb"].double().numpy()}
+                  "dR": s.next.delta_R.double().numpy(), "alpha": s.next.alpha.double().numpy(),
+                  "beta": s.next.beta.double().numpy(), "dt": s.next.dt.double().numpy(),
+                  "T_cb": s.T_cb.double().numpy()}
     return out
 
 
@@ -58,12 +58,12 @@ def test_table_recovers_metric_velocity_and_gravity_on_handheld_motion(handheld_
     assert stats.good >= 1, stats.summary()
     assert np.median(stats.scales) == pytest.approx(2.0, rel=0.05)  # the visual poses were half-scale
     batch = table.augment(collate([ds[i] for i in range(len(ds))]))
-    ok = batch["align_next_valid"]
+    ok = batch.next.align.valid
     assert float(ok.float().mean()) > 0.9
-    err_v = (batch["align_next_v"][ok] - batch["gt_v_ck"][ok].double()).norm(dim=1)
-    speed = batch["gt_v_ck"][ok].double().norm(dim=1)
+    err_v = (batch.next.align.v[ok] - batch.gt.v_ck[ok].double()).norm(dim=1)
+    speed = batch.gt.v_ck[ok].double().norm(dim=1)
     assert float((err_v / speed).median()) < 0.1
-    cos = torch.nn.functional.cosine_similarity(batch["align_next_g"][ok], batch["gt_g_ck"][ok].double(), dim=1)
+    cos = torch.nn.functional.cosine_similarity(batch.next.align.g[ok], batch.gt.g_ck[ok].double(), dim=1)
     assert float(torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).max()) < 5.0
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from dynadepth_core.data.sample import GroundTruth, ImuIntervalBatch, Sample
 from dynadepth_core.geometry.so3 import make_transform, so3_exp
 from dynadepth_core.geometry.warp import inverse_warp
 from dynadepth_core.losses import photometric_term
@@ -64,17 +65,34 @@ def test_flips_are_off_while_imu_terms_are_on() -> None:
     assert vision.effective_flip_prob() == 1.0
 
 
+def _interval(b: int, n: int = 5) -> ImuIntervalBatch:
+    return ImuIntervalBatch(
+        torch.arange(n).expand(b, n).clone(), torch.rand(b, n, 3), torch.rand(b, n, 3),
+        torch.ones(b, n, dtype=torch.bool),
+        torch.eye(3).expand(b, 3, 3), torch.rand(b, 3), torch.rand(b, 3), torch.full((b,), 0.1), torch.zeros(b, 9, 9),
+    )
+
+
 def test_augment_flips_images_intrinsics_and_gt_motion_together() -> None:
     imgs = torch.rand(2, 3, 3, H, W)
     K = torch.tensor([[50.0, 0.0, 40.0], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]]).expand(2, 3, 3).clone()
     T = torch.eye(4).expand(2, 4, 4).clone()
     T[:, 0, 3] = 1.0
-    batch = {"images": imgs, "K": K, "gt_T_ck_ck1": T}
+    depth = torch.rand(2, 1, H, W)
+    batch = Sample(
+        images=imgs, K=K, T_cb=torch.eye(4).expand(2, 4, 4), fwd_c=torch.tensor([0.0, 0.0, 1.0]).expand(2, 3),
+        stamps_ns=torch.zeros(2, 3, dtype=torch.int64), frame_index=torch.tensor([[0, 1, 2], [1, 2, 3]]),
+        bag_index=torch.zeros(2, dtype=torch.int64), prev=_interval(2), next=_interval(2),
+        gt=GroundTruth(depth=depth, T_ck_ck1=T),
+    )
     out, net_in = augment(batch, torch.Generator().manual_seed(0), flip_prob=0.0, jitter=False)
-    assert torch.equal(out["images"], imgs) and torch.equal(net_in, imgs)
+    assert torch.equal(out.images, imgs) and torch.equal(net_in, imgs)
     flipped = flip_batch(batch, torch.tensor([True, False]))
-    assert torch.equal(flipped["images"][0], imgs[0].flip(-1)) and torch.equal(flipped["images"][1], imgs[1])
-    assert float(flipped["K"][0, 0, 2]) == W - 1 - 40.0 and float(flipped["K"][1, 0, 2]) == 40.0
-    assert float(flipped["gt_T_ck_ck1"][0, 0, 3]) == -1.0 and float(flipped["gt_T_ck_ck1"][1, 0, 3]) == 1.0
+    assert torch.equal(flipped.images[0], imgs[0].flip(-1)) and torch.equal(flipped.images[1], imgs[1])
+    assert float(flipped.K[0, 0, 2]) == W - 1 - 40.0 and float(flipped.K[1, 0, 2]) == 40.0
+    assert float(flipped.gt.T_ck_ck1[0, 0, 3]) == -1.0 and float(flipped.gt.T_ck_ck1[1, 0, 3]) == 1.0
+    assert flipped.gt.T_ck_ckm1 is None  # absent parts stay absent
+    assert torch.equal(flipped.gt.depth[0], depth[0].flip(-1)) and torch.equal(flipped.gt.depth[1], depth[1])
+    assert flipped.next is batch.next and torch.equal(batch.images, imgs)  # IMU untouched, input not modified
     _, jittered = augment(batch, torch.Generator().manual_seed(0), flip_prob=0.0, jitter=True)
     assert not torch.equal(jittered, imgs) and float(jittered.min()) >= 0.0 and float(jittered.max()) <= 1.0

@@ -32,7 +32,7 @@ def fixed_batch_loss(trainer: Trainer, batch: dict[str, torch.Tensor]) -> float:
     fwd = TrainForward(trainer.model, False)
     trainer.model.train()
     with torch.no_grad():
-        loss, _ = compute_losses(trainer.opts, trainer.model, batch, fwd(batch["images"]), trainer.noise)
+        loss, _ = compute_losses(trainer.opts, trainer.model, batch, fwd(batch.images), trainer.noise)
     return float(loss)
 
 

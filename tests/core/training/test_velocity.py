@@ -42,8 +42,8 @@ def test_training_bags_are_opened_without_ground_truth(tiny_bag: Path, tmp_path:
     cfg = config_from_dict(tiny_config_dict(optim={"max_steps": 2}))
     trainer = Trainer(cfg, TrainRequest(bags=[str(tiny_bag)], out_dir=tmp_path, device="cpu", quiet=True))
     sample = trainer.train_set[0]
-    assert not any(k.startswith("gt_") for k in sample), sorted(sample)
-    assert torch.isfinite(sample["gnss_speed"]).all()
+    assert sample.gt is None
+    assert torch.isfinite(sample.gnss.speed).all()
 
 
 def test_gnss_mode_without_a_gnss_topic_is_a_one_line_error(tmp_path: Path) -> None:

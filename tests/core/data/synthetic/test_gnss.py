@@ -44,9 +44,9 @@ def test_synth_bag_round_trips_gnss_velocity(tmp_path: Path) -> None:
     assert np.max(np.abs(st.gnss_v - truth)) < 0.4  # a few sigma of the 0.058 m/s error
     ds = BagDataset(tmp_path / "bag", 48, 160, with_gt=True)
     sample = ds[1]
-    true_speed = float(sample["gt_v_ck"].norm())
-    assert abs(float(sample["gnss_speed"][1]) - true_speed) < 0.3
-    assert float(sample["gnss_speed_var"][1]) == pytest.approx(GnssModel().variance, rel=1e-5)
+    true_speed = float(sample.gt.v_ck.norm())
+    assert abs(float(sample.gnss.speed[1]) - true_speed) < 0.3
+    assert float(sample.gnss.var[1]) == pytest.approx(GnssModel().variance, rel=1e-5)
     assert ds.bags_without_gnss == []
 
 
@@ -56,7 +56,7 @@ def test_bag_without_gnss_is_reported(tmp_path: Path) -> None:
     assert "/gnss/velocity" not in counts
     ds = BagDataset(tmp_path / "bag", 48, 160, with_gt=False)
     assert ds.bags_without_gnss == [str(tmp_path / "bag")]
-    assert np.isnan(ds[1]["gnss_speed"].numpy()).all()
+    assert np.isnan(ds[1].gnss.speed.numpy()).all()
 
 
 def test_speed_interpolation_by_hand() -> None:

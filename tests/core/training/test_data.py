@@ -1,0 +1,28 @@
+"""CachedDataset keeps what a training step needs in compact form and gives back the dataset's samples."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from dynadepth_core.training.data import CachedDataset, open_bag_dataset
+
+from .conftest import TINY_H, TINY_W
+
+
+def test_cache_returns_the_samples_it_stored(tiny_bag: Path) -> None:
+    base = open_bag_dataset([tiny_bag], TINY_H, TINY_W, with_gt=True)
+    train = CachedDataset(base, drop_gt_depth=True, show_progress=False, limit=2)
+    val = CachedDataset(base, show_progress=False, limit=2)
+    assert len(train) == 2 and train.items[0].images.dtype == torch.uint8
+    s, t, v = base[1], train[1], val[1]
+    assert t.images.dtype == torch.float32 and torch.allclose(t.images, s.images, atol=0.5 / 255)
+    assert t.gt is not None and t.gt.depth is None and torch.equal(t.gt.T_ck_ck1, s.gt.T_ck_ck1)
+    assert v.gt is not None and v.gt.depth is not None and val.items[1].gt.depth.dtype == torch.float16
+    assert torch.allclose(v.gt.depth, s.gt.depth, rtol=1e-3, equal_nan=True)
+    assert torch.equal(t.next.gyro, s.next.gyro) and torch.equal(t.gnss.speed, s.gnss.speed)
+    depth_only = CachedDataset(base, drop_gt_depth=True, show_progress=False, limit=1)
+    assert depth_only[0].gt is not None  # the GT motion stays (the oracle row reads it)
+    no_gt = open_bag_dataset([tiny_bag], TINY_H, TINY_W, with_gt=False)
+    assert CachedDataset(no_gt, drop_gt_depth=True, show_progress=False, limit=1)[0].gt is None
