@@ -97,6 +97,15 @@ def worker(tree: Path, car: str, handheld: str, out: Path) -> None:
         return res
 
     Trainer.train_step, Trainer.validate = recording_step, recording_validate  # type: ignore[method-assign]
+    from dynadepth_core.training import data as data_module
+
+    flip_batch = data_module.flip_batch
+
+    def recording_flip(batch: Any, flip: torch.Tensor) -> Any:
+        logged.append({"flipped": float(flip.sum())})  # shows the flip case does flip
+        return flip_batch(batch, flip)
+
+    data_module.flip_batch = recording_flip
     results: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, (cfg_dict, bag, with_val) in cases(car, handheld).items():
@@ -200,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
             losses = [row["loss"] for row in steps if "loss" in row]
             new_losses = [row["loss"] for row in m.get("rows", []) if "stepped" in row and "loss" in row]
             match = "same weights" if r["weights_sha256"] == m.get("weights_sha256") else "WEIGHTS DIFFER"
-            extra = {k: [row[k] for row in r["rows"] if k in row] for k in ("vg_valid", "val/val_abs_rel")}
+            extra = {k: [row[k] for row in r["rows"] if k in row] for k in ("vg_valid", "val/val_abs_rel", "flipped")}
             print(f"{name:14s} losses {losses}\n{'':14s}   new {new_losses}  {match}  "
                   + "  ".join(f"{k} {v}" for k, v in extra.items() if v))
     summary = {"ref": args.ref, "numbers_compared": n, "bit_identical": same, "max_rel_diff": worst,

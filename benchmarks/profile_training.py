@@ -20,11 +20,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import torch
 import yaml
 from torch.profiler import ProfilerActivity, profile, record_function
 
 from benchmarks.bench_training import ROOT
+from dynadepth_core.data.sample import Sample
 
 
 def _wrap(owner: Any, name: str, label: str) -> None:
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> None:
         _wrap(trainer.optimizer, "step", "adam")
         it = trainer.batches.iterate(0)
 
-        def batch() -> dict[str, torch.Tensor]:
+        def batch() -> Sample:
             with record_function("data"):
                 return next(it)[1]
 

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from dynadepth_core.cli.main import main as cli_main
+from dynadepth_core.data.sample import Sample
 from dynadepth_core.training import step as step_module
 from dynadepth_core.training.checkpoint import load_model
 from dynadepth_core.training.config import config_from_dict
@@ -28,7 +29,7 @@ def make_trainer(tmp: Path, datasets: tuple[Any, Any], resume: bool = False, **s
     return Trainer(cfg, req, datasets=datasets)
 
 
-def fixed_batch_loss(trainer: Trainer, batch: dict[str, torch.Tensor]) -> float:
+def fixed_batch_loss(trainer: Trainer, batch: Sample) -> float:
     fwd = TrainForward(trainer.model, False)
     trainer.model.train()
     with torch.no_grad():
@@ -76,7 +77,7 @@ def test_resume_after_a_kill_reproduces_the_uninterrupted_run(
     interrupted = make_trainer(tmp_path / "b", tiny_datasets)
     real_step = Trainer.train_step
 
-    def dying_step(self: Trainer, batch: dict[str, torch.Tensor]) -> tuple[bool, dict[str, float]]:
+    def dying_step(self: Trainer, batch: Sample) -> tuple[bool, dict[str, float]]:
         if self.step == 4:  # after the checkpoint at step 3, in the middle of step 5
             raise Killed
         return real_step(self, batch)
