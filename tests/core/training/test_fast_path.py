@@ -36,7 +36,10 @@ LOSS_RTOL = 5e-3
 
 
 def _trainer(tmp: Path, datasets: tuple[Any, Any], precision: str = "fp32") -> Trainer:
-    cfg = config_from_dict(tiny_config_dict(run={"precision": precision, "channels_last": True}))
+    # pose_trans_init none: the set-up the tolerances were measured in (with the GNSS-step start, f311966,
+    # skipping one update moves the loss by only 3.5e-3 relative, below LOSS_RTOL: the check went vacuous)
+    cfg = config_from_dict(tiny_config_dict(run={"precision": precision, "channels_last": True},
+                                            method={"pose_trans_init": "none"}))
     return Trainer(cfg, TrainRequest(bags=["tiny"], out_dir=tmp, device="cpu", quiet=True), datasets=datasets)
 
 
