@@ -5,10 +5,10 @@ dir) and this checkout -- each in its own subprocess with ``PYTHONPATH`` set to 
 same tiny synthetic bags and seeds, and compares every logged number (losses, EKF gains, speeds,
 validation AbsRel), a hash of the final weights, the sensor-only covariance calibration and the
 velocity-source benchmark. Cases: gnss/vehicle with validation, gnss/nets (L_vg), oracle (ground
-truth in the batch), imu (the alignment table's priors), vision-only with flips, and the uncached
-``BagDataset`` path.
+truth in the batch), imu (the alignment table's priors), the constant-velocity ablation, vision-only
+with flips, and the uncached ``BagDataset`` path.
 
-    .venv/bin/python benchmarks/check_batch_equivalence.py --ref f311966
+    .venv/bin/python benchmarks/check_batch_equivalence.py --ref 45145fb
 
 Prints one line per case and a JSON summary; exit status 1 when a number differs by more than
 ``--rtol`` (default 1e-6 relative).
@@ -59,6 +59,7 @@ def cases(car: str, handheld: str) -> dict[str, tuple[dict[str, Any], str, bool]
         "imu-alignment": (_model_cfg(method={"velocity_source": "imu", "align_window": 10, "align_stride": 5,
                                              "align_start": 0, "align_refresh_every": 2,
                                              "align_min_condition": 0.0}), handheld, False),
+        "constant-velocity": (_model_cfg(method={"imu_accel": False}), car, False),
         "vision-flips": (_model_cfg(method=vision, data={"flip_prob": 0.5}), car, True),
         "uncached": (_model_cfg(data={"cache_in_memory": False}), car, False),
     }
@@ -175,7 +176,7 @@ def _run_tree(tree: Path, car: Path, handheld: Path, out: Path) -> dict[str, Any
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--ref", default="f311966", help="reference commit (the last one with string-key batches)")
+    ap.add_argument("--ref", default="45145fb", help="reference commit (the last one with string-key batches)")
     ap.add_argument("--new", type=Path, default=REPO, help="the tree to check (default: this checkout)")
     ap.add_argument("--rtol", type=float, default=1e-6)
     ap.add_argument("--json", type=Path, default=None, help="write the summary here")
