@@ -76,7 +76,8 @@ class MethodConfig:
     [intervals], first refresh and refresh period [steps], the solver's condition threshold.
     pose_trans_init: the pose net's translation head at step 0: ``gnss`` (bias = the training bags'
     mean GNSS step along the vehicle's forward axis, ``BagDataset.mean_gnss_step_c``), ``none`` (zero, the
-    original), ``auto`` (``gnss`` when the IMU terms use the ``gnss`` source, else ``none``).
+    original; default: the shipped model's), ``auto`` (``gnss`` when the IMU terms use the ``gnss``
+    source, else ``none``).
     imu_accel: False = the "constant velocity" ablation, the accelerometer's motion part removed from
     the IMU warp and the EKF (:mod:`dynadepth_core.imu.constant_velocity`; results table only).
     See :mod:`dynadepth_core.training.velocity`.
@@ -95,7 +96,7 @@ class MethodConfig:
     align_start: int = 200
     align_refresh_every: int = 250
     align_min_condition: float = 10.0
-    pose_trans_init: str = "auto"
+    pose_trans_init: str = "none"
     imu_accel: bool = True
 
 

@@ -82,14 +82,14 @@ def test_each_mode_trains_real_steps(tiny_bag: Path, tmp_path: Path, method: dic
 def test_pose_translation_starts_at_the_mean_gnss_step(tiny_bag: Path, tmp_path: Path) -> None:
     """method.pose_trans_init 'auto' (gnss source): the translation head starts at the bags' mean GNSS
     step along the forward axis (no ground truth); the cached and the indexed dataset agree; 'none'
-    leaves the original near-zero start."""
+    (the default) leaves the original near-zero start."""
     ds = open_bag_dataset([tiny_bag], TINY_H, TINY_W)
     direct = mean_gnss_step(ds)
     cached = mean_gnss_step(CachedDataset(ds, show_progress=False))
     assert direct is not None and cached is not None
     assert torch.allclose(direct, cached, atol=1e-4), (direct, cached)
     assert 0.3 < float(direct.norm()) < 3.0  # ~1 m per 10 Hz frame of the simulated drive
-    cfg = config_from_dict(tiny_config_dict(optim={"max_steps": 2}))
+    cfg = config_from_dict(tiny_config_dict(method={"pose_trans_init": "auto"}, optim={"max_steps": 2}))
     trainer = Trainer(cfg, TrainRequest(bags=[str(tiny_bag)], out_dir=tmp_path / "a", device="cpu", quiet=True))
     assert trainer.pose_trans_init is not None
     assert torch.allclose(torch.tensor(trainer.pose_trans_init), direct, atol=1e-4)
