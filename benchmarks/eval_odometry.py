@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import pickle
 import sys
 from pathlib import Path
 from typing import Any
@@ -106,9 +105,9 @@ def run_pass(bag: Path, checkpoint: str | None, degrade: str, estimator_options:
     if cache is None:
         return run_evaluation(options)
     cache.mkdir(parents=True, exist_ok=True)
-    path = cache / f"{bag.name}_{degrade}_{max_frames or 'all'}_{_checkpoint_tag(checkpoint)}.pkl"
+    path = cache / f"{bag.name}_{degrade}_{max_frames or 'all'}_{_checkpoint_tag(checkpoint)}.npz"
     record = not path.exists()
-    store: dict[str, Any] = {} if record else pickle.loads(path.read_bytes())
+    store: dict[str, Any] = {} if record else load_store(path)
     original = runner_mod._make_estimator
 
     def make(opts: Any, ctx: Any) -> Any:
@@ -123,10 +122,33 @@ def run_pass(bag: Path, checkpoint: str | None, degrade: str, estimator_options:
     finally:
         runner_mod._make_estimator = original  # type: ignore[assignment]
     if record:
-        tmp = path.with_suffix(".tmp")
-        tmp.write_bytes(pickle.dumps(store))
-        tmp.replace(path)
+        save_store(store, path)
     return run
+
+
+def save_store(store: dict[str, Any], path: Path) -> None:
+    """The pose-net cache as plain arrays (``.npz``, no pickle), written atomically (temp + rename).
+
+    store: key -> ``(phi (3,), trans (3,), cov (6, 6), (v, g) | None)`` as ``ModelRunner.pose`` returns."""
+    arrays: dict[str, np.ndarray] = {}
+    for key, (phi, trans, cov, vg) in store.items():
+        arrays[f"{key}|phi"], arrays[f"{key}|trans"], arrays[f"{key}|cov"] = phi, trans, cov
+        if vg is not None:
+            arrays[f"{key}|v"], arrays[f"{key}|g"] = vg
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("wb") as handle:
+        np.savez(handle, **arrays)
+    tmp.replace(path)
+
+
+def load_store(path: Path) -> dict[str, Any]:
+    """Inverse of :func:`save_store`."""
+    with np.load(path, allow_pickle=False) as data:
+        fields: dict[str, dict[str, np.ndarray]] = {}
+        for name in data.files:
+            key, field = name.rsplit("|", 1)
+            fields.setdefault(key, {})[field] = data[name]
+    return {k: (f["phi"], f["trans"], f["cov"], (f["v"], f["g"]) if "v" in f else None) for k, f in fields.items()}
 
 
 def _fmt(x: Any, spec: str = ".3f") -> str:

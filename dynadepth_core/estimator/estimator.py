@@ -409,6 +409,8 @@ class Estimator:
                 outcome = self._align.add(window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu, T_vis,
                                           self._measurement_cov(cov_vis, trans))
                 T_init, cov_init = self._gyro_rotation(T_vis, cov_vis)
+                if not (np.isfinite(T_init).all() and np.isfinite(cov_init).all()):  # absurd gyro samples
+                    T_init, cov_init = T_vis, cov_vis
                 if outcome is not None:  # the state at this frame: the filter runs from the next pair
                     self.alignment = outcome
                     self._state = outcome.state
