@@ -38,10 +38,9 @@ from typing import Any
 import yaml
 
 from dynadepth_core.files import write_json_atomic, write_text_atomic
-from dynadepth_core.training.recipe import load_recipe, render
+from dynadepth_core.training.recipe import load_recipe, render, run_finished, run_trainings, train_command
 
 REPO = Path(__file__).resolve().parents[1]
-DYNADEPTH = [sys.executable, "-m", "dynadepth_core.cli.main"]
 
 IMU_KEYS = ("align_window", "align_stride", "align_start", "align_refresh_every", "align_min_condition")
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -73,39 +72,16 @@ def variant_config(base_path: Path, imu_path: Path, name: str, steps: int, out: 
     return path
 
 
-def _finished(run_dir: Path, steps: int) -> bool:
-    try:
-        return int(json.loads((run_dir / "run.json").read_text()).get("step", 0)) >= steps
-    except (OSError, ValueError):
-        return False
-
-
 def train_rows(names: list[str], bags: dict[str, list[Path]], args: argparse.Namespace) -> dict[str, Path]:
     """Train every row (``--parallel`` at a time); returns name -> run directory."""
     runs = {n: args.out / "runs" / n for n in names}
-    todo = [n for n in names if not _finished(runs[n], args.steps)]
+    todo = [n for n in names if not run_finished(runs[n], args.steps)]
     for i in range(0, len(todo), args.parallel):
         group = todo[i : i + args.parallel]
         threads = max(1, 2 // len(group)) if args.threads == 0 else args.threads
-        procs = []
-        for name in group:
-            config = variant_config(args.base_config, args.imu_config, name, args.steps, args.out)
-            run_dir = runs[name]
-            run_dir.mkdir(parents=True, exist_ok=True)
-            cmd = [*DYNADEPTH, "train", "--config", str(config), "--bag", *map(str, bags["train"]),
-                   "--val-bag", *map(str, bags["val"]), "--out", str(run_dir), "--device", "cpu",
-                   "--max-steps", str(args.steps), "--threads", str(threads), "--quiet"]
-            if (run_dir / "checkpoints" / "last.pt").exists():
-                cmd.append("--resume")
-            print("+", shlex.join(cmd), f"> {run_dir / 'train.log'}", flush=True)
-            log = open(run_dir / "train.log", "a")  # kept open for the child
-            procs.append((name, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
-        for name, proc, log in procs:
-            rc = proc.wait()
-            log.close()
-            if rc != 0:
-                raise SystemExit(f"training '{name}' failed (exit {rc}); see {runs[name] / 'train.log'}; "
-                                 "re-run the same command to resume")
+        run_trainings({name: (train_command(variant_config(args.base_config, args.imu_config, name, args.steps,
+                                                           args.out), bags, runs[name], args.steps, threads),
+                              runs[name]) for name in group})
     return runs
 
 

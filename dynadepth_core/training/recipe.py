@@ -161,16 +161,21 @@ def render(r: Recipe, data_dir: Path) -> dict[str, list[Path]]:
     return out
 
 
-def _train_cmd(config: str, bags: dict[str, list[Path]], run_dir: Path, max_steps: int) -> list[str]:
-    cmd = [*_dynadepth(), "train", "--config", config, "--bag", *map(str, bags["train"]),
+def train_command(config: str | Path, bags: dict[str, list[Path]], run_dir: Path, max_steps: int,
+                  threads: int | None = None) -> list[str]:
+    """``dynadepth train`` of one run on the recipe's bags (``--resume`` when a checkpoint exists)."""
+    cmd = [*_dynadepth(), "train", "--config", str(config), "--bag", *map(str, bags["train"]),
            "--val-bag", *map(str, bags["val"]), "--out", str(run_dir), "--device", "cpu",
            "--max-steps", str(max_steps), "--quiet"]
+    if threads is not None:
+        cmd += ["--threads", str(threads)]
     if (run_dir / "checkpoints" / "last.pt").exists():
         cmd.append("--resume")
     return cmd
 
 
-def _finished(run_dir: Path, max_steps: int) -> bool:
+def run_finished(run_dir: Path, max_steps: int) -> bool:
+    """True when ``run_dir/run.json`` says the run reached ``max_steps``."""
     info = run_dir / "run.json"
     if not info.exists():
         return False
@@ -180,29 +185,34 @@ def _finished(run_dir: Path, max_steps: int) -> bool:
         return False
 
 
+def run_trainings(jobs: dict[str, tuple[list[str], Path]], parallel: bool = True) -> None:
+    """Run ``name -> (command, run_dir)`` (all at once when ``parallel``), each logging to
+    ``run_dir/train.log``; raises :class:`TrainingError` naming the failed run."""
+    procs: list[tuple[str, subprocess.Popen[bytes], Any]] = []
+    for name, (cmd, run_dir) in jobs.items():
+        run_dir.mkdir(parents=True, exist_ok=True)
+        print("+", shlex.join(cmd), f"> {run_dir / 'train.log'}", flush=True)
+        log = open(run_dir / "train.log", "a")  # kept open for the child
+        p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        procs.append((name, p, log))
+        if not parallel:
+            p.wait()
+    for name, p, log in procs:
+        rc = p.wait()
+        log.close()
+        if rc != 0:
+            raise TrainingError(f"training {name} failed (exit {rc}); see {jobs[name][1] / 'train.log'}; "
+                                "re-run the same command to resume")
+
+
 def train_all(r: Recipe, bags: dict[str, list[Path]], out: Path) -> dict[str, Path]:
     """Train DynaDepth and the baseline (side by side when ``parallel``); resumable."""
     runs = {"dynadepth": (r.dynadepth_config, out / "run_dynadepth")}
     if r.baseline_config:
         runs["baseline"] = (r.baseline_config, out / "run_baseline")
-    procs: list[tuple[str, subprocess.Popen[bytes], Any]] = []
-    for key, (config, run_dir) in runs.items():
-        if _finished(run_dir, r.max_steps):
-            continue
-        run_dir.mkdir(parents=True, exist_ok=True)
-        cmd = _train_cmd(config, bags, run_dir, r.max_steps)
-        print("+", shlex.join(cmd), f"> {run_dir / 'train.log'}", flush=True)
-        log = open(run_dir / "train.log", "a")  # kept open for the child
-        p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-        procs.append((key, p, log))
-        if not r.parallel:
-            p.wait()
-    for key, p, log in procs:
-        rc = p.wait()
-        log.close()
-        if rc != 0:
-            raise TrainingError(f"training {key} failed (exit {rc}); see {runs[key][1] / 'train.log'}; "
-                                "re-run the recipe to resume")
+    run_trainings({key: (train_command(config, bags, run_dir, r.max_steps), run_dir)
+                   for key, (config, run_dir) in runs.items() if not run_finished(run_dir, r.max_steps)},
+                  r.parallel)
     return {k: v[1] for k, v in runs.items()}
 
 
@@ -245,12 +255,12 @@ def main(argv: list[str] | None = None) -> int:
                 "train_bags": [b.name for b in bags["train"]], "val_bags": [b.name for b in bags["val"]],
                 "evaluation_seeds_never_trained_on": f">= {EVAL_SEEDS_FROM}; world 'heldout' never trained on",
             }
-            if not _finished(runs["dynadepth"], r.max_steps):
+            if not run_finished(runs["dynadepth"], r.max_steps):
                 raise TrainingError(f"{runs['dynadepth']} has not reached {r.max_steps} steps: run the train stage")
             ship_run(runs["dynadepth"], r.model_name, data, checkpoint="checkpoints/calibrated.pt"
                      if (runs["dynadepth"] / "checkpoints" / "calibrated.pt").exists() else "checkpoints/last.pt",
                      models_dir=models)
-            if "baseline" in runs and _finished(runs["baseline"], r.max_steps):
+            if "baseline" in runs and run_finished(runs["baseline"], r.max_steps):
                 ship_run(runs["baseline"], r.baseline_name, data, models_dir=models)
             elif "baseline" in runs and r.baseline_config:
                 print(f"recipe: the baseline run in {runs['baseline']} has not finished: not shipped")

@@ -107,8 +107,16 @@ class StubModel(nn.Module):
         return torch.from_numpy(self.sim.v_ck[a]).float()[None], torch.from_numpy(self.sim.g_ck[a]).float()[None]
 
 
-def feed_stream(est: object, sim: SimStream, frames: list[int] | None = None, imu: bool = True) -> list:
-    """Feed IMU and images in stamp order (like replay), poll after each IMU; returns all results."""
+def feed_stream(
+    est: object,
+    sim: SimStream,
+    frames: list[int] | None = None,
+    imu: bool = True,
+    gnss: list[tuple[int, np.ndarray]] | None = None,
+    gnss_var: float = 0.05**2,
+) -> list:
+    """Feed IMU, images and optional GNSS velocity epochs ``(stamp_ns, v_enu)`` in stamp order (like
+    replay), poll after each IMU; returns all results."""
     from dynadepth_core.estimator import Estimator
 
     assert isinstance(est, Estimator)
@@ -116,12 +124,16 @@ def feed_stream(est: object, sim: SimStream, frames: list[int] | None = None, im
     events: list[tuple[int, int, int]] = [(int(sim.frame_ns[k]), 1, k) for k in frames]
     if imu:
         events += [(int(t), 0, i) for i, t in enumerate(sim.imu_ns)]
+    gnss = gnss or []
+    events += [(int(t), 2, j) for j, (t, _) in enumerate(gnss)]
     events.sort()
     out = []
     for stamp, kind, i in events:
         if kind == 0:
             est.feed_imu(stamp, sim.gyro[i], sim.accel[i])
             out += est.poll()
+        elif kind == 2:
+            est.feed_gnss(stamp, gnss[i][1], np.full(3, gnss_var))
         else:
             out += est.feed_image(stamp, index_image(i), K_TEST)
     return out + est.flush()

@@ -7,24 +7,7 @@ import pytest
 
 from dynadepth_core.estimator import Estimator, EstimatorConfig
 from dynadepth_core.estimator.gnss import GnssBuffer, GnssSample, speed_and_variance, speeds_at, triad_rotation
-from tests.core.estimator.sim import K_TEST, T_CB, SimStream, StubModel, index_image, simulate
-
-
-def _feed(est: Estimator, sim: SimStream, gnss: list[tuple[int, np.ndarray]]) -> list:  # type: ignore[type-arg]
-    """IMU, GNSS and images in stamp order (GNSS epochs 37 ms after the frames, like the synthetic bags)."""
-    events = [(int(t), 1, k) for k, t in enumerate(sim.frame_ns)] + [(int(t), 0, i) for i, t in enumerate(sim.imu_ns)]
-    events += [(int(t), 2, j) for j, (t, _) in enumerate(gnss)]
-    events.sort()
-    out = []
-    for stamp, kind, i in events:
-        if kind == 0:
-            est.feed_imu(stamp, sim.gyro[i], sim.accel[i])
-            out += est.poll()
-        elif kind == 2:
-            est.feed_gnss(stamp, gnss[i][1], np.full(3, 0.05**2))
-        else:
-            out += est.feed_image(stamp, index_image(i), K_TEST)
-    return out + est.flush()
+from tests.core.estimator.sim import T_CB, SimStream, StubModel, feed_stream, simulate
 
 
 def _gnss_epochs(sim: SimStream, scale: float = 1.0) -> list[tuple[int, np.ndarray]]:
@@ -40,7 +23,7 @@ def test_gnss_speed_corrects_a_biased_pose_net_and_keeps_the_camera_imu_shadow()
     model = StubModel(sim, meas_std=(1e-3, 2e-2))
     model.pose_bias = 0.1 * sim.T_ck_ck1[1][:3, 3]
     cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0)
-    res = _feed(Estimator(cfg, model=model), sim, _gnss_epochs(sim))
+    res = feed_stream(Estimator(cfg, model=model), sim, gnss=_gnss_epochs(sim))
     filt = [r for r in res[12:] if not r.flags.initialising]
     assert filt and all(r.flags.gnss_aided for r in filt) and all(np.isfinite(r.T_ck_ck1_vio).all() for r in filt)
     truth = np.array([np.linalg.norm(sim.T_ck_ck1[round((r.stamp_ns - sim.frame_ns[0]) / 1e8)][:3, 3])
@@ -57,7 +40,7 @@ def test_gnss_speed_corrects_a_biased_pose_net_and_keeps_the_camera_imu_shadow()
 def test_without_gnss_messages_nothing_changes() -> None:
     sim = simulate(n_frames=16, speed=4.0)
     cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0)
-    res = _feed(Estimator(cfg, model=StubModel(sim)), sim, [])
+    res = feed_stream(Estimator(cfg, model=StubModel(sim)), sim, gnss=[])
     assert not any(r.flags.gnss_aided for r in res)
     assert all(not np.isfinite(r.T_ck_ck1_vio).any() for r in res)  # no shadow: T_ck_ck1 is camera + IMU
 
@@ -69,7 +52,7 @@ def test_bad_gnss_messages_are_counted_not_raised_and_an_outlier_is_gated() -> N
     est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0), model=StubModel(sim))
     assert not est.feed_gnss(int(sim.frame_ns[0]) - 1, np.array([np.nan, 0.0, 0.0]))
     assert not est.feed_gnss(int(sim.frame_ns[0]) - 1, np.zeros(2))
-    res = _feed(est, sim, epochs)
+    res = feed_stream(est, sim, gnss=epochs)
     assert not est.feed_gnss(epochs[-1][0] - 50_000_000, np.ones(3))  # older than the newest: out of order
     stats = est.stats
     assert stats.gnss_rejected == 3 and stats.gnss_gated == 1 and stats.gnss_updates > 10
