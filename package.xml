@@ -31,6 +31,7 @@
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <!-- rosbags, mcap and evo have no rosdep keys: `pip install -r requirements.txt` brings them. -->
 
   <test_depend>python3-pytest</test_depend>

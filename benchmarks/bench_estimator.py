@@ -13,8 +13,10 @@ Sections (one run, side by side):
    Models are randomly initialised (``checkpoint="random"``: same architecture and FLOPs as a
    trained one) unless ``--checkpoint`` is given.
 2. ``imu_ekf``: the IMU/EKF part alone at ``--imu-hz`` with the camera at ``--cam-hz`` (a stub
-   model that costs nothing), numpy hot path vs the reference torch filter, with the ratio; plus
-   ``feed_imu`` cost per sample. Issue #9's budget: well under 5 ms per frame.
+   model that costs nothing), fed in lockstep: the numpy hot path without GNSS, with 10 Hz GNSS,
+   with GNSS and the evaluation baselines (``baselines=True``), and the reference torch filter;
+   steady state and the frames while the alignment initialises apart; plus ``feed_imu`` cost per
+   sample. Issue #15's budget: well under 5 ms per frame.
 Writes JSON atomically.
 """
 
@@ -49,6 +51,14 @@ def stream(frames: int, cam_hz: float, imu_hz: float) -> tuple[np.ndarray, np.nd
     return frame_ns, s.stamps_ns, s.gyro, s.accel
 
 
+def gnss_stream(frame_ns: np.ndarray, rate_hz: float = 10.0) -> list[tuple[int, np.ndarray]]:
+    """GNSS velocity epochs (stamp ns, v in the level world frame) of :func:`stream`'s drive."""
+    t0 = int(frame_ns[0])
+    stamps = np.arange(t0 + 20_000_000, int(frame_ns[-1]), int(1e9 / rate_hz), dtype=np.int64)
+    v_w = SinusoidTrajectory().state((stamps - t0) * 1e-9).v_w
+    return [(int(t), v) for t, v in zip(stamps, v_w)]
+
+
 def images(n: int, h: int, w: int) -> list[np.ndarray]:
     rng = np.random.default_rng(0)
     base = rng.integers(0, 256, (h, w + 8 * n, 3), dtype=np.uint8)
@@ -56,20 +66,25 @@ def images(n: int, h: int, w: int) -> list[np.ndarray]:
 
 
 def run_streams(ests: list[Estimator], frames: int, cam_hz: float, imu_hz: float,
-                hw: tuple[int, int]) -> list[list[Any]]:
+                hw: tuple[int, int], gnss: bool = False) -> list[list[Any]]:
     """Feed the same stream to several estimators in lockstep (frame by frame, interleaved), so
-    that load from other processes hits every configuration alike; returns each one's results."""
+    that load from other processes hits every configuration alike; returns each one's results.
+    ``gnss``: also feed 10 Hz GNSS velocity (the filter then runs its speed updates)."""
     frame_ns, imu_ns, gyro, accel = stream(frames, cam_hz, imu_hz)
     h, w = hw
     K = np.array([[0.58 * w, 0.0, w / 2], [0.0, 1.92 * h, h / 2], [0.0, 0.0, 1.0]])
     imgs = images(frames, h, w)
-    events = sorted([(int(t), 0, i) for i, t in enumerate(imu_ns)] + [(int(t), 1, k) for k, t in enumerate(frame_ns)])
+    epochs = gnss_stream(frame_ns) if gnss else []
+    events = sorted([(int(t), 0, i) for i, t in enumerate(imu_ns)] + [(int(t), 1, k) for k, t in enumerate(frame_ns)]
+                    + [(t, 2, j) for j, (t, _) in enumerate(epochs)])
     results: list[list[Any]] = [[] for _ in ests]
     for t, kind, i in events:
         for est, out in zip(ests, results):
             if kind == 0:
                 est.feed_imu(t, gyro[i], accel[i])
                 out += est.poll()
+            elif kind == 2:
+                est.feed_gnss(t, epochs[i][1])
             else:
                 out += est.feed_image(t, imgs[i], K)
     for est, out in zip(ests, results):
@@ -135,13 +150,26 @@ class _FreeModel(nn.Module):
 
 
 def bench_imu_ekf(args: argparse.Namespace) -> dict[str, Any]:
+    """The IMU/EKF part per frame, every configuration fed in lockstep on the same stream: the
+    numpy hot path without and with GNSS, with the evaluation baselines on (``baselines=True``,
+    what ``dynadepth eval`` runs), and the torch reference filter. Frames while the filter
+    initialises (the visual-inertial alignment solves) are reported apart from the steady state."""
     out: dict[str, Any] = {"imu_hz": args.imu_hz, "cam_hz": args.cam_hz}
-    n = max(args.frames * 3, 30)
-    for backend in ("numpy", "torch"):
-        est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", backend="eager", ekf_backend=backend),
-                        model=_FreeModel())
-        res = run_stream(est, n + 3, args.cam_hz, args.imu_hz, (64, 64))[4:]
-        out[backend] = _stats([r.timing_s["imu_ekf"] for r in res])
+    n = max(args.frames * 3, 30) + int(3.5 * args.cam_hz)  # the default 2-3 s alignment window first
+    configs: dict[str, dict[str, Any]] = {
+        "numpy": {"ekf_backend": "numpy", "use_gnss": False},
+        "numpy_gnss": {"ekf_backend": "numpy"},
+        "numpy_gnss_baselines": {"ekf_backend": "numpy", "baselines": True},
+        "torch": {"ekf_backend": "torch", "use_gnss": False},
+    }
+    ests = [Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", backend="eager", **extra), model=_FreeModel())
+            for extra in configs.values()]
+    for name, res in zip(configs, run_streams(ests, n, args.cam_hz, args.imu_hz, (64, 64), gnss=True)):
+        res = res[2:]
+        init = [r.timing_s["imu_ekf"] for r in res if r.flags.initialising]
+        steady = [r.timing_s["imu_ekf"] for r in res if not r.flags.initialising]
+        out[name] = _stats(steady) | {"frames": len(steady)}
+        out[name]["initialising"] = _stats(init) | {"frames": len(init), "max_ms": 1e3 * max(init, default=0.0)}
     out["ratio_torch_over_numpy"] = out["torch"]["mean_ms"] / out["numpy"]["mean_ms"]
     est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", backend="eager"), model=_FreeModel())
     gyro, accel = np.zeros(3), np.array([0.0, 0.0, 9.81])
@@ -151,8 +179,6 @@ def bench_imu_ekf(args: argparse.Namespace) -> dict[str, Any]:
         est.feed_imu(i * 1_000_000, gyro, accel)
     out["feed_imu_us"] = (time.perf_counter() - t) / m * 1e6
     return out
-
-
 
 
 def main() -> None:
@@ -179,9 +205,13 @@ def main() -> None:
     print(f"machine: {machine}")
     print(f"\nIMU/EKF per frame at {args.imu_hz:.0f} Hz IMU, {args.cam_hz:.0f} Hz camera "
           f"(~{args.imu_hz / args.cam_hz:.0f} samples/frame):")
-    print(f"  numpy hot path  mean {imu['numpy']['mean_ms']:.2f} ms  p95 {imu['numpy']['p95_ms']:.2f} ms")
-    print(f"  torch reference mean {imu['torch']['mean_ms']:.2f} ms  p95 {imu['torch']['p95_ms']:.2f} ms  "
-          f"(x{imu['ratio_torch_over_numpy']:.1f} slower)")
+    labels = {"numpy": "numpy hot path", "numpy_gnss": "numpy + GNSS", "numpy_gnss_baselines":
+              "numpy + GNSS + eval baselines", "torch": "torch reference"}
+    for key, label in labels.items():
+        r, i = imu[key], imu[key]["initialising"]
+        print(f"  {label:<30} steady mean {r['mean_ms']:5.2f} ms  p95 {r['p95_ms']:5.2f} ms | while "
+              f"initialising ({i['frames']} frames) mean {i['mean_ms']:5.2f} ms  max {i['max_ms']:6.1f} ms")
+    print(f"  torch reference / numpy: x{imu['ratio_torch_over_numpy']:.1f}")
     print(f"  feed_imu: {imu['feed_imu_us']:.1f} us/sample")
     if rows:
         print("\nper-frame cost (ms, mean / p95) and speed-up vs fp32 eager of the same preset:")

@@ -130,8 +130,12 @@ class EstimatorConfig:
 
     GNSS velocity (optional sensor, ``Estimator.feed_gnss``; docs/ESTIMATOR.md)
         use_gnss: apply a speed update ``|v|`` from each GNSS velocity message (frame-free: no heading
-            needed) to the interval it falls in; the filter without GNSS keeps running beside it
-            (``EstimatorResult.T_ck_ck1_vio``). Without messages nothing changes.
+            needed) to the interval it falls in. Without messages nothing changes.
+        baselines: also run the evaluation baselines beside the published filter: the filter without
+            GNSS (``EstimatorResult.T_ck_ck1_vio``), IMU-only dead reckoning
+            (``T_ck_ck1_dead_reckoning``) and GNSS dead reckoning (``T_ck_ck1_gnss``). Off by default
+            (the node publishes none of them, and each costs about one filter step per frame);
+            ``dynadepth eval`` and ``benchmarks.eval_odometry`` turn it on.
         gnss_vertical: also update with the GNSS's vertical (up) speed along the filter's gravity
             (frame-free as well: the level frame's up is gravity; no heading needed).
         gnss_time_offset_ns: GNSS-receiver clock offset, ``t_gnss = t_cam + gnss_time_offset_ns``.
@@ -198,6 +202,7 @@ class EstimatorConfig:
     p0_bias_accel_var: float = 1e-2
     unmodelled_accel: float = 0.3
     use_gnss: bool = True
+    baselines: bool = False
     gnss_vertical: bool = True
     gnss_time_offset_ns: int = 0
     gnss_min_speed_m_s: float = 1.0

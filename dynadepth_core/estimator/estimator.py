@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
 
 from dynadepth_core.ekf import EkfConfig
 from dynadepth_core.estimator import filter_state as fs
@@ -49,7 +50,7 @@ from dynadepth_core.estimator.odometry import (
 )
 from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, EstimatorStats
 from dynadepth_core.estimator.vi_init import AlignmentWindow, InitOutcome, refine_with_speeds
-from dynadepth_core.geometry.so3 import so3_exp
+from dynadepth_core.geometry.so3_np import so3_exp as so3_exp_np
 from dynadepth_core.geometry.so3_np import transform_inverse as transform_inverse_np
 from dynadepth_core.geometry.undistort import CameraCalibration
 
@@ -93,6 +94,7 @@ class Estimator:
         # Odometry is of base_link: motion of the IMU moved to base_link with T_c_base = T_cb T_imu_base.
         self._T_c_base = self._T_cb_np @ transform_inverse_np(cfg.T_base_imu)
         self._T_cb_t = torch.from_numpy(self._T_cb_np.copy())
+        self._blas = ThreadpoolController()
         self._ekf_config = EkfConfig()
         # the runtime filter's IMU noise: the sensor's, plus the unmodelled acceleration (config docs)
         self._filter_noise = dataclasses.replace(
@@ -339,9 +341,12 @@ class Estimator:
             t2 = time.perf_counter()
             dt_s = (frame.stamp_ns - prev.stamp_ns) * 1e-9
             T_vis = np.eye(4)
-            T_vis[:3, :3] = so3_exp(torch.from_numpy(phi)).numpy()
+            T_vis[:3, :3] = so3_exp_np(phi)
             T_vis[:3, 3] = trans
-            result = self._pair(frame, flags, dt_s, T_vis, phi, trans, cov_vis, vg, use_imu)
+            # numpy's BLAS on one thread: the filter's and the alignment's matrices are small, and
+            # OpenBLAS threads spinning beside the networks' OpenMP threads made them 2-3x slower
+            with self._blas.limit(limits=1, user_api="blas"):
+                result = self._pair(frame, flags, dt_s, T_vis, phi, trans, cov_vis, vg, use_imu)
         imu_ekf = time.perf_counter() - t2
         timing["preprocess"], timing["nets"] = t1 - t0, t2 - t1
         timing["imu_ekf"] = imu_ekf
@@ -414,22 +419,24 @@ class Estimator:
                 if outcome is not None:  # the state at this frame: the filter runs from the next pair
                     self.alignment = outcome
                     self._state = outcome.state
-                    self._dr_state = outcome.state
-                    self._vio_state = outcome.state
+                    if cfg.baselines:
+                        self._dr_state = outcome.state
+                        self._vio_state = outcome.state
                     refined = self._refine_start_with_gnss(outcome)
                     if refined is not None:  # the GNSS-aided filter starts from it (the IMU-only baseline not)
                         self._state = refined
-                        self._gnss_dr = self._gnss_baseline_from_window(outcome, refined)
+                        if cfg.baselines:
+                            self._gnss_dr = self._gnss_baseline_from_window(outcome, refined)
             else:
                 if self._state is None:
                     self._state = self._init_state(vg, window.accel)
-                    self._dr_state = self._state
-                if self._vio_state is None:
+                    self._dr_state = self._state if cfg.baselines else None
+                if self._vio_state is None and cfg.baselines:
                     self._vio_state = self._state
                 newest = self._gnss.at_or_before(frame.stamp_ns) if cfg.use_gnss else None
                 gnss_on = newest is not None and (frame.stamp_ns - newest.stamp_ns) * 1e-9 <= _GNSS_TIMEOUT_S
                 aid = self._aiding(self._prev.stamp_ns, frame.stamp_ns) if gnss_on else None
-                if gnss_on and self._gnss_dr is None:
+                if gnss_on and self._gnss_dr is None and cfg.baselines:
                     self._start_gnss_dead_reckoning(self._prev.stamp_ns)
                 noise, scale_std, gate = (self._gnss_noise, self._gnss_scale_std, self._gnss_nis_gate) if gnss_on \
                     else (self._filter_noise, cfg.pose_scale_std, cfg.nis_gate)
@@ -445,13 +452,13 @@ class Estimator:
                     with self._stats_lock:
                         self._stats.gnss_updates += int(fused.speed_accepted)
                         self._stats.gnss_gated += int(not fused.speed_accepted)
-                if gnss_on:
+                if cfg.baselines and gnss_on and self._vio_state is not None:  # camera + IMU beside the GNSS one
                     vio = fs.fuse_step(self._vio_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                        self._T_cb_np, phi, trans, self._measurement_cov(cov_vis, trans),
                                        self._filter_noise, self._ekf_config, cfg.ekf_backend, cfg.nis_gate)
                     self._vio_state = vio.next_state
                     T_vio, cov_vio = vio.T_ck_ck1, vio.cov_ck_ck1
-                else:
+                elif cfg.baselines:
                     self._vio_state = fused.next_state
                 if self._dr_state is not None:
                     dead = fs.fuse_step(self._dr_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
@@ -482,7 +489,7 @@ class Estimator:
                     flags.gnss_aided = True
             if self._state is not None and not flags.initialising:
                 self._state = fs.carry_without_imu(self._state, T_vis, dt_s, self._p0)
-                self._vio_state = self._state
+                self._vio_state = self._state if cfg.baselines else None
                 self._dr_state = None  # the IMU-only chain is broken
                 self._gnss_dr = None
             elif not flags.initialising:

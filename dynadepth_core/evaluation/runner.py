@@ -141,7 +141,9 @@ def _as_list(out: Any) -> list[Any]:
 def _make_estimator(options: EvalOptions, ctx: BagContext) -> Any:
     from dynadepth_core.estimator import Estimator, EstimatorConfig
 
-    values: dict[str, Any] = {"checkpoint": options.checkpoint, "device": options.device, "T_cb": ctx.T_cb}
+    # baselines: the IMU-only, camera + IMU and GNSS dead-reckoning rows are scored beside the fused one
+    values: dict[str, Any] = {"checkpoint": options.checkpoint, "device": options.device, "T_cb": ctx.T_cb,
+                              "baselines": True}
     if ctx.imu_frame:  # base_link axes for the optional wheeled-vehicle constraint (as ``dynadepth replay``)
         try:
             values["T_base_imu"] = ctx.tree.lookup(ctx.frames.base.lstrip("/"), ctx.imu_frame)

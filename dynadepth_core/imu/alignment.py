@@ -55,6 +55,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from dynadepth_core.imu.errors import ImuError
 from dynadepth_core.imu.types import ImuNoise
@@ -174,16 +175,61 @@ class _Problem:
         return A, r
 
 
+# Normal equations are solved after scaling every column to unit norm (Jacobi equilibration), which
+# removes the unit mismatch between velocity, gravity and scale columns; their condition number is
+# then the square of the scaled A's. Up to this bound (a relative accuracy of ~1e-16 * bound, i.e.
+# better than 1e-6) Cholesky of A^T A is used, above it (near rank deficiency: constant velocity)
+# the SVD. On the ~360 x 190 system of a 2 s window at 30 Hz this is ~0.7 ms against ~6-8 ms
+# for the SVD on the 2-core benchmark machine (docs/PERFORMANCE.md).
+_NORMAL_EQ_MAX_COND = 1e10
+
+
+def _cholesky_scaled(M: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Cholesky factor of the unit-diagonal scaling ``D M D`` and ``D``, or None when ``M`` is
+    singular or its scaled condition number exceeds ``_NORMAL_EQ_MAX_COND`` (checked cheaply on the
+    factor's diagonal, a lower bound of the condition's square root)."""
+    diag = np.diag(M)
+    if not (np.isfinite(diag).all() and (diag > 0).all()):
+        return None
+    d = 1.0 / np.sqrt(diag)
+    try:
+        L = np.linalg.cholesky((M * d[:, None]) * d[None, :])
+    except np.linalg.LinAlgError:
+        return None
+    ld = np.abs(np.diag(L))
+    if not ld.min() > 0 or (ld.max() / ld.min()) ** 2 > _NORMAL_EQ_MAX_COND:
+        return None
+    return L, d
+
+
+def _cho_solve(factor: tuple[np.ndarray, np.ndarray], B: np.ndarray) -> np.ndarray:
+    L, d = factor
+    rhs = B * (d[:, None] if B.ndim == 2 else d)
+    y = solve_triangular(L, rhs, lower=True, check_finite=False)
+    x = solve_triangular(L.T, y, lower=False, check_finite=False)
+    return x * (d[:, None] if B.ndim == 2 else d)
+
+
 def _solve(A: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Least-squares ``A x = -r`` (min-norm when rank deficient)."""
+    """Least-squares ``A x = -r``: normal equations when well conditioned, else the SVD (min-norm
+    when rank deficient)."""
+    factor = _cholesky_scaled(A.T @ A)
+    if factor is not None:
+        return _cho_solve(factor, -(A.T @ r))
     return np.linalg.lstsq(A, -r, rcond=None)[0]
 
 
-def _inverse_psd(M: np.ndarray) -> tuple[np.ndarray, float]:
-    """Inverse of a symmetric PSD matrix (huge in near-null directions) and its smallest eigenvalue."""
-    w, V = np.linalg.eigh(0.5 * (M + M.T))
+def _inverse_psd(M: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric PSD matrix: Cholesky when well conditioned, else the eigen-decomposition
+    with the near-null eigenvalues floored (so the inverse is huge, not infinite, in those directions)."""
+    M = 0.5 * (M + M.T)
+    factor = _cholesky_scaled(M)
+    if factor is not None:
+        inv = _cho_solve(factor, np.eye(M.shape[0]))
+        return 0.5 * (inv + inv.T)
+    w, V = np.linalg.eigh(M)
     floor = max(float(w.max()), 1e-300) * 1e-14
-    return (V / np.maximum(w, floor)) @ V.T, float(w.min())
+    return (V / np.maximum(w, floor)) @ V.T
 
 
 def align_visual_inertial(
@@ -334,7 +380,7 @@ def align_visual_inertial(
     if pose_cov is not None:
         factor = max(factor, 1.0)
     M = A.T @ A
-    cov, _ = _inverse_psd(M)
+    cov = _inverse_psd(M)
     cov = cov * factor
     v = u / lam
     cov_v = np.empty((n + 1, 3, 3))
@@ -353,7 +399,7 @@ def align_visual_inertial(
     # Excitation: information of [dtheta (2), dlam/lam] after eliminating the velocities.
     info = M / factor
     Muu, Mub, Mbb = info[:nu, :nu], info[:nu, nu:], info[nu:, nu:]
-    Muu_inv, _ = _inverse_psd(Muu)
+    Muu_inv = _inverse_psd(Muu)
     schur = Mbb - Mub.T @ Muu_inv @ Mub
     if not fix_lam:
         D = np.ones(schur.shape[0])

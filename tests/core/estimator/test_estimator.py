@@ -243,7 +243,8 @@ def test_default_alignment_initialisation_starts_the_filter_after_one_second() -
     the default is 2 s), then the filter starts from the visual-inertial alignment (fix_scale 1) -
     never from the v/g heads."""
     sim = simulate(n_frames=20, speed=2.0)
-    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0), model=StubModel(sim))
+    est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, baselines=True),
+                    model=StubModel(sim))
     res = feed_stream(est, sim)
     init = [r for r in res[1:] if r.flags.initialising]
     assert len(init) == 10 and all(r.flags.vision_only for r in init)  # 10 pairs at 10 Hz = 1 s

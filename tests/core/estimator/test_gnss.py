@@ -22,7 +22,7 @@ def test_gnss_speed_corrects_a_biased_pose_net_and_keeps_the_camera_imu_shadow()
     # a pose net 10 % long along the motion: the camera + IMU filter inherits the scale, GNSS fixes it
     model = StubModel(sim, meas_std=(1e-3, 2e-2))
     model.pose_bias = 0.1 * sim.T_ck_ck1[1][:3, 3]
-    cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0)
+    cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, baselines=True)
     res = feed_stream(Estimator(cfg, model=model), sim, gnss=_gnss_epochs(sim))
     filt = [r for r in res[12:] if not r.flags.initialising]
     assert filt and all(r.flags.gnss_aided for r in filt) and all(np.isfinite(r.T_ck_ck1_vio).all() for r in filt)
@@ -39,7 +39,7 @@ def test_gnss_speed_corrects_a_biased_pose_net_and_keeps_the_camera_imu_shadow()
 
 def test_without_gnss_messages_nothing_changes() -> None:
     sim = simulate(n_frames=16, speed=4.0)
-    cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0)
+    cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, baselines=True)
     res = feed_stream(Estimator(cfg, model=StubModel(sim)), sim, gnss=[])
     assert not any(r.flags.gnss_aided for r in res)
     assert all(not np.isfinite(r.T_ck_ck1_vio).any() for r in res)  # no shadow: T_ck_ck1 is camera + IMU
@@ -58,6 +58,25 @@ def test_bad_gnss_messages_are_counted_not_raised_and_an_outlier_is_gated() -> N
     assert stats.gnss_rejected == 3 and stats.gnss_gated == 1 and stats.gnss_updates > 10
     gated = [r for r in res if r.flags.gnss_gated]
     assert len(gated) == 1 and gated[0].stamp_ns == sim.frame_ns[21]
+
+
+def test_the_default_runs_only_the_published_filter_and_gives_the_same_output() -> None:
+    """baselines=False (the node's default) skips the shadow filters; the published motion is
+    bit-identical to a run with the baselines on."""
+    sim = simulate(n_frames=30, speed=8.0)
+    runs = []
+    for baselines in (False, True):
+        cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, baselines=baselines)
+        runs.append(feed_stream(Estimator(cfg, model=StubModel(sim)), sim, gnss=_gnss_epochs(sim)))
+    off, on = runs
+    assert any(r.flags.gnss_aided for r in off)
+    for a, b in zip(off, on, strict=True):
+        if not a.flags.initialising:  # (while initialising T_ck_ck1_vio is the gyro + pose-net motion: free)
+            assert not np.isfinite(a.T_ck_ck1_vio).any() and not np.isfinite(a.T_ck_ck1_dead_reckoning).any()
+            assert not np.isfinite(a.T_ck_ck1_gnss).any()
+        np.testing.assert_array_equal(a.T_ck_ck1, b.T_ck_ck1)
+        np.testing.assert_array_equal(a.cov_pose, b.cov_pose)
+    assert np.isfinite(on[-1].T_ck_ck1_vio).all() and np.isfinite(on[-1].T_ck_ck1_dead_reckoning).all()
 
 
 def test_gnss_helpers() -> None:
