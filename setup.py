@@ -17,6 +17,7 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/config", glob("config/*.rviz")),
         (f"share/{PACKAGE}/config/mappings", glob("config/mappings/*.yaml")),
+        (f"share/{PACKAGE}/config/estimator", glob("config/estimator/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
     install_requires=["setuptools"],

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from dynadepth_core.data.schema import DEFAULT_TOPICS
+from dynadepth_core.estimator.config import WHEELED_VEHICLE
 from dynadepth_ros.output_eval import GroundTruth, NodeOutputs, read_ground_truth, read_outputs, score
 from dynadepth_ros.pipeline import (
     NODE_OUTPUT_TOPICS,
@@ -182,7 +183,9 @@ def run_demo(args: argparse.Namespace) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     drive = out_dir / "drive"
     make_drive(drive, args.frames, args.width, args.height, args.seed)
-    params: dict[str, Any] = {"use_sim_time": True, **rig_parameters(drive)}
+    # the demo drive is a car: the wheeled-vehicle profile (config/estimator/wheeled_vehicle.yaml)
+    vehicle = {f"estimator.{k}": v for k, v in WHEELED_VEHICLE.items()}
+    params: dict[str, Any] = {"use_sim_time": True, **rig_parameters(drive), **vehicle}
     if args.checkpoint:
         params["checkpoint"] = args.checkpoint
     params_file = write_params_file(out_dir / "depth_node_params.yaml", params)

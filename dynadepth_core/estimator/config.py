@@ -31,6 +31,9 @@ PARALLEL_NETS = ("auto", "parallel", "serial")  # not on/off: YAML and ROS -p wo
 VG_INITS = ("alignment", "nets", "static")
 EKF_BACKENDS = ("numpy", "torch")
 RANDOM_CHECKPOINT = "random"
+# EstimatorConfig overrides for wheeled vehicles (mirrored by config/estimator/wheeled_vehicle.yaml, which
+# says why; a test keeps the two equal): the no-side-slip constraint, 0.1 m/s chosen on validation seed 50.
+WHEELED_VEHICLE: dict[str, float] = {"nonholonomic_std": 0.1}
 """``checkpoint`` value that builds a randomly initialised model (tests, benchmarks; no weights)."""
 
 

@@ -51,6 +51,7 @@ from dynadepth_core.estimator.odometry import (
 from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, EstimatorStats
 from dynadepth_core.estimator.vi_init import AlignmentWindow, InitOutcome, refine_with_speeds
 from dynadepth_core.geometry.so3_np import so3_exp as so3_exp_np
+from dynadepth_core.geometry.so3_np import so3_log as so3_log_np
 from dynadepth_core.geometry.so3_np import transform_inverse as transform_inverse_np
 from dynadepth_core.geometry.undistort import CameraCalibration
 
@@ -572,7 +573,13 @@ class Estimator:
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """While the filter initialises: the pose net's motion with its translation scaled to the distance
         the GNSS speed integrates to over [t0, t1] (camera clock), the along-track variance then the
-        GNSS's. None without GNSS epochs or below ``gnss_min_speed_m_s``."""
+        GNSS's. None without GNSS epochs or below ``gnss_min_speed_m_s``.
+
+        With the wheeled-vehicle constraint on (``nonholonomic_std``) the direction is the vehicle's
+        instead of the pose net's: base_link moves along its forward axis turned by half the
+        interval's (gyro) rotation, the chord of a constant-curvature arc, carried to the camera
+        through ``T_c_base``; the cross-track variance is the constraint's (``nonholonomic_std`` dt)^2.
+        A pose net that fails (degraded images) then does not steer the start-up frames."""
         cfg = self.config
         dist = gnss_distance(self._gnss.in_interval(t0_ns, t1_ns), self._gnss.at_or_before(t0_ns), t0_ns, t1_ns,
                              cfg.gnss_var_floor)
@@ -582,10 +589,23 @@ class Estimator:
         if dist is None or norm < 1e-6 or dist[0] < cfg.gnss_min_speed_m_s * dt:
             return None
         T = T_vis.copy()
+        cov = cov_vis.copy()
+        if cfg.nonholonomic_std:
+            T_base_c = transform_inverse_np(self._T_c_base)
+            R_b = T_base_c[:3, :3] @ T_vis[:3, :3] @ self._T_c_base[:3, :3]  # the base's rotation over [t0, t1]
+            T_b = np.eye(4)
+            T_b[:3, :3] = R_b
+            T_b[:3, 3] = dist[0] * (so3_exp_np(0.5 * so3_log_np(R_b)) @ np.array([1.0, 0.0, 0.0]))
+            T = self._T_c_base @ T_b @ T_base_c
+            u = T[:3, 3] / max(float(np.linalg.norm(T[:3, 3])), 1e-9)
+            perp = np.eye(3) - np.outer(u, u)
+            cov[3:, 3:] = (cfg.nonholonomic_std * dt) ** 2 * perp + dist[1] * np.outer(u, u)
+            cov[:3, 3:] = 0.0
+            cov[3:, :3] = 0.0
+            return T, cov
         T[:3, 3] = p * (dist[0] / norm)
         u = p / norm
         perp = np.eye(3) - np.outer(u, u)
-        cov = cov_vis.copy()
         cov[3:, 3:] = perp @ cov_vis[3:, 3:] @ perp + dist[1] * np.outer(u, u)
         cov[:3, 3:] = cov_vis[:3, 3:] @ perp
         cov[3:, :3] = cov[:3, 3:].T

@@ -46,8 +46,9 @@ class SimStream:
 
 
 def simulate(n_frames: int = 8, cam_hz: float = 10.0, imu_hz: float = 200.0, t0_ns: int = 1_000_000_000,
-             speed: float = 2.0) -> SimStream:
-    traj = SinusoidTrajectory(v_w0=np.array([speed, 0.0, 0.0]))
+             speed: float = 2.0, traj: SinusoidTrajectory | None = None) -> SimStream:
+    """A drive of ``traj`` (default: the car-like sinusoid at ``speed`` along world x)."""
+    traj = traj or SinusoidTrajectory(v_w0=np.array([speed, 0.0, 0.0]))
     frame_ns = t0_ns + np.round(np.arange(n_frames) * 1e9 / cam_hz).astype(np.int64)
     imu_ns = sample_stamps_ns(t0_ns - 200_000_000, int(frame_ns[-1]) + 200_000_000, imu_hz)
     samples = imu_from_trajectory(traj.state((imu_ns - t0_ns) * 1e-9), stamp_offset_ns=t0_ns)

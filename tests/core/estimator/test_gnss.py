@@ -7,6 +7,7 @@ import pytest
 
 from dynadepth_core.estimator import Estimator, EstimatorConfig
 from dynadepth_core.estimator.gnss import GnssBuffer, GnssSample, speed_and_variance, speeds_at, triad_rotation
+from dynadepth_core.imu import SinusoidTrajectory
 from tests.core.estimator.sim import T_CB, SimStream, StubModel, feed_stream, simulate
 
 
@@ -94,3 +95,37 @@ def test_gnss_helpers() -> None:
     R = triad_rotation(a1, a2, np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
     np.testing.assert_allclose(R @ np.array([0.0, 1.0, 0.0]), a1, atol=1e-12)
     np.testing.assert_allclose(R @ np.array([0.0, 0.0, 1.0]), a2, atol=1e-12)
+
+
+def test_wheeled_vehicle_start_takes_the_vehicle_direction_not_a_failing_pose_net() -> None:
+    """While the filter initialises with GNSS, the published translation is the GNSS distance along a
+    direction: the pose net's by default, the vehicle's forward chord with ``nonholonomic_std`` (a
+    pose net pointing 20 % sideways then does not steer the start-up frames)."""
+    # a vehicle driving along its own x axis (no side slip): straight, with a forward sway of speed
+    traj = SinusoidTrajectory(v_w0=np.array([8.0, 0.0, 0.0]), amp_p=np.array([0.5, 0.0, 0.0]),
+                              amp_r=np.zeros(3))
+    sim = simulate(n_frames=14, speed=8.0, traj=traj)
+    lateral = np.array([0.2 * np.linalg.norm(sim.T_ck_ck1[1][:3, 3]), 0.0, 0.0])  # camera x = right
+    errs = {}
+    for nh in (None, 0.1):
+        cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, nonholonomic_std=nh)
+        res = feed_stream(Estimator(cfg, model=StubModel(sim, pose_bias=lateral)), sim, gnss=_gnss_epochs(sim))
+        init = [(k, r) for k, r in enumerate(res) if r.flags.initialising and r.flags.gnss_aided]
+        assert len(init) >= 5
+        errs[nh] = max(float(np.linalg.norm(r.T_ck_ck1[:3, 3] - sim.T_ck_ck1[k][:3, 3])) for k, r in init)
+        assert all(np.isfinite(r.cov_ck_ck1).all() for _, r in init)
+    step = float(np.linalg.norm(sim.T_ck_ck1[1][:3, 3]))
+    assert errs[None] > 0.1 * step  # the pose net's sideways direction, scaled to the GNSS distance
+    assert errs[0.1] < 0.02 * step, errs
+
+
+def test_the_wheeled_vehicle_yaml_is_the_profile_in_code() -> None:
+    from pathlib import Path
+
+    import yaml
+
+    from dynadepth_core.estimator.config import WHEELED_VEHICLE
+
+    path = Path(__file__).resolve().parents[3] / "config" / "estimator" / "wheeled_vehicle.yaml"
+    assert yaml.safe_load(path.read_text()) == WHEELED_VEHICLE
+    EstimatorConfig(**WHEELED_VEHICLE)  # valid fields and values
