@@ -14,7 +14,7 @@ val:
     extra: [--motion, handheld]
 dynadepth_config: config/train_cpu_imu.yaml
 baseline_config: null
-max_steps: 600
+max_steps: 1200
 parallel: false
 render_workers: 1
 model_name: dynadepth_imu_handheld

@@ -45,9 +45,11 @@ method:                   # ablation switches (paper Table 3); all IMU terms off
   nhc_floor_mps: 0.05
   align_window: 40        # imu: intervals per alignment window (4 s at 10 Hz: scale needs seconds of excitation)
   align_stride: 10        # imu: intervals between window starts
-  align_start: 300        # imu: first alignment refresh [steps] (the pose net needs some vision-only training)
+  align_start: 400        # imu: first alignment refresh [steps] (the pose net needs some training first)
   align_refresh_every: 200  # imu: refresh period [steps]
   align_min_condition: 10.0  # imu: skip windows whose scale/gravity are worse than ~10 % / ~6 deg (1 sigma)
+  align_gyro_fallback: true  # imu: samples without an alignment prior get the gyro's rotation with the pose
+                          # net's translation as their IMU motion (teaches rotation from step 0; docs/TRAINING.md)
 
 ekf:                      # initial EKF variances per axis (original implementation's constants)
   var_vel: 1.0e-4         # [(m/s)^2] prior of v_ck for gnss_velocity: nets and oracle (vehicle: from the GNSS
@@ -70,7 +72,7 @@ run:
   seed: 0                 # initialisation, data order and augmentation
   precision: fp32         # fp32; bf16 (autocast) only pays on CPUs with AMX/AVX512-BF16 or CUDA (else 8-14x slower)
   channels_last: true     # NHWC convolutions (faster with bf16 on CPU)
-  num_threads: 1          # torch threads per process (0 = torch default); 2 cores are shared here
+  num_threads: 0          # torch threads per process (0 = torch default): the imu recipe trains one model alone
   compile_losses: true    # torch.compile the photometric error (~2.5x faster loss, ~45 s compile)
   log_every: 10           # CSV/TensorBoard row every N steps
   checkpoint_every: 100   # checkpoints/last.pt every N steps (atomic) and at the end

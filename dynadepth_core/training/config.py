@@ -80,6 +80,11 @@ class MethodConfig:
     source, else ``none``).
     imu_accel: False = the "constant velocity" ablation, the accelerometer's motion part removed from
     the IMU warp and the EKF (:mod:`dynadepth_core.imu.constant_velocity`; results table only).
+    align_gyro_fallback (``imu`` only): a sample no good alignment window covers (every sample before
+    the first refresh) gets the IMU warp of the gyro's rotation with the pose net's translation instead
+    of no IMU terms: the gyro is metric-free and exact over a frame, so the IMU and consistency terms
+    teach the pose net rotation from the first step (on handheld motion the rotation dominates the
+    image motion, and a pose net trained on vision alone had learned none of it in 600 steps).
     See :mod:`dynadepth_core.training.velocity`.
     """
 
@@ -98,6 +103,7 @@ class MethodConfig:
     align_min_condition: float = 10.0
     pose_trans_init: str = "none"
     imu_accel: bool = True
+    align_gyro_fallback: bool = False
 
 
 @dataclass

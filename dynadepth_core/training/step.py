@@ -69,7 +69,9 @@ class StepOptions:
     vehicle model's across-track noise.
     automask: monodepth2 auto-masking. ekf_dtype: dtype the filter runs in. error_fn: the
     photometric error (:func:`photometric_error` or a ``torch.compile`` of it). imu_accel: False =
-    the "constant velocity" ablation (:mod:`dynadepth_core.imu.constant_velocity`).
+    the "constant velocity" ablation (:mod:`dynadepth_core.imu.constant_velocity`). gyro_fallback:
+    samples whose velocity source has no value get the gyro's rotation with the pose net's
+    translation as their IMU motion (``method.align_gyro_fallback``) instead of dropping out.
     """
 
     weights: LossWeights = field(default_factory=LossWeights)
@@ -85,6 +87,7 @@ class StepOptions:
     ekf_dtype: torch.dtype = torch.float32
     error_fn: Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor] = photometric_error
     imu_accel: bool = True
+    gyro_fallback: bool = False
 
     @property
     def uses_imu(self) -> bool:
@@ -236,6 +239,12 @@ def imu_motions(opts: StepOptions, batch: Sample, out: NetOutputs, noise: ImuNoi
             gains_t.append(translation_gain(fused.cov_pose_prior.detach(), pose.cov.detach().to(dt)).float())
         else:
             result.append(camera_centric_motion(pre, T_cb, v, g).float())
+        if opts.gyro_fallback and prior.valid is not None:
+            # no v/g for these samples: the gyro's rotation R_cb dR R_bc with the pose net's translation
+            R_cb = T_cb[:, :3, :3]
+            R_c = R_cb @ pre.delta_R.to(R_cb) @ R_cb.transpose(-1, -2)
+            T_gyro = make_transform(R_c, pose.trans.float())
+            result[-1] = torch.where(prior.valid[:, None, None], result[-1], T_gyro)
     gain = torch.cat(gains).mean().detach() if gains else None
     gain_t = torch.cat(gains_t).detach() if gains_t else None
     p, n = priors
@@ -258,9 +267,11 @@ def compute_losses(
     T_vis = [pose_to_transform(out.pose_prev), transform_inverse(pose_to_transform(out.pose_next))]
     motions = imu_motions(opts, batch, out, noise) if opts.uses_imu else None
     T_imu = [motions.T_ckm1_ck, transform_inverse(motions.T_ck_ck1)] if motions is not None else []
-    # samples whose velocity source has no value (e.g. no GNSS epoch) drop out of the IMU terms
+    # samples whose velocity source has no value (e.g. no GNSS epoch) drop out of the IMU terms, unless
+    # the gyro fallback gave them an IMU motion (imu_motions)
     imu_ok = [
-        (ok if ok is not None else torch.ones(i_k.shape[0], dtype=torch.bool, device=i_k.device))
+        (ok if ok is not None and not opts.gyro_fallback
+         else torch.ones(i_k.shape[0], dtype=torch.bool, device=i_k.device))
         .to(i_k.dtype)[:, None, None, None]
         for ok in ((motions.valid_prev, motions.valid_next) if motions is not None else (None, None))
     ]

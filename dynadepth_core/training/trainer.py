@@ -92,6 +92,7 @@ def step_options(cfg: TrainConfig) -> StepOptions:
         gnss_velocity=m.gnss_velocity,
         nhc=NhcParams(m.nhc_frac, m.nhc_floor_mps),
         imu_accel=m.imu_accel,
+        gyro_fallback=m.velocity_source == "imu" and m.align_gyro_fallback,
         automask=lw.automask,
         ekf=EkfConfig(
             var_vel=cfg.ekf.var_vel,

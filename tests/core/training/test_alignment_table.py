@@ -97,3 +97,28 @@ def test_imu_mode_trains_real_steps_and_resumes_its_table(handheld_bag: Path, tm
     assert len(rows) == 3 and rows[0]["align_windows_good"] != ""
     ckpt = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=True)
     assert "alignment_table" in ckpt and ckpt["alignment_table"]["stats"]["windows"] >= 1
+
+
+def test_gyro_fallback_gives_samples_without_alignment_the_gyro_rotation(handheld_bag: Path, tmp_path: Path) -> None:
+    """method.align_gyro_fallback: before any good alignment window, the IMU motion of a sample is the
+    gyro's rotation (R_cb dR R_bc) with the pose net's translation, and the IMU terms train on it."""
+    from dynadepth_core.imu.types import ImuNoise
+    from dynadepth_core.training.step import TrainForward, imu_motions
+    from dynadepth_core.training.trainer import step_options
+
+    method = {"velocity_source": "imu", "align_start": 1000, "align_gyro_fallback": True}
+    cfg = config_from_dict(tiny_config_dict(method=method, optim={"max_steps": 2}))
+    trainer = Trainer(cfg, TrainRequest(bags=[str(handheld_bag)], out_dir=tmp_path, device="cpu", quiet=True))
+    assert trainer.align_table is not None
+    batch = trainer.align_table.augment(collate([trainer.train_set[i] for i in range(3)]))  # an empty table
+    with torch.no_grad():
+        out = TrainForward(trainer.model, False)(batch.images.float())
+        motions = imu_motions(step_options(cfg), batch, out, ImuNoise())
+    assert motions.valid_next is not None and not bool(motions.valid_next.any())  # no alignment yet
+    R_cb = batch.T_cb.float()[:, :3, :3]
+    R_gyro = R_cb @ batch.next.preintegration().delta_R.float() @ R_cb.transpose(-1, -2)
+    torch.testing.assert_close(motions.T_ck_ck1[:, :3, :3], R_gyro, atol=1e-5, rtol=0)
+    torch.testing.assert_close(motions.T_ck_ck1[:, :3, 3], out.pose_next.trans.float(), atol=1e-6, rtol=0)
+    trainer.run()
+    rows = read_metrics(tmp_path / "metrics.csv")
+    assert len(rows) == 2 and all(float(r["loss_imu"]) > 0 and float(r["loss_cons"]) > 0 for r in rows)
