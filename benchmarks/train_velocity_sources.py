@@ -42,7 +42,8 @@ from dynadepth_core.training.recipe import load_recipe, render, run_finished, ru
 
 REPO = Path(__file__).resolve().parents[1]
 
-IMU_KEYS = ("align_window", "align_stride", "align_start", "align_refresh_every", "align_min_condition")
+IMU_KEYS = ("align_window", "align_stride", "align_start", "align_refresh_every", "align_min_condition",
+            "align_gyro_fallback")
 VARIANTS: dict[str, dict[str, Any]] = {
     "oracle": {"velocity_source": "oracle", "pose_trans_init": "gnss"},
     "gnss": {"velocity_source": "gnss", "gnss_velocity": "vehicle", "pose_trans_init": "gnss"},

@@ -24,8 +24,10 @@ def test_each_row_changes_only_its_method_keys_and_the_budget(tmp_path: Path) ->
         raw = yaml.safe_load(path.read_text())
         for section in ("model", "loss", "ekf", "run"):
             assert raw[section] == base[section], (name, section)
-        if name == "imu":
-            assert cfg.method.velocity_source == "imu" and cfg.method.align_start == 300
+        if name == "imu":  # the imu config's alignment keys
+            imu = yaml.safe_load((REPO / "config" / "train_cpu_imu.yaml").read_text())["method"]
+            assert cfg.method.velocity_source == "imu" and cfg.method.align_start == imu["align_start"]
+            assert cfg.method.align_gyro_fallback == imu["align_gyro_fallback"]
         if name == "constant_velocity":
             assert not cfg.method.imu_accel and cfg.method.velocity_source == "gnss"
         if name == "oracle":
