@@ -85,6 +85,9 @@ class MethodConfig:
     of no IMU terms: the gyro is metric-free and exact over a frame, so the IMU and consistency terms
     teach the pose net rotation from the first step (on handheld motion the rotation dominates the
     image motion, and a pose net trained on vision alone had learned none of it in 600 steps).
+    gyro_rotation: every warp (``L_photo`` too) uses the gyro's rotation over the interval, the pose
+    net supplies only the translation (an experiment for handheld motion; its rotation head then
+    gets no gradient, and the runtime filter relies on the gyro for rotation anyway).
     See :mod:`dynadepth_core.training.velocity`.
     """
 
@@ -104,6 +107,7 @@ class MethodConfig:
     pose_trans_init: str = "none"
     imu_accel: bool = True
     align_gyro_fallback: bool = False
+    gyro_rotation: bool = False
 
 
 @dataclass

@@ -72,6 +72,8 @@ class StepOptions:
     the "constant velocity" ablation (:mod:`dynadepth_core.imu.constant_velocity`). gyro_fallback:
     samples whose velocity source has no value get the gyro's rotation with the pose net's
     translation as their IMU motion (``method.align_gyro_fallback``) instead of dropping out.
+    gyro_rotation: every warp takes the gyro's rotation, the pose net only the translation
+    (``method.gyro_rotation``, an experiment).
     """
 
     weights: LossWeights = field(default_factory=LossWeights)
@@ -88,6 +90,7 @@ class StepOptions:
     error_fn: Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor] = photometric_error
     imu_accel: bool = True
     gyro_fallback: bool = False
+    gyro_rotation: bool = False
 
     @property
     def uses_imu(self) -> bool:
@@ -264,7 +267,15 @@ def compute_losses(
     i_km1, i_k, i_k1 = images[:, 0], images[:, 1], images[:, 2]
     h, w = i_k.shape[-2:]
     w8 = opts.weights
-    T_vis = [pose_to_transform(out.pose_prev), transform_inverse(pose_to_transform(out.pose_next))]
+    if opts.gyro_rotation:  # the gyro's rotation, the pose net's translation (method.gyro_rotation)
+        R_cb = batch.T_cb.float()[:, :3, :3]
+        R_gyro = [R_cb @ batch.interval(w).preintegration().delta_R.to(R_cb) @ R_cb.transpose(-1, -2)
+                  for w in ("prev", "next")]
+        T_pair = [make_transform(R_gyro[0], out.pose_prev.trans.float()),
+                  make_transform(R_gyro[1], out.pose_next.trans.float())]
+    else:
+        T_pair = [pose_to_transform(out.pose_prev), pose_to_transform(out.pose_next)]
+    T_vis = [T_pair[0], transform_inverse(T_pair[1])]
     motions = imu_motions(opts, batch, out, noise) if opts.uses_imu else None
     T_imu = [motions.T_ckm1_ck, transform_inverse(motions.T_ck_ck1)] if motions is not None else []
     # samples whose velocity source has no value (e.g. no GNSS epoch) drop out of the IMU terms, unless

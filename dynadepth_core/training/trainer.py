@@ -93,6 +93,7 @@ def step_options(cfg: TrainConfig) -> StepOptions:
         nhc=NhcParams(m.nhc_frac, m.nhc_floor_mps),
         imu_accel=m.imu_accel,
         gyro_fallback=m.velocity_source == "imu" and m.align_gyro_fallback,
+        gyro_rotation=m.gyro_rotation,
         automask=lw.automask,
         ekf=EkfConfig(
             var_vel=cfg.ekf.var_vel,

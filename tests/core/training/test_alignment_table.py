@@ -122,3 +122,33 @@ def test_gyro_fallback_gives_samples_without_alignment_the_gyro_rotation(handhel
     trainer.run()
     rows = read_metrics(tmp_path / "metrics.csv")
     assert len(rows) == 2 and all(float(r["loss_imu"]) > 0 and float(r["loss_cons"]) > 0 for r in rows)
+
+
+def test_gyro_rotation_makes_the_losses_blind_to_the_pose_nets_rotation(handheld_bag: Path, tmp_path: Path) -> None:
+    """method.gyro_rotation: every warp takes the gyro's rotation, so changing the pose net's rotation
+    output changes no loss term (without it the visual term moves)."""
+    import dataclasses
+
+    from dynadepth_core.imu.types import ImuNoise
+    from dynadepth_core.training.step import TrainForward, compute_losses
+    from dynadepth_core.training.trainer import step_options
+
+    losses = {}
+    for gyro in (False, True):
+        method = {"velocity_source": "imu", "align_start": 1000, "align_gyro_fallback": True, "gyro_rotation": gyro}
+        cfg = config_from_dict(tiny_config_dict(method=method, optim={"max_steps": 1}))
+        trainer = Trainer(cfg, TrainRequest(bags=[str(handheld_bag)], out_dir=tmp_path / str(gyro), device="cpu",
+                                            quiet=True))
+        assert trainer.align_table is not None
+        batch = trainer.align_table.augment(collate([trainer.train_set[i] for i in range(3)]))
+        opts = step_options(cfg)
+        with torch.no_grad():
+            out = TrainForward(trainer.model, False)(batch.images.float())
+            turned = dataclasses.replace(
+                out, pose_prev=dataclasses.replace(out.pose_prev, phi=out.pose_prev.phi + 0.05),
+                pose_next=dataclasses.replace(out.pose_next, phi=out.pose_next.phi - 0.05))
+            losses[gyro] = [compute_losses(opts, trainer.model, batch, o, ImuNoise())[1] for o in (out, turned)]
+    plain, blind = losses[False], losses[True]
+    assert abs(plain[0]["loss_vis"] - plain[1]["loss_vis"]) > 1e-4
+    for key in ("loss_vis", "loss_imu", "loss_cons"):
+        assert blind[0][key] == pytest.approx(blind[1][key], abs=1e-7), key
