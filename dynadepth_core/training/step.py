@@ -269,8 +269,8 @@ def compute_losses(
     w8 = opts.weights
     if opts.gyro_rotation:  # the gyro's rotation, the pose net's translation (method.gyro_rotation)
         R_cb = batch.T_cb.float()[:, :3, :3]
-        R_gyro = [R_cb @ batch.interval(w).preintegration().delta_R.to(R_cb) @ R_cb.transpose(-1, -2)
-                  for w in ("prev", "next")]
+        R_gyro = [R_cb @ batch.interval(which).preintegration().delta_R.to(R_cb) @ R_cb.transpose(-1, -2)
+                  for which in ("prev", "next")]
         T_pair = [make_transform(R_gyro[0], out.pose_prev.trans.float()),
                   make_transform(R_gyro[1], out.pose_next.trans.float())]
     else:
