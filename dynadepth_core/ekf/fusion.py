@@ -33,6 +33,7 @@ from dynadepth_core.ekf.errors import EkfError
 from dynadepth_core.ekf.ops import NUMPY, TORCH, Array, Ops
 from dynadepth_core.ekf.propagation import NominalState, propagate
 from dynadepth_core.ekf.update import (
+    UpdateResult,
     measurement_jacobian,
     measurement_model,
     nonholonomic_model,
@@ -235,12 +236,10 @@ def _filter_core(
     else:
         innovation = ops.cat((mphi - phi_prior, mp - p_prior), -1)
         upd = update(P_prior, H_prior, innovation, 0.5 * (mcov + ops.swap(mcov)), jitter, ops)
-        dx, P_post, nis, gain = upd.dx, upd.P, upd.nis, upd.gain_norm
+        # chi^2 gate (6 dof): an innovation this unlikely under S is an outlier; keep the prior.
+        dx, P_post, accepted = _gate(upd, P_prior, gate_nis, ops)
+        nis, gain = upd.nis, upd.gain_norm
         if gate_nis is not None:
-            # chi^2 gate (6 dof): an innovation this unlikely under S is an outlier; keep the prior.
-            accepted = nis <= gate_nis
-            dx = ops.where(accepted[:, None], dx, 0.0 * dx)
-            P_post = ops.where(accepted[:, None, None], P_post, P_prior)
             gain = ops.where(accepted, gain, 0.0 * gain)
         post = _inject(nominal, dx, ops)
     speed_innov = speed_nis = speed_acc = None
@@ -284,6 +283,15 @@ def _take_sample(x: Array, index: Array) -> Array:
     return x[torch.arange(x.shape[0], device=x.device), index.to(device=x.device, dtype=torch.long)]
 
 
+def _gate(upd: UpdateResult, P: Array, gate: float | None, ops: Ops) -> tuple[Array, Array, Array]:
+    """An update kept only where its NIS passes the chi^2 ``gate`` (None: everywhere, untouched):
+    the correction ``dx``, the covariance (the prior ``P`` where rejected) and ``accepted`` (B,)."""
+    if gate is None:
+        return upd.dx, upd.P, ops.full(upd.nis.shape, 1.0, upd.nis) > 0.5
+    accepted = upd.nis <= gate
+    return ops.where(accepted[:, None], upd.dx, 0.0 * upd.dx), ops.where(accepted[:, None, None], upd.P, P), accepted
+
+
 def _apply_aiding(
     nominal: NominalState, post: NominalState, P: Array, aid: VelocityAiding, jitter: float, ops: Ops
 ) -> tuple[NominalState, Array, Array | None, Array | None, Array | None]:
@@ -296,21 +304,14 @@ def _apply_aiding(
         h, H = speed_model(post.v_ck, dv_after, aid.speed_tau_s, ops)
         innovation = aid.speed[:, None] - h
         upd = update(P, H, innovation, aid.speed_var[:, None, None], jitter, ops)
-        accepted = ops.full(upd.nis.shape, 1.0, upd.nis) > 0.5
-        if aid.speed_gate is not None:
-            accepted = upd.nis <= aid.speed_gate
-        dx = ops.where(accepted[:, None], upd.dx, 0.0 * upd.dx)
-        P = ops.where(accepted[:, None, None], upd.P, P)
+        dx, P, accepted = _gate(upd, P, aid.speed_gate, ops)
         post = _inject(post, dx, ops)
         innov_out, nis_out, acc_out = innovation[:, 0], upd.nis, accepted
         if aid.vertical_speed is not None and aid.vertical_var is not None:
             hv, Hv = vertical_speed_model(post.v_ck, dv_after, aid.speed_tau_s, post.g_ck, ops)
             upd_v = update(P, Hv, aid.vertical_speed[:, None] - hv, aid.vertical_var[:, None, None], jitter, ops)
-            ok = ops.full(upd_v.nis.shape, 1.0, upd_v.nis) > 0.5
-            if aid.speed_gate is not None:
-                ok = upd_v.nis <= aid.speed_gate
-            P = ops.where(ok[:, None, None], upd_v.P, P)
-            post = _inject(post, ops.where(ok[:, None], upd_v.dx, 0.0 * upd_v.dx), ops)
+            dx_v, P, _ = _gate(upd_v, P, aid.speed_gate, ops)
+            post = _inject(post, dx_v, ops)
     if aid.R_base_b is not None:
         h2, H2 = nonholonomic_model(post.R_ck_bt, post.v_ck, aid.R_base_b, ops)
         R2 = ops.eye(2, h2) * aid.nonholonomic_var + 0.0 * H2[:, :, :2]

@@ -94,6 +94,9 @@ class Estimator:
         self._T_cb_np = cfg.T_cb.copy()
         # Odometry is of base_link: motion of the IMU moved to base_link with T_c_base = T_cb T_imu_base.
         self._T_c_base = self._T_cb_np @ transform_inverse_np(cfg.T_base_imu)
+        self._T_base_c = transform_inverse_np(self._T_c_base)
+        # per-axis calibration of the pose net's covariance (pose_var_scale) as factors on its std
+        self._pose_std_scale = np.sqrt(np.asarray(cfg.pose_var_scale, dtype=np.float64))
         self._T_cb_t = torch.from_numpy(self._T_cb_np.copy())
         self._blas = ThreadpoolController()
         self._ekf_config = EkfConfig()
@@ -591,12 +594,11 @@ class Estimator:
         T = T_vis.copy()
         cov = cov_vis.copy()
         if cfg.nonholonomic_std:
-            T_base_c = transform_inverse_np(self._T_c_base)
-            R_b = T_base_c[:3, :3] @ T_vis[:3, :3] @ self._T_c_base[:3, :3]  # the base's rotation over [t0, t1]
+            R_b = self._T_base_c[:3, :3] @ T_vis[:3, :3] @ self._T_c_base[:3, :3]  # the base's rotation over [t0, t1]
             T_b = np.eye(4)
             T_b[:3, :3] = R_b
             T_b[:3, 3] = dist[0] * (so3_exp_np(0.5 * so3_log_np(R_b)) @ np.array([1.0, 0.0, 0.0]))
-            T = self._T_c_base @ T_b @ T_base_c
+            T = self._T_c_base @ T_b @ self._T_base_c
             u = T[:3, 3] / max(float(np.linalg.norm(T[:3, 3])), 1e-9)
             perp = np.eye(3) - np.outer(u, u)
             cov[3:, 3:] = (cfg.nonholonomic_std * dt) ** 2 * perp + dist[1] * np.outer(u, u)
@@ -655,7 +657,7 @@ class Estimator:
         ``pose_scale_std^2 p p^T`` on the translation, a consider term for its slowly varying scale
         error (docs/EKF.md)."""
         s = self.config.pose_scale_std if scale_std is None else scale_std
-        d = np.sqrt(np.asarray(self.config.pose_var_scale, dtype=np.float64))
+        d = self._pose_std_scale
         out = np.array(cov_vis, dtype=np.float64, copy=True) * np.outer(d, d)  # per-axis calibration
         if s > 0:
             out[3:, 3:] += (s * s) * np.outer(trans, trans)

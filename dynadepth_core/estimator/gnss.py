@@ -48,6 +48,14 @@ def speed_and_variance(sample: GnssSample, var_floor: float) -> tuple[float, flo
     return speed, max(float(u * u @ var), var_floor)
 
 
+def _integrate(t_ns: np.ndarray, y: np.ndarray, t0_ns: int, t1_ns: int) -> np.ndarray:
+    """``int_t0^t1 y dt`` [y * s] of samples ``y (N, D)`` at stamps ``t_ns (N,)``: linear between them,
+    held constant beyond the outermost, trapezoid rule on the stamps inside [t0, t1]."""
+    grid = np.concatenate([[float(t0_ns)], t_ns[(t_ns > t0_ns) & (t_ns < t1_ns)], [float(t1_ns)]])
+    yg = np.stack([np.interp(grid, t_ns, y[:, j]) for j in range(y.shape[1])], axis=1)
+    return (0.5 * (yg[:-1] + yg[1:]) * (np.diff(grid) * 1e-9)[:, None]).sum(0)
+
+
 def gnss_distance(
     samples: list[GnssSample], before: GnssSample | None, t0_ns: int, t1_ns: int, var_floor: float
 ) -> tuple[float, float] | None:
@@ -59,11 +67,8 @@ def gnss_distance(
         return None
     t = np.array([s.stamp_ns for s in pts], dtype=np.float64)
     sv = np.array([speed_and_variance(s, var_floor) for s in pts])
-    grid = np.concatenate([[float(t0_ns)], t[(t > t0_ns) & (t < t1_ns)], [float(t1_ns)]])
-    sg = np.interp(grid, t, sv[:, 0])
-    dts = np.diff(grid) * 1e-9
     dt = float((t1_ns - t0_ns) * 1e-9)
-    return float((0.5 * (sg[:-1] + sg[1:]) * dts).sum()), float(sv[:, 1].mean()) * dt * dt
+    return float(_integrate(t, sv[:, :1], t0_ns, t1_ns)[0]), float(sv[:, 1].mean()) * dt * dt
 
 
 def speeds_at(
@@ -164,10 +169,7 @@ def gnss_displacement(samples: list[GnssSample], t0_ns: int, t1_ns: int) -> np.n
     if not samples:
         return None
     t = np.array([s.stamp_ns for s in samples], dtype=np.float64)
-    v = np.array([s.v_enu for s in samples])
-    grid = np.concatenate([[float(t0_ns)], t[(t > t0_ns) & (t < t1_ns)], [float(t1_ns)]])
-    vg = np.stack([np.interp(grid, t, v[:, j]) for j in range(3)], axis=1)
-    return (0.5 * (vg[:-1] + vg[1:]) * (np.diff(grid) * 1e-9)[:, None]).sum(0)
+    return _integrate(t, np.array([s.v_enu for s in samples]), t0_ns, t1_ns)
 
 
 class GnssDeadReckoning:
@@ -214,14 +216,9 @@ class GnssDeadReckoning:
         over [t0, t1] (camera clock); ``samples`` the epochs inside, ``before`` the newest one at or
         before t0. None without any epoch to integrate."""
         pts = ([before] if before is not None else []) + list(samples)
-        if not pts:
+        dp_enu = gnss_displacement(pts, t0_ns, t1_ns)
+        if dp_enu is None:
             return None
-        t = np.array([s.stamp_ns for s in pts], dtype=np.float64)
-        v = np.array([s.v_enu for s in pts])
-        grid = np.concatenate([[float(t0_ns)], t[(t > t0_ns) & (t < t1_ns)], [float(t1_ns)]])
-        vg = np.stack([np.interp(grid, t, v[:, j]) for j in range(3)], axis=1)  # held beyond the ends
-        dts = np.diff(grid) * 1e-9
-        dp_enu = (0.5 * (vg[:-1] + vg[1:]) * dts[:, None]).sum(0)
         dt = float((t1_ns - t0_ns) * 1e-9)
         var = np.nanmean(np.array([s.var for s in pts]), axis=0)
         var = np.where(np.isfinite(var), var, 0.01)
