@@ -47,10 +47,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--motion",
-        choices=("vehicle", "handheld"),
+        choices=("vehicle", "handheld", "drone"),
         default="vehicle",
-        help="ego motion: vehicle (the world's drive, default) or handheld (EuRoC-like 6-DoF walk: "
-        "1-1.5 m/s, rotations up to ~1 rad/s about every axis, accelerations of several m/s^2); any --world",
+        help="ego motion: vehicle (the world's drive, default), handheld (6-DoF walk: 1-1.5 m/s, gait sways "
+        "of 2-4 cm, rotations up to ~1 rad/s about every axis) or drone (EuRoC MAV-like: the same path with "
+        "0.4-1.0 m lateral and 0.2-0.5 m vertical weaves at 0.1-0.35 Hz, 1.5-3 m high); any --world",
     )
     parser.add_argument("--kitti-raw", type=Path, default=None, help="also write the drive in KITTI raw layout here")
     parser.add_argument(

@@ -724,23 +724,24 @@ def _clutter(
 
 def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
     """Set up a :class:`~.drive.SyntheticDrive` for ``cfg.world`` in {randomized, heldout} or
-    ``cfg.motion == "handheld"``: settings, route (or walk), city, intrinsics, camera mount
+    ``cfg.motion`` in {handheld, drone}: settings, route (or walk), city, intrinsics, camera mount
     (replacing the rig's ``p_bc_m`` and mount angles), renderer, camera model and degradation."""
     from dataclasses import replace
 
     from dynadepth_core.data.synthetic.degrade import Degrader
-    from dynadepth_core.data.synthetic.handheld import HANDHELD_P_BC_M, HandheldTrajectory
+    from dynadepth_core.data.synthetic.handheld import HANDHELD_P_BC_M, PROFILES, HandheldTrajectory
     from dynadepth_core.data.synthetic.renderer import Renderer
     from dynadepth_core.data.synthetic.sensor import SensorModel
     from dynadepth_core.data.synthetic.world import ego_lane, generate_scene, style_for_seed
 
-    handheld = cfg.motion == "handheld"
+    profile = PROFILES.get(cfg.motion)  # a walk with a handheld camera or a drone's flight; None: the car
     drive.degrader = Degrader(cfg.degrade, cfg.seed, cfg.width, cfg.height)
-    if cfg.world == "default":  # the four-style street, walked with a handheld camera
+    if cfg.world == "default":  # the four-style street, walked with a handheld camera (or flown along)
+        assert profile is not None
         lane_y, _ = ego_lane(style_for_seed(cfg.seed, cfg.style_index))
-        h_cam = float(np.random.default_rng([cfg.seed, 7006]).uniform(1.3, 1.8))
+        h_cam = float(np.random.default_rng([cfg.seed, 7006]).uniform(*profile.height_m))
         walk = RouteTrajectory(cfg.seed, traj_duration_s, lane_y, walk=True, with_turns=False, height_m=h_cam - 0.03)
-        drive.trajectory = HandheldTrajectory(walk, cfg.seed, traj_duration_s)
+        drive.trajectory = HandheldTrajectory(walk, cfg.seed, traj_duration_s, profile)
         drive.scene = generate_scene(
             cfg.seed,
             drive.trajectory.x_range(traj_duration_s),
@@ -757,8 +758,9 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
     cam = params.camera
     lane_half = (params.layout.road_half_m - PARKING_LANE_M) / 2.0
     drive.world_params = params
-    if handheld:
-        h_cam = 1.2 + 0.5 * (cam.height_m - 1.0)  # 1.0-2.2 m -> 1.2-1.8 m for a hand-held camera
+    if profile is not None:
+        offset, slope = profile.mount_height_map  # the world's 1.0-2.2 m mount height -> the camera's
+        h_cam = offset + slope * (cam.height_m - 1.0)
         route = RouteTrajectory(cfg.seed, traj_duration_s, -lane_half, walk=True, height_m=h_cam - 0.03)
         p_bc = HANDHELD_P_BC_M
     else:
@@ -766,7 +768,7 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
         p = cfg.rig.p_bc_m
         p_bc = (p[0], p[1], cam.height_m - IMU_HEIGHT_M)
     drive.scene = generate_city(params, route)
-    body: Any = HandheldTrajectory(route, cfg.seed, traj_duration_s) if handheld else route
+    body: Any = route if profile is None else HandheldTrajectory(route, cfg.seed, traj_duration_s, profile)
     g, az = np.deg2rad(params.layout.grade_deg), params.layout.grade_azimuth_rad
     axis = np.array([-np.sin(az), np.cos(az), 0.0])  # rotating about it lifts the azimuth direction
     K_ax = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])

@@ -61,7 +61,7 @@ class DriveConfig:
     start_ns: int = DEFAULT_START_NS
     rig: SyntheticRig = field(default_factory=load_rig)
     world: str = "default"  # default | randomized | heldout (randomize.py, docs/SYNTHETIC.md)
-    motion: str = "vehicle"  # vehicle (the world's drive) | handheld (EuRoC-like 6-DoF)
+    motion: str = "vehicle"  # vehicle (the world's drive) | handheld (a 6-DoF walk) | drone (EuRoC MAV-like)
     gnss: GnssModel | None = field(default_factory=GnssModel)  # None: no /gnss/velocity topic
 
     def validate(self) -> None:

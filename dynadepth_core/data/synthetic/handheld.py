@@ -18,9 +18,19 @@ per seed from ``numpy.random.default_rng([seed, 7005])``:
 Attitude ``R_wb = Rz(heading + yaw(t)) Ry(pitch(t)) Rx(roll(t))``; every derivative is closed form, so
 :meth:`HandheldTrajectory.state` is exact and the simulated IMU is consistent with the rendered
 poses. The IMU is 3 cm below the camera (:data:`HANDHELD_P_BC_M`), as on a phone or a small rig.
+
+``--motion drone`` (:data:`DRONE`) is the same model with a multicopter's excursions instead of a
+gait (EuRoC MAV-like): the base path at 1.0-1.5 m/s, then per seed from ``default_rng([seed, 7007])``
+a lateral weave of 0.4-1.0 m at 0.15-0.35 Hz, a vertical one of 0.2-0.5 m at 0.1-0.3 Hz, a surge of
+0.2-0.5 m at 0.1-0.25 Hz and a 0.2-0.5 m height change at 0.03-0.08 Hz (accelerations up to ~5 m/s^2
+across the path), body rates 0.3-0.6 rad/s peak, excursions capped at 0.5 / 0.1 / 0.15 rad, flying
+1.5-3 m high. A weave of tens of centimetres gives the pose net parallax it can see (the gait's 2-4 cm
+sway at 5-20 m is ~1 px at 320 px), so the visual-inertial scale is observable from images.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -40,29 +50,97 @@ ANGLE_CAPS_RAD = (0.6, 0.15, 0.2)
 """Largest excursion of yaw, pitch and roll from the walking direction / level [rad]."""
 
 
-class HandheldTrajectory:
-    """A walk with 6-DoF hand motion on top of ``base`` (a walking :class:`RouteTrajectory`)."""
 
-    def __init__(self, base: RouteTrajectory, seed: int, duration_s: float) -> None:
-        rng = np.random.default_rng([seed, 7005])
+
+@dataclass(frozen=True)
+class ExcursionProfile:
+    """Ranges of the translational excursions and rotations of :class:`HandheldTrajectory`.
+
+    Amplitudes [m] and frequencies [Hz] as (low, high) ranges drawn per seed; ``gait`` ties bob and
+    surge to one step frequency (``gait_hz``) and the sway to half of it (a walk); otherwise each has its
+    own range (a drone's weave). ``rate_range``/``angle_caps_rad`` bound the rotations (yaw, pitch, roll).
+    """
+
+    name: str
+    rng_stream: int
+    gait: bool
+    gait_hz: tuple[float, float]
+    bob_m: tuple[float, float]
+    bob_hz: tuple[float, float]
+    height_var_m: tuple[float, float]
+    height_var_hz: tuple[float, float]
+    surge_m: tuple[float, float]
+    surge_hz: tuple[float, float]
+    sway_m: tuple[float, float]
+    sway_hz: tuple[float, float]
+    rate_range: tuple[float, float]
+    angle_caps_rad: tuple[float, float, float]
+    height_m: tuple[float, float]
+    """Camera height range in the default world [m]."""
+    mount_height_map: tuple[float, float]
+    """(offset, slope): camera height ``offset + slope (h - 1)`` from a randomized world's mount height h
+    (1.0-2.2 m) [m]."""
+
+
+HANDHELD = ExcursionProfile(
+    name="handheld", rng_stream=7005, gait=True, gait_hz=(1.6, 2.1),
+    bob_m=(0.02, 0.04), bob_hz=(0.0, 0.0), height_var_m=(0.1, 0.3), height_var_hz=(0.03, 0.1),
+    surge_m=(0.01, 0.025), surge_hz=(0.0, 0.0), sway_m=(0.02, 0.04), sway_hz=(0.0, 0.0),
+    rate_range=RATE_RANGE, angle_caps_rad=ANGLE_CAPS_RAD, height_m=(1.3, 1.8), mount_height_map=(1.2, 0.5),
+)
+"""A person walking with a phone or a small rig (the ``*_hz`` of bob, surge and sway follow the gait)."""
+DRONE = ExcursionProfile(
+    name="drone", rng_stream=7007, gait=False, gait_hz=(0.0, 0.0),
+    bob_m=(0.2, 0.5), bob_hz=(0.1, 0.3), height_var_m=(0.2, 0.5), height_var_hz=(0.03, 0.08),
+    surge_m=(0.2, 0.5), surge_hz=(0.1, 0.25), sway_m=(0.4, 1.0), sway_hz=(0.15, 0.35),
+    rate_range=(0.3, 0.6), angle_caps_rad=(0.5, 0.1, 0.15), height_m=(1.5, 3.0), mount_height_map=(1.5, 1.25),
+)
+"""A multicopter weaving along the path (EuRoC MAV-like excursions)."""
+PROFILES = {p.name: p for p in (HANDHELD, DRONE)}
+
+
+def _excursion(
+    rng: np.random.Generator, amp: tuple[float, float], freq: float | tuple[float, float], phase: float
+) -> Sinusoids:
+    """One sinusoid: amplitude drawn from ``amp`` [m], then (for a range) the frequency from ``freq`` [Hz];
+    a float ``freq`` is an angular frequency already drawn [rad/s]."""
+    a = float(rng.uniform(*amp))
+    w = float(freq) if isinstance(freq, float) else 2 * np.pi * float(rng.uniform(*freq))
+    return Sinusoids(np.array([a]), np.array([w]), np.array([phase]))
+
+
+class HandheldTrajectory:
+    """A walk (or a drone's flight) with 6-DoF motion on top of ``base`` (a walking :class:`RouteTrajectory`).
+
+    ``profile``: :data:`HANDHELD` (default, gait and hand motion) or :data:`DRONE` (a weave of tens of
+    centimetres). The handheld profile's draws are those of the first version (same drives per seed).
+    """
+
+    def __init__(
+        self, base: RouteTrajectory, seed: int, duration_s: float, profile: ExcursionProfile = HANDHELD
+    ) -> None:
+        rng = np.random.default_rng([seed, profile.rng_stream])
         self.base = base
         self.turns = base.turns
-        step_w = 2 * np.pi * float(rng.uniform(1.6, 2.1))
+        self.profile = profile
+        # a gait ties bob and surge to the step frequency and the sway to half of it
+        step_w = 2 * np.pi * float(rng.uniform(*profile.gait_hz)) if profile.gait else 0.0
         ph = rng.uniform(0, 2 * np.pi, 4)
-        self.bob = Sinusoids(np.array([rng.uniform(0.02, 0.04)]), np.array([step_w]), ph[:1])
-        self.height_var = Sinusoids(
-            np.array([rng.uniform(0.1, 0.3)]), np.array([2 * np.pi * rng.uniform(0.03, 0.1)]), ph[1:2]
+        freqs: tuple[float | tuple[float, float], ...] = (
+            (step_w, step_w, step_w / 2) if profile.gait else (profile.bob_hz, profile.surge_hz, profile.sway_hz)
         )
-        self.surge = Sinusoids(np.array([rng.uniform(0.01, 0.025)]), np.array([step_w]), ph[2:3])
-        self.sway = Sinusoids(np.array([rng.uniform(0.02, 0.04)]), np.array([step_w / 2]), ph[3:4])
+        self.bob = _excursion(rng, profile.bob_m, freqs[0], ph[0])
+        self.height_var = _excursion(rng, profile.height_var_m, profile.height_var_hz, ph[1])
+        self.surge = _excursion(rng, profile.surge_m, freqs[1], ph[2])
+        self.sway = _excursion(rng, profile.sway_m, freqs[2], ph[3])
         t = np.linspace(0.0, duration_s, max(400, int(duration_s * 400)))
         axes = []
-        for (amp_lo, amp_hi), (p_lo, p_hi), cap in zip(AMP_RANGES_RAD, PERIODS_S, ANGLE_CAPS_RAD, strict=True):
+        for (amp_lo, amp_hi), (p_lo, p_hi), cap in zip(AMP_RANGES_RAD, PERIODS_S, profile.angle_caps_rad, strict=True):
             amp = np.concatenate((rng.uniform(amp_lo, amp_hi, 2), rng.uniform(0.003, 0.01, 1)))
             freq = 2 * np.pi / np.concatenate((rng.uniform(p_lo, p_hi, 2), 1.0 / rng.uniform(3.0, 6.0, 1)))
             s = Sinusoids(amp, freq, rng.uniform(0, 2 * np.pi, 3))
             peak = float(np.abs(s.d(t, 1)).max())
-            amp = amp * (float(rng.uniform(*RATE_RANGE)) / peak)
+            amp = amp * (float(rng.uniform(*profile.rate_range)) / peak)
             amp = amp * min(1.0, cap / float(amp.sum()))  # bounded angles (may lower the peak rate)
             axes.append(Sinusoids(amp, freq, s.phase))
         self.yaw, self.pitch, self.roll = axes

@@ -40,7 +40,7 @@ import numpy as np
 from dynadepth_core.data.synthetic.errors import SynthError
 
 WORLDS = ("default", "randomized", "heldout")
-MOTIONS = ("vehicle", "handheld")
+MOTIONS = ("vehicle", "handheld", "drone")
 _FAMILY_ID = {"randomized": 1, "heldout": 2}
 
 FX_OVER_W_RANDOMIZED = ((0.55, 0.64), (0.70, 1.00))

@@ -1,4 +1,4 @@
-"""`synth --motion handheld`: EuRoC-like 6-DoF excitation in the documented ranges, exact
+"""`synth --motion handheld` and `--motion drone`: 6-DoF excitation in the documented ranges, exact
 kinematics and an IMU consistent with the rendered poses, in every world."""
 
 from __future__ import annotations
@@ -12,6 +12,10 @@ from tests.core.data.synthetic.conftest import (
     camera_pose,
     small_drive,
 )
+
+# bob, sway and surge amplitudes [m] and the height change's frequency [rad/s] of seed 3 (randomized world),
+# as drawn by the handheld motion before the drone profile existed
+HANDHELD_SEED3 = [0.030698364649689593, 0.03491491534779273, 0.01079500311752725, 0.5701971718248703]
 
 
 def test_handheld_excitation_is_in_the_documented_ranges() -> None:
@@ -30,15 +34,48 @@ def test_handheld_excitation_is_in_the_documented_ranges() -> None:
         assert cam_z.max() - cam_z.min() > 0.1  # the camera height varies
 
 
-def test_handheld_derivatives_are_exact() -> None:
-    drive = small_drive(frames=100, seed=5, world="randomized", motion="handheld")
+def test_drone_weaves_tens_of_centimetres_across_and_up_with_bounded_rates() -> None:
+    for seed in range(6):
+        world = ("default", "randomized", "heldout")[seed % 3]
+        drive = small_drive(frames=150, seed=seed, world=world, motion="drone", width=16, height=8)
+        t = np.linspace(0.0, 14.9, 3000)
+        st = drive.trajectory.state(t)
+        base = drive.trajectory
+        while not hasattr(base, "sway"):  # the randomized worlds wrap it in a GradedTrajectory
+            base = base.route
+        lateral = base.sway.d(t, 0)
+        assert 0.35 < np.abs(lateral).max() <= 1.0, (seed, np.abs(lateral).max())
+        vertical = base.bob.d(t, 0) + base.height_var.d(t, 0)
+        assert 0.15 < np.ptp(vertical) / 2 <= 1.0, (seed, np.ptp(vertical))
+        assert np.abs(st.omega_b).max() <= 1.2, (seed, np.abs(st.omega_b).max(0))
+        acc = np.linalg.norm(st.a_w, axis=1)
+        assert 0.5 < acc.max() < 6.0, (seed, acc.max())
+        cam_z = np.stack([camera_pose(drive, float(x))[2, 3] for x in t[::100]])
+        assert cam_z.min() > 0.9 and cam_z.max() < 4.0, (seed, cam_z.min(), cam_z.max())
+
+
+def test_the_handheld_profile_draws_what_it_drew_before_the_drone_profile() -> None:
+    # same drives per seed: the numbers of the first handheld implementation (seed 3, randomized world)
+    drive = small_drive(frames=20, seed=3, world="randomized", motion="handheld", width=16, height=8)
+    base = drive.trajectory.route
+    assert base.profile.name == "handheld"
+    np.testing.assert_allclose(
+        [base.bob.amp[0], base.sway.amp[0], base.surge.amp[0], base.height_var.freq[0]], HANDHELD_SEED3, rtol=1e-12
+    )
+
+
+@pytest.mark.parametrize("motion", ["handheld", "drone"])
+def test_handheld_derivatives_are_exact(motion: str) -> None:
+    drive = small_drive(frames=100, seed=5, world="randomized", motion=motion)
     t = np.linspace(0.0, 9.9, 9901)
     assert_derivatives_exact(drive.trajectory.state(t), t[1] - t[0], atol_v=5e-5, atol_a=1e-3, atol_omega=5e-4)
 
 
-@pytest.mark.parametrize("world", ["default", "randomized"])
-def test_handheld_imu_reproduces_gt_relative_pose(world: str) -> None:
-    drive = small_drive(frames=6, seed=1, world=world, motion="handheld", imu_rate_hz=400.0)
+@pytest.mark.parametrize(
+    ("world", "motion"), [("default", "handheld"), ("randomized", "handheld"), ("randomized", "drone")]
+)
+def test_handheld_imu_reproduces_gt_relative_pose(world: str, motion: str) -> None:
+    drive = small_drive(frames=6, seed=1, world=world, motion=motion, imu_rate_hz=400.0)
     assert_imu_reproduces_gt_relative_pose(drive, max_err_m=2e-3)
     fr = next(iter(drive.frames()))
     assert np.isfinite(fr.depth).mean() > 0.3 and fr.rgb.std() > 5

@@ -1,0 +1,20 @@
+# Recipe of the IMU-only model (velocity_source: imu, no speed sensor) on drone (EuRoC MAV-like) motion, whose weave
+# of tens of centimetres the pose net can see: python -m dynadepth_core.training.recipe --recipe config/ship_imu_drone.yaml --out runs/ship_imu_drone
+width: 320
+height: 96
+train:
+  - world: randomized
+    seeds: {from: 1, to: 12}
+    frames: 100
+    extra: [--motion, drone]
+val:
+  - world: randomized
+    seeds: [50]
+    frames: 60
+    extra: [--motion, drone]
+dynadepth_config: config/train_cpu_imu.yaml
+baseline_config: null
+max_steps: 1200
+parallel: false
+render_workers: 1
+model_name: dynadepth_imu_drone
