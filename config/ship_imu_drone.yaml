@@ -12,7 +12,7 @@ val:
     seeds: [50]
     frames: 60
     extra: [--motion, drone]
-dynadepth_config: config/train_cpu_imu.yaml
+dynadepth_config: config/train_cpu_imu_gyro.yaml  # the gyro rotation in every warp (a first run without it learned no rotation by step 400)
 baseline_config: null
 max_steps: 1200
 parallel: false
