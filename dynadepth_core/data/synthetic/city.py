@@ -737,7 +737,8 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
     profile = PROFILES.get(cfg.motion)  # a walk with a handheld camera or a drone's flight; None: the car
     drive.degrader = Degrader(cfg.degrade, cfg.seed, cfg.width, cfg.height)
     if cfg.world == "default":  # the four-style street, walked with a handheld camera (or flown along)
-        assert profile is not None
+        if profile is None:  # SyntheticDrive builds the default world's car drive itself
+            raise SynthError(f"--motion {cfg.motion!r} has no motion profile; use one of {', '.join(PROFILES)}")
         lane_y, _ = ego_lane(style_for_seed(cfg.seed, cfg.style_index))
         h_cam = float(np.random.default_rng([cfg.seed, 7006]).uniform(*profile.height_m))
         walk = RouteTrajectory(cfg.seed, traj_duration_s, lane_y, walk=True, with_turns=False, height_m=h_cam - 0.03)
