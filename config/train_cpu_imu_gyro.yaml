@@ -52,8 +52,8 @@ method:                   # ablation switches (paper Table 3); all IMU terms off
   align_min_condition: 10.0  # imu: skip windows whose scale/gravity are worse than ~10 % / ~6 deg (1 sigma)
   align_gyro_fallback: true  # imu: samples without an alignment prior get the gyro's rotation with the pose
                           # net's translation as their IMU motion (teaches rotation from step 0; docs/TRAINING.md)
-
   gyro_rotation: true    # every warp takes the gyro's rotation over the interval (docs/TRAINING.md)
+
 ekf:                      # initial EKF variances per axis (original implementation's constants)
   var_vel: 1.0e-4         # [(m/s)^2] prior of v_ck for gnss_velocity: nets and oracle (vehicle: from the GNSS
                           # message's variance and the no-side-slip model, see training/velocity.py)
