@@ -114,9 +114,11 @@ class EstimatorConfig:
             chosen on the validation drive (seed 50): fused NEES 6.3 -> 5.5, RPE unchanged (docs/EKF.md).
         pose_var_scale: six factors on the diagonal of the pose net's covariance as the filter uses it,
             ``[rx, ry, rz, tx, ty, tz]`` in camera axes (``Gamma <- D Gamma D``, ``D = diag(sqrt(f))``):
-            a per-axis calibration. The default scales the lateral axis (tx) by 0.0016: the shipped
+            a per-axis calibration. The default scales the lateral axis (tx) by 0.0016: the 2026-12-17
             net's lateral sigma was 25x its error on the validation drive (its training calibration
             leaves that axis at 1: not observable from the vehicle model, RESULTS.md); chosen on seed 50.
+            For the 2026-12-18 net the same rule gives tx 0.00096 and ty 0.0091; measured, not adopted
+            (RESULTS.md, "Ego-motion with the new model").
         ekf_backend: ``numpy`` (default) or ``torch``: the back end of the one EKF implementation
             (``ekf.run_filter_numpy`` / ``ekf.run_filter``; same numbers, torch ~10x slower per frame).
         p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis for the
