@@ -199,6 +199,13 @@ def _constant_velocity(
     return gravity_only_interval(interval, g_b), pre_cv
 
 
+def gyro_rotation_c(T_cb: torch.Tensor, delta_R: torch.Tensor) -> torch.Tensor:
+    """The gyro's rotation over an interval in camera axes, ``R_cb dR R_bc`` (B, 3, 3), from the
+    preintegrated ``delta_R`` (B, 3, 3) and the extrinsics ``T_cb`` (B, 4, 4)."""
+    R_cb = T_cb[:, :3, :3]
+    return R_cb @ delta_R.to(R_cb) @ R_cb.transpose(-1, -2)
+
+
 def imu_motions(opts: StepOptions, batch: Sample, out: NetOutputs, noise: ImuNoise) -> ImuMotions:
     """Paper Eq. 4-5 per pair, EKF-fused with the pose net (Sec. 3.2) when ``opts.use_ekf``.
 
@@ -243,10 +250,8 @@ def imu_motions(opts: StepOptions, batch: Sample, out: NetOutputs, noise: ImuNoi
         else:
             result.append(camera_centric_motion(pre, T_cb, v, g).float())
         if opts.gyro_fallback and prior.valid is not None:
-            # no v/g for these samples: the gyro's rotation R_cb dR R_bc with the pose net's translation
-            R_cb = T_cb[:, :3, :3]
-            R_c = R_cb @ pre.delta_R.to(R_cb) @ R_cb.transpose(-1, -2)
-            T_gyro = make_transform(R_c, pose.trans.float())
+            # no v/g for these samples: the gyro's rotation with the pose net's translation
+            T_gyro = make_transform(gyro_rotation_c(T_cb, pre.delta_R), pose.trans.float())
             result[-1] = torch.where(prior.valid[:, None, None], result[-1], T_gyro)
     gain = torch.cat(gains).mean().detach() if gains else None
     gain_t = torch.cat(gains_t).detach() if gains_t else None
@@ -268,11 +273,11 @@ def compute_losses(
     h, w = i_k.shape[-2:]
     w8 = opts.weights
     if opts.gyro_rotation:  # the gyro's rotation, the pose net's translation (method.gyro_rotation)
-        R_cb = batch.T_cb.float()[:, :3, :3]
-        R_gyro = [R_cb @ batch.interval(which).preintegration().delta_R.to(R_cb) @ R_cb.transpose(-1, -2)
-                  for which in ("prev", "next")]
-        T_pair = [make_transform(R_gyro[0], out.pose_prev.trans.float()),
-                  make_transform(R_gyro[1], out.pose_next.trans.float())]
+        T_cb = batch.T_cb.float()
+        sides: tuple[tuple[Which, PoseOutput], ...] = (("prev", out.pose_prev), ("next", out.pose_next))
+        T_pair = [make_transform(gyro_rotation_c(T_cb, batch.interval(which).preintegration().delta_R),
+                                 pose.trans.float())
+                  for which, pose in sides]
     else:
         T_pair = [pose_to_transform(out.pose_prev), pose_to_transform(out.pose_next)]
     T_vis = [T_pair[0], transform_inverse(T_pair[1])]

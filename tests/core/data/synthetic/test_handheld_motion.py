@@ -3,6 +3,8 @@ kinematics and an IMU consistent with the rendered poses, in every world."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -16,14 +18,27 @@ from tests.core.data.synthetic.conftest import (
 # bob, sway and surge amplitudes [m] and the height change's frequency [rad/s] of seed 3 (randomized world),
 # as drawn by the handheld motion before the drone profile existed
 HANDHELD_SEED3 = [0.030698364649689593, 0.03491491534779273, 0.01079500311752725, 0.5701971718248703]
+T_15S = np.linspace(0.0, 14.9, 3000)
+
+
+def _drive_and_states(seed: int, motion: str) -> tuple[Any, Any]:
+    """A 15 s drive of ``motion`` in the world that seed picks (default / randomized / heldout) and its
+    exact states on :data:`T_15S`."""
+    world = ("default", "randomized", "heldout")[seed % 3]
+    drive = small_drive(frames=150, seed=seed, world=world, motion=motion, width=16, height=8)
+    return drive, drive.trajectory.state(T_15S)
+
+
+def _excursions(drive: Any) -> Any:
+    """The :class:`HandheldTrajectory` (the randomized worlds wrap it in a ``GradedTrajectory``)."""
+    traj = drive.trajectory
+    return traj.route if hasattr(traj, "route") else traj
 
 
 def test_handheld_excitation_is_in_the_documented_ranges() -> None:
     for seed in range(8):
-        world = ("default", "randomized", "heldout")[seed % 3]
-        drive = small_drive(frames=150, seed=seed, world=world, motion="handheld", width=16, height=8)
-        t = np.linspace(0.0, 14.9, 3000)
-        st = drive.trajectory.state(t)
+        drive, st = _drive_and_states(seed, "handheld")
+        t = T_15S
         peak = np.abs(st.omega_b).max(0)
         assert (peak > 0.35).all() and (peak[:2] <= 1.05).all() and peak[2] <= 1.55, (seed, peak)
         acc = np.linalg.norm(st.a_w, axis=1)
@@ -36,13 +51,10 @@ def test_handheld_excitation_is_in_the_documented_ranges() -> None:
 
 def test_drone_weaves_tens_of_centimetres_across_and_up_with_bounded_rates() -> None:
     for seed in range(6):
-        world = ("default", "randomized", "heldout")[seed % 3]
-        drive = small_drive(frames=150, seed=seed, world=world, motion="drone", width=16, height=8)
-        t = np.linspace(0.0, 14.9, 3000)
-        st = drive.trajectory.state(t)
-        base = drive.trajectory
-        while not hasattr(base, "sway"):  # the randomized worlds wrap it in a GradedTrajectory
-            base = base.route
+        drive, st = _drive_and_states(seed, "drone")
+        t = T_15S
+        base: Any = _excursions(drive)
+        assert base.profile.name == "drone"
         lateral = base.sway.d(t, 0)
         assert 0.35 < np.abs(lateral).max() <= 1.0, (seed, np.abs(lateral).max())
         vertical = base.bob.d(t, 0) + base.height_var.d(t, 0)
@@ -57,7 +69,7 @@ def test_drone_weaves_tens_of_centimetres_across_and_up_with_bounded_rates() -> 
 def test_the_handheld_profile_draws_what_it_drew_before_the_drone_profile() -> None:
     # same drives per seed: the numbers of the first handheld implementation (seed 3, randomized world)
     drive = small_drive(frames=20, seed=3, world="randomized", motion="handheld", width=16, height=8)
-    base = drive.trajectory.route
+    base: Any = _excursions(drive)
     assert base.profile.name == "handheld"
     np.testing.assert_allclose(
         [base.bob.amp[0], base.sway.amp[0], base.surge.amp[0], base.height_var.freq[0]], HANDHELD_SEED3, rtol=1e-12
