@@ -98,8 +98,15 @@ depth_node:
       #   dynamic
       pose_scale_std: 0.2
       # six factors on the diagonal of the pose net's covariance [rx, ry, rz, tx, ty, tz] (camera axes) as the filter
-      #   uses it: a per-axis calibration (default: lateral tx x0.0016, chosen on validation); dynamic
-      pose_var_scale: [1.0, 1.0, 1.0, 0.0016, 1.0, 1.0]
+      #   uses it: a correction on top of the model's own calibration (default ones); dynamic
+      pose_var_scale: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+      # match the pose net's measurement covariance per axis to its residuals against the IMU prediction, online (an
+      #   upper bound on its error on this rig); dynamic
+      pose_noise_adapt: true
+      # running-mean length [frames] of that adaptation; range 1..1e+06; dynamic
+      pose_noise_window: 10.0
+      # residuals the adaptation needs before it changes the covariance; range 1..100000; dynamic
+      pose_noise_warmup: 10
       # use GNSS velocity messages on gnss/velocity (geometry_msgs/TwistWithCovarianceStamped) as speed updates |v| of
       #   the filter; without messages nothing changes; dynamic
       use_gnss: true

@@ -159,7 +159,15 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               float_range=(0.0, 0.99), dynamic=True),
     ParamSpec("estimator.pose_var_scale", list(_EST.pose_var_scale),
               "six factors on the diagonal of the pose net's covariance [rx, ry, rz, tx, ty, tz] (camera axes) as "
-              "the filter uses it: a per-axis calibration (default: lateral tx x0.0016, chosen on validation)",
+              "the filter uses it: a correction on top of the model's own calibration (default ones)",
+              dynamic=True),
+    ParamSpec("estimator.pose_noise_adapt", _EST.pose_noise_adapt,
+              "match the pose net's measurement covariance per axis to its residuals against the IMU prediction, "
+              "online (an upper bound on its error on this rig)", dynamic=True),
+    ParamSpec("estimator.pose_noise_window", _EST.pose_noise_window,
+              "running-mean length [frames] of that adaptation", float_range=(1.0, 1e6), dynamic=True),
+    ParamSpec("estimator.pose_noise_warmup", _EST.pose_noise_warmup,
+              "residuals the adaptation needs before it changes the covariance", int_range=(1, 100000, 1),
               dynamic=True),
     ParamSpec("estimator.use_gnss", _EST.use_gnss,
               "use GNSS velocity messages on gnss/velocity (geometry_msgs/TwistWithCovarianceStamped) as speed "

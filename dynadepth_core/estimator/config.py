@@ -114,11 +114,19 @@ class EstimatorConfig:
             chosen on the validation drive (seed 50): fused NEES 6.3 -> 5.5, RPE unchanged (docs/EKF.md).
         pose_var_scale: six factors on the diagonal of the pose net's covariance as the filter uses it,
             ``[rx, ry, rz, tx, ty, tz]`` in camera axes (``Gamma <- D Gamma D``, ``D = diag(sqrt(f))``):
-            a per-axis calibration. The default scales the lateral axis (tx) by 0.0016: the 2026-12-17
-            net's lateral sigma was 25x its error on the validation drive (its training calibration
-            leaves that axis at 1: not observable from the vehicle model, RESULTS.md); chosen on seed 50.
-            For the 2026-12-18 net the same rule gives tx 0.00096 and ty 0.0091; measured, not adopted
-            (RESULTS.md, "Ego-motion with the new model").
+            a per-axis correction on top of the model's own calibration. Default ones: the calibration
+            is the model's (``pose_cov_scale`` in its card, fitted on its validation bags from sensors
+            only, ``training.calibration``) and the filter adapts it online (``pose_noise_adapt``).
+            Until 2026-12-18 the default was ``[1, 1, 1, 0.0016, 1, 1]``, fitted to one model by hand
+            (RESULTS.md).
+        pose_noise_adapt: match the pose net's measurement covariance per axis to the residuals of
+            the net against the filter's IMU prediction, online (``estimator.innovation_noise``): an
+            upper bound on the net's error per axis, so a net that errs more than its calibration on
+            this rig is trusted less, and one that errs less is trusted more. Measured on the
+            synthetic drives: fused NEES on a held-out street family 37 -> 4.3, default world
+            unchanged within 0.1 % RPE (RESULTS.md 2026-12-18, "Innovation-matched noise").
+        pose_noise_window: the running mean's length [frames] (exponential weight 1/window).
+        pose_noise_warmup: residuals needed before the factors leave 1.
         ekf_backend: ``numpy`` (default) or ``torch``: the back end of the one EKF implementation
             (``ekf.run_filter_numpy`` / ``ekf.run_filter``; same numbers, torch ~10x slower per frame).
         p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis for the
@@ -199,7 +207,10 @@ class EstimatorConfig:
     align_min_condition: float = 10.0
     nis_gate: float | None = None
     pose_scale_std: float = 0.2
-    pose_var_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 0.0016, 1.0, 1.0)
+    pose_var_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    pose_noise_adapt: bool = True
+    pose_noise_window: float = 10.0
+    pose_noise_warmup: int = 10
     ekf_backend: str = "numpy"
     p0_vel_var: float = 1.0
     p0_grav_var: float = 1e-4
@@ -281,6 +292,11 @@ class EstimatorConfig:
             raise EstimatorConfigError(
                 f"pose_var_scale needs 6 positive factors [rx, ry, rz, tx, ty, tz], got {list(self.pose_var_scale)}"
             )
+        if not (np.isfinite(self.pose_noise_window) and self.pose_noise_window >= 1):
+            raise EstimatorConfigError(f"pose_noise_window must be >= 1 frame, got {self.pose_noise_window}")
+        if int(self.pose_noise_warmup) != self.pose_noise_warmup or self.pose_noise_warmup < 1:
+            raise EstimatorConfigError(f"pose_noise_warmup must be an integer >= 1, got {self.pose_noise_warmup}")
+        self.pose_noise_warmup = int(self.pose_noise_warmup)
         if not (np.isfinite(self.align_min_condition) and self.align_min_condition >= 0):
             raise EstimatorConfigError(f"align_min_condition must be >= 0, got {self.align_min_condition}")
         if not (np.isfinite(self.unmodelled_accel) and self.unmodelled_accel >= 0):

@@ -41,6 +41,7 @@ from dynadepth_core.estimator.inference import (
     resolve_precision,
     set_model_input_size,
 )
+from dynadepth_core.estimator.innovation_noise import InnovationNoise, pose_residual
 from dynadepth_core.estimator.intake import Frame, StreamIntake
 from dynadepth_core.estimator.odometry import (
     OdometryChain,
@@ -97,6 +98,10 @@ class Estimator:
         self._T_base_c = transform_inverse_np(self._T_c_base)
         # per-axis calibration of the pose net's covariance (pose_var_scale) as factors on its std
         self._pose_std_scale = np.sqrt(np.asarray(cfg.pose_var_scale, dtype=np.float64))
+        # ... and its online, innovation-matched per-axis factors (innovation_noise; kept over resets:
+        # they describe the net on this rig, not the filter's state)
+        self.pose_noise: InnovationNoise | None = (
+            InnovationNoise(cfg.pose_noise_window, cfg.pose_noise_warmup) if cfg.pose_noise_adapt else None)
         self._T_cb_t = torch.from_numpy(self._T_cb_np.copy())
         self._blas = ThreadpoolController()
         self._ekf_config = EkfConfig()
@@ -444,9 +449,12 @@ class Estimator:
                     self._start_gnss_dead_reckoning(self._prev.stamp_ns)
                 noise, scale_std, gate = (self._gnss_noise, self._gnss_scale_std, self._gnss_nis_gate) if gnss_on \
                     else (self._filter_noise, cfg.pose_scale_std, cfg.nis_gate)
+                R_net = self._measurement_cov(cov_vis, trans, scale_std, adapt=False)
                 fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
-                                     self._T_cb_np, phi, trans, self._measurement_cov(cov_vis, trans, scale_std),
+                                     self._T_cb_np, phi, trans, self._adapted(R_net),
                                      noise, self._ekf_config, cfg.ekf_backend, gate, aid)
+                if self.pose_noise is not None and np.isfinite(fused.T_ck_ck1_prior).all():
+                    self.pose_noise.update(pose_residual(T_vis, fused.T_ck_ck1_prior), np.diag(R_net))
                 if aid is not None and aid.speed is not None:
                     flags.gnss_aided, flags.gnss_gated = fused.speed_accepted, not fused.speed_accepted
                     # a gate must not lock the filter out: after _GNSS_REACQUIRE rejections in a row the
@@ -652,16 +660,20 @@ class Estimator:
             return
         self._gnss_dr = GnssDeadReckoning.start(self._state.g_ck, self._state.v_ck, sample.v_enu, self._T_cb_np[:3, 3])
 
-    def _measurement_cov(self, cov_vis: np.ndarray, trans: np.ndarray, scale_std: float | None = None) -> np.ndarray:
+    def _measurement_cov(self, cov_vis: np.ndarray, trans: np.ndarray, scale_std: float | None = None,
+                         adapt: bool = True) -> np.ndarray:
         """The pose net's covariance as the filter uses it: scaled per axis (``pose_var_scale``), plus
         ``pose_scale_std^2 p p^T`` on the translation, a consider term for its slowly varying scale
-        error (docs/EKF.md)."""
+        error (docs/EKF.md), then matched to the innovations (``pose_noise``) unless ``adapt=False``."""
         s = self.config.pose_scale_std if scale_std is None else scale_std
         d = self._pose_std_scale
         out = np.array(cov_vis, dtype=np.float64, copy=True) * np.outer(d, d)  # per-axis calibration
         if s > 0:
             out[3:, 3:] += (s * s) * np.outer(trans, trans)
-        return out
+        return self._adapted(out) if adapt else out
+
+    def _adapted(self, cov: np.ndarray) -> np.ndarray:
+        return self.pose_noise.apply(cov) if self.pose_noise is not None else cov
 
     def _init_state(self, vg: tuple[np.ndarray, np.ndarray] | None, accel: np.ndarray) -> fs.CarriedState:
         """v, g at the first fused pair for ``vg_init='nets'`` (the velocity/gravity nets) or a static start."""

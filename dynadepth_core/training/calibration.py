@@ -9,8 +9,12 @@ the training velocity source (GNSS speed + vehicle model, :mod:`.velocity`), who
 (rotation vector and translation, camera axes) has variance ``k_i sigma_net,i^2 + C_ref,ii``; we
 choose ``k_i`` so that a fraction 0.683 (Gaussian 1 sigma) of ``r^2 <= k_i sigma_net^2 + C_ref``
 (quantile matching is robust to the heavy tails of a pose net's errors, unlike a mean of squares).
-Where the reference alone already explains 68.3 % of the residuals, the net's variance is not
-observable from these sensors on that axis and ``k_i`` stays 1 (reported as ``reference_dominates``).
+Where the reference's stated variance alone already covers 68.3 % of the residuals
+(``reference_dominates``: the statement is conservative there, e.g. the vehicle model's side-slip
+noise on a car that does not slip), ``k_i`` is fitted with the reference error taken as zero: the
+residual's variance is the net's plus the reference's, so this is an upper bound on the net's error
+from the sensors alone. (Until 2026-12-18 such an axis kept factor 1, i.e. its trained ~0.11 m sigma
+against residuals of 3-30 mm, and the run-time filter needed a hand-fitted correction.)
 
 The gyro makes the rotation reference far better than the net, so rotation is calibrated well;
 the translation reference is good along the motion (GNSS speed) and limited across it by the
@@ -97,21 +101,26 @@ def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size
 def calibrate(res: dict[str, np.ndarray]) -> dict[str, Any]:
     """Per-axis factors and the 1-sigma fractions against the sensor reference before/after."""
     ref_dominates = np.mean(res["r2"] <= res["var_ref"], axis=0) >= TARGET_FRACTION
-    # where the reference alone explains the residuals the net's variance is not observable from these
-    # sensors: keep it as trained (factor 1) rather than shrinking it to the bound
-    k = [1.0 if ref_dominates[i] else fit_scale(res["r2"][:, i], res["var_net"][:, i], res["var_ref"][:, i])
+    # where the stated reference variance alone covers the residuals it is conservative: bound the net's
+    # error by the whole residual (reference error taken as zero)
+    k = [fit_scale(res["r2"][:, i], res["var_net"][:, i],
+                   np.zeros_like(res["var_ref"][:, i]) if ref_dominates[i] else res["var_ref"][:, i])
          for i in range(6)]
     kk = np.asarray(k)
     before = np.mean(res["r2"] <= res["var_net"] + res["var_ref"], axis=0)
     after = np.mean(res["r2"] <= kk * res["var_net"] + res["var_ref"], axis=0)
+    after_bound = np.mean(res["r2"] <= kk * res["var_net"], axis=0)
     return {
         "pose_cov_scale": k,
         "axes": list(AXES),
         "intervals": int(res["r2"].shape[0]),
         "fraction_within_1sigma_vs_sensors_before": before.tolist(),
         "fraction_within_1sigma_vs_sensors_after": after.tolist(),
+        "fraction_within_1sigma_of_net_alone_after": after_bound.tolist(),
         "reference_dominates": ref_dominates.tolist(),
-        "method": "quantile matching against the IMU + GNSS-speed + vehicle-model prior (no ground truth)",
+        "method": "quantile matching against the IMU + GNSS-speed + vehicle-model prior (no ground truth); "
+                  "where the prior's stated variance alone covers 68.3 % of the residuals, against the "
+                  "residual alone (an upper bound on the net's error)",
     }
 
 

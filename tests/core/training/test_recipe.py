@@ -54,10 +54,18 @@ def test_calibration_factor_matches_a_known_variance() -> None:
     var_net = np.full(20000, 0.01)
     r2 = rng.normal(0.0, np.sqrt(4 * 0.01), 20000) ** 2
     assert fit_scale(r2, var_net, np.zeros_like(var_net)) == pytest.approx(4.0, rel=0.05)
-    # an axis the reference alone explains keeps its trained variance (factor 1)
+    # an axis whose stated reference variance (1.0, 25x the residuals) alone covers the residuals: the
+    # residual bounds the net's error, so the factor is fitted with the reference error taken as zero
+    # (it was 1, the trained variance, until 2026-12-18); a reference of half the residuals' variance counts
+    ref = np.where(np.arange(6) == 3, 1.0, 0.0)[None]
+    ref = np.where(np.arange(6) == 4, 0.02, ref)
     res = {"r2": np.tile(r2[:, None], (1, 6)), "var_net": np.tile(var_net[:, None], (1, 6)),
-           "var_ref": np.tile(np.where(np.arange(6) == 3, 1.0, 0.0)[None], (20000, 1))}
+           "var_ref": np.tile(ref, (20000, 1))}
     out = calibrate(res)
-    assert out["pose_cov_scale"][3] == 1.0 and out["reference_dominates"][3]
+    assert out["reference_dominates"][3] and not out["reference_dominates"][0]
+    assert out["pose_cov_scale"][3] == pytest.approx(4.0, rel=0.05)
+    assert out["fraction_within_1sigma_of_net_alone_after"][3] == pytest.approx(0.683, abs=0.02)
     assert out["pose_cov_scale"][0] == pytest.approx(4.0, rel=0.05)
+    # ... and leaves the net the other half: 0.02 + k 0.01 = 0.04
+    assert not out["reference_dominates"][4] and out["pose_cov_scale"][4] == pytest.approx(2.0, rel=0.1)
     assert out["fraction_within_1sigma_vs_sensors_after"][0] == pytest.approx(0.683, abs=0.02)

@@ -1,0 +1,93 @@
+"""Innovation-matched noise of the pose net's measurement, per axis, learned online (docs/EKF.md).
+
+The pose net's covariance is calibrated once, on the validation bags (``training.calibration``).
+How large its errors really are depends on the rig and the scene: on the synthetic default world
+its lateral error is ~3 mm per frame, on a randomized rig it is not met in training ~26 mm, on the
+held-out street family larger still. A fixed covariance is overconfident on one and far too
+cautious on the other (fused NEES 37 on a held-out drive, RESULTS.md 2026-12-18).
+
+So the filter matches the measurement covariance to what the drive shows. Per fused frame the
+residual of the pose net against the filter's own IMU prediction of the same interval,
+``r = xi_net - xi_prior`` (rotation vector and translation, camera axes), is a sensor-only
+observation of the net's error; its running mean square per axis, against the running mean of the
+diagonal of the covariance the filter would use, gives a factor per axis
+
+    f_i = EWMA(r_i^2) / EWMA(R_ii),     R <- D R D,  D = diag(sqrt(f))
+
+(the covariance-matching form of adaptive Kalman filtering: Mehra 1970; Mohamed and Schwarz 1999
+for INS/GNSS). The classic estimate subtracts the prior's share, ``E[r r^T] - H P H^T``; we do not:
+the prior's covariance is conservative across the motion (the vehicle model's side-slip noise
+alone exceeds the residuals), so the difference is mostly negative and says nothing. Without the
+subtraction the factor is an *upper bound* on the net's error (the residual's variance is the
+net's plus the prior's), i.e. the filter never trusts the net more than its agreement with the IMU
+shows. Until ``warmup`` residuals are in, the factors are 1 (the calibrated covariance); the mean
+is a running mean for the first ``window`` samples and then exponential with weight 1/window; the
+factors are clipped to ``bounds``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dynadepth_core.geometry.so3_np import so3_log
+
+__all__ = ["InnovationNoise", "pose_residual"]
+
+
+def pose_residual(T_net: np.ndarray, T_prior: np.ndarray) -> np.ndarray:
+    """(6,) ``[log R_net - log R_prior, t_net - t_prior]`` of two (4, 4) relative poses (camera axes)."""
+    return np.concatenate((so3_log(T_net[:3, :3]) - so3_log(T_prior[:3, :3]), T_net[:3, 3] - T_prior[:3, 3]))
+
+
+@dataclass
+class InnovationNoise:
+    """Running per-axis factors on the pose net's measurement covariance (module docstring)."""
+
+    window: float = 10.0
+    warmup: int = 10
+    bounds: tuple[float, float] = (1e-4, 1e2)
+    count: int = 0
+    mean_r2: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    mean_var: np.ndarray = field(default_factory=lambda: np.zeros(6))
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.window) and self.window >= 1):
+            raise ValueError(f"window must be >= 1 frame, got {self.window}")
+        if self.warmup < 1:
+            raise ValueError(f"warmup must be >= 1 residual, got {self.warmup}")
+        lo, hi = self.bounds
+        if not (0 < lo <= 1 <= hi and np.isfinite(hi)):
+            raise ValueError(f"bounds must satisfy 0 < low <= 1 <= high, got {self.bounds}")
+
+    def update(self, residual: np.ndarray, var_used: np.ndarray) -> bool:
+        """Add one interval: ``residual`` (6,) and the diagonal (6,) of the covariance the filter used
+        before this adaptation. Non-finite or non-positive input is skipped (returns False)."""
+        r = np.asarray(residual, dtype=np.float64)
+        v = np.asarray(var_used, dtype=np.float64)
+        if r.shape != (6,) or v.shape != (6,) or not (np.isfinite(r).all() and np.isfinite(v).all()) \
+                or not (v > 0).all():
+            return False
+        a = max(1.0 / self.window, 1.0 / (self.count + 1))
+        self.mean_r2 = (1 - a) * self.mean_r2 + a * r * r
+        self.mean_var = (1 - a) * self.mean_var + a * v
+        self.count += 1
+        return True
+
+    def factors(self) -> np.ndarray:
+        """(6,) variance factors ``[rx, ry, rz, tx, ty, tz]``: ones until ``warmup`` residuals are in."""
+        if self.count < self.warmup:
+            return np.ones(6)
+        return np.clip(self.mean_r2 / self.mean_var, *self.bounds)
+
+    def apply(self, cov: np.ndarray) -> np.ndarray:
+        """``D cov D`` with ``D = diag(sqrt(factors))`` (a new array)."""
+        d = np.sqrt(self.factors())
+        return np.asarray(cov, dtype=np.float64) * np.outer(d, d)
+
+    def clear(self) -> None:
+        """Forget every residual (factors back to 1)."""
+        self.count = 0
+        self.mean_r2 = np.zeros(6)
+        self.mean_var = np.zeros(6)
