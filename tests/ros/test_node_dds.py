@@ -62,6 +62,9 @@ NODE_PARAMS = {
     "qos.imu.reliability": "reliable",
     "qos.gnss.reliability": "reliable",
     "estimator.align_window_s": 1.0,  # the toy bag is 1.6 s long (the default window is 2 s)
+    # the untrained net's motion is arbitrary, so the filter's velocity can be far enough off that the
+    # chi^2 gate rejects every GNSS speed of the ~6 fused frames; this module tests the plumbing
+    "estimator.gnss_gate": 0.0,
 }
 
 
