@@ -41,7 +41,7 @@ from dynadepth_core.estimator.inference import (
     resolve_precision,
     set_model_input_size,
 )
-from dynadepth_core.estimator.innovation_noise import InnovationNoise, pose_residual
+from dynadepth_core.estimator.innovation_noise import InnovationNoise
 from dynadepth_core.estimator.intake import Frame, StreamIntake
 from dynadepth_core.estimator.odometry import (
     OdometryChain,
@@ -453,8 +453,8 @@ class Estimator:
                 fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                      self._T_cb_np, phi, trans, self._adapted(R_net),
                                      noise, self._ekf_config, cfg.ekf_backend, gate, aid)
-                if self.pose_noise is not None and np.isfinite(fused.T_ck_ck1_prior).all():
-                    self.pose_noise.update(pose_residual(T_vis, fused.T_ck_ck1_prior), np.diag(R_net))
+                if self.pose_noise is not None:  # the filter's own innovation (skipped when non-finite)
+                    self.pose_noise.update(fused.innovation, np.diag(R_net))
                 if aid is not None and aid.speed is not None:
                     flags.gnss_aided, flags.gnss_gated = fused.speed_accepted, not fused.speed_accepted
                     # a gate must not lock the filter out: after _GNSS_REACQUIRE rejections in a row the

@@ -17,7 +17,7 @@ M_v/M_g were trained from sensors) or ``static`` (v = 0, g = R_cb * mean acceler
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -56,7 +56,8 @@ class Aiding:
 @dataclass
 class FusedStep:
     """One interval through the filter (float64 numpy). ``accepted``: the pose-net update was used
-    (False: propagation only, or rejected by the NIS gate)."""
+    (False: propagation only, or rejected by the NIS gate). ``innovation`` (6,): the pose net's
+    ``[phi, p]`` minus the IMU prediction's (NaN without a measurement)."""
 
     T_ck_ck1: np.ndarray
     cov_ck_ck1: np.ndarray
@@ -68,6 +69,7 @@ class FusedStep:
     next_state: CarriedState
     speed_nis: float = float("nan")
     speed_accepted: bool = False
+    innovation: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
 
 
 def initial_state(
@@ -127,7 +129,7 @@ def _step(res: FusionResult) -> FusedStep:
         cov_ck_ck1_prior=n(res.cov_pose_prior), gain_norm=float(res.gain_norm[0]), nis=float(res.nis[0]),
         accepted=bool(accepted),
         next_state=CarriedState(n(res.P_next), n(res.v_ck1), n(res.g_ck1), n(res.bias_gyro), n(res.bias_accel)),
-        speed_nis=speed_nis, speed_accepted=speed_ok,
+        speed_nis=speed_nis, speed_accepted=speed_ok, innovation=n(res.innovation),
     )
 
 

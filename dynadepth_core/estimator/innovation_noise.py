@@ -2,27 +2,29 @@
 
 The pose net's covariance is calibrated once, on the validation bags (``training.calibration``).
 How large its errors really are depends on the rig and the scene: on the synthetic default world
-its lateral error is ~3 mm per frame, on a randomized rig it is not met in training ~26 mm, on the
+its lateral error is ~3 mm per frame, on a randomized rig not seen in training ~26 mm, on the
 held-out street family larger still. A fixed covariance is overconfident on one and far too
 cautious on the other (fused NEES 37 on a held-out drive, RESULTS.md 2026-12-18).
 
 So the filter matches the measurement covariance to what the drive shows. Per fused frame the
-residual of the pose net against the filter's own IMU prediction of the same interval,
-``r = xi_net - xi_prior`` (rotation vector and translation, camera axes), is a sensor-only
-observation of the net's error; its running mean square per axis, against the running mean of the
-diagonal of the covariance the filter would use, gives a factor per axis
+filter's innovation (``FusedStep.innovation``: the pose net's ``[phi, p]`` minus the IMU
+prediction's for the same interval, camera axes) is a sensor-only observation of the net's error;
+its running mean square per axis, against the running mean of the diagonal of the covariance the
+filter would use, gives a factor per axis
 
     f_i = EWMA(r_i^2) / EWMA(R_ii),     R <- D R D,  D = diag(sqrt(f))
 
 (the covariance-matching form of adaptive Kalman filtering: Mehra 1970; Mohamed and Schwarz 1999
-for INS/GNSS). The classic estimate subtracts the prior's share, ``E[r r^T] - H P H^T``; we do not:
-the prior's covariance is conservative across the motion (the vehicle model's side-slip noise
-alone exceeds the residuals), so the difference is mostly negative and says nothing. Without the
-subtraction the factor is an *upper bound* on the net's error (the residual's variance is the
-net's plus the prior's), i.e. the filter never trusts the net more than its agreement with the IMU
-shows. Until ``warmup`` residuals are in, the factors are 1 (the calibrated covariance); the mean
-is a running mean for the first ``window`` samples and then exponential with weight 1/window; the
-factors are clipped to ``bounds``.
+for INS/GNSS). The classic estimate subtracts the prediction's share, ``E[r r^T] - H P H^T``; we do
+not: on a car the vehicle model's stated side-slip noise alone exceeds the residuals, so the
+difference is mostly negative and says nothing. Without the subtraction the factor is an *upper
+bound* on the net's error as long as the prediction's error is independent of the net's (the
+residual's variance is then the net's plus the prediction's): the filter never trusts the net more
+than its agreement with the IMU shows. (Where the filter's velocity is learned from the same net,
+e.g. sideways without the no-side-slip model, the two errors correlate and the bound fails.) Until
+``warmup`` residuals are in, the factors are 1 (the calibrated covariance); the mean is a running
+mean for the first ``window`` samples and then exponential with weight 1/window; the factors are
+clipped to ``bounds``.
 """
 
 from __future__ import annotations
@@ -31,14 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dynadepth_core.geometry.so3_np import so3_log
-
-__all__ = ["InnovationNoise", "pose_residual"]
-
-
-def pose_residual(T_net: np.ndarray, T_prior: np.ndarray) -> np.ndarray:
-    """(6,) ``[log R_net - log R_prior, t_net - t_prior]`` of two (4, 4) relative poses (camera axes)."""
-    return np.concatenate((so3_log(T_net[:3, :3]) - so3_log(T_prior[:3, :3]), T_net[:3, 3] - T_prior[:3, 3]))
+__all__ = ["InnovationNoise"]
 
 
 @dataclass

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorConfigError
-from dynadepth_core.estimator.innovation_noise import InnovationNoise, pose_residual
-from dynadepth_core.geometry.so3_np import so3_exp
+from dynadepth_core.estimator.innovation_noise import InnovationNoise
 from dynadepth_core.nets import PoseOutput
 from tests.core.estimator.sim import T_CB, StubModel, feed_stream, simulate
 
@@ -47,13 +46,6 @@ def test_window_forgets_and_bounds_clip_and_bad_input_is_skipped() -> None:
         InnovationNoise(window=0.5)
     with pytest.raises(ValueError, match="bounds"):
         InnovationNoise(bounds=(2.0, 10.0))
-
-
-def test_pose_residual_is_the_rotation_vector_and_translation_difference() -> None:
-    T_a, T_b = np.eye(4), np.eye(4)
-    T_a[:3, :3], T_a[:3, 3] = so3_exp(np.array([0.01, 0.0, 0.0])), [1.0, 0.0, 0.5]
-    T_b[:3, :3], T_b[:3, 3] = so3_exp(np.array([0.0, 0.02, 0.0])), [0.9, 0.1, 0.5]
-    np.testing.assert_allclose(pose_residual(T_a, T_b), [0.01, -0.02, 0.0, 0.1, -0.1, 0.0], atol=1e-12)
 
 
 class _NoisyNet(StubModel):
