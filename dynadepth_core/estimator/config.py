@@ -123,8 +123,8 @@ class EstimatorConfig:
             the net against the filter's IMU prediction, online (``estimator.innovation_noise``): an
             upper bound on the net's error per axis, so a net that errs more than its calibration on
             this rig is trusted less, and one that errs less is trusted more. Measured on the
-            synthetic drives: fused NEES on a held-out street family 37 -> 4.3, default world
-            unchanged within 0.1 % RPE (RESULTS.md 2026-12-18, "Innovation-matched noise").
+            synthetic drives: fused NEES on a held-out street family 37 -> 4.6, default world
+            unchanged within 0.1 % RPE (wheeled-vehicle profile; RESULTS.md, 2026-12-18 fifth session).
         pose_noise_window: the running mean's length [frames] (exponential weight 1/window).
         pose_noise_warmup: residuals needed before the factors leave 1.
         ekf_backend: ``numpy`` (default) or ``torch``: the back end of the one EKF implementation
