@@ -163,6 +163,7 @@ class NodeStats:
                 "imu_ekf_mean_ms": f"{est.imu_ekf_mean_s * 1e3:.2f}",
                 "ekf_gain_norm": f"{est.last_gain_norm:.4g}",
                 "ekf_nis": f"{est.last_nis:.3g}",
+                "pose_noise_std_scale": " ".join(f"{x:.3g}" for x in est.pose_noise_std_scale),
             })
             if np.isfinite(est.last_nis) and est.last_nis > NIS_CHI2_6DOF_999:
                 health = "innovation above the chi2(6) 99.9 % bound"

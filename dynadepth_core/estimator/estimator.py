@@ -455,6 +455,9 @@ class Estimator:
                                      noise, self._ekf_config, cfg.ekf_backend, gate, aid)
                 if self.pose_noise is not None:  # the filter's own innovation (skipped when non-finite)
                     self.pose_noise.update(fused.innovation, np.diag(R_net))
+                    std_scale = tuple(float(x) for x in np.sqrt(self.pose_noise.factors()))
+                    with self._stats_lock:
+                        self._stats.pose_noise_std_scale = std_scale
                 if aid is not None and aid.speed is not None:
                     flags.gnss_aided, flags.gnss_gated = fused.speed_accepted, not fused.speed_accepted
                     # a gate must not lock the filter out: after _GNSS_REACQUIRE rejections in a row the

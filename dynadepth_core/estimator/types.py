@@ -144,6 +144,8 @@ class EstimatorStats:
     nets_mean_s / imu_ekf_mean_s: mean per-frame stage costs; last_gain_norm, last_nis: EKF health.
     gnss_in: GNSS velocity messages handed in; gnss_rejected: dropped (non-finite, out of order);
     gnss_updates: speed updates applied; gnss_gated: speeds rejected by ``gnss_gate``.
+    pose_noise_std_scale: the online factors on the pose net's standard deviations ``[rx ry rz tx ty
+    tz]`` (square roots of ``Estimator.pose_noise.factors()``; ones while warming up or when off).
     """
 
     frames_in: int = 0
@@ -170,6 +172,7 @@ class EstimatorStats:
     gnss_rejected: int = 0
     gnss_updates: int = 0
     gnss_gated: int = 0
+    pose_noise_std_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
 
     @property
     def imu_rejected(self) -> int:

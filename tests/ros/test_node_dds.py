@@ -169,6 +169,9 @@ def test_gnss_velocity_reaches_the_filter_over_dds(run: Run) -> None:
     diag = run.with_imu.diagnostics
     assert int(diag["estimator_gnss_in"]) > 0 and int(diag["estimator_gnss_rejected"]) == 0, diag
     assert int(diag["estimator_gnss_updates"]) > 0, diag
+    # the online factors on the pose net's sigma are published too (six positive numbers)
+    assert all(float(x) > 0 for x in diag["pose_noise_std_scale"].split()) and \
+        len(diag["pose_noise_std_scale"].split()) == 6, diag
 
 
 def test_use_sim_time_stamps_diagnostics_with_bag_time(run: Run) -> None:

@@ -76,6 +76,7 @@ def test_estimator_matches_a_misstated_pose_net_covariance(true_std: float, stat
     assert est.pose_noise is not None and est.pose_noise.count == len(res) - 1
     ratio = (true_std / stated_std) ** 2
     f = est.pose_noise.factors()[3:]
+    np.testing.assert_allclose(est.stats.pose_noise_std_scale, np.sqrt(est.pose_noise.factors()))
     assert np.all(f > 0.6 * ratio) and np.all(f < 3.0 * ratio), (f, ratio)  # 1-2.3x measured: a bound
     fixed = Estimator(EstimatorConfig(**cfg, pose_noise_adapt=False), model=_NoisyNet(sim, true_std, stated_std))
     res_fixed = feed_stream(fixed, sim)
