@@ -50,6 +50,7 @@ method:                   # ablation switches (paper Table 3); all IMU terms off
   align_start: 400        # imu: first alignment refresh [steps] (the pose net needs some training first)
   align_refresh_every: 200  # imu: refresh period [steps]
   align_min_condition: 10.0  # imu: skip windows whose scale/gravity are worse than ~10 % / ~6 deg (1 sigma)
+  align_reweight: 3        # imu: rounds of per-axis visual noise estimation per window (the net's covariance is uncalibrated here)
   align_gyro_fallback: true  # imu: samples without an alignment prior get the gyro's rotation with the pose
                           # net's translation as their IMU motion (teaches rotation from step 0; docs/TRAINING.md)
   gyro_rotation: true    # every warp takes the gyro's rotation over the interval (docs/TRAINING.md)

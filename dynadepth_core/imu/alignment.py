@@ -51,6 +51,7 @@ positive scale and finite numbers; constant velocity makes the scale exactly uno
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -80,6 +81,8 @@ class AlignmentResult:
     residual_rms: RMS of the whitened residuals (about 1 when the covariances are right).
     scale_linear, g_norm_linear: the linear (pre-sphere) solution's scale and ``|g|`` (diagnostics).
     ok: False when ill-conditioned or inconsistent; reason: why ('' when ok).
+    visual_noise_factors (3,) | None: with ``reweight``, the estimated factors on the visual
+    translation variance per camera axis (x, y, z) that the returned solution used.
     """
 
     scale: float
@@ -94,6 +97,7 @@ class AlignmentResult:
     cov_g_c0: np.ndarray
     scale_linear: float
     g_norm_linear: float
+    visual_noise_factors: np.ndarray | None = None
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -115,6 +119,33 @@ def _check(name: str, x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     if not np.isfinite(arr).all():
         raise ImuError(f"align_visual_inertial: {name} contains NaN/inf; drop those intervals first")
     return arr
+
+
+def _motion_terms(R_vis: np.ndarray, dR: np.ndarray, alpha: np.ndarray, beta: np.ndarray, T_cb: np.ndarray,
+                  rotations: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``R_k``, ``G_k = R_{c_k c_0}``, ``c_k`` and ``d_k = R_cb beta_k`` of the module docstring."""
+    R_cb, p_cb = T_cb[:3, :3], T_cb[:3, 3]
+    R = R_vis if rotations == "visual" else R_cb @ dR @ R_cb.T
+    n = R.shape[0]
+    G = np.empty((n, 3, 3))
+    R_c0_ck = np.eye(3)
+    for k in range(n):
+        G[k] = R_c0_ck.T
+        R_c0_ck = R_c0_ck @ R[k]
+    c = np.einsum("ij,nj->ni", R_cb, alpha) - np.einsum("nij,j->ni", R - np.eye(3), p_cb)
+    d = np.einsum("ij,nj->ni", R_cb, beta)
+    return R, G, c, d
+
+
+def _default_pose_cov(p_vis: np.ndarray) -> np.ndarray:
+    """(N, 6, 6) visual covariance without ``pose_cov``: 2 % of the step (+1 mm), 1 mrad."""
+    n = p_vis.shape[0]
+    step = np.linalg.norm(p_vis, axis=1)
+    sig = DEFAULT_REL_TRANS_STD * step + 1e-3 * max(float(step.mean()), 1e-6)
+    cov_vis = np.zeros((n, 6, 6))
+    cov_vis[:, :3, :3] = DEFAULT_ROT_STD**2 * np.eye(3)
+    cov_vis[:, 3:, 3:] = (sig**2)[:, None, None] * np.eye(3)
+    return cov_vis
 
 
 def _default_imu_cov(dt: np.ndarray, noise: ImuNoise) -> np.ndarray:
@@ -248,6 +279,7 @@ def align_visual_inertial(
     imu_noise: ImuNoise | None = None,
     rotations: str = "imu",
     iterations: int = 8,
+    reweight: int = 0,
 ) -> AlignmentResult:
     """Solve velocities, gravity and scale of a clip of N intervals (module docstring).
 
@@ -265,6 +297,12 @@ def align_visual_inertial(
             accelerometer noise of ``imu_noise`` (default ``ImuNoise()``).
         rotations: ``"imu"`` (gyro, default) or ``"visual"`` for ``R_k`` and the chain ``G_k``.
         iterations: Gauss-Newton iterations of the refinement on the gravity sphere.
+        reweight: rounds of variance-component estimation of the visual translation noise per
+            camera axis (0: trust ``pose_cov`` as given). Each round solves, takes the mean square
+            of the unwhitened visual residuals per axis over the mean stated variance, scales
+            ``pose_cov``'s translation block by those factors (clipped to [1e-4, 1e4]) and solves
+            again; the factors are in ``visual_noise_factors``. For a pose net whose stated
+            covariance is not calibrated (the ``imu`` mode has no sensor reference to calibrate it).
     """
     if not (isinstance(dt, np.ndarray) or hasattr(dt, "__len__")):
         raise ImuError("align_visual_inertial: dt must be an array (N,) of interval lengths [s]")
@@ -284,26 +322,17 @@ def align_visual_inertial(
         raise ImuError(f"align_visual_inertial: rotations must be 'imu' or 'visual', got {rotations!r}")
     if fix_scale is not None and not (math.isfinite(fix_scale) and fix_scale > 0):
         raise ImuError(f"align_visual_inertial: fix_scale must be a positive scale, got {fix_scale}")
+    if not (isinstance(reweight, int) and reweight >= 0):
+        raise ImuError(f"align_visual_inertial: reweight must be an integer >= 0, got {reweight!r}")
     R_cb, p_cb = T_cb[:3, :3], T_cb[:3, 3]
-    R_bc = R_cb.T
-    R = R_vis if rotations == "visual" else R_cb @ dR @ R_bc
-    G = np.empty((n, 3, 3))  # R_{c_k c_0}
-    R_c0_ck = np.eye(3)
-    for k in range(n):
-        G[k] = R_c0_ck.T
-        R_c0_ck = R_c0_ck @ R[k]
-    c = np.einsum("ij,nj->ni", R_cb, alpha) - np.einsum("nij,j->ni", R - np.eye(3), p_cb)
-    d = np.einsum("ij,nj->ni", R_cb, beta)
+    R, G, c, d = _motion_terms(R_vis, dR, alpha, beta, T_cb, rotations)
 
     # Covariances of the 6 residuals of each interval (visual units; IMU terms scaled by lam^2 below).
-    if pose_cov is None:
-        step = np.linalg.norm(p_vis, axis=1)
-        sig = DEFAULT_REL_TRANS_STD * step + 1e-3 * max(float(step.mean()), 1e-6)
-        cov_vis = np.zeros((n, 6, 6))
-        cov_vis[:, :3, :3] = DEFAULT_ROT_STD**2 * np.eye(3)
-        cov_vis[:, 3:, 3:] = (sig**2)[:, None, None] * np.eye(3)
-    else:
-        cov_vis = _check("pose_cov", pose_cov, (n, 6, 6))
+    cov_vis = _default_pose_cov(p_vis) if pose_cov is None else _check("pose_cov", pose_cov, (n, 6, 6))
+    if reweight:
+        return _reweighted(R_vis, p_vis, dR, alpha, beta, dt, T_cb, cov_vis, c, G, reweight,
+                           dict(fix_scale=fix_scale, gravity_norm=gravity_norm, min_condition=min_condition,
+                                imu_cov=imu_cov, imu_noise=imu_noise, rotations=rotations, iterations=iterations))
     if imu_cov is None:
         cov_ab = _default_imu_cov(dt, imu_noise or ImuNoise())
     else:
@@ -424,6 +453,30 @@ def align_visual_inertial(
         residual_rms=math.sqrt(chi2 / max(res.shape[0], 1)), ok=not reasons, reason="; ".join(reasons),
         cov_g_c0=0.5 * (cov_g + cov_g.T), scale_linear=float(scale_linear), g_norm_linear=g_norm_linear,
     )
+
+
+def _reweighted(R_vis: np.ndarray, p_vis: np.ndarray, dR: np.ndarray, alpha: np.ndarray, beta: np.ndarray,
+                dt: np.ndarray, T_cb: np.ndarray, cov_vis: np.ndarray, c: np.ndarray, G: np.ndarray, rounds: int,
+                kw: dict) -> AlignmentResult:
+    """``align_visual_inertial(..., reweight=rounds)``: variance components of the visual translation
+    per camera axis (Helmert's estimation in its simplest, per-axis-mean form), then the solve."""
+    cov = cov_vis.copy()
+    total = np.ones(3)
+    res = align_visual_inertial(R_vis, p_vis, dR, alpha, beta, dt, T_cb, pose_cov=cov, **kw)
+    for _ in range(rounds):
+        lam = 1.0 / res.scale if res.scale > 0 and math.isfinite(res.scale) else 1.0
+        u = lam * res.v_ck
+        dtc = dt[:, None]
+        e_a = lam * c + u[:-1] * dtc - 0.5 * dtc * dtc * lam * np.einsum("nij,j->ni", G, res.g_c0) - p_vis
+        stated = np.mean(np.diagonal(cov[:, 3:, 3:], axis1=1, axis2=2), axis=0)
+        f = np.clip(np.mean(e_a * e_a, axis=0) / stated, 1e-4, 1e4)
+        if not np.isfinite(f).all():
+            break
+        D = np.sqrt(f)
+        cov[:, 3:, 3:] = cov[:, 3:, 3:] * np.outer(D, D)
+        total = total * f
+        res = align_visual_inertial(R_vis, p_vis, dR, alpha, beta, dt, T_cb, pose_cov=cov, **kw)
+    return dataclasses.replace(res, visual_noise_factors=total)
 
 
 def _residual(prob: _Problem, u: np.ndarray, g: np.ndarray, lam: float) -> np.ndarray:

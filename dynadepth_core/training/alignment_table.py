@@ -59,13 +59,17 @@ class AlignmentTable:
     """Per (bag, frame) velocity/gravity in that frame's camera axes from windowed alignment.
 
     window, stride: intervals per window and between window starts; min_condition: the solver's
-    ``ok`` threshold (see ``imu.alignment``); batch_size: pose-net batch while refreshing.
+    ``ok`` threshold (see ``imu.alignment``); batch_size: pose-net batch while refreshing; reweight:
+    the solver's rounds of per-axis visual noise estimation (``method.align_reweight``).
     """
 
-    def __init__(self, window: int = 40, stride: int = 10, min_condition: float = 10.0, batch_size: int = 16):
-        if window < 3 or stride < 1:
-            raise TrainingError(f"alignment window {window} / stride {stride}: use window >= 3, stride >= 1")
+    def __init__(self, window: int = 40, stride: int = 10, min_condition: float = 10.0, batch_size: int = 16,
+                 reweight: int = 0):
+        if window < 3 or stride < 1 or reweight < 0:
+            raise TrainingError(f"alignment window {window} / stride {stride} / reweight {reweight}: use "
+                                "window >= 3, stride >= 1, reweight >= 0")
         self.window, self.stride, self.min_condition, self.batch_size = window, stride, min_condition, batch_size
+        self.reweight = reweight
         self.entries: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.stats = AlignmentStats()
 
@@ -135,6 +139,7 @@ class AlignmentTable:
                         np.stack([x["dR"] for x in iv]), np.stack([x["alpha"] for x in iv]),
                         np.stack([x["beta"] for x in iv]), np.array([float(x["dt"]) for x in iv]),
                         iv[0]["T_cb"], pose_cov=np.stack([x["cov"] for x in iv]), min_condition=self.min_condition,
+                        reweight=self.reweight,
                     )
                 except (ImuError, np.linalg.LinAlgError) as err:
                     stats.skipped[f"solver error: {str(err)[:60]}"] += 1

@@ -80,6 +80,10 @@ class MethodConfig:
     source, else ``none``).
     imu_accel: False = the "constant velocity" ablation, the accelerometer's motion part removed from
     the IMU warp and the EKF (:mod:`dynadepth_core.imu.constant_velocity`; results table only).
+    align_reweight (``imu`` only): rounds of per-axis variance-component estimation of the pose net's
+    translation noise in each window's alignment (``imu.alignment``, ``reweight``): the net's stated
+    covariance is not calibrated in this mode (no sensor reference), and as stated it left every
+    window ill-conditioned (0 of 84 on the drone drives; 80 of 84 with 3 rounds). 0 = trust it.
     align_gyro_fallback (``imu`` only): a sample no good alignment window covers (every sample before
     the first refresh) gets the IMU warp of the gyro's rotation with the pose net's translation instead
     of no IMU terms: the gyro is metric-free and exact over a frame, so the IMU and consistency terms
@@ -104,6 +108,7 @@ class MethodConfig:
     align_start: int = 200
     align_refresh_every: int = 250
     align_min_condition: float = 10.0
+    align_reweight: int = 3
     pose_trans_init: str = "none"
     imu_accel: bool = True
     align_gyro_fallback: bool = False
@@ -189,9 +194,11 @@ class TrainConfig:
             )
         if m.gnss_velocity not in GNSS_VELOCITY:
             raise TrainConfigError(f"method.gnss_velocity must be one of {GNSS_VELOCITY}, got {m.gnss_velocity!r}")
-        if m.align_window < 3 or m.align_stride < 1 or m.align_refresh_every < 1 or m.align_start < 0:
+        if m.align_window < 3 or m.align_stride < 1 or m.align_refresh_every < 1 or m.align_start < 0 \
+                or m.align_reweight < 0:
             raise TrainConfigError(
-                "need method.align_window >= 3, align_stride >= 1, align_refresh_every >= 1, align_start >= 0"
+                "need method.align_window >= 3, align_stride >= 1, align_refresh_every >= 1, align_start >= 0, "
+                "align_reweight >= 0"
             )
         if m.pose_trans_init not in POSE_TRANS_INIT:
             raise TrainConfigError(

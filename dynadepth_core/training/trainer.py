@@ -232,7 +232,7 @@ class Trainer:
         self.train_set, self.val_set = datasets
         m = cfg.method
         self.align_table: AlignmentTable | None = (
-            AlignmentTable(m.align_window, m.align_stride, m.align_min_condition)
+            AlignmentTable(m.align_window, m.align_stride, m.align_min_condition, reweight=m.align_reweight)
             if cfg.uses_imu and m.velocity_source == "imu"
             else None
         )

@@ -202,3 +202,25 @@ def test_default_weights_without_pose_cov_and_visual_rotations() -> None:
     assert res.ok, res.reason
     assert res.scale == pytest.approx(1.0, abs=0.05)
     assert angle_deg(res.g_c0, g) < 2.0
+
+
+def test_reweighting_recovers_an_overstated_visual_noise_per_axis() -> None:
+    """A pose net whose stated translation sigma is 10x its error (the imu mode has no reference to
+    calibrate it against): variance-component rounds find the factor per axis (~1/100), the solve
+    regains its conditioning and the scale stays right; a correctly stated axis keeps ~1."""
+    errs = []
+    for seed in range(8):
+        kw, _, _ = make_clip(handheld(), 20, scale=2.0, rel_noise=0.02, seed=seed)
+        over = kw["pose_cov"].copy()
+        over[:, 3:, 3:] *= np.outer([10.0, 10.0, 1.0], [10.0, 10.0, 1.0])  # x, y over-stated 100x in variance
+        plain = align_visual_inertial(**{**kw, "pose_cov": over})
+        res = align_visual_inertial(**{**kw, "pose_cov": over}, reweight=3)
+        assert res.ok, res.reason
+        assert res.condition > 2.0 * plain.condition
+        f = res.visual_noise_factors
+        assert f is not None and 0.002 < f[0] < 0.03 and 0.002 < f[1] < 0.03 and 0.2 < f[2] < 3.0, f
+        errs.append(res.scale / 2.0 - 1.0)
+    assert float(np.sqrt(np.mean(np.square(errs)))) < 0.03
+    assert align_visual_inertial(**make_clip(handheld(), 10, 2.0, 0.02, 0)[0]).visual_noise_factors is None
+    with pytest.raises(ImuError, match="reweight"):
+        align_visual_inertial(**make_clip(handheld(), 10, 2.0, 0.02, 0)[0], reweight=-1)
