@@ -82,8 +82,9 @@ class MethodConfig:
     the IMU warp and the EKF (:mod:`dynadepth_core.imu.constant_velocity`; results table only).
     align_reweight (``imu`` only): rounds of per-axis variance-component estimation of the pose net's
     translation noise in each window's alignment (``imu.alignment``, ``reweight``): the net's stated
-    covariance is not calibrated in this mode (no sensor reference), and as stated it left every
-    window ill-conditioned (0 of 84 on the drone drives; 80 of 84 with 3 rounds). 0 = trust it.
+    covariance is not calibrated in this mode (no sensor reference); as stated (~1.5x the residuals'
+    variance) it left every window just below ``align_min_condition`` (0 of 84 on the drone drives;
+    80 of 84 with 3 rounds). 0 = trust it.
     align_gyro_fallback (``imu`` only): a sample no good alignment window covers (every sample before
     the first refresh) gets the IMU warp of the gyro's rotation with the pose net's translation instead
     of no IMU terms: the gyro is metric-free and exact over a frame, so the IMU and consistency terms
