@@ -330,7 +330,8 @@ def align_visual_inertial(
     # Covariances of the 6 residuals of each interval (visual units; IMU terms scaled by lam^2 below).
     cov_vis = _default_pose_cov(p_vis) if pose_cov is None else _check("pose_cov", pose_cov, (n, 6, 6))
     if reweight:
-        return _reweighted(R_vis, p_vis, dR, alpha, beta, dt, T_cb, cov_vis, c, G, reweight,
+        return _reweighted(R_vis, p_vis, dR, alpha, beta, dt, T_cb, cov_vis,
+                           _Problem(p_vis, c, d, R, G, dt, np.empty((n, 6, 6))), reweight,
                            dict(fix_scale=fix_scale, gravity_norm=gravity_norm, min_condition=min_condition,
                                 imu_cov=imu_cov, imu_noise=imu_noise, rotations=rotations, iterations=iterations))
     if imu_cov is None:
@@ -456,7 +457,7 @@ def align_visual_inertial(
 
 
 def _reweighted(R_vis: np.ndarray, p_vis: np.ndarray, dR: np.ndarray, alpha: np.ndarray, beta: np.ndarray,
-                dt: np.ndarray, T_cb: np.ndarray, cov_vis: np.ndarray, c: np.ndarray, G: np.ndarray, rounds: int,
+                dt: np.ndarray, T_cb: np.ndarray, cov_vis: np.ndarray, prob: _Problem, rounds: int,
                 kw: dict) -> AlignmentResult:
     """``align_visual_inertial(..., reweight=rounds)``: variance components of the visual translation
     per camera axis (Helmert's estimation in its simplest, per-axis-mean form), then the solve."""
@@ -465,9 +466,7 @@ def _reweighted(R_vis: np.ndarray, p_vis: np.ndarray, dR: np.ndarray, alpha: np.
     res = align_visual_inertial(R_vis, p_vis, dR, alpha, beta, dt, T_cb, pose_cov=cov, **kw)
     for _ in range(rounds):
         lam = 1.0 / res.scale if res.scale > 0 and math.isfinite(res.scale) else 1.0
-        u = lam * res.v_ck
-        dtc = dt[:, None]
-        e_a = lam * c + u[:-1] * dtc - 0.5 * dtc * dtc * lam * np.einsum("nij,j->ni", G, res.g_c0) - p_vis
+        e_a, _ = _raw_residuals(prob, lam * res.v_ck, res.g_c0, lam)
         stated = np.mean(np.diagonal(cov[:, 3:, 3:], axis1=1, axis2=2), axis=0)
         f = np.clip(np.mean(e_a * e_a, axis=0) / stated, 1e-4, 1e4)
         if not np.isfinite(f).all():
@@ -479,10 +478,17 @@ def _reweighted(R_vis: np.ndarray, p_vis: np.ndarray, dR: np.ndarray, alpha: np.
     return dataclasses.replace(res, visual_noise_factors=total)
 
 
-def _residual(prob: _Problem, u: np.ndarray, g: np.ndarray, lam: float) -> np.ndarray:
-    """Whitened residuals (6N,) at velocities ``u = lam v`` (N+1,3), gravity ``g`` (3,), ``lam``."""
+def _raw_residuals(prob: _Problem, u: np.ndarray, g: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Unwhitened residuals (N, 3) of the visual (``e_a``) and velocity-delta (``e_b``) rows at velocities
+    ``u = lam v`` (N+1,3), gravity ``g`` (3,), ``lam``."""
     dt = prob.dt[:, None]
     Gg = lam * np.einsum("nij,j->ni", prob.G, g)
     e_a = lam * prob.c + u[:-1] * dt - 0.5 * dt * dt * Gg - prob.p_vis
     e_b = np.einsum("nij,nj->ni", prob.R, u[1:]) - u[:-1] + dt * Gg - lam * prob.d
+    return e_a, e_b
+
+
+def _residual(prob: _Problem, u: np.ndarray, g: np.ndarray, lam: float) -> np.ndarray:
+    """Whitened residuals (6N,) at velocities ``u = lam v`` (N+1,3), gravity ``g`` (3,), ``lam``."""
+    e_a, e_b = _raw_residuals(prob, u, g, lam)
     return np.einsum("nij,nj->ni", prob.whiten, np.concatenate([e_a, e_b], 1)).reshape(-1)
