@@ -1,11 +1,12 @@
 """Benchmark: training samples/s of this tree against the 2026-12-13 code (commit 08b8010), same bag, one run.
 
 Usage: ``.venv/bin/python -m benchmarks.bench_training [--bag BAG] [--ref 08b8010] [--steps 3] [--rounds 2]
-[--cases old:bf16 old:fp32 new:bf16] [--threads 1] [--no-compile] [--out out/bench/training.json]``
+[--cases old:bf16 old:fp32 new:bf16:2] [--threads 1] [--no-compile] [--out out/bench/training.json]``
 
-A case is ``TREE:PRECISION``: ``old`` is ``git archive REF`` (default 08b8010) unpacked into a temporary
+A case is ``TREE:PRECISION[:THREADS]``: ``old`` is ``git archive REF`` (default 08b8010) unpacked into a temporary
 directory, ``new`` this working tree; the precision is the *requested* ``run.precision`` (the new trainer
-runs bf16 as fp32 on CPUs without native bf16, see ``training/distributed.amp_precision``). Every
+runs bf16 as fp32 on CPUs without native bf16, see ``training/distributed.amp_precision``), THREADS
+the torch intra-op threads of that case (default ``--threads``; ``0`` = torch's default, all cores). Every
 case runs ``Trainer.train_step`` of its own tree in its own process (``PYTHONPATH`` = that tree) with
 the settings of ``config/train_cpu.yaml`` — cpu preset (ResNet-18 width 0.5, 320x96), batch 6, scale
 0, EKF + L_IMU + L_cons, 1 torch thread, channels_last, ``compile_losses`` — on the same bag (``--bag``, or
@@ -125,12 +126,21 @@ def export_tree(ref: str, dest: Path) -> Path:
     return dest
 
 
+def parse_case(case: str, default_threads: int) -> tuple[str, str, int]:
+    """``TREE:PRECISION[:THREADS]`` -> (tree, precision, threads); a clear error otherwise."""
+    parts = case.split(":")
+    if len(parts) not in (2, 3) or parts[0] not in ("old", "new") or (len(parts) == 3 and not parts[2].isdigit()):
+        raise SystemExit(f"--cases: {case!r} is not TREE:PRECISION[:THREADS] with TREE old or new "
+                         "(e.g. old:bf16 or new:fp32:2)")
+    return parts[0], parts[1], int(parts[2]) if len(parts) == 3 else default_threads
+
+
 def run_case(case: str, trees: dict[str, Path], args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
-    tree_name, precision = case.split(":")
-    out = tmp / f"case_{tree_name}_{precision}.json"
+    tree_name, precision, threads = parse_case(case, args.threads)
+    out = tmp / f"case_{tree_name}_{precision}_{threads}.json"
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--tree", str(trees[tree_name]),
            "--bag", str(args.bag), "--precision", precision, "--steps", str(args.steps),
-           "--threads", str(args.threads), "--worker-out", str(out)]
+           "--threads", str(threads), "--worker-out", str(out)]
     if args.no_compile:
         cmd.append("--no-compile")
     if args.height:
@@ -146,7 +156,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bag", type=Path, default=None, help="training bag (default: a 40-frame synth drive)")
     parser.add_argument("--ref", default="08b8010", help="git revision of the old code")
-    parser.add_argument("--cases", nargs="+", default=DEFAULT_CASES, help="TREE:PRECISION, TREE old or new")
+    parser.add_argument("--cases", nargs="+", default=DEFAULT_CASES, help="TREE:PRECISION[:THREADS], TREE old or new")
     parser.add_argument("--steps", type=int, default=3, help="timed steps per case and round")
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1)
@@ -167,8 +177,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         worker(args)
         return {}
     for case in args.cases:
-        if case.count(":") != 1 or case.split(":")[0] not in ("old", "new"):
-            raise SystemExit(f"--cases: {case!r} is not TREE:PRECISION with TREE old or new (e.g. old:bf16)")
+        parse_case(case, args.threads)
     per_case: dict[str, list[dict[str, Any]]] = {c: [] for c in args.cases}
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
@@ -183,7 +192,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             for case in order:
                 res = run_case(case, trees, args, tmp)
                 per_case[case].append(res)
-                print(f"round {r} {case:<10} {res['samples_per_s']:6.2f} samples/s ({res['sec_per_step']:.2f} s/step, "
+                print(f"round {r} {case:<12} {res['samples_per_s']:6.2f} samples/s ({res['sec_per_step']:.2f} s/step, "
                       f"ran {res['precision_run']}, load {res['load_1min'][0]:.1f}-{res['load_1min'][1]:.1f})",
                       flush=True)
     rows = []
@@ -191,13 +200,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         best = max(runs, key=lambda x: x["samples_per_s"])
         rows.append({"variant": case, **best, "rounds_samples_per_s": [x["samples_per_s"] for x in runs]})
     ref = rows[0]["samples_per_s"]
-    print(f"training step (train_cpu.yaml settings: cpu preset, batch 6, scale 0, {args.threads} thread(s)), "
+    print(f"training step (train_cpu.yaml settings: cpu preset, batch 6, scale 0, {args.threads} thread(s) unless "
+          "the case names its own), "
           f"old = {args.ref}, best of {args.rounds} rounds x {args.steps} steps")
-    print(f"{'case':<10} {'runs':<6} {'s/step':>7} {'samples/s':>10} {'ratio':>6}  per round")
+    print(f"{'case':<12} {'runs':<6} {'thr':>3} {'s/step':>7} {'samples/s':>10} {'ratio':>6}  per round")
     for r in rows:
         r["ratio"] = r["samples_per_s"] / ref
         rounds = ", ".join(f"{x:.2f}" for x in r["rounds_samples_per_s"])
-        print(f"{r['variant']:<10} {r['precision_run']:<6} {r['sec_per_step']:>7.2f} {r['samples_per_s']:>10.2f} "
+        print(f"{r['variant']:<12} {r['precision_run']:<6} {r['torch_threads']:>3} {r['sec_per_step']:>7.2f} "
+              f"{r['samples_per_s']:>10.2f} "
               f"{r['ratio']:>6.2f}  {rounds}")
     result = {
         "benchmark": "training",

@@ -166,16 +166,18 @@ def table_rows(name: str, summary: dict[str, Any]) -> list[str]:
         step = block.get("gt_step_m") or float("nan")
         axes = block.get("within_sigma_per_axis", {}).get("1sigma")
         axes_s = " ".join(f"{v:.2f}" for v in axes) if axes else "–"
+        per_axis = block.get("nees_per_axis")
+        nees_s = " ".join(f"{v:.2g}" for v in per_axis[3:]) if per_axis else "–"
         out.append(
             f"| {name} | {source} | {block['rpe_trans_m']:.3f} ({100 * block['rpe_trans_m'] / step:.1f} %) "
             f"| {_fmt(block.get('drift_ate_pct'), '.2f')} | {_fmt(block.get('nees'), '.2f')} "
-            f"| {_fmt(block.get('within_sigma', {}).get('1sigma'), '.2f')} | {axes_s} |"
+            f"| {_fmt(block.get('within_sigma', {}).get('1sigma'), '.2f')} | {axes_s} | {nees_s} |"
         )
     return out
 
 
 HEADER = ("| drive | source | RPE t [m] (% of step) | drift ATE/len [%] | NEES | ≤1σ (6-DoF) "
-          "| ≤1σ per axis rx ry rz tx ty tz |\n|---|---|---|---|---|---|---|")
+          "| ≤1σ per axis rx ry rz tx ty tz | (e/σ)² tx ty tz |\n|---|---|---|---|---|---|---|---|")
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:

@@ -107,6 +107,9 @@ depth_node:
       pose_noise_window: 10.0
       # residuals the adaptation needs before it changes the covariance; range 1..100000; dynamic
       pose_noise_warmup: 10
+      # residuals after each filter start the adaptation does not use (they hold the start's error); range
+      #   0..100000; dynamic
+      pose_noise_settle: 2
       # use GNSS velocity messages on gnss/velocity (geometry_msgs/TwistWithCovarianceStamped) as speed updates |v| of
       #   the filter; without messages nothing changes; dynamic
       use_gnss: true

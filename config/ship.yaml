@@ -20,7 +20,7 @@ val:                       # model selection and the sensor-only covariance cali
 dynadepth_config: config/train_cpu.yaml            # velocity_source gnss (GNSS speed + vehicle model)
 baseline_config: config/train_cpu_vision_only.yaml # no IMU term: up-to-scale depth
 max_steps: 4000            # per run, batch 6 (2-core CPU: ~1.7 h for both runs at once)
-parallel: true             # both runs at once, one torch thread each (2 cores)
+parallel: true             # both runs at once, an equal share of the cores each (1 thread each on 2 cores)
 render_workers: 1
 model_name: dynadepth_default
 baseline_name: vision_only

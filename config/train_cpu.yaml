@@ -65,7 +65,8 @@ run:
   seed: 0                 # initialisation, data order and augmentation
   precision: fp32         # fp32; bf16 (autocast) only pays on CPUs with AMX/AVX512-BF16 or CUDA (else 8-14x slower)
   channels_last: true     # NHWC convolutions (faster with bf16 on CPU)
-  num_threads: 1          # torch threads per process (0 = torch default); 2 cores are shared here
+  num_threads: 0          # torch threads per process (0 = torch default: all cores); the recipe gives
+                          # runs trained side by side an equal share (docs/PERFORMANCE.md)
   compile_losses: true    # torch.compile the photometric error (~2.5x faster loss, ~45 s compile)
   log_every: 10           # CSV/TensorBoard row every N steps
   checkpoint_every: 100   # checkpoints/last.pt every N steps (atomic) and at the end

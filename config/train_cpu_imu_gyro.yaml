@@ -47,7 +47,8 @@ method:                   # ablation switches (paper Table 3); all IMU terms off
   nhc_floor_mps: 0.05
   align_window: 40        # imu: intervals per alignment window (4 s at 10 Hz: scale needs seconds of excitation)
   align_stride: 10        # imu: intervals between window starts
-  align_start: 400        # imu: first alignment refresh [steps] (the pose net needs some training first)
+  align_start: 2000       # imu: first alignment refresh [steps]: the pose net and depth need training first (a first
+                          # refresh at 400 gave windows of scale 12.6 and the depth net saturated at max_depth, 2026-12-21)
   align_refresh_every: 200  # imu: refresh period [steps]
   align_min_condition: 10.0  # imu: skip windows whose scale/gravity are worse than ~10 % / ~6 deg (1 sigma)
   align_reweight: 3        # imu: rounds of per-axis visual noise estimation per window (the net's covariance is uncalibrated here)

@@ -169,6 +169,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("estimator.pose_noise_warmup", _EST.pose_noise_warmup,
               "residuals the adaptation needs before it changes the covariance", int_range=(1, 100000, 1),
               dynamic=True),
+    ParamSpec("estimator.pose_noise_settle", _EST.pose_noise_settle,
+              "residuals after each filter start the adaptation does not use (they hold the start's error)",
+              int_range=(0, 100000, 1), dynamic=True),
     ParamSpec("estimator.use_gnss", _EST.use_gnss,
               "use GNSS velocity messages on gnss/velocity (geometry_msgs/TwistWithCovarianceStamped) as speed "
               "updates |v| of the filter; without messages nothing changes", dynamic=True),

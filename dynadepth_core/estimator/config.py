@@ -127,6 +127,9 @@ class EstimatorConfig:
             unchanged within 0.1 % RPE (wheeled-vehicle profile; RESULTS.md, 2026-12-18 fifth session).
         pose_noise_window: the running mean's length [frames] (exponential weight 1/window).
         pose_noise_warmup: residuals needed before the factors leave 1.
+        pose_noise_settle: residuals not used after each filter (re)start: the first update's
+            innovation holds the start's velocity error, not the net's (178 mm sideways on one test
+            drive against ~3 mm later; docs/EKF.md).
         ekf_backend: ``numpy`` (default) or ``torch``: the back end of the one EKF implementation
             (``ekf.run_filter_numpy`` / ``ekf.run_filter``; same numbers, torch ~10x slower per frame).
         p0_vel_var, p0_grav_var: initial variances of v [m^2/s^2] and g [m^2/s^4] per axis for the
@@ -211,6 +214,7 @@ class EstimatorConfig:
     pose_noise_adapt: bool = True
     pose_noise_window: float = 10.0
     pose_noise_warmup: int = 10
+    pose_noise_settle: int = 2
     ekf_backend: str = "numpy"
     p0_vel_var: float = 1.0
     p0_grav_var: float = 1e-4
@@ -297,6 +301,9 @@ class EstimatorConfig:
         if int(self.pose_noise_warmup) != self.pose_noise_warmup or self.pose_noise_warmup < 1:
             raise EstimatorConfigError(f"pose_noise_warmup must be an integer >= 1, got {self.pose_noise_warmup}")
         self.pose_noise_warmup = int(self.pose_noise_warmup)
+        if int(self.pose_noise_settle) != self.pose_noise_settle or self.pose_noise_settle < 0:
+            raise EstimatorConfigError(f"pose_noise_settle must be an integer >= 0, got {self.pose_noise_settle}")
+        self.pose_noise_settle = int(self.pose_noise_settle)
         if not (np.isfinite(self.align_min_condition) and self.align_min_condition >= 0):
             raise EstimatorConfigError(f"align_min_condition must be >= 0, got {self.align_min_condition}")
         if not (np.isfinite(self.unmodelled_accel) and self.unmodelled_accel >= 0):

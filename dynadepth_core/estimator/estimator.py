@@ -101,7 +101,8 @@ class Estimator:
         # ... and its online, innovation-matched per-axis factors (innovation_noise; kept over resets:
         # they describe the net on this rig, not the filter's state)
         self.pose_noise: InnovationNoise | None = (
-            InnovationNoise(cfg.pose_noise_window, cfg.pose_noise_warmup) if cfg.pose_noise_adapt else None)
+            InnovationNoise(cfg.pose_noise_window, cfg.pose_noise_warmup, settle=cfg.pose_noise_settle)
+            if cfg.pose_noise_adapt else None)
         self._T_cb_t = torch.from_numpy(self._T_cb_np.copy())
         self._blas = ThreadpoolController()
         self._ekf_config = EkfConfig()
@@ -428,6 +429,7 @@ class Estimator:
                 if outcome is not None:  # the state at this frame: the filter runs from the next pair
                     self.alignment = outcome
                     self._state = outcome.state
+                    self._filter_started()
                     if cfg.baselines:
                         self._dr_state = outcome.state
                         self._vio_state = outcome.state
@@ -439,6 +441,7 @@ class Estimator:
             else:
                 if self._state is None:
                     self._state = self._init_state(vg, window.accel)
+                    self._filter_started()
                     self._dr_state = self._state if cfg.baselines else None
                 if self._vio_state is None and cfg.baselines:
                     self._vio_state = self._state
@@ -674,6 +677,11 @@ class Estimator:
         if s > 0:
             out[3:, 3:] += (s * s) * np.outer(trans, trans)
         return self._adapted(out) if adapt else out
+
+    def _filter_started(self) -> None:
+        """A new filter state: its first innovations describe the start, not the pose net."""
+        if self.pose_noise is not None:
+            self.pose_noise.restart()
 
     def _adapted(self, cov: np.ndarray) -> np.ndarray:
         return self.pose_noise.apply(cov) if self.pose_noise is not None else cov

@@ -25,6 +25,12 @@ e.g. sideways without the no-side-slip model, the two errors correlate and the b
 ``warmup`` residuals are in, the factors are 1 (the calibrated covariance); the mean is a running
 mean for the first ``window`` samples and then exponential with weight 1/window; the factors are
 clipped to ``bounds``.
+
+The first ``settle`` residuals after each filter (re)start (:meth:`restart`) are not used: the first
+update's prediction comes from the start's velocity (the alignment's, or a static start), not from a
+converged filter, so its innovation holds the start's error. On one test drive that single
+residual was 178 mm sideways against a steady ~3 mm; in an exponential mean of weight 1/10 it still
+dominated 40 frames later (RESULTS.md, 2026-12-21).
 """
 
 from __future__ import annotations
@@ -43,7 +49,9 @@ class InnovationNoise:
     window: float = 10.0
     warmup: int = 10
     bounds: tuple[float, float] = (1e-4, 1e2)
+    settle: int = 0
     count: int = 0
+    settling: int = 0
     mean_r2: np.ndarray = field(default_factory=lambda: np.zeros(6))
     mean_var: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
@@ -52,17 +60,23 @@ class InnovationNoise:
             raise ValueError(f"window must be >= 1 frame, got {self.window}")
         if self.warmup < 1:
             raise ValueError(f"warmup must be >= 1 residual, got {self.warmup}")
+        if self.settle < 0:
+            raise ValueError(f"settle must be >= 0 residuals, got {self.settle}")
         lo, hi = self.bounds
         if not (0 < lo <= 1 <= hi and np.isfinite(hi)):
             raise ValueError(f"bounds must satisfy 0 < low <= 1 <= high, got {self.bounds}")
 
     def update(self, residual: np.ndarray, var_used: np.ndarray) -> bool:
         """Add one interval: ``residual`` (6,) and the diagonal (6,) of the covariance the filter used
-        before this adaptation. Non-finite or non-positive input is skipped (returns False)."""
+        before this adaptation. Non-finite or non-positive input, and the first ``settle`` residuals
+        after :meth:`restart`, are skipped (returns False)."""
         r = np.asarray(residual, dtype=np.float64)
         v = np.asarray(var_used, dtype=np.float64)
         if r.shape != (6,) or v.shape != (6,) or not (np.isfinite(r).all() and np.isfinite(v).all()) \
                 or not (v > 0).all():
+            return False
+        if self.settling > 0:
+            self.settling -= 1
             return False
         a = max(1.0 / self.window, 1.0 / (self.count + 1))
         self.mean_r2 = (1 - a) * self.mean_r2 + a * r * r
@@ -81,8 +95,13 @@ class InnovationNoise:
         d = np.sqrt(self.factors())
         return np.asarray(cov, dtype=np.float64) * np.outer(d, d)
 
+    def restart(self) -> None:
+        """The filter (re)started: skip its next ``settle`` residuals (the statistics are kept)."""
+        self.settling = self.settle
+
     def clear(self) -> None:
         """Forget every residual (factors back to 1)."""
         self.count = 0
+        self.settling = 0
         self.mean_r2 = np.zeros(6)
         self.mean_var = np.zeros(6)

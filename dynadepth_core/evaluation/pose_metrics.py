@@ -206,5 +206,8 @@ def nees_summary(errors: Any, cov: Any) -> dict[str, Any]:
         "within_sigma_expected": {f"{k}sigma": SIGMA_MASS[k] for k in thresholds},
         "chi2_thresholds": {f"{k}sigma": t for k, t in thresholds.items()},
         "within_sigma_per_axis": {f"{k}sigma": [float(v) for v in np.mean(ratio <= k, axis=0)] for k in (1, 2, 3)},
+        # mean (e_i / sigma_i)^2 per axis (ideal 1): tells a stated variance that is too large (< 1)
+        # from errors with heavier tails than a Gaussian (~1 while the 1-sigma share exceeds 0.683)
+        "nees_per_axis": [float(v) for v in np.mean(ratio**2, axis=0)],
         "samples": len(values),
     }

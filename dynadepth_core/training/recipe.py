@@ -9,7 +9,8 @@ Stages, each resumable (a stage whose output is complete is skipped; training us
    seeds; evaluation seeds >= 100 are never rendered here: a test checks it, and that the
    held-out world family is never used for training).
 2. ``train``: ``dynadepth train`` for DynaDepth and for the vision-only baseline on the same bags,
-   schedule and budget (run side by side when ``parallel: true``: one torch thread each).
+   schedule and budget (run side by side when ``parallel: true``: an equal share of the cores each,
+   one torch thread per run on a 2-core machine).
 3. ``calibrate``: the per-axis pose-net covariance calibration from sensors only
    (``training.calibration``) on the validation bags, stored in the model.
 4. ``ship``: export both into ``dynadepth_core/models/`` with their model cards (command, data,
@@ -174,6 +175,15 @@ def train_command(config: str | Path, bags: dict[str, list[Path]], run_dir: Path
     return cmd
 
 
+def share_threads(runs: int, cores: int | None = None) -> int | None:
+    """Torch threads per run when ``runs`` trainings share the machine's cores at once: an equal
+    share (at least 1), so side-by-side runs never oversubscribe; None (the config's own setting)
+    for a single run."""
+    if runs <= 1:
+        return None
+    return max(1, (cores if cores is not None else (os.cpu_count() or 1)) // runs)
+
+
 def run_finished(run_dir: Path, max_steps: int) -> bool:
     """True when ``run_dir/run.json`` says the run reached ``max_steps``."""
     info = run_dir / "run.json"
@@ -210,9 +220,12 @@ def train_all(r: Recipe, bags: dict[str, list[Path]], out: Path) -> dict[str, Pa
     runs = {"dynadepth": (r.dynadepth_config, out / "run_dynadepth")}
     if r.baseline_config:
         runs["baseline"] = (r.baseline_config, out / "run_baseline")
-    run_trainings({key: (train_command(config, bags, run_dir, r.max_steps), run_dir)
-                   for key, (config, run_dir) in runs.items() if not run_finished(run_dir, r.max_steps)},
-                  r.parallel)
+    todo = {key: v for key, v in runs.items() if not run_finished(v[1], r.max_steps)}
+    # the share of all the recipe's runs, also when one of them already finished: a resumed run keeps
+    # the thread count (and so the floating-point reduction order) it started with
+    threads = share_threads(len(runs)) if r.parallel else None
+    run_trainings({key: (train_command(config, bags, run_dir, r.max_steps, threads), run_dir)
+                   for key, (config, run_dir) in todo.items()}, r.parallel)
     return {k: v[1] for k, v in runs.items()}
 
 

@@ -48,6 +48,28 @@ def test_window_forgets_and_bounds_clip_and_bad_input_is_skipped() -> None:
         InnovationNoise(bounds=(2.0, 10.0))
 
 
+def test_residuals_right_after_a_filter_start_are_not_used() -> None:
+    v = np.ones(6)
+    noise = InnovationNoise(window=10, warmup=1, settle=2)
+    noise.restart()
+    assert not noise.update(np.full(6, 100.0), v) and not noise.update(np.full(6, 50.0), v)  # the start's error
+    assert noise.update(np.ones(6), v)
+    np.testing.assert_allclose(noise.factors(), 1.0)  # the 100-sigma start residual left no trace
+    noise.restart()  # a reset: the statistics of this rig are kept, the new start's residuals skipped
+    assert not noise.update(np.full(6, 100.0), v)
+    np.testing.assert_allclose(noise.factors(), 1.0)
+    # without settle the same start residual dominates the exponential mean for dozens of frames
+    plain = InnovationNoise(window=10, warmup=1)
+    plain.update(np.full(6, 100.0), v)
+    for _ in range(40):
+        plain.update(np.ones(6), v)
+    assert plain.factors()[0] > 30.0  # 1e4 x 0.9^40 / 1 + 1: still ~39 after 40 frames
+    with pytest.raises(ValueError, match="settle"):
+        InnovationNoise(settle=-1)
+    with pytest.raises(EstimatorConfigError, match="pose_noise_settle"):
+        EstimatorConfig(pose_noise_settle=-1)
+
+
 class _NoisyNet(StubModel):
     """The exact pose plus seeded Gaussian translation noise of ``true_std`` per axis; states
     ``meas_std`` (so the covariance it reports is wrong by (true_std / stated)^2)."""
@@ -73,7 +95,8 @@ def test_estimator_matches_a_misstated_pose_net_covariance(true_std: float, stat
     cfg = dict(T_cb=T_CB, precision="fp32", vg_init="nets", pose_scale_std=0.0, pose_noise_window=1000.0)
     est = Estimator(EstimatorConfig(**cfg), model=_NoisyNet(sim, true_std, stated_std))
     res = feed_stream(est, sim)
-    assert est.pose_noise is not None and est.pose_noise.count == len(res) - 1
+    # every fused pair's residual but the first pose_noise_settle ones after the filter started
+    assert est.pose_noise is not None and est.pose_noise.count == len(res) - 1 - EstimatorConfig().pose_noise_settle
     ratio = (true_std / stated_std) ** 2
     f = est.pose_noise.factors()[3:]
     np.testing.assert_allclose(est.stats.pose_noise_std_scale, np.sqrt(est.pose_noise.factors()))

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from dynadepth_core.training.errors import TrainingError
-from dynadepth_core.training.recipe import EVAL_SEEDS_FROM, load_recipe
+from dynadepth_core.training.recipe import EVAL_SEEDS_FROM, load_recipe, share_threads, train_command
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -35,6 +35,17 @@ def test_the_heldout_world_is_refused(tmp_path: Path) -> None:
 def test_evaluation_seeds_are_refused(tmp_path: Path) -> None:
     with pytest.raises(TrainingError, match="reserved for evaluation"):
         load_recipe(_write(tmp_path, "  - {world: randomized, seeds: [3, 100], frames: 10}"))
+
+
+def test_side_by_side_runs_share_the_cores_and_a_single_run_keeps_its_config() -> None:
+    assert share_threads(2, cores=2) == 1  # the shipped pair on a 2-core machine: one thread each
+    assert share_threads(2, cores=16) == 8
+    assert share_threads(3, cores=2) == 1  # never 0 threads
+    assert share_threads(1, cores=16) is None  # alone: run.num_threads (0 = all cores)
+    bags = {"train": [Path("a")], "val": [Path("b")]}
+    cmd = train_command("c.yaml", bags, Path("/nonexistent/run"), 10, threads=1)
+    assert cmd[cmd.index("--threads") + 1] == "1"
+    assert "--threads" not in train_command("c.yaml", bags, Path("/nonexistent/run"), 10)
 
 
 def test_an_oracle_config_cannot_be_shipped(tmp_path: Path) -> None:
