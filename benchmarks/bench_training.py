@@ -1,7 +1,7 @@
 """Benchmark: training samples/s of this tree against the 2026-12-13 code (commit 08b8010), same bag, one run.
 
 Usage: ``.venv/bin/python -m benchmarks.bench_training [--bag BAG] [--ref 08b8010] [--steps 3] [--rounds 2]
-[--cases old:bf16 old:fp32 new:bf16:2] [--threads 1] [--no-compile] [--out out/bench/training.json]``
+[--cases old:bf16:1 old:fp32:1 new:fp32:0 new:bf16:0] [--threads 1] [--no-compile] [--out out/bench/training.json]``
 
 A case is ``TREE:PRECISION[:THREADS]``: ``old`` is ``git archive REF`` (default 08b8010) unpacked into a temporary
 directory, ``new`` this working tree; the precision is the *requested* ``run.precision`` (the new trainer
@@ -30,7 +30,9 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_CASES = ["old:bf16", "old:fp32", "new:bf16"]
+# 08b8010's train_cpu.yaml as configured (bf16, 1 thread), the same in fp32, and this tree's train_cpu.yaml
+# (fp32, all cores) and with bf16 requested (runs bf16 only where the CPU has it natively)
+DEFAULT_CASES = ["old:bf16:1", "old:fp32:1", "new:fp32:0", "new:bf16:0"]
 # v/g from the bag's odometry: the method keys of the newer config first, then those of 08b8010
 METHOD_KEYS = ({"velocity_source": "oracle"}, {"velocity_source": "gt_odom", "gravity_source": "gt_odom"})
 

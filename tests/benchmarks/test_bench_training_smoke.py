@@ -47,3 +47,10 @@ def test_bench_training_rejects_a_bad_case() -> None:
     proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_training", "--cases", "mine:fp32"],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "TREE:PRECISION" in proc.stderr
+    from benchmarks.bench_training import parse_case
+
+    assert parse_case("old:bf16", 1) == ("old", "bf16", 1)  # --threads when the case names none
+    assert parse_case("new:fp32:0", 1) == ("new", "fp32", 0)  # 0 = torch's default (all cores)
+    for bad in ("new:fp32:two", "new", "old:bf16:1:2"):
+        with pytest.raises(SystemExit, match="TREE:PRECISION"):
+            parse_case(bad, 1)
