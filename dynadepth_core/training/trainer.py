@@ -58,7 +58,7 @@ from dynadepth_core.training.distributed import (
 from dynadepth_core.training.errors import TrainingError
 from dynadepth_core.training.logger import RunLogger
 from dynadepth_core.training.step import StepOptions, TrainForward, compute_losses
-from dynadepth_core.training.validation import validate_depth
+from dynadepth_core.training.validation import saturation_message, validate_depth
 from dynadepth_core.training.velocity import NhcParams, mean_gnss_step
 
 LOG = logging.getLogger("dynadepth.train")
@@ -564,6 +564,9 @@ class Trainer:
         if not self.info.is_main or self.val_set is None:
             return {}
         res = validate_depth(self.model, self.val_set, self.info.device, self.cfg.run.val_max_samples)
+        saturated = saturation_message(self.step, res.get("val_depth_at_max", math.nan), self.model.cfg.max_depth)
+        if saturated is not None:  # also in quiet mode: the one sign of a dead run before its end
+            warnings.warn(saturated, stacklevel=2)
         if not math.isnan(res["val_abs_rel"]) and not self.req.quiet:
             tqdm.write(
                 f"step {self.step}: val abs_rel {res['val_abs_rel']:.4f}, scale "
