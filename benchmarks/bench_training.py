@@ -9,7 +9,7 @@ runs bf16 as fp32 on CPUs without native bf16, see ``training/distributed.amp_pr
 the torch intra-op threads of that case (default ``--threads``; ``0`` = torch's default, all cores). Every
 case runs ``Trainer.train_step`` of its own tree in its own process (``PYTHONPATH`` = that tree) with
 the settings of ``config/train_cpu.yaml`` — cpu preset (ResNet-18 width 0.5, 320x96), batch 6, scale
-0, EKF + L_IMU + L_cons, 1 torch thread, channels_last, ``compile_losses`` — on the same bag (``--bag``, or
+0, EKF + L_IMU + L_cons, the case's torch threads, channels_last, ``compile_losses`` — on the same bag (``--bag``, or
 a 40-frame ``dynadepth synth`` drive made here), v/g from the bag's odometry in both trees. After one
 warm-up step (the compile), ``--steps`` steps are timed. The cases alternate round by round (order
 reversed every other round), so load changes hit all of them; the reported figure is the best round,

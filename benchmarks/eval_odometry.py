@@ -10,7 +10,8 @@ run and the ego-motion rows are printed as a Markdown table: ``fused`` (camera +
 user gets), ``fused_gnss`` (camera + IMU + GNSS speed), ``vision`` (the pose net alone), ``imu``
 (IMU-only dead reckoning from the alignment), ``gnss`` (GNSS velocity integrated with the gyro
 attitude): RPE translation [m] and in % of the mean step, drift (SE(3)-aligned ATE / path length),
-NEES (6 dof) and the per-axis 1-sigma shares (rx ry rz tx ty tz, camera axes).
+NEES (6 dof), the per-axis 1-sigma shares (rx ry rz tx ty tz, camera axes) and the mean (e/sigma)^2 of
+the translation axes (ideal 1; ``nees_per_axis``).
 
 ``--cache DIR`` memoises the pose net's outputs per (bag, degradation, checkpoint, frames) so that
 filter settings can be compared in seconds (``--set unmodelled_accel=0.3``): the first run records

@@ -58,6 +58,7 @@ def test_residuals_right_after_a_filter_start_are_not_used() -> None:
     noise.restart()  # a reset: the statistics of this rig are kept, the new start's residuals skipped
     assert not noise.update(np.full(6, 100.0), v)
     np.testing.assert_allclose(noise.factors(), 1.0)
+    assert noise.count == 1  # only the one residual after the first start's settling was used
     # without settle the same start residual dominates the exponential mean for dozens of frames
     plain = InnovationNoise(window=10, warmup=1)
     plain.update(np.full(6, 100.0), v)
