@@ -57,18 +57,22 @@ class CachedRunner:
         self.height, self.width = real.height, real.width
         self.precision_name, self.backend, self.backend_note = real.precision_name, real.backend, real.backend_note
         self.parallel = False
+        self.pose_derotate = real.pose_derotate
 
     def preprocess(self, image: np.ndarray) -> _Key:
         digest = hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=16).hexdigest()
         tensor = self._real.preprocess(image).clone() if self._record else None
         return _Key(digest, tensor)
 
-    def pose_async(self, a: _Key, b: _Key, with_vg: bool = False) -> Any:
+    def pose_async(self, a: _Key, b: _Key, with_vg: bool = False, rotation: Any = None) -> Any:
         key = f"{a.digest}:{b.digest}:{int(with_vg)}"
+        if rotation is not None:  # a derotating pose net's input depends on the gyro's rotation too
+            key += ":" + hashlib.blake2b(np.round(np.asarray(rotation[1], np.float64), 7).tobytes(),
+                                         digest_size=8).hexdigest()
         if key not in self._store:
             if not self._record:
                 raise KeyError(f"pose-net cache miss ({key}): delete the cache file to record again")
-            self._store[key] = self._real.pose(a.tensor, b.tensor, with_vg)
+            self._store[key] = self._real.pose(a.tensor, b.tensor, with_vg, rotation)
         out = self._store[key]
         return lambda: out
 

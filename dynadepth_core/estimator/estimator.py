@@ -151,7 +151,9 @@ class Estimator:
             blank = np.zeros((runner.height, runner.width, 3), np.uint8)
             img_a, img_b = runner.preprocess(blank), runner.preprocess(blank)
             runner.depth(img_b)
-            runner.pose(img_a, img_b, with_vg=True)
+            h, w = runner.height, runner.width
+            K = np.array([[0.6 * w, 0.0, 0.5 * w], [0.0, 0.6 * w, 0.5 * h], [0.0, 0.0, 1.0]])
+            runner.pose(img_a, img_b, with_vg=True, rotation=(K, np.eye(3)) if runner.pose_derotate else None)
         except Exception as err:  # any backend failure: report, never stop the caller
             return f"inference warm-up skipped: {type(err).__name__}: {err}"
         return None
@@ -330,7 +332,8 @@ class Estimator:
         pose_result = None
         if prev is not None:  # the pose net may run beside the depth net (parallel_nets)
             need_vg = self._state is None and use_imu and cfg.vg_init == "nets"
-            pose_result = self.runner.pose_async(prev.img, img, with_vg=need_vg)
+            rotation = self._pose_rotation(prev.stamp_ns, frame) if self.runner.pose_derotate else None
+            pose_result = self.runner.pose_async(prev.img, img, with_vg=need_vg, rotation=rotation)
         depth_t = self.runner.depth(img)
         if prev is None or pose_result is None:
             t2 = time.perf_counter()
@@ -371,6 +374,20 @@ class Estimator:
         result.latency_s = t4 - frame.t_in
         self._account(result)
         return result
+
+    def _pose_rotation(self, t0_cam_ns: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """``(K at the input size, R_{c_prev c_frame})`` for a ``pose_derotate`` pose net: the gyro's rotation
+        over the interval (current bias estimate) in camera axes, the identity where the IMU does not cover
+        it (the net then sees the turned pair it was not trained on; the filter's IMU-gap handling applies)."""
+        cfg = self.config
+        t0, t1 = t0_cam_ns + cfg.time_offset_ns, frame.stamp_ns + cfg.time_offset_ns
+        R = np.eye(3)
+        window = self._buffer.window(t0, t1) if t1 > t0 else None
+        if window is not None and window.max_gap_s <= cfg.max_imu_gap_s:
+            bias = self._state.bias_gyro if self._state is not None else None
+            R_cb = self._T_cb_np[:3, :3]
+            R = R_cb @ window.rotation(t0, t1, bias) @ R_cb.T
+        return self._scaled_K(frame), R
 
     def _scaled_K(self, frame: Frame) -> np.ndarray:
         h0, w0 = frame.image.shape[:2]

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dynadepth_core.geometry.so3_np import so3_exp
+
 
 class PushStatus(enum.Enum):
     """Outcome of :meth:`ImuBuffer.push`."""
@@ -43,6 +45,23 @@ class ImuWindow:
     gyro: np.ndarray
     accel: np.ndarray
     max_gap_s: float
+
+    def rotation(self, t0_ns: int, t1_ns: int, bias_gyro: np.ndarray | None = None) -> np.ndarray:
+        """The gyro's ``R_{b(t0) b(t1)}`` (3, 3) over ``[t0_ns, t1_ns]``: each sample spacing clipped to
+        the interval, integrated at the mean of its two end rates (linear interpolation), bias removed."""
+        R = np.eye(3)
+        b = np.zeros(3) if bias_gyro is None else np.asarray(bias_gyro, np.float64)
+        s = self.stamps_ns
+        for i in range(s.shape[0] - 1):
+            lo, hi = max(int(s[i]), t0_ns), min(int(s[i + 1]), t1_ns)
+            if hi <= lo:
+                continue
+            span = float(s[i + 1] - s[i])
+            w_lo, w_hi = (lo - int(s[i])) / span, (hi - int(s[i])) / span
+            g0, g1 = self.gyro[i].astype(np.float64), self.gyro[i + 1].astype(np.float64)
+            rate = g0 + 0.5 * (w_lo + w_hi) * (g1 - g0) - b  # the mean rate over [lo, hi]
+            R = R @ so3_exp(rate * ((hi - lo) * 1e-9))
+        return R
 
 
 class ImuBuffer:

@@ -189,6 +189,8 @@ class ModelRunner:
         parallel_nets: str = "serial",
     ) -> None:
         self.model = model
+        # the pose net wants its second image turned into the first's orientation by the gyro
+        self.pose_derotate = bool(getattr(getattr(model, "cfg", None), "pose_derotate", False))
         self.height, self.width = int(input_size[0]), int(input_size[1])
         self.device = device
         self.dtype = dtype
@@ -293,14 +295,23 @@ class ModelRunner:
             return self._depth_fn(img).float()
 
     def pose(
-        self, img_a: torch.Tensor, img_b: torch.Tensor, with_vg: bool = False
+        self, img_a: torch.Tensor, img_b: torch.Tensor, with_vg: bool = False,
+        rotation: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
         """Pose net on (a, b), estimating ``T_a_b``; optionally the velocity/gravity nets too.
 
+        ``rotation``: ``(K (3, 3) at the input size, R_ab (3, 3))``, the gyro's rotation ``R_{c_a c_b}``
+        over the interval, which a ``pose_derotate`` model needs (:attr:`pose_derotate`; others ignore it).
         Returns phi (3,) rad, trans (3,) m, cov (6, 6) [rot, trans] and, when ``with_vg`` and the
         model has the heads, ``(v (3,) m/s, g (3,) m/s^2)`` of the IMU in c_a axes; float64 numpy.
         """
         vg: tuple[np.ndarray, np.ndarray] | None = None
+        if self.pose_derotate:
+            if rotation is None:
+                raise EstimatorError("this model's pose net takes gyro-derotated pairs: pass rotation=(K, R_ab)")
+            K, R = (torch.as_tensor(np.asarray(x, np.float32), device=img_b.device)[None] for x in rotation)
+            with torch.inference_mode():
+                img_a, img_b = self.model.pose_pair(img_a, img_b, K, R)  # type: ignore[operator]
         with self._context():
             if with_vg and self.has_vg and self.shared_vg:
                 out, raw = self._pose_vg_fn(img_a, img_b)
@@ -315,7 +326,8 @@ class ModelRunner:
         return _np3(out.phi), _np3(out.trans), 0.5 * (cov + cov.T), vg
 
     def pose_async(
-        self, img_a: torch.Tensor, img_b: torch.Tensor, with_vg: bool = False
+        self, img_a: torch.Tensor, img_b: torch.Tensor, with_vg: bool = False,
+        rotation: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Callable[[], tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]]:
         """Start :meth:`pose`; returns a function giving its result (its exception, if it failed).
 
@@ -323,8 +335,8 @@ class ModelRunner:
         depth net the caller runs next; otherwise it runs when the result is asked for.
         """
         if self._pool is None:
-            return functools.partial(self.pose, img_a, img_b, with_vg)
-        return self._pool.submit(self.pose, img_a, img_b, with_vg).result
+            return functools.partial(self.pose, img_a, img_b, with_vg, rotation)
+        return self._pool.submit(self.pose, img_a, img_b, with_vg, rotation).result
 
     def depth_to_numpy(
         self, depth: torch.Tensor, out_size: tuple[int, int] | None, max_depth_m: float | None

@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from dynadepth_core.geometry.camera import backproject, project
 from dynadepth_core.geometry.errors import GeometryError
 
-__all__ = ["inverse_warp", "pixel_to_grid"]
+__all__ = ["inverse_warp", "pixel_to_grid", "rotate_view"]
 
 PADDING_MODES = ("border", "zeros")
 
@@ -79,3 +79,31 @@ def inverse_warp(
     grid = torch.where(behind, torch.full_like(grid, -2.0), grid)
     warped = F.grid_sample(src, grid.to(src.dtype), mode="bilinear", padding_mode=padding_mode, align_corners=False)
     return warped, valid.to(src.dtype)
+
+
+def rotate_view(img: torch.Tensor, K: torch.Tensor, R_img_new: torch.Tensor) -> torch.Tensor:
+    """The view a camera at ``img``'s centre sees when turned to new axes, by the infinite homography.
+
+    ``R_img_new (B, 3, 3)`` maps directions in the new axes into ``img``'s camera axes; every output
+    pixel ``y`` samples ``img (B, C, H, W)`` bilinearly at ``K R_img_new K^-1 y`` (pure rotation needs no
+    depth). Outside ``img`` and behind its camera the output is 0. ``K (B, 3, 3)`` at ``img``'s size.
+
+    The pose net's gyro-derotated input (``ModelConfig.pose_derotate``): frame b turned into frame a's
+    orientation is ``rotate_view(img_b, K, R_ab^T)`` with ``R_ab = R_{c_a c_b}`` from the gyro, so the pair
+    differs only by the translation the net is asked for.
+    """
+    if img.ndim != 4 or K.shape != (img.shape[0], 3, 3) or R_img_new.shape != (img.shape[0], 3, 3):
+        raise GeometryError(
+            f"rotate_view needs img (B, C, H, W), K and R_img_new (B, 3, 3); got {tuple(img.shape)}, "
+            f"{tuple(K.shape)}, {tuple(R_img_new.shape)}"
+        )
+    b, _, h, w = img.shape
+    dtype = torch.float32 if img.dtype in (torch.float16, torch.bfloat16) else img.dtype
+    rays = backproject(torch.ones(b, 1, h, w, dtype=dtype, device=img.device), K.to(dtype))
+    turned = (R_img_new.to(dtype) @ rays.reshape(b, 3, h * w)).reshape(b, 3, h, w)
+    pix, z = project(turned, K.to(dtype), eps=1e-6)
+    grid = pixel_to_grid(pix, h, w)
+    grid = torch.where((z[:, 0, :, :, None] > 1e-6), grid, torch.full_like(grid, -2.0))
+    # sampled in float32 at least: a bf16 grid would be ~0.6 px coarse at 320 px
+    out = F.grid_sample(img.to(dtype), grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    return out.to(img.dtype)

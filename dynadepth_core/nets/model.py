@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dynadepth_core.geometry.warp import rotate_view
 from dynadepth_core.nets.depth_decoder import DepthDecoder, sigmoid_to_depth
 from dynadepth_core.nets.errors import NetError
 from dynadepth_core.nets.pose_net import HEAD_SCALE, PoseNet, PoseOutput, VectorNet
@@ -42,6 +43,9 @@ class ModelConfig:
     multiplies the 0.01-scaled translation head (1 = the original; see ``nets.pose_net``).
     pose_cov_scale: per-axis factors [rx, ry, rz, tx, ty, tz] on the pose net's variances, fitted
     after training from sensors only (``training.calibration``); ones = uncalibrated.
+    pose_derotate: the pose net sees its second image turned into the first's orientation by the
+    gyro's rotation over the interval (:meth:`DynaDepthModel.pose_pair`), so the pair differs only by
+    the translation it is asked for; every caller then passes the gyro rotation and ``K``.
     """
 
     encoder_layers: int = 18
@@ -65,6 +69,7 @@ class ModelConfig:
     var_log10_range: float = 2.0
     pose_trans_gain: float = 1.0
     pose_cov_scale: tuple[float, float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    pose_derotate: bool = False
 
     def validate(self) -> None:
         """Raise :class:`NetError` naming the first invalid field."""
@@ -215,6 +220,21 @@ class DynaDepthModel(nn.Module):
         a = self._to_input_size(img_a, self.cfg.pose_input_scale)
         b = self._to_input_size(img_b, self.cfg.pose_input_scale)
         return self.pose_net(a, b)
+
+    def pose_pair(
+        self, img_a: torch.Tensor, img_b: torch.Tensor, K: torch.Tensor | None = None, R_ab: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The pose net's input pair for ``pose_with_vg``: with ``cfg.pose_derotate``, ``img_b`` turned into
+        ``img_a``'s orientation by ``R_ab = R_{c_a c_b} (B, 3, 3)`` (the gyro's, camera axes) through
+        ``K (B, 3, 3)`` at the images' size (:func:`~dynadepth_core.geometry.warp.rotate_view`); otherwise
+        the images unchanged. Raises :class:`NetError` when a derotating model gets no rotation."""
+        if not self.cfg.pose_derotate:
+            return img_a, img_b
+        if K is None or R_ab is None:
+            raise NetError("this model's pose net takes gyro-derotated pairs (pose_derotate): pass the gyro's "
+                           "rotation R_ab and the intrinsics K of the images")
+        with torch.no_grad():
+            return img_a, rotate_view(img_b, K.to(img_b.device), R_ab.to(img_b.device).transpose(-1, -2))
 
     def pose(self, img_a: torch.Tensor, img_b: torch.Tensor) -> PoseOutput:
         """Pose-net estimate of ``T_a_b`` (points of b into a): ``pose(img_k, img_k1)`` ~ ``T_ck_ck1``."""

@@ -77,6 +77,8 @@ class AlignmentTable:
     @torch.no_grad()
     def refresh(self, model: Any, dataset: Any) -> AlignmentStats:
         """Rebuild the table from ``model``'s pose net over ``dataset`` (BagDataset or its cache)."""
+        from dynadepth_core.training.step import pose_derotation
+
         was_training = model.training
         model.eval()
         per_bag: dict[int, dict[int, dict[str, np.ndarray]]] = {}
@@ -84,8 +86,10 @@ class AlignmentTable:
             for i in range(0, len(dataset), self.batch_size):
                 batch = collate([dataset[j] for j in range(i, min(i + self.batch_size, len(dataset)))])
                 imgs = batch.images.float()
+                rot = pose_derotation(model, batch)
                 for iv, (a, b), col in ((batch.prev, (0, 1), 0), (batch.next, (1, 2), 1)):
-                    pose, _ = model.pose_with_vg(imgs[:, a], imgs[:, b])
+                    K, R_ab = (rot[0], rot[1 + col]) if rot is not None else (None, None)
+                    pose, _ = model.pose_with_vg(*model.pose_pair(imgs[:, a], imgs[:, b], K, R_ab))
                     for r in range(imgs.shape[0]):
                         bag = int(batch.bag_index[r])
                         k = int(batch.frame_index[r, col])  # interval [k, k+1]

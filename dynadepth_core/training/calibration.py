@@ -66,7 +66,7 @@ def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size
     from dynadepth_core.ekf.config import initial_covariance
     from dynadepth_core.ekf.fusion import run_filter
     from dynadepth_core.geometry.so3 import so3_log
-    from dynadepth_core.training.step import select_vg
+    from dynadepth_core.training.step import pose_derotation, select_vg
     from dynadepth_core.training.velocity import prior_covariance
 
     model.eval()
@@ -77,7 +77,9 @@ def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size
         for i in range(0, len(dataset), batch_size):
             batch = collate([dataset[j] for j in range(i, min(i + batch_size, len(dataset)))])
             imgs = batch.images.float()
-            pose, _ = model.pose_with_vg(imgs[:, 1], imgs[:, 2])
+            rot = pose_derotation(model, batch)
+            K, R_ab = (rot[0], rot[2]) if rot is not None else (None, None)
+            pose, _ = model.pose_with_vg(*model.pose_pair(imgs[:, 1], imgs[:, 2], K, R_ab))
             prior = select_vg(opts, batch, None, "next")
             dt = torch.float64
             P0 = prior_covariance(initial_covariance(opts.ekf, imgs.shape[0], dt), prior)

@@ -231,8 +231,9 @@ class TrainConfig:
             raise TrainConfigError(f"model: {err}") from err
 
     def effective_flip_prob(self) -> float:
-        """Flip probability actually used: 0 while IMU terms are on (the IMU motion is not mirrored)."""
-        return 0.0 if self.uses_imu else self.data.flip_prob
+        """Flip probability actually used: 0 while IMU terms are on or the pose net takes gyro-derotated
+        pairs (neither the IMU motion nor the gyro's rotation is mirrored)."""
+        return 0.0 if self.uses_imu or self.model.pose_derotate else self.data.flip_prob
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (YAML/JSON/checkpoint safe)."""

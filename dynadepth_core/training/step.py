@@ -122,13 +122,15 @@ class TrainForward(nn.Module):
         self.model = model
         self.need_vg = need_vg
 
-    def forward(self, net_images: torch.Tensor) -> NetOutputs:
-        """net_images (B, 3, 3, H, W), frames k-1, k, k+1 (augmented) -> :class:`NetOutputs`."""
+    def forward(self, net_images: torch.Tensor, derotation: PoseDerotation | None = None) -> NetOutputs:
+        """net_images (B, 3, 3, H, W), frames k-1, k, k+1 (augmented) -> :class:`NetOutputs`.
+        ``derotation``: the gyro rotations a ``pose_derotate`` model needs (:func:`pose_derotation`)."""
         m = self.model
         i_km1, i_k, i_k1 = net_images[:, 0], net_images[:, 1], net_images[:, 2]
         disps = m.depth_net(i_k)
-        pose_prev, raw_prev = m.pose_with_vg(i_km1, i_k)
-        pose_next, raw_next = m.pose_with_vg(i_k, i_k1)
+        K, R_prev, R_next = derotation if derotation is not None else (None, None, None)
+        pose_prev, raw_prev = m.pose_with_vg(*m.pose_pair(i_km1, i_k, K, R_prev))
+        pose_next, raw_next = m.pose_with_vg(*m.pose_pair(i_k, i_k1, K, R_next))
         vg_prev = vg_next = None
         if self.need_vg and m.cfg.vg_net != "none":
             vg_prev = m.velocity_gravity(i_km1, i_k, raw_prev)
@@ -204,6 +206,18 @@ def gyro_rotation_c(T_cb: torch.Tensor, delta_R: torch.Tensor) -> torch.Tensor:
     preintegrated ``delta_R`` (B, 3, 3) and the extrinsics ``T_cb`` (B, 4, 4)."""
     R_cb = T_cb[:, :3, :3]
     return R_cb @ delta_R.to(R_cb) @ R_cb.transpose(-1, -2)
+
+
+PoseDerotation = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+"""(K, R_{c_k-1 c_k}, R_{c_k c_k+1}), (B, 3, 3) each: what a ``pose_derotate`` pose net needs per step."""
+
+
+def pose_derotation(model: DynaDepthModel, batch: Sample) -> PoseDerotation | None:
+    """The gyro's camera-axes rotations of both intervals and ``K`` for a ``pose_derotate`` model, else None."""
+    if not model.cfg.pose_derotate:
+        return None
+    T_cb = batch.T_cb.float()
+    return batch.K.float(), gyro_rotation_c(T_cb, batch.prev.delta_R), gyro_rotation_c(T_cb, batch.next.delta_R)
 
 
 def imu_motions(opts: StepOptions, batch: Sample, out: NetOutputs, noise: ImuNoise) -> ImuMotions:

@@ -57,7 +57,7 @@ from dynadepth_core.training.distributed import (
 )
 from dynadepth_core.training.errors import TrainingError
 from dynadepth_core.training.logger import RunLogger
-from dynadepth_core.training.step import StepOptions, TrainForward, compute_losses
+from dynadepth_core.training.step import StepOptions, TrainForward, compute_losses, pose_derotation
 from dynadepth_core.training.validation import saturation_message, validate_depth
 from dynadepth_core.training.velocity import NhcParams, mean_gnss_step
 
@@ -374,7 +374,7 @@ class Trainer:
         logs: dict[str, float] = {}
         try:
             with self._autocast():
-                out = self.forward(net_images)
+                out = self.forward(net_images, pose_derotation(self.model, batch))
             loss, logs = compute_losses(self.opts, self.model, batch, out, self.noise)
             bad = not bool(torch.isfinite(loss))
         except EkfError as err:

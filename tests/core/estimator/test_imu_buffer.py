@@ -81,3 +81,29 @@ def test_compaction_keeps_contents() -> None:
             w = buf.window(i - 3, i)
             assert w is not None
             np.testing.assert_array_equal(w.gyro[:, 1], np.arange(i - 3, i + 1))
+
+
+def test_window_rotation_matches_the_training_preintegration() -> None:
+    """The node's gyro rotation for a derotating pose net (ImuWindow.rotation) equals the training
+    path's preintegrated delta_R on the same samples (frame times between IMU samples, a bias)."""
+    import torch
+
+    from dynadepth_core.imu.interval import slice_interval
+    from dynadepth_core.imu.preintegration import preintegrate_interval
+
+    rng = np.random.default_rng(3)
+    buf = ImuBuffer(500, jump_ns=10**9)
+    stamps = np.arange(0, 300) * 5_000_000  # 200 Hz
+    gyro = np.stack([0.8 * np.sin(0.01 * stamps * 1e-6 + p) for p in (0.0, 1.0, 2.0)], 1) + 0.01 * rng.normal(size=(300, 3))
+    for t, g in zip(stamps, gyro):
+        buf.push(int(t), g, A)
+    t0, t1 = 101_234_567, 201_234_567  # 0.1 s, between samples
+    bias = np.array([0.01, -0.02, 0.005])
+    w = buf.window(t0, t1)
+    assert w is not None
+    R = w.rotation(t0, t1, bias)
+    iv = slice_interval(torch.from_numpy(w.stamps_ns), torch.from_numpy(w.gyro), torch.from_numpy(w.accel), t0, t1)
+    pre = preintegrate_interval(iv, bias_gyro=torch.from_numpy(bias)[None])
+    ref = pre.delta_R[0].double().numpy()
+    assert np.linalg.norm(R - ref) < 2e-4, (R, ref)
+    assert np.linalg.norm(R - np.eye(3)) > 0.05

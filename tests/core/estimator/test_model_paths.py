@@ -99,3 +99,41 @@ def test_checkpoint_loading_and_input_size_override(tmp_path: Path) -> None:
     assert r.depth.shape == (96, 192) and np.isfinite(r.depth).all()
     with pytest.raises(EstimatorConfigError, match="does not exist"):
         Estimator(EstimatorConfig(checkpoint=str(tmp_path / "missing.pt")))
+
+
+def test_derotating_pose_net_gets_the_gyro_rotation_of_each_interval(tmp_path: Path) -> None:
+    """A ``pose_derotate`` checkpoint: the estimator hands the pose net each interval's gyro rotation
+    ``R_{c_k-1 c_k}`` (the truth's within the gyro's integration error) and the results stay finite."""
+    from dynadepth_core.nets import build_model, preset_config
+    from dynadepth_core.training.checkpoint import save_checkpoint
+
+    path = tmp_path / "derot.pt"
+    save_checkpoint(path, build_model(preset_config("cpu", height=64, width=128, pose_derotate=True)), half=True)
+    sim = simulate(n_frames=5)
+    est = Estimator(EstimatorConfig(checkpoint=str(path), precision="fp32", T_cb=T_CB))
+    assert est.runner.pose_derotate
+    seen: list[np.ndarray] = []
+    real_pose = est.runner.pose
+
+    def spy(a, b, with_vg=False, rotation=None):  # type: ignore[no-untyped-def]
+        assert rotation is not None
+        seen.append(np.asarray(rotation[1]))
+        return real_pose(a, b, with_vg, rotation)
+
+    est.runner.pose = spy  # type: ignore[method-assign]
+    events = sorted([(int(t), 0, i) for i, t in enumerate(sim.imu_ns)] + [(int(t), 1, k) for k, t in
+                                                                          enumerate(sim.frame_ns)])
+    out: list[EstimatorResult] = []
+    for t, kind, i in events:
+        if kind == 0:
+            est.feed_imu(t, sim.gyro[i], sim.accel[i])
+            out += est.poll()
+        else:
+            out += est.feed_image(t, textured(i, 64, 128), K_TEST)
+    out += est.flush()
+    assert len(out) == 5 and all(np.isfinite(r.T_odom_base).all() for r in out)
+    assert len(seen) == 4
+    for k, R in enumerate(seen, start=1):
+        R_true = sim.T_ck_ck1[k][:3, :3]
+        assert np.linalg.norm(R - R_true) < 1e-3, (k, R, R_true)
+    assert max(np.linalg.norm(sim.T_ck_ck1[k][:3, :3] - np.eye(3)) for k in range(1, 5)) > 1e-2

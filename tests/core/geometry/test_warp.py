@@ -110,3 +110,26 @@ def test_float32_and_shape_errors() -> None:
         inverse_warp(src, torch.ones(1, 1, H, W), torch.eye(4)[None], K[None], padding_mode="reflect")
     with pytest.raises(GeometryError, match=r"T_src_tgt \(1, 3, 4\)"):
         inverse_warp(src, torch.ones(1, 1, H, W), torch.eye(4)[None, :3], K[None])
+
+
+def test_rotate_view_turns_one_view_into_another_of_the_same_centre() -> None:
+    """rotate_view(img_b, K, R_ab^T) is what camera a (same centre, other orientation) sees: the pose
+    net's gyro-derotated input (ModelConfig.pose_derotate)."""
+    from dynadepth_core.geometry.warp import rotate_view
+
+    p = torch.tensor([0.2, -0.1, 0.0], dtype=f64)
+    R_a = so3_exp(torch.tensor([[0.02, -0.01, 0.03]], dtype=f64))
+    R_b = so3_exp(torch.tensor([[-0.03, 0.06, -0.02]], dtype=f64))  # ~3.9 deg apart
+    img_a, _ = _render_plane(make_transform(R_a, p[None]), 6.0)
+    img_b, _ = _render_plane(make_transform(R_b, p[None]), 6.0)
+    R_ab = R_a.transpose(-1, -2) @ R_b  # X_a = R_ab X_b
+    out = rotate_view(img_b, K[None], R_ab.transpose(-1, -2))
+    inner = (slice(None), slice(None), slice(4, H - 4), slice(4, W - 4))
+    err = (out - img_a)[inner].abs().max()
+    assert err < 0.02, err  # bilinear sampling of a smooth texture
+    assert (img_b - img_a)[inner].abs().max() > 10 * err  # the turn itself is large
+    # identity rotation is the identity; float32/bf16 inputs keep their dtype
+    torch.testing.assert_close(rotate_view(img_b, K[None], torch.eye(3, dtype=f64)[None]), img_b)
+    assert rotate_view(img_b.to(torch.bfloat16), K[None], R_ab).dtype == torch.bfloat16
+    with pytest.raises(GeometryError, match="rotate_view needs"):
+        rotate_view(img_b, K, R_ab)

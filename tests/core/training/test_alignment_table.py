@@ -152,3 +152,38 @@ def test_gyro_rotation_makes_the_losses_blind_to_the_pose_nets_rotation(handheld
     assert abs(plain[0]["loss_vis"] - plain[1]["loss_vis"]) > 1e-4
     for key in ("loss_vis", "loss_imu", "loss_cons"):
         assert blind[0][key] == pytest.approx(blind[1][key], abs=1e-7), key
+
+
+def test_pose_derotate_feeds_the_pose_net_the_gyro_turned_pair_and_trains(handheld_bag: Path, tmp_path: Path) -> None:
+    """model.pose_derotate: the pose net's second image is turned into the first's orientation by the
+    gyro's rotation (the pair then differs only by translation), in the step and in the alignment refresh;
+    a derotating model without a rotation is an error; flips are off; real steps train."""
+    from dynadepth_core.geometry.warp import rotate_view
+    from dynadepth_core.nets.errors import NetError
+    from dynadepth_core.training.step import gyro_rotation_c, pose_derotation
+
+    method = {"velocity_source": "imu", "align_start": 1, "align_refresh_every": 2, "align_window": 20,
+              "align_stride": 5, "gyro_rotation": True}
+    cfg = config_from_dict(tiny_config_dict(method=method, model={"pose_derotate": True},
+                                            data={"flip_prob": 0.5}, optim={"max_steps": 3}))
+    assert cfg.effective_flip_prob() == 0.0
+    trainer = Trainer(cfg, TrainRequest(bags=[str(handheld_bag)], out_dir=tmp_path, device="cpu", quiet=True))
+    model = trainer.model
+    batch = collate([trainer.train_set[i] for i in range(3)])
+    rot = pose_derotation(model, batch)
+    assert rot is not None
+    K, R_prev, R_next = rot
+    torch.testing.assert_close(R_next, gyro_rotation_c(batch.T_cb.float(), batch.next.delta_R))
+    angle = torch.linalg.matrix_norm(R_next - torch.eye(3)).max()
+    assert angle > 1e-3  # the handheld drive turns between frames
+    i_k, i_k1 = batch.images[:, 1].float(), batch.images[:, 2].float()
+    a, b = model.pose_pair(i_k, i_k1, K, R_next)
+    assert a is i_k
+    torch.testing.assert_close(b, rotate_view(i_k1, K, R_next.transpose(-1, -2)))
+    with pytest.raises(NetError, match="gyro-derotated"):
+        model.pose_pair(i_k, i_k1)
+    trainer.run()
+    rows = read_metrics(tmp_path / "metrics.csv")
+    assert len(rows) == 3 and all(np.isfinite(float(r["loss"])) for r in rows)
+    ckpt = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=True)
+    assert ckpt["alignment_table"]["stats"]["windows"] >= 1
