@@ -4,7 +4,7 @@ width: 320
 height: 96
 train:
   - world: randomized
-    seeds: {from: 1, to: 24}
+    seeds: {from: 1, to: 72}
     frames: 100
     extra: [--motion, drone]
 val:
@@ -16,5 +16,5 @@ dynadepth_config: config/train_cpu_imu_gyro.yaml  # the gyro rotation in every w
 baseline_config: null
 max_steps: 6000           # ~1 h alone on a 2-core AVX-512 EPYC (2026-12-21)
 parallel: false
-render_workers: 1
+render_workers: 2
 model_name: dynadepth_imu_drone

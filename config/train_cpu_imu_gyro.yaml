@@ -15,6 +15,7 @@ model:
   var_log10_range: 2.0    # variance bounds: center x 10^(+-range)
   pose_trans_gain: 10.0   # x the 0.01-scaled translation head (1 = original; metric translations are
                           # ~5.4x the original's virtual-baseline units, see nets/pose_net.py)
+  pose_derotate: true     # the pose net's second image turned into the first's orientation by the gyro (docs/TRAINING.md)
 
 data:
   time_offset_ns: null    # camera-IMU clock offset t_imu = t_cam + offset [ns]; null = the rig's
