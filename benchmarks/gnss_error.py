@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     for bag in args.bags:
         e = speed_error(bag)
-        print(f"{bag.name}: GNSS speed error mean {e.mean():+.4f} m/s (= {e.mean() / args.sigma_bias:+.2f} sigma_bias), "
+        in_sigma = e.mean() / args.sigma_bias
+        print(f"{bag.name}: GNSS speed error mean {e.mean():+.4f} m/s (= {in_sigma:+.2f} sigma_bias), "
               f"std {e.std():.4f} m/s, {e.size} epochs")
     return 0
 

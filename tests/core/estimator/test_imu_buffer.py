@@ -94,7 +94,8 @@ def test_window_rotation_matches_the_training_preintegration() -> None:
     rng = np.random.default_rng(3)
     buf = ImuBuffer(500, jump_ns=10**9)
     stamps = np.arange(0, 300) * 5_000_000  # 200 Hz
-    gyro = np.stack([0.8 * np.sin(0.01 * stamps * 1e-6 + p) for p in (0.0, 1.0, 2.0)], 1) + 0.01 * rng.normal(size=(300, 3))
+    gyro = np.stack([0.8 * np.sin(0.01 * stamps * 1e-6 + p) for p in (0.0, 1.0, 2.0)], 1)
+    gyro = gyro + 0.01 * rng.normal(size=(300, 3))
     for t, g in zip(stamps, gyro):
         buf.push(int(t), g, A)
     t0, t1 = 101_234_567, 201_234_567  # 0.1 s, between samples

@@ -172,7 +172,7 @@ def test_pose_derotate_feeds_the_pose_net_the_gyro_turned_pair_and_trains(handhe
     batch = collate([trainer.train_set[i] for i in range(3)])
     rot = pose_derotation(model, batch)
     assert rot is not None
-    K, R_prev, R_next = rot
+    K, _, R_next = rot
     torch.testing.assert_close(R_next, gyro_rotation_c(batch.T_cb.float(), batch.next.delta_R))
     angle = torch.linalg.matrix_norm(R_next - torch.eye(3)).max()
     assert angle > 1e-3  # the handheld drive turns between frames
