@@ -310,8 +310,7 @@ class ModelRunner:
             if rotation is None:
                 raise EstimatorError("this model's pose net takes gyro-derotated pairs: pass rotation=(K, R_ab)")
             K, R = (torch.as_tensor(np.asarray(x, np.float32), device=img_b.device)[None] for x in rotation)
-            with torch.inference_mode():
-                img_a, img_b = self.model.pose_pair(img_a, img_b, K, R)  # type: ignore[operator]
+            img_a, img_b = self.model.pose_pair(img_a, img_b, K, R)  # type: ignore[operator]
         with self._context():
             if with_vg and self.has_vg and self.shared_vg:
                 out, raw = self._pose_vg_fn(img_a, img_b)

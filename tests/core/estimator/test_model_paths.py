@@ -10,7 +10,7 @@ import pytest
 
 from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorConfigError, EstimatorResult
 from dynadepth_core.estimator.inference import cpu_has_fast_bf16
-from tests.core.estimator.sim import K_TEST, T_CB, simulate
+from tests.core.estimator.sim import K_TEST, T_CB, feed_stream, simulate
 from tests.core.estimator.test_replay import textured
 
 
@@ -121,16 +121,7 @@ def test_derotating_pose_net_gets_the_gyro_rotation_of_each_interval(tmp_path: P
         return real_pose(a, b, with_vg, rotation)
 
     est.runner.pose = spy  # type: ignore[method-assign]
-    events = sorted([(int(t), 0, i) for i, t in enumerate(sim.imu_ns)] + [(int(t), 1, k) for k, t in
-                                                                          enumerate(sim.frame_ns)])
-    out: list[EstimatorResult] = []
-    for t, kind, i in events:
-        if kind == 0:
-            est.feed_imu(t, sim.gyro[i], sim.accel[i])
-            out += est.poll()
-        else:
-            out += est.feed_image(t, textured(i, 64, 128), K_TEST)
-    out += est.flush()
+    out = feed_stream(est, sim)
     assert len(out) == 5 and all(np.isfinite(r.T_odom_base).all() for r in out)
     assert len(seen) == 4
     for k, R in enumerate(seen, start=1):
