@@ -53,6 +53,7 @@ method:                   # ablation switches (paper Table 3); all IMU terms off
   align_refresh_every: 200  # imu: refresh period [steps]
   align_min_condition: 10.0  # imu: skip windows whose scale/gravity are worse than ~10 % / ~6 deg (1 sigma)
   align_reweight: 3        # imu: rounds of per-axis visual noise estimation per window (the net's covariance is uncalibrated here)
+  align_axis_gains: true   # imu: pool the pose net's per-axis scale ratios over all windows and correct them before the solve (docs/TRAINING.md)
   align_gyro_fallback: true  # imu: samples without an alignment prior get the gyro's rotation with the pose
                           # net's translation as their IMU motion (teaches rotation from step 0; docs/TRAINING.md)
   gyro_rotation: true    # every warp takes the gyro's rotation over the interval (docs/TRAINING.md)

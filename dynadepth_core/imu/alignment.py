@@ -61,7 +61,7 @@ from scipy.linalg import solve_triangular
 from dynadepth_core.imu.errors import ImuError
 from dynadepth_core.imu.types import ImuNoise
 
-__all__ = ["AlignmentResult", "align_visual_inertial"]
+__all__ = ["AlignmentResult", "AxisScales", "align_axis_scales", "align_visual_inertial", "pool_axis_gains"]
 
 GRAVITY_NORM = 9.80665
 DEFAULT_REL_TRANS_STD = 0.02  # without pose_cov: visual translation 1-sigma = 2 % of the step (+1 mm)
@@ -492,3 +492,149 @@ def _residual(prob: _Problem, u: np.ndarray, g: np.ndarray, lam: float) -> np.nd
     """Whitened residuals (6N,) at velocities ``u = lam v`` (N+1,3), gravity ``g`` (3,), ``lam``."""
     e_a, e_b = _raw_residuals(prob, u, g, lam)
     return np.einsum("nij,nj->ni", prob.whiten, np.concatenate([e_a, e_b], 1)).reshape(-1)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Per-axis scale (the pose net's anisotropy)
+
+
+@dataclass(frozen=True)
+class AxisScales:
+    """Result of :func:`align_axis_scales` (numpy float64).
+
+    scales (3,): metric = scales * visual per camera axis (x right, y down, z forward).
+    cov_log (3, 3): covariance of ``log(scales)``; residual_rms: RMS of the whitened residuals.
+    ok: False when the solve failed (non-positive or non-finite scales); reason: why ('' when ok).
+    """
+
+    scales: np.ndarray
+    cov_log: np.ndarray
+    residual_rms: float
+    ok: bool
+    reason: str
+
+
+def align_axis_scales(
+    R_ck_ck1: np.ndarray,
+    p_ck_ck1: np.ndarray,
+    delta_R: np.ndarray,
+    alpha: np.ndarray,
+    beta: np.ndarray,
+    dt: np.ndarray,
+    T_cb: np.ndarray,
+    start: AlignmentResult,
+    pose_cov: np.ndarray | None = None,
+    imu_cov: np.ndarray | None = None,
+    imu_noise: ImuNoise | None = None,
+    gravity_norm: float = GRAVITY_NORM,
+    iterations: int = 10,
+) -> AxisScales:
+    """One scale per camera axis instead of one for the clip, from the isotropic solution ``start``.
+
+    Why: a pose net can be right sideways and wrong along the track (measured on the drone drives,
+    issue #18: forward 1.3x the truth at a sideways slope of 1.0). The IMU observes scale only where
+    the velocity changes (the drone's weave sideways, its surge forward), so one clip scale is set by
+    the best-excited axis and the others inherit its ratio. Here ``p̄_k = diag(lam) m_k`` with
+    ``m_k = c_k + v_k dt - 1/2 G_k g dt^2`` (metric, module docstring) and the velocity-delta rows as
+    before; unknowns ``[v_0..v_N, dtheta (2), lam (3)]``, Gauss-Newton from ``start`` (the visual
+    positions stay the measurement: no errors-in-variables attenuation). ``cov_log`` follows the
+    stated covariances, inflated by ``chi^2 / dof`` when above 1. Inputs as
+    :func:`align_visual_inertial` (``rotations="imu"``); ``pose_cov`` the covariance ``start`` used.
+    """
+    dt = np.asarray(dt, dtype=np.float64).reshape(-1)
+    n = dt.shape[0]
+    p_vis = _check("p_ck_ck1", p_ck_ck1, (n, 3))
+    dR = _check("delta_R", delta_R, (n, 3, 3))
+    R_cb = _check("T_cb", T_cb, (4, 4))[:3, :3]
+    R, G, c, d = _motion_terms(_check("R_ck_ck1", R_ck_ck1, (n, 3, 3)), dR, _check("alpha", alpha, (n, 3)),
+                               _check("beta", beta, (n, 3)), T_cb, "imu")
+    cov_vis = _default_pose_cov(p_vis) if pose_cov is None else _check("pose_cov", pose_cov, (n, 6, 6))
+    cov_ab = (_default_imu_cov(dt, imu_noise or ImuNoise()) if imu_cov is None
+              else _check("imu_cov", imu_cov, (n, 9, 9))[:, 3:, 3:])
+    Rcb6 = np.zeros((6, 6))
+    Rcb6[:3, :3] = Rcb6[3:, 3:] = R_cb
+    cov_imu = np.einsum("ij,njk,lk->nil", Rcb6, cov_ab, Rcb6)
+    if not (start.scale > 0 and math.isfinite(start.scale)):
+        return AxisScales(np.full(3, np.nan), np.full((3, 3), np.nan), float("nan"), False,
+                          "the isotropic start has no positive scale")
+    v = start.v_ck.copy()
+    g = start.g_c0.copy()
+    lam = np.full(3, 1.0 / start.scale)
+    nu = 3 * (n + 1)
+    ks = np.arange(n)
+    dtc = dt[:, None]
+
+    def system(v: np.ndarray, g: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Gg = np.einsum("nij,j->ni", G, g)
+        m = c + v[:-1] * dtc - 0.5 * dtc * dtc * Gg
+        e_a = lam * m - p_vis
+        e_b = np.einsum("nij,nj->ni", R, v[1:]) - v[:-1] + dtc * Gg - d
+        L = np.diag(lam)
+        S = np.zeros((n, 6, 6))
+        S[:, :3, :3] = L @ cov_imu[:, :3, :3] @ L + cov_vis[:, 3:, 3:]
+        S[:, :3, 3:] = L @ cov_imu[:, :3, 3:]
+        S[:, 3:, :3] = cov_imu[:, 3:, :3] @ L
+        S[:, 3:, 3:] = cov_imu[:, 3:, 3:]
+        S = 0.5 * (S + S.transpose(0, 2, 1)) + 1e-18 * np.eye(6)
+        W = np.linalg.inv(np.linalg.cholesky(S))
+        B = gravity_norm * _tangent_basis(g / gravity_norm)
+        A = np.zeros((n, 6, nu + 5))
+        for j in range(3):
+            A[ks, j, 3 * ks + j] = dt * lam[j]
+            A[ks, 3 + j, 3 * ks + j] = -1.0
+            A[ks, 3:6, 3 * ks + 3 + j] = R[:, :, j]
+            A[ks, j, nu + 2 + j] = m[:, j]
+        GB = G @ B  # (n, 3, 2)
+        A[:, 0:3, nu:nu + 2] = -0.5 * dt[:, None, None] ** 2 * lam[None, :, None] * GB
+        A[:, 3:6, nu:nu + 2] = dt[:, None, None] * GB
+        A = np.einsum("nij,njc->nic", W, A).reshape(6 * n, nu + 5)
+        r = np.einsum("nij,nj->ni", W, np.concatenate([e_a, e_b], 1)).reshape(6 * n)
+        return A, r
+
+    for _ in range(iterations):
+        A, r = system(v, g, lam)
+        step = _solve(A, r)
+        v = v + step[:nu].reshape(n + 1, 3)
+        lam = lam + step[nu + 2:]
+        g_new = g + gravity_norm * (_tangent_basis(g / gravity_norm) @ step[nu:nu + 2])
+        g = g_new / np.linalg.norm(g_new) * gravity_norm
+        if not (np.isfinite(lam).all() and (lam > 0).all()):
+            return AxisScales(np.full(3, np.nan), np.full((3, 3), np.nan), float("nan"), False,
+                              "a per-axis scale left the positive half-line: that axis is unobservable here")
+        if np.abs(step).max() < 1e-12 * (1.0 + np.abs(v).max()):
+            break
+    A, r = system(v, g, lam)
+    dof = max(A.shape[0] - A.shape[1], 1)
+    factor = max(float(r @ r) / dof, 1.0)
+    cov_lam = _inverse_psd(A.T @ A)[nu + 2:, nu + 2:] * factor
+    J = np.diag(1.0 / lam)  # log s = -log lam: the sign does not change the covariance
+    cov_log = J @ cov_lam @ J
+    return AxisScales(1.0 / lam, 0.5 * (cov_log + cov_log.T), math.sqrt(float(r @ r) / r.shape[0]), True, "")
+
+
+def pool_axis_gains(estimates: list[AxisScales], max_log_ratio: float = 1.0) -> tuple[np.ndarray, int]:
+    """The pose net's anisotropy pooled over windows: gains (3,) with geometric mean 1 such that
+    ``gains * visual`` has one scale on every axis, and the number of windows used.
+
+    Each good window's ``log(scales)`` minus its mean over the axes (the shape, rank 2) enters an
+    information-weighted mean (pseudo-inverse of the shape's covariance); windows whose shape is more
+    than ``max_log_ratio`` from zero on an axis are left out (a poorly excited window). No window: ones.
+    """
+    P = np.eye(3) - np.full((3, 3), 1.0 / 3.0)
+    info = np.zeros((3, 3))
+    vec = np.zeros(3)
+    used = 0
+    for e in estimates:
+        if not (e.ok and np.isfinite(e.scales).all() and np.isfinite(e.cov_log).all()):
+            continue
+        shape = P @ np.log(e.scales)
+        if np.abs(shape).max() > max_log_ratio:
+            continue
+        W = np.linalg.pinv(P @ e.cov_log @ P, rcond=1e-10, hermitian=True)
+        info += W
+        vec += W @ shape
+        used += 1
+    if used == 0:
+        return np.ones(3), 0
+    shape = P @ (np.linalg.pinv(info, rcond=1e-10, hermitian=True) @ vec)
+    return np.exp(shape), used

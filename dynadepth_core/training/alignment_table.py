@@ -17,6 +17,15 @@ pose-net cost by 40. No gradient flows through the alignment: it is a slowly ref
 the GNSS speed of the ``gnss`` source. Before the first refresh with good windows (a random pose net
 gives none) the model trains on the vision terms alone.
 
+**Per-axis gains** (``axis_gains``, ``method.align_axis_gains``). One scale per window is set by the
+axis the IMU sees best (a drone's sideways weave); a pose net that is right sideways and too long
+along the track then hands its forward/sideways ratio to the per-frame velocities, and the IMU warp
+to the depth (issue #18, the sixth and seventh sessions' probes). With it, each refresh first solves
+every window's scale per camera axis (``imu.alignment.align_axis_scales``), pools their ratios over
+all good windows of all bags (``pool_axis_gains``: a few hundred windows, where one window's forward
+scale is weak), multiplies the net's translations (and their covariance) by those gains, and only
+then solves the windows for the table. The gains are in the refresh's statistics.
+
 The table is saved in the checkpoint, so ``--resume`` continues exactly.
 """
 
@@ -44,6 +53,8 @@ class AlignmentStats:
     scales: list[float] = field(default_factory=list)
     frames_covered: int = 0
     frames_total: int = 0
+    gains: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    gain_windows: int = 0
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary (logged and stored in the checkpoint)."""
@@ -52,6 +63,7 @@ class AlignmentStats:
             "windows": self.windows, "good": self.good, "skipped": dict(self.skipped),
             "scale_median": float(np.median(sc)), "scale_iqr": float(np.subtract(*np.percentile(sc, [75, 25]))),
             "frames_covered": self.frames_covered, "frames_total": self.frames_total,
+            "gains": [float(x) for x in self.gains], "gain_windows": self.gain_windows,
         }
 
 
@@ -60,16 +72,18 @@ class AlignmentTable:
 
     window, stride: intervals per window and between window starts; min_condition: the solver's
     ``ok`` threshold (see ``imu.alignment``); batch_size: pose-net batch while refreshing; reweight:
-    the solver's rounds of per-axis visual noise estimation (``method.align_reweight``).
+    the solver's rounds of per-axis visual noise estimation (``method.align_reweight``); axis_gains:
+    correct the pose net's per-axis scale ratios before the solve (module docstring).
     """
 
     def __init__(self, window: int = 40, stride: int = 10, min_condition: float = 10.0, batch_size: int = 16,
-                 reweight: int = 0):
+                 reweight: int = 0, axis_gains: bool = False):
         if window < 3 or stride < 1 or reweight < 0:
             raise TrainingError(f"alignment window {window} / stride {stride} / reweight {reweight}: use "
                                 "window >= 3, stride >= 1, reweight >= 0")
         self.window, self.stride, self.min_condition, self.batch_size = window, stride, min_condition, batch_size
         self.reweight = reweight
+        self.axis_gains = axis_gains
         self.entries: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.stats = AlignmentStats()
 
@@ -104,7 +118,22 @@ class AlignmentTable:
                         }
         finally:
             model.train(was_training)
+        return self.build(per_bag)
+
+    def build(self, per_bag: dict[int, dict[int, dict[str, np.ndarray]]]) -> AlignmentStats:
+        """The table from the pose net's intervals per bag (``{bag: {k: interval}}``, as :meth:`refresh`
+        collects them: ``phi``, ``p``, ``cov`` of the net, ``dR``, ``alpha``, ``beta``, ``dt``, ``T_cb``)."""
+        per_bag = {b: {k: dict(x) for k, x in ivs.items()} for b, ivs in per_bag.items()}
         stats = AlignmentStats()
+        if self.axis_gains:
+            gains, used = self._pooled_gains(per_bag)
+            stats.gains, stats.gain_windows = (float(gains[0]), float(gains[1]), float(gains[2])), used
+            D = np.ones(6)
+            D[3:] = gains
+            for intervals in per_bag.values():
+                for x in intervals.values():
+                    x["p"] = x["p"] * gains
+                    x["cov"] = x["cov"] * np.outer(D, D)
         entries: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         for bag, intervals in per_bag.items():
             self._align_bag(bag, intervals, stats, entries)
@@ -115,58 +144,80 @@ class AlignmentTable:
         self, bag: int, intervals: dict[int, dict[str, np.ndarray]], stats: AlignmentStats,
         entries: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     ) -> None:
-        from dynadepth_core.geometry.so3_np import so3_exp
         from dynadepth_core.imu.alignment import align_visual_inertial
         from dynadepth_core.imu.errors import ImuError
 
         ks = sorted(intervals)
+        acc: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
+        frames = {k for k in ks} | {k + 1 for k in ks}
+        stats.frames_total += len(frames)
+        for win in self._windows(ks):
+            stats.windows += 1
+            iv = [intervals[k] for k in win]
+            try:
+                res = align_visual_inertial(**_solver_inputs(iv), min_condition=self.min_condition,
+                                            reweight=self.reweight)
+            except (ImuError, np.linalg.LinAlgError) as err:
+                stats.skipped[f"solver error: {str(err)[:60]}"] += 1
+                continue
+            if not res.ok:
+                # one counter per kind of reason (the numbers in it differ per window)
+                stats.skipped[res.reason.split("(")[0].split(":")[0].strip()[:60] or "not ok"] += 1
+                continue
+            stats.good += 1
+            stats.scales.append(float(res.scale))
+            # gravity in each frame's axes: G_k = R_{c_k c_0} from the gyro chain
+            R_cb = iv[0]["T_cb"][:3, :3]
+            G = np.eye(3)
+            for j, k in enumerate([*win, win[-1] + 1]):
+                g_k = G @ res.g_c0
+                cov_g = G @ res.cov_g_c0 @ G.T + 1e-4 * np.eye(3)
+                acc.setdefault(k, []).append((res.v_ck[j], res.cov_v_ck[j], g_k, cov_g))
+                if j < len(win):
+                    R_k = R_cb @ iv[j]["dR"] @ R_cb.T  # R_{c_k c_k+1}
+                    G = R_k.T @ G
+        for k, items in acc.items():
+            entries[(bag, k)] = _fuse(items)
+        stats.frames_covered += len(acc)
+
+    def _windows(self, ks: list[int]) -> list[list[int]]:
+        """Windows of ``window`` consecutive interval keys every ``stride`` (rejected intervals split a
+        bag into runs; a run's tail gets a last window ending at its end)."""
         runs: list[list[int]] = []
-        for k in ks:  # contiguous runs of intervals (rejected intervals split a bag)
+        for k in ks:
             if runs and runs[-1][-1] == k - 1:
                 runs[-1].append(k)
             else:
                 runs.append([k])
-        acc: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
-        frames = {k for k in ks} | {k + 1 for k in ks}
-        stats.frames_total += len(frames)
+        out: list[list[int]] = []
         for run in runs:
             starts = list(range(0, max(len(run) - self.window, 0) + 1, self.stride)) if len(run) >= 3 else []
             if starts and starts[-1] + self.window < len(run):
                 starts.append(len(run) - self.window)
-            for s0 in starts:
-                win = run[s0 : s0 + self.window]
-                stats.windows += 1
-                iv = [intervals[k] for k in win]
+            out += [run[s0 : s0 + self.window] for s0 in starts]
+        return out
+
+    def _pooled_gains(self, per_bag: dict[int, dict[int, dict[str, np.ndarray]]]) -> tuple[np.ndarray, int]:
+        """The pose net's per-axis gains pooled over every good window of every bag (module docstring)."""
+        from dynadepth_core.imu.alignment import align_axis_scales, align_visual_inertial, pool_axis_gains
+        from dynadepth_core.imu.errors import ImuError
+
+        estimates = []
+        for intervals in per_bag.values():
+            for win in self._windows(sorted(intervals)):
+                inputs = _solver_inputs([intervals[k] for k in win])
                 try:
-                    res = align_visual_inertial(
-                        np.stack([so3_exp(x["phi"]) for x in iv]), np.stack([x["p"] for x in iv]),
-                        np.stack([x["dR"] for x in iv]), np.stack([x["alpha"] for x in iv]),
-                        np.stack([x["beta"] for x in iv]), np.array([float(x["dt"]) for x in iv]),
-                        iv[0]["T_cb"], pose_cov=np.stack([x["cov"] for x in iv]), min_condition=self.min_condition,
-                        reweight=self.reweight,
-                    )
-                except (ImuError, np.linalg.LinAlgError) as err:
-                    stats.skipped[f"solver error: {str(err)[:60]}"] += 1
+                    iso = align_visual_inertial(**inputs, min_condition=self.min_condition, reweight=self.reweight)
+                    if not iso.ok:
+                        continue
+                    if iso.visual_noise_factors is not None:  # the noise the isotropic solve settled on
+                        D = np.ones(6)
+                        D[3:] = np.sqrt(iso.visual_noise_factors)
+                        inputs["pose_cov"] = inputs["pose_cov"] * np.outer(D, D)
+                    estimates.append(align_axis_scales(**inputs, start=iso))
+                except (ImuError, np.linalg.LinAlgError):
                     continue
-                if not res.ok:
-                    # one counter per kind of reason (the numbers in it differ per window)
-                    stats.skipped[res.reason.split("(")[0].split(":")[0].strip()[:60] or "not ok"] += 1
-                    continue
-                stats.good += 1
-                stats.scales.append(float(res.scale))
-                # gravity in each frame's axes: G_k = R_{c_k c_0} from the gyro chain
-                R_cb = iv[0]["T_cb"][:3, :3]
-                G = np.eye(3)
-                for j, k in enumerate([*win, win[-1] + 1]):
-                    g_k = G @ res.g_c0
-                    cov_g = G @ res.cov_g_c0 @ G.T + 1e-4 * np.eye(3)
-                    acc.setdefault(k, []).append((res.v_ck[j], res.cov_v_ck[j], g_k, cov_g))
-                    if j < len(win):
-                        R_k = R_cb @ iv[j]["dR"] @ R_cb.T  # R_{c_k c_k+1}
-                        G = R_k.T @ G
-        for k, items in acc.items():
-            entries[(bag, k)] = _fuse(items)
-        stats.frames_covered += len(acc)
+        return pool_axis_gains(estimates)
 
     # ------------------------------------------------------------------ lookup
     def augment(self, batch: Sample) -> Sample:
@@ -218,6 +269,18 @@ class AlignmentTable:
                                state["cov_g"][i].numpy())
             for i, (b, k) in enumerate(keys)
         }
+
+
+def _solver_inputs(iv: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Keyword arguments of ``imu.alignment``'s solvers for a window of refreshed intervals."""
+    from dynadepth_core.geometry.so3_np import so3_exp
+
+    return {
+        "R_ck_ck1": np.stack([so3_exp(x["phi"]) for x in iv]), "p_ck_ck1": np.stack([x["p"] for x in iv]),
+        "delta_R": np.stack([x["dR"] for x in iv]), "alpha": np.stack([x["alpha"] for x in iv]),
+        "beta": np.stack([x["beta"] for x in iv]), "dt": np.array([float(x["dt"]) for x in iv]),
+        "T_cb": iv[0]["T_cb"], "pose_cov": np.stack([x["cov"] for x in iv]),
+    }
 
 
 def _fuse(

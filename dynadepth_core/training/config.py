@@ -85,6 +85,11 @@ class MethodConfig:
     covariance is not calibrated in this mode (no sensor reference); as stated (~1.5x the residuals'
     variance) it left every window just below ``align_min_condition`` (0 of 84 on the drone drives;
     80 of 84 with 3 rounds). 0 = trust it.
+    align_axis_gains (``imu`` only): at each refresh, estimate the pose net's scale per camera axis in
+    every good window (``imu.alignment.align_axis_scales``), pool the ratios over all windows
+    (``pool_axis_gains``) and correct the net's translations by them before the windows' alignment, so
+    the velocity level along the track comes from the IMU's surge, not from the sideways weave's scale
+    times the net's forward/sideways ratio (issue #18, docs/TRAINING.md).
     align_gyro_fallback (``imu`` only): a sample no good alignment window covers (every sample before
     the first refresh) gets the IMU warp of the gyro's rotation with the pose net's translation instead
     of no IMU terms: the gyro is metric-free and exact over a frame, so the IMU and consistency terms
@@ -110,6 +115,7 @@ class MethodConfig:
     align_refresh_every: int = 250
     align_min_condition: float = 10.0
     align_reweight: int = 3
+    align_axis_gains: bool = False
     pose_trans_init: str = "none"
     imu_accel: bool = True
     align_gyro_fallback: bool = False

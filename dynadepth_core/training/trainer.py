@@ -232,7 +232,8 @@ class Trainer:
         self.train_set, self.val_set = datasets
         m = cfg.method
         self.align_table: AlignmentTable | None = (
-            AlignmentTable(m.align_window, m.align_stride, m.align_min_condition, reweight=m.align_reweight)
+            AlignmentTable(m.align_window, m.align_stride, m.align_min_condition, reweight=m.align_reweight,
+                           axis_gains=m.align_axis_gains)
             if cfg.uses_imu and m.velocity_source == "imu"
             else None
         )
@@ -552,6 +553,9 @@ class Trainer:
         acc.setdefault("align_frames_covered", []).append(
             float(stats["frames_covered"]) / max(1.0, float(stats["frames_total"]))
         )
+        if self.align_table.axis_gains:
+            for axis, gain in zip("xyz", stats["gains"]):
+                acc.setdefault(f"align_gain_{axis}", []).append(float(gain))
 
     def val_due(self) -> bool:
         """Validate every ``run.val_every`` steps and at the end (if there is a validation set)."""

@@ -224,3 +224,54 @@ def test_reweighting_recovers_an_overstated_visual_noise_per_axis() -> None:
     assert align_visual_inertial(**make_clip(handheld(), 10, 2.0, 0.02, 0)[0]).visual_noise_factors is None
     with pytest.raises(ImuError, match="reweight"):
         align_visual_inertial(**make_clip(handheld(), 10, 2.0, 0.02, 0)[0], reweight=-1)
+
+
+def drone(phase: float = 0.0) -> SinusoidTrajectory:
+    """EuRoC MAV-like: 1.25 m/s along x with a 0.35 m surge, a 0.7 m weave and a 0.35 m bob (the
+    ``synth --motion drone`` ranges), gentle yaw/pitch/roll."""
+    return SinusoidTrajectory(
+        v_w0=np.array([1.25, 0.0, 0.0]), amp_p=np.array([0.35, 0.7, 0.35]), freq_p=np.array([0.17, 0.25, 0.2]),
+        phase_p=np.array([phase, 1.0 + 2 * phase, 2.0 - phase]),
+        amp_r=np.array([0.05, 0.05, 0.3]), freq_r=np.array([0.3, 0.25, 0.15]),
+    )
+
+
+def anisotropic_clip(seed: int, aniso: np.ndarray, n: int = 40) -> tuple[dict[str, Any], np.ndarray]:
+    """A 4-s drone window whose visual translation is ``aniso`` (per camera axis) times the truth / 2."""
+    kw, _, _ = make_clip(drone(0.7 * seed), n, scale=2.0, rel_noise=0.02, seed=seed, t0_s=0.3 + 1.1 * seed)
+    kw["p_ck_ck1"] = kw["p_ck_ck1"] * aniso
+    kw["pose_cov"][:, 3:, 3:] *= np.outer(aniso, aniso)
+    return kw, 2.0 / aniso
+
+
+def test_axis_scales_find_a_pose_net_that_is_too_long_along_the_track() -> None:
+    """The imu mode's failure of issue #18: forward 1.3x, sideways right. One window gives each axis's
+    scale with a stated covariance that covers its error; pooled over windows the gains remove the
+    anisotropy (ratio z/x within 3 %)."""
+    from dynadepth_core.imu.alignment import align_axis_scales, pool_axis_gains
+
+    aniso = np.array([1.0, 1.0, 1.3])
+    ests, z2 = [], []
+    for seed in range(16):
+        kw, truth = anisotropic_clip(seed, aniso)
+        iso = align_visual_inertial(**kw)
+        est = align_axis_scales(**kw, start=iso)
+        assert est.ok, est.reason
+        e = np.log(est.scales) - np.log(truth)
+        z2.append(float(e @ np.linalg.solve(est.cov_log, e)))
+        ests.append(est)
+    assert 0.3 < np.mean(z2) / 3.0 < 3.0  # the covariance means what it says
+    gains, used = pool_axis_gains(ests)
+    assert used == 16
+    assert np.prod(gains) == pytest.approx(1.0, rel=1e-9)
+    assert gains[2] / gains[0] == pytest.approx(1.0 / 1.3, rel=0.03)
+    assert gains[1] / gains[0] == pytest.approx(1.0, rel=0.03)
+    # an isotropic net: gains ~1
+    iso_ests = []
+    for seed in range(16):
+        kw, _ = anisotropic_clip(seed, np.ones(3))
+        iso_ests.append(align_axis_scales(**kw, start=align_visual_inertial(**kw)))
+    gains, _ = pool_axis_gains(iso_ests)
+    np.testing.assert_allclose(gains, 1.0, atol=0.03)
+    none, used = pool_axis_gains([])
+    assert used == 0 and (none == 1.0).all()

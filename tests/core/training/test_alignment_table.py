@@ -187,3 +187,31 @@ def test_pose_derotate_feeds_the_pose_net_the_gyro_turned_pair_and_trains(handhe
     assert len(rows) == 3 and all(np.isfinite(float(r["loss"])) for r in rows)
     ckpt = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=True)
     assert ckpt["alignment_table"]["stats"]["windows"] >= 1
+
+
+def test_axis_gains_undo_a_pose_net_too_long_along_the_track(handheld_bag: Path) -> None:
+    """Issue #18's imu-mode failure: a net right sideways and 1.3x too long forward. Without the gains
+    the table's forward velocity inherits the ratio; with them the pooled gains find it and the
+    forward velocity is metric."""
+    ds = BagDataset(handheld_bag, TINY_H, TINY_W, with_gt=True)
+    intervals = _intervals_from_truth(ds, 0.01, np.random.default_rng(3))
+    aniso = np.array([1.0, 1.0, 1.3])
+    for x in intervals.values():
+        x["p"] = x["p"] * aniso
+        x["cov"] = x["cov"] * np.outer(np.r_[np.ones(3), aniso], np.r_[np.ones(3), aniso])
+    batch = collate([ds[i] for i in range(len(ds))])
+    forward_ratio = {}
+    for on in (False, True):
+        table = AlignmentTable(window=30, stride=5, reweight=3, axis_gains=on)
+        stats = table.build({0: intervals})
+        assert stats.good >= 1, stats.summary()
+        b = table.augment(batch)
+        ok = b.next.align.valid
+        forward_ratio[on] = float((b.next.align.v[ok][:, 2] / b.gt.v_ck[ok][:, 2].double()).median())
+        if on:
+            g = np.asarray(stats.summary()["gains"])
+            assert stats.gain_windows >= 1
+            assert g[2] / g[0] == pytest.approx(1 / 1.3, rel=0.06), g
+    assert abs(forward_ratio[True] - 1.0) < 0.05, forward_ratio
+    assert forward_ratio[False] > 1.15, forward_ratio
+    assert intervals[min(intervals)]["p"][2] != 0  # build() left the caller's intervals alone
