@@ -155,7 +155,8 @@ class AlignmentTable:
             stats.windows += 1
             iv = [intervals[k] for k in win]
             try:
-                res = align_visual_inertial(**_solver_inputs(iv), min_condition=self.min_condition,
+                args, cov = _solver_inputs(iv)
+                res = align_visual_inertial(*args, pose_cov=cov, min_condition=self.min_condition,
                                             reweight=self.reweight)
             except (ImuError, np.linalg.LinAlgError) as err:
                 stats.skipped[f"solver error: {str(err)[:60]}"] += 1
@@ -205,16 +206,17 @@ class AlignmentTable:
         estimates = []
         for intervals in per_bag.values():
             for win in self._windows(sorted(intervals)):
-                inputs = _solver_inputs([intervals[k] for k in win])
+                args, cov = _solver_inputs([intervals[k] for k in win])
                 try:
-                    iso = align_visual_inertial(**inputs, min_condition=self.min_condition, reweight=self.reweight)
+                    iso = align_visual_inertial(*args, pose_cov=cov, min_condition=self.min_condition,
+                                                reweight=self.reweight)
                     if not iso.ok:
                         continue
                     if iso.visual_noise_factors is not None:  # the noise the isotropic solve settled on
                         D = np.ones(6)
                         D[3:] = np.sqrt(iso.visual_noise_factors)
-                        inputs["pose_cov"] = inputs["pose_cov"] * np.outer(D, D)
-                    estimates.append(align_axis_scales(**inputs, start=iso))
+                        cov = cov * np.outer(D, D)
+                    estimates.append(align_axis_scales(*args, start=iso, pose_cov=cov))
                 except (ImuError, np.linalg.LinAlgError):
                     continue
         return pool_axis_gains(estimates)
@@ -271,16 +273,20 @@ class AlignmentTable:
         }
 
 
-def _solver_inputs(iv: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Keyword arguments of ``imu.alignment``'s solvers for a window of refreshed intervals."""
+_Arrays7 = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _solver_inputs(iv: list[dict[str, np.ndarray]]) -> tuple[_Arrays7, np.ndarray]:
+    """The positional arguments of ``imu.alignment``'s solvers for a window of refreshed intervals
+    (rotations, translations, delta_R, alpha, beta, dt, T_cb) and the pose net's covariance."""
     from dynadepth_core.geometry.so3_np import so3_exp
 
-    return {
-        "R_ck_ck1": np.stack([so3_exp(x["phi"]) for x in iv]), "p_ck_ck1": np.stack([x["p"] for x in iv]),
-        "delta_R": np.stack([x["dR"] for x in iv]), "alpha": np.stack([x["alpha"] for x in iv]),
-        "beta": np.stack([x["beta"] for x in iv]), "dt": np.array([float(x["dt"]) for x in iv]),
-        "T_cb": iv[0]["T_cb"], "pose_cov": np.stack([x["cov"] for x in iv]),
-    }
+    args: _Arrays7 = (
+        np.stack([so3_exp(x["phi"]) for x in iv]), np.stack([x["p"] for x in iv]),
+        np.stack([x["dR"] for x in iv]), np.stack([x["alpha"] for x in iv]),
+        np.stack([x["beta"] for x in iv]), np.array([float(x["dt"]) for x in iv]), iv[0]["T_cb"],
+    )
+    return args, np.stack([x["cov"] for x in iv])
 
 
 def _fuse(
