@@ -53,6 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "of 2-4 cm, rotations up to ~1 rad/s about every axis) or drone (EuRoC MAV-like: the same path with "
         "0.4-1.0 m lateral and 0.2-0.5 m vertical weaves at 0.1-0.35 Hz, 1.5-3 m high); any --world",
     )
+    parser.add_argument(
+        "--fx-over-w", type=float, default=None,
+        help="randomized/heldout worlds: focal length as a fraction of the image width (fy = fx) instead of "
+        "the drawn one, the rest of the drive unchanged (e.g. your camera's fx / W; docs/SYNTHETIC.md)",
+    )
     parser.add_argument("--kitti-raw", type=Path, default=None, help="also write the drive in KITTI raw layout here")
     parser.add_argument(
         "--compressed",
@@ -97,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
         rig=load_rig(args.rig),
         render_right=args.kitti_raw is not None,  # KITTI layout has image_03 (right camera)
         gnss=None if args.no_gnss else GnssModel(sigma_white_mps=args.gnss_noise),
+        fx_over_w=args.fx_over_w,
     )
     if args.workers < 1:
         raise SynthError(f"--workers {args.workers}: use 1 or more processes")

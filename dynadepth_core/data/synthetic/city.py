@@ -757,6 +757,8 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
         return
     params = sample_world(cfg.seed, cfg.world)
     cam = params.camera
+    if cfg.fx_over_w is not None:  # the user's focal length; every other draw of the world unchanged
+        cam = replace(cam, fx_over_w=float(cfg.fx_over_w))
     lane_half = (params.layout.road_half_m - PARKING_LANE_M) / 2.0
     drive.world_params = params
     if profile is not None:

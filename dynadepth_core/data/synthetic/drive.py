@@ -63,6 +63,7 @@ class DriveConfig:
     world: str = "default"  # default | randomized | heldout (randomize.py, docs/SYNTHETIC.md)
     motion: str = "vehicle"  # vehicle (the world's drive) | handheld (a 6-DoF walk) | drone (EuRoC MAV-like)
     gnss: GnssModel | None = field(default_factory=GnssModel)  # None: no /gnss/velocity topic
+    fx_over_w: float | None = None  # randomized/heldout: focal length fx / W instead of the drawn one (fy = fx)
 
     def validate(self) -> None:
         """Raise :class:`SynthError` naming the first bad value."""
@@ -76,6 +77,12 @@ class DriveConfig:
             raise SynthError(f"--imu-rate {self.imu_rate_hz}: use 10..1000 Hz")
         if self.imu_rate_hz < self.camera_rate_hz:
             raise SynthError(f"--imu-rate {self.imu_rate_hz} is below --camera-rate {self.camera_rate_hz}")
+        if self.fx_over_w is not None:
+            if self.world == "default":
+                raise SynthError("--fx-over-w applies to --world randomized/heldout; the default world's "
+                                 "intrinsics come from the rig (--rig YAML)")
+            if not 0.2 <= self.fx_over_w <= 3.0:
+                raise SynthError(f"--fx-over-w {self.fx_over_w}: use a focal length of 0.2..3.0 image widths")
         if self.degrade not in DEGRADATIONS:
             raise SynthError(f"--degrade {self.degrade!r}: use one of {', '.join(DEGRADATIONS)}")
         from dynadepth_core.data.synthetic.randomize import MOTIONS, WORLDS

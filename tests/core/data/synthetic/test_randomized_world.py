@@ -135,3 +135,28 @@ def test_photometric_warp_holds_with_shadows_and_the_camera_model(world: str, mo
     w = gt_photometric_warp(drive, dz_bad_m=0.5)
     assert w.mask_fraction > 0.3
     assert w.l1 < 0.04 and w.l1_bad > 1.5 * w.l1, (w.l1, w.l1_bad)
+
+
+@pytest.mark.parametrize("motion", ["vehicle", "drone"])
+def test_fx_over_w_changes_only_the_focal_length(motion: str) -> None:
+    """``synth --fx-over-w``: the same drive seen by another lens (the imu-mode scale follows the focal
+    length, docs/RESULTS.md 2026-12-23): K changes, the motion and the world's other draws do not, and a
+    narrower view shows the centre of the wider one magnified."""
+    a = small_drive(frames=3, seed=5, world="randomized", motion=motion)
+    b = small_drive(frames=3, seed=5, world="randomized", motion=motion, fx_over_w=0.9)
+    assert b.K[0, 0] == pytest.approx(0.9 * 160) and b.K[1, 1] == b.K[0, 0]
+    assert a.K[0, 0] != b.K[0, 0] and a.K[0, 2] == b.K[0, 2] and a.K[1, 2] == b.K[1, 2]
+    assert np.array_equal(camera_pose(a, 0.2), camera_pose(b, 0.2)) and np.array_equal(a.T_bc, b.T_bc)
+    fa, fb = (next(iter(d.frames())) for d in (a, b))
+    # one ray below the principal point (the road) lands fb/fa times farther from it in b, same depth
+    c, r = a.K[0, 2], a.K[1, 2]
+    ra, rb = r + 8.0, r + 8.0 * b.K[0, 0] / a.K[0, 0]
+    da, db = fa.depth[round(ra), round(c)], fb.depth[round(rb), round(c)]
+    assert np.isfinite(da) and db == pytest.approx(da, rel=0.08)
+
+
+def test_fx_over_w_is_refused_where_the_rig_sets_the_intrinsics() -> None:
+    with pytest.raises(SynthError, match="--fx-over-w applies to --world randomized/heldout"):
+        small_drive(fx_over_w=0.7)
+    with pytest.raises(SynthError, match=r"0\.2\.\.3\.0 image widths"):
+        small_drive(world="randomized", fx_over_w=5.0)
