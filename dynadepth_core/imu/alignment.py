@@ -160,6 +160,18 @@ def _default_imu_cov(dt: np.ndarray, noise: ImuNoise) -> np.ndarray:
     return out
 
 
+def _imu_cov_camera(dt: np.ndarray, imu_cov: np.ndarray | None, imu_noise: ImuNoise | None,
+                    R_cb: np.ndarray) -> np.ndarray:
+    """(N, 6, 6) covariance of ``[R_cb alpha, R_cb beta]`` (camera axes) from ``imu_cov`` (N, 9, 9) or,
+    without it, white accelerometer noise of ``imu_noise``."""
+    n = dt.shape[0]
+    cov_ab = (_default_imu_cov(dt, imu_noise or ImuNoise()) if imu_cov is None
+              else _check("imu_cov", imu_cov, (n, 9, 9))[:, 3:, 3:])
+    Rcb6 = np.zeros((6, 6))
+    Rcb6[:3, :3] = Rcb6[3:, 3:] = R_cb
+    return np.einsum("ij,njk,lk->nil", Rcb6, cov_ab, Rcb6)
+
+
 class _Problem:
     """Residual model of the module docstring; unknowns ``[u_0..u_N (3 each), h|dtheta, lam]``."""
 
@@ -334,15 +346,10 @@ def align_visual_inertial(
                            _Problem(p_vis, c, d, R, G, dt, np.empty((n, 6, 6))), reweight,
                            dict(fix_scale=fix_scale, gravity_norm=gravity_norm, min_condition=min_condition,
                                 imu_cov=imu_cov, imu_noise=imu_noise, rotations=rotations, iterations=iterations))
-    if imu_cov is None:
-        cov_ab = _default_imu_cov(dt, imu_noise or ImuNoise())
-    else:
-        cov_ab = _check("imu_cov", imu_cov, (n, 9, 9))[:, 3:, 3:]
-    Rcb6 = np.zeros((6, 6))
-    Rcb6[:3, :3] = Rcb6[3:, 3:] = R_cb
+    cov_imu = _imu_cov_camera(dt, imu_cov, imu_noise, R_cb)
 
     def whitening(lam: float) -> np.ndarray:
-        S = lam * lam * np.einsum("ij,njk,lk->nil", Rcb6, cov_ab, Rcb6)
+        S = lam * lam * cov_imu
         S[:, :3, :3] += cov_vis[:, 3:, 3:]
         if rotations == "visual":
             # lever arm: -(R_k - I) p_cb with R_k -> R_k Exp(dtheta) moves by R_k [p_cb]x dtheta
@@ -549,11 +556,7 @@ def align_axis_scales(
     R, G, c, d = _motion_terms(_check("R_ck_ck1", R_ck_ck1, (n, 3, 3)), dR, _check("alpha", alpha, (n, 3)),
                                _check("beta", beta, (n, 3)), T_cb, "imu")
     cov_vis = _default_pose_cov(p_vis) if pose_cov is None else _check("pose_cov", pose_cov, (n, 6, 6))
-    cov_ab = (_default_imu_cov(dt, imu_noise or ImuNoise()) if imu_cov is None
-              else _check("imu_cov", imu_cov, (n, 9, 9))[:, 3:, 3:])
-    Rcb6 = np.zeros((6, 6))
-    Rcb6[:3, :3] = Rcb6[3:, 3:] = R_cb
-    cov_imu = np.einsum("ij,njk,lk->nil", Rcb6, cov_ab, Rcb6)
+    cov_imu = _imu_cov_camera(dt, imu_cov, imu_noise, R_cb)
     if not (start.scale > 0 and math.isfinite(start.scale)):
         return AxisScales(np.full(3, np.nan), np.full((3, 3), np.nan), float("nan"), False,
                           "the isotropic start has no positive scale")

@@ -123,17 +123,13 @@ class AlignmentTable:
     def build(self, per_bag: dict[int, dict[int, dict[str, np.ndarray]]]) -> AlignmentStats:
         """The table from the pose net's intervals per bag (``{bag: {k: interval}}``, as :meth:`refresh`
         collects them: ``phi``, ``p``, ``cov`` of the net, ``dR``, ``alpha``, ``beta``, ``dt``, ``T_cb``)."""
-        per_bag = {b: {k: dict(x) for k, x in ivs.items()} for b, ivs in per_bag.items()}
         stats = AlignmentStats()
-        if self.axis_gains:
+        if self.axis_gains:  # corrected copies: the caller's intervals stay as the net gave them
             gains, used = self._pooled_gains(per_bag)
             stats.gains, stats.gain_windows = (float(gains[0]), float(gains[1]), float(gains[2])), used
-            D = np.ones(6)
-            D[3:] = gains
-            for intervals in per_bag.values():
-                for x in intervals.values():
-                    x["p"] = x["p"] * gains
-                    x["cov"] = x["cov"] * np.outer(D, D)
+            DD = np.outer(np.r_[np.ones(3), gains], np.r_[np.ones(3), gains])
+            per_bag = {b: {k: {**x, "p": x["p"] * gains, "cov": x["cov"] * DD} for k, x in ivs.items()}
+                       for b, ivs in per_bag.items()}
         entries: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         for bag, intervals in per_bag.items():
             self._align_bag(bag, intervals, stats, entries)

@@ -200,6 +200,7 @@ def test_axis_gains_undo_a_pose_net_too_long_along_the_track(handheld_bag: Path)
         x["p"] = x["p"] * aniso
         x["cov"] = x["cov"] * np.outer(np.r_[np.ones(3), aniso], np.r_[np.ones(3), aniso])
     batch = collate([ds[i] for i in range(len(ds))])
+    given = {k: (x["p"].copy(), x["cov"].copy()) for k, x in intervals.items()}
     forward_ratio = {}
     for on in (False, True):
         table = AlignmentTable(window=30, stride=5, reweight=3, axis_gains=on)
@@ -214,4 +215,5 @@ def test_axis_gains_undo_a_pose_net_too_long_along_the_track(handheld_bag: Path)
             assert g[2] / g[0] == pytest.approx(1 / 1.3, rel=0.06), g
     assert abs(forward_ratio[True] - 1.0) < 0.05, forward_ratio
     assert forward_ratio[False] > 1.15, forward_ratio
-    assert intervals[min(intervals)]["p"][2] != 0  # build() left the caller's intervals alone
+    for k, (p, cov) in given.items():  # build() left the caller's intervals alone
+        assert np.array_equal(intervals[k]["p"], p) and np.array_equal(intervals[k]["cov"], cov)
