@@ -16,6 +16,9 @@ model:
   pose_trans_gain: 10.0   # x the 0.01-scaled translation head (1 = original; metric translations are
                           # ~5.4x the original's virtual-baseline units, see nets/pose_net.py)
   pose_derotate: true     # the pose net's second image turned into the first's orientation by the gyro (docs/TRAINING.md)
+  focal_ref_over_width: 0.58  # focal-normalised depth: the net predicts a canonical fx/W = 0.58 camera's depth and
+                          # metric depth is that x (fx/W) / 0.58, so drives with other lenses share one scale
+                          # (the randomized world draws fx/W in 0.55-1.00; docs/TRAINING.md). 0 = off
 
 data:
   time_offset_ns: null    # camera-IMU clock offset t_imu = t_cam + offset [ns]; null = the rig's
@@ -53,7 +56,8 @@ method:                   # ablation switches (paper Table 3); all IMU terms off
   align_refresh_every: 200  # imu: refresh period [steps]
   align_min_condition: 10.0  # imu: skip windows whose scale/gravity are worse than ~10 % / ~6 deg (1 sigma)
   align_reweight: 3        # imu: rounds of per-axis visual noise estimation per window (the net's covariance is uncalibrated here)
-  align_axis_gains: true   # imu: pool the pose net's per-axis scale ratios over all windows and correct them before the solve (docs/TRAINING.md)
+  align_axis_gains: false  # imu: pool the pose net's per-axis scale ratios over all windows and correct them before the solve;
+                          # off: the net's forward error is an offset the IMU cannot see, and the gains made it worse (docs/TRAINING.md)
   align_gyro_fallback: true  # imu: samples without an alignment prior get the gyro's rotation with the pose
                           # net's translation as their IMU motion (teaches rotation from step 0; docs/TRAINING.md)
   gyro_rotation: true    # every warp takes the gyro's rotation over the interval (docs/TRAINING.md)

@@ -150,7 +150,7 @@ class Estimator:
             runner = self.runner
             blank = np.zeros((runner.height, runner.width, 3), np.uint8)
             img_a, img_b = runner.preprocess(blank), runner.preprocess(blank)
-            runner.depth(img_b)
+            runner.depth(img_b, 0.6)
             h, w = runner.height, runner.width
             K = np.array([[0.6 * w, 0.0, 0.5 * w], [0.0, 0.6 * w, 0.5 * h], [0.0, 0.0, 1.0]])
             runner.pose(img_a, img_b, with_vg=True, rotation=(K, np.eye(3)) if runner.pose_derotate else None)
@@ -334,7 +334,7 @@ class Estimator:
             need_vg = self._state is None and use_imu and cfg.vg_init == "nets"
             rotation = self._pose_rotation(prev.stamp_ns, frame) if self.runner.pose_derotate else None
             pose_result = self.runner.pose_async(prev.img, img, with_vg=need_vg, rotation=rotation)
-        depth_t = self.runner.depth(img)
+        depth_t = self.runner.depth(img, float(frame.K[0, 0]) / frame.image.shape[1])
         if prev is None or pose_result is None:
             t2 = time.perf_counter()
             result = self._first_frame(frame, flags)

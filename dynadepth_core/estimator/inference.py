@@ -191,6 +191,8 @@ class ModelRunner:
         self.model = model
         # the pose net wants its second image turned into the first's orientation by the gyro
         self.pose_derotate = bool(getattr(getattr(model, "cfg", None), "pose_derotate", False))
+        # a focal-normalised depth net predicts a canonical camera's depth: metric = that x (fx/W) / this
+        self.focal_ref = float(getattr(getattr(model, "cfg", None), "focal_ref_over_width", 0.0) or 0.0)
         self.height, self.width = int(input_size[0]), int(input_size[1])
         self.device = device
         self.dtype = dtype
@@ -229,7 +231,8 @@ class ModelRunner:
             for _ in range(2)
         ]
         self._slot = 0
-        self._depth_fn: Callable[..., Any] = model.predict_depth  # type: ignore[assignment]
+        # canonical depth of a focal-normalised model (depth() applies the factor), metric depth of any other
+        self._depth_fn: Callable[..., Any] = getattr(model, "predict_canonical_depth", model.predict_depth)
         self._pose_fn: Callable[..., Any] = model.pose  # type: ignore[assignment]
         self._pose_vg_fn: Callable[..., Any] = getattr(model, "pose_with_vg", self._pose_fn)
         cfg = getattr(model, "cfg", None)
@@ -289,10 +292,19 @@ class ModelRunner:
             buf.copy_(src).mul_(1.0 / 255.0)
         return buf
 
-    def depth(self, img: torch.Tensor) -> torch.Tensor:
-        """img (1, 3, h, w) -> depth (1, 1, h, w) float32 metres on the device."""
+    def depth(self, img: torch.Tensor, fx_over_w: float | None = None) -> torch.Tensor:
+        """img (1, 3, h, w) -> depth (1, 1, h, w) float32 metres on the device.
+
+        ``fx_over_w``: the camera's focal length over its image width (resolution-free), which a
+        focal-normalised model (:attr:`focal_ref` > 0) needs; others ignore it."""
         with self._context():
-            return self._depth_fn(img).float()
+            depth = self._depth_fn(img).float()
+        if self.focal_ref > 0.0:
+            if fx_over_w is None or not fx_over_w > 0.0:
+                raise EstimatorError(f"this model's depth is focal-normalised (focal_ref_over_width {self.focal_ref}): "
+                                     f"pass the camera's fx / width, got {fx_over_w}")
+            depth = depth * (float(fx_over_w) / self.focal_ref)
+        return depth
 
     def pose(
         self, img_a: torch.Tensor, img_b: torch.Tensor, with_vg: bool = False,

@@ -163,18 +163,22 @@ class _Baseline:
 
         self.torch = torch
         self.device = torch.device("cuda" if device in ("auto", "cuda") and torch.cuda.is_available() else "cpu")
-        self.model, cfg, _ = load_model(path, self.device)
+        self.model, _, _ = load_model(path, self.device)
         self.model.eval()
-        self.size = (int(getattr(cfg, "height", 192)), int(getattr(cfg, "width", 640)))
 
-    def depth(self, rgb: np.ndarray) -> np.ndarray:
+    def depth(self, rgb: np.ndarray, calibration: Any = None) -> np.ndarray:
+        """Metric depth (H, W) of ``rgb`` (H, W, 3) uint8; ``calibration`` (its ``K``, ``width``) is
+        needed by a focal-normalised model, whose depth scales with ``fx / W``."""
         torch = self.torch
         img = torch.from_numpy(rgb).to(self.device).permute(2, 0, 1)[None].float() / 255.0
-        net_in = torch.nn.functional.interpolate(img, size=self.size, mode="bilinear", align_corners=False)
-        with torch.inference_mode():
-            depth = self.model.predict_depth(net_in)
-        out = torch.nn.functional.interpolate(depth.float(), size=rgb.shape[:2], mode="bilinear", align_corners=False)
-        return out[0, 0].cpu().numpy().astype(np.float32)
+        K = None
+        if calibration is not None:
+            K = torch.as_tensor(np.asarray(calibration.K, np.float32), device=self.device)
+            calib_w = int(getattr(calibration, "width", 0) or rgb.shape[1])
+            K = K * (rgb.shape[1] / calib_w)  # only fx / W matters: K at the image's width
+        with torch.inference_mode():  # predict_depth resizes to the net's size and back
+            depth = self.model.predict_depth(img, K)
+        return depth[0, 0].float().cpu().numpy().astype(np.float32)
 
 
 def _sample_indices(total: int, count: int) -> set[int]:
@@ -309,7 +313,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
                 if run.frames in keep:
                     samples[run.frames] = SampleFrame(run.frames, stamp, rgb)
                 if baseline is not None and ctx.gt_topic is not None:
-                    baseline_preds[stamp] = baseline.depth(rgb)
+                    baseline_preds[stamp] = baseline.depth(rgb, ctx.calibration)
                     # bounded memory: a baseline prediction without ground truth after 5 s is dropped
                     for old in [s for s in baseline_preds if s < stamp - matcher.horizon_ns]:
                         del baseline_preds[old]

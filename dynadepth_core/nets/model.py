@@ -46,6 +46,12 @@ class ModelConfig:
     pose_derotate: the pose net sees its second image turned into the first's orientation by the
     gyro's rotation over the interval (:meth:`DynaDepthModel.pose_pair`), so the pair differs only by
     the translation it is asked for; every caller then passes the gyro rotation and ``K``.
+    focal_ref_over_width: 0 = the depth net's output is metric depth (the original). > 0 = a
+    focal-normalised depth net (:meth:`DynaDepthModel.focal_factor`): it predicts the depth of a
+    canonical camera whose ``fx / W`` is this value, and metric depth is that times
+    ``(fx / W) / focal_ref_over_width`` of the actual camera, so one model serves lenses of different
+    fields of view (CAM-Convs, Facil et al., CVPR 2019; Metric3D's canonical camera, Yin et al., ICCV
+    2023). Every depth caller then passes ``K``.
     """
 
     encoder_layers: int = 18
@@ -70,6 +76,7 @@ class ModelConfig:
     pose_trans_gain: float = 1.0
     pose_cov_scale: tuple[float, float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     pose_derotate: bool = False
+    focal_ref_over_width: float = 0.0
 
     def validate(self) -> None:
         """Raise :class:`NetError` naming the first invalid field."""
@@ -89,6 +96,9 @@ class ModelConfig:
             raise NetError(f"pose_input_scale must be in (0, 1], got {self.pose_input_scale}")
         if self.rot_var_center <= 0 or self.trans_var_center <= 0 or self.var_log10_range <= 0:
             raise NetError("rot_var_center, trans_var_center and var_log10_range must be positive")
+        if not (self.focal_ref_over_width == 0.0 or 0.05 <= self.focal_ref_over_width <= 20.0):
+            raise NetError(f"focal_ref_over_width must be 0 (off) or a canonical fx/W in [0.05, 20] (e.g. 0.58, "
+                           f"KITTI's), got {self.focal_ref_over_width}")
         if len(self.pose_cov_scale) != 6 or not all(0 < float(x) < float("inf") for x in self.pose_cov_scale):
             raise NetError(f"pose_cov_scale must be 6 positive finite factors, got {list(self.pose_cov_scale)}")
 
@@ -196,16 +206,47 @@ class DynaDepthModel(nn.Module):
         self._check_images(img, "depth-net input")
         return self.depth_decoder(self.depth_encoder(img))
 
-    def disp_to_depth(self, sigmoid_disp: torch.Tensor) -> torch.Tensor:
-        """Sigmoid disparity -> metric depth [m] in [min_depth, max_depth]."""
-        return sigmoid_to_depth(sigmoid_disp, self.cfg.min_depth, self.cfg.max_depth)
+    @property
+    def focal_normalised(self) -> bool:
+        """True when depth needs the camera's ``K`` (``cfg.focal_ref_over_width > 0``)."""
+        return self.cfg.focal_ref_over_width > 0.0
 
-    def predict_depth(self, img: torch.Tensor) -> torch.Tensor:
+    def focal_factor(self, K: torch.Tensor | None, width: int) -> torch.Tensor | None:
+        """Canonical -> metric depth multiplier ``(fx / width) / focal_ref_over_width`` as (B, 1, 1, 1), or
+        None for a model without focal normalisation. ``K`` (B, 3, 3) or (3, 3): intrinsics of an image
+        ``width`` pixels wide (any resolution: ``fx / W`` does not change with resizing). Raises
+        :class:`NetError` when a focal-normalised model gets no ``K``."""
+        if not self.focal_normalised:
+            return None
+        if K is None:
+            raise NetError("this model's depth is focal-normalised (focal_ref_over_width "
+                           f"{self.cfg.focal_ref_over_width}): pass the camera intrinsics K of the image")
+        fx = K.reshape(-1, 3, 3)[:, 0, 0].float()
+        if not bool(torch.isfinite(fx).all()) or bool((fx <= 0).any()):
+            raise NetError(f"intrinsics K must have a positive finite fx, got {fx.tolist()}")
+        return (fx / (float(width) * self.cfg.focal_ref_over_width))[:, None, None, None]
+
+    def disp_to_depth(self, sigmoid_disp: torch.Tensor, focal: torch.Tensor | None = None) -> torch.Tensor:
+        """Sigmoid disparity -> metric depth [m] in [min_depth, max_depth] (times ``focal``, the
+        :meth:`focal_factor` of a focal-normalised model: the range is then the canonical camera's)."""
+        depth = sigmoid_to_depth(sigmoid_disp, self.cfg.min_depth, self.cfg.max_depth)
+        return depth if focal is None else depth * focal.to(depth)
+
+    def predict_depth(self, img: torch.Tensor, K: torch.Tensor | None = None) -> torch.Tensor:
         """(B,3,H,W) RGB in [0,1], any size -> metric depth (B,1,H,W) [m].
 
         Images of another size are resized to :attr:`input_size` for the network and the depth
-        is resized back (depth is per pixel, so no intrinsics change is needed).
+        is resized back (depth is per pixel, so no intrinsics change is needed). ``K`` (B or 1, 3, 3):
+        the intrinsics of ``img`` at its size; required by a focal-normalised model
+        (:meth:`focal_factor`), ignored otherwise.
         """
+        focal = self.focal_factor(K, img.shape[-1])
+        depth = self.predict_canonical_depth(img)
+        return depth if focal is None else depth * focal.to(depth)
+
+    def predict_canonical_depth(self, img: torch.Tensor) -> torch.Tensor:
+        """:meth:`predict_depth` before the focal factor: the canonical camera's depth of a
+        focal-normalised model (metric depth of any other). The runtime applies the factor itself."""
         self._check_images(img, "image")
         h, w = img.shape[-2:]
         s = self.depth_net(self._to_input_size(img))[min(self.cfg.scales)].float()

@@ -308,6 +308,7 @@ def compute_losses(
     sources = [i_km1, i_k1]
     identity = [opts.error_fn(s, i_k, w8.ssim_alpha) for s in sources] if opts.automask else None
 
+    focal = model.focal_factor(K, w)  # canonical -> metric depth of a focal-normalised model, else None
     zero = i_k.new_zeros(())
     terms = {"vis": zero, "imu": zero, "cons": zero, "smooth": zero}
     for s, disp in out.disps.items():
@@ -315,7 +316,7 @@ def compute_losses(
         disp_full = (
             disp if disp.shape[-2:] == (h, w) else F.interpolate(disp, (h, w), mode="bilinear", align_corners=False)
         )
-        depth = model.disp_to_depth(disp_full)
+        depth = model.disp_to_depth(disp_full, focal)
         vis = [inverse_warp(src, depth, T, K) for src, T in zip(sources, T_vis)]
         l_vis, _ = photometric_term(
             i_k, [a for a, _ in vis], [b for _, b in vis], identity, w8.ssim_alpha, opts.error_fn

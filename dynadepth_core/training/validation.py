@@ -39,8 +39,11 @@ def validate_depth(
         if batch.gt is None or batch.gt.depth is None:
             break
         img = batch.images[:, 1].to(device)
-        raw = model.predict_depth(img).float().cpu()
-        at_max += int((raw >= 0.99 * model.cfg.max_depth).sum())
+        K = batch.K.to(device)
+        raw = model.predict_depth(img, K).float().cpu()
+        focal = model.focal_factor(K, img.shape[-1])  # saturation is of the head, in canonical depth
+        canonical = raw if focal is None else raw / focal.cpu()
+        at_max += int((canonical >= 0.99 * model.cfg.max_depth).sum())
         pixels += raw.numel()
         pred = raw.clamp(model.cfg.min_depth, EVAL_MAX_DEPTH)
         gt = batch.gt.depth.float()

@@ -83,3 +83,37 @@ def test_config_validation_and_dict_round_trip() -> None:
         ModelConfig.from_dict({"hieght": 96})
     with pytest.raises(NetError, match="unknown model preset"):
         preset_config("gpu")
+
+
+def _K(fx: float, w: int, h: int) -> torch.Tensor:
+    return torch.tensor([[fx, 0.0, w / 2], [0.0, fx, h / 2], [0.0, 0.0, 1.0]])
+
+
+def test_focal_normalised_depth_scales_with_fx_over_width() -> None:
+    torch.manual_seed(0)
+    plain = build_model(tiny())
+    focal = build_model(tiny(focal_ref_over_width=0.5))
+    focal.load_state_dict(plain.state_dict())
+    img = torch.rand(1, 3, 64, 128)
+    with torch.no_grad():
+        base = plain.predict_depth(img)
+        same = focal.predict_depth(img, _K(64.0, 128, 64))  # fx/W = 0.5 = the reference: unchanged
+        wide = focal.predict_depth(img, _K(38.4, 128, 64))  # fx/W = 0.3: a wider lens, nearer depth
+        # fx/W does not change when the image (and K with it) is resized: same depth, resized
+        big = focal.predict_depth(torch.nn.functional.interpolate(img, size=(128, 256)), _K(76.8, 256, 128))
+    torch.testing.assert_close(same, base)
+    torch.testing.assert_close(wide, base * 0.6)
+    assert big.shape == (1, 1, 128, 256)
+    torch.testing.assert_close(float(big.median()), float(wide.median()), rtol=0.05, atol=0.0)
+    with pytest.raises(NetError, match="focal-normalised.*intrinsics K"):
+        focal.predict_depth(img)
+    with pytest.raises(NetError, match="positive finite fx"):
+        focal.predict_depth(img, _K(0.0, 128, 64))
+    assert plain.focal_factor(None, 128) is None  # the original model ignores K
+    with pytest.raises(NetError, match="focal_ref_over_width"):
+        tiny(focal_ref_over_width=-1.0).validate()
+    cfg = tiny(focal_ref_over_width=0.58)
+    assert ModelConfig.from_dict(cfg.to_dict()).focal_ref_over_width == 0.58
+    old = cfg.to_dict()
+    del old["focal_ref_over_width"]  # checkpoints from before the field load as the original model
+    assert ModelConfig.from_dict(old).focal_ref_over_width == 0.0
