@@ -58,6 +58,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="randomized/heldout worlds: focal length as a fraction of the image width (fy = fx) instead of "
         "the drawn one, the rest of the drive unchanged (e.g. your camera's fx / W; docs/SYNTHETIC.md)",
     )
+    parser.add_argument(
+        "--side-slip", action="store_true",
+        help="--motion vehicle: the body yawed off its direction of travel by a steady 0.2-0.7 deg (a mounting "
+        "yaw) plus ~0.28 deg RMS of slow slip, as a real car's OXTS shows (~0.09 m/s sideways at 10 m/s); "
+        "off by default, so seeded drives stay as they were (docs/SYNTHETIC.md)",
+    )
     parser.add_argument("--kitti-raw", type=Path, default=None, help="also write the drive in KITTI raw layout here")
     parser.add_argument(
         "--compressed",
@@ -103,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         render_right=args.kitti_raw is not None,  # KITTI layout has image_03 (right camera)
         gnss=None if args.no_gnss else GnssModel(sigma_white_mps=args.gnss_noise),
         fx_over_w=args.fx_over_w,
+        side_slip=args.side_slip,
     )
     if args.workers < 1:
         raise SynthError(f"--workers {args.workers}: use 1 or more processes")

@@ -772,6 +772,10 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
         p_bc = (p[0], p[1], cam.height_m - IMU_HEIGHT_M)
     drive.scene = generate_city(params, route)
     body: Any = route if profile is None else HandheldTrajectory(route, cfg.seed, traj_duration_s, profile)
+    if cfg.side_slip:  # validate() allows it for the car only
+        from dynadepth_core.data.synthetic.trajectory import SideSlipTrajectory
+
+        body = SideSlipTrajectory(body, cfg.seed)
     g, az = np.deg2rad(params.layout.grade_deg), params.layout.grade_azimuth_rad
     axis = np.array([-np.sin(az), np.cos(az), 0.0])  # rotating about it lifts the azimuth direction
     K_ax = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])

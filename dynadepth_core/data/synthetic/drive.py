@@ -27,7 +27,7 @@ from dynadepth_core.data.synthetic.errors import SynthError
 from dynadepth_core.data.synthetic.gnss import GnssModel, gnss_times, simulate_gnss_velocity
 from dynadepth_core.data.synthetic.renderer import Renderer
 from dynadepth_core.data.synthetic.rig import SyntheticRig, load_rig
-from dynadepth_core.data.synthetic.trajectory import VehicleTrajectory, pose_matrix
+from dynadepth_core.data.synthetic.trajectory import SideSlipTrajectory, VehicleTrajectory, pose_matrix
 from dynadepth_core.data.synthetic.world import Scene, ego_lane, generate_scene, style_for_seed
 from dynadepth_core.imu.simulate import ImuSamples, imu_from_trajectory
 from dynadepth_core.imu.types import TrajectoryState
@@ -64,6 +64,7 @@ class DriveConfig:
     motion: str = "vehicle"  # vehicle (the world's drive) | handheld (a 6-DoF walk) | drone (EuRoC MAV-like)
     gnss: GnssModel | None = field(default_factory=GnssModel)  # None: no /gnss/velocity topic
     fx_over_w: float | None = None  # randomized/heldout: focal length fx / W instead of the drawn one (fy = fx)
+    side_slip: bool = False  # vehicle motion: a mounting yaw and a slow side slip (trajectory.SideSlipTrajectory)
 
     def validate(self) -> None:
         """Raise :class:`SynthError` naming the first bad value."""
@@ -83,6 +84,8 @@ class DriveConfig:
                                  "intrinsics come from the rig (--rig YAML)")
             if not 0.2 <= self.fx_over_w <= 3.0:
                 raise SynthError(f"--fx-over-w {self.fx_over_w}: use a focal length of 0.2..3.0 image widths")
+        if self.side_slip and self.motion != "vehicle":
+            raise SynthError(f"--side-slip is a car's (--motion vehicle); --motion {self.motion} has its own sway")
         if self.degrade not in DEGRADATIONS:
             raise SynthError(f"--degrade {self.degrade!r}: use one of {', '.join(DEGRADATIONS)}")
         from dynadepth_core.data.synthetic.randomize import MOTIONS, WORLDS
@@ -128,6 +131,8 @@ class SyntheticDrive:
         self.trajectory = VehicleTrajectory(
             cfg.seed, self.duration_s + 2 * IMU_MARGIN_S, lane_y=lane_y, max_lateral_m=max_lat
         )
+        if cfg.side_slip:
+            self.trajectory = SideSlipTrajectory(self.trajectory, cfg.seed)
         self.scene: Scene = generate_scene(
             cfg.seed,
             self.trajectory.x_range(self.duration_s + 1.0),

@@ -8,7 +8,7 @@ Position (street frame):
     X(t) = u0 t - sum_i b_i / w_i (cos(w_i t + phi_i) - cos(phi_i))   forward speed u = X' in 5-15 m/s
     Y(t) = y_lane + sum_j a_j sin(k_j X(t) + psi_j)                   a lane-keeping meander
     Z(t) = z_imu + sum_m c_m sin(w_m t + phi_m)                       suspension heave (~1 cm)
-Attitude: yaw = heading of the velocity (no side slip), pitch = suspension oscillation minus a
+Attitude: yaw = heading of the velocity (no side slip; :class:`SideSlipTrajectory` adds one), pitch = suspension oscillation minus a
 squat/dive term proportional to the forward acceleration, roll = suspension oscillation;
 ``R_wb = Rz(yaw) Ry(pitch) Rx(roll)``. Every derivative is closed form, so
 :meth:`VehicleTrajectory.state` returns exact velocity, acceleration and body rate at any time.
@@ -17,6 +17,7 @@ squat/dive term proportional to the forward acceleration, roll = suspension osci
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -171,3 +172,52 @@ def pose_matrix(state: TrajectoryState, i: int) -> np.ndarray:
     T_wb[:3, :3] = state.R_wb[i]
     T_wb[:3, 3] = state.p_wb[i]
     return T_wb
+
+
+SLIP_MOUNT_YAW_DEG = (0.2, 0.7)
+"""|Mounting yaw| range [deg] of :class:`SideSlipTrajectory` (sign drawn too). KITTI 2011_09_26_drive_0001's
+OXTS reads a steady sideways velocity of -0.073 m/s at 9.7 m/s, a 0.43 deg yaw (``benchmarks.oxts_lateral``)."""
+SLIP_ANGLE_DEG = (0.2, 0.35)
+"""Amplitude range [deg] of each of the two slow slip sinusoids: ~0.28 deg RMS in all, the 0.047 m/s of
+sideways velocity variation that drive shows at 9.7 m/s."""
+
+
+class SideSlipTrajectory:
+    """A vehicle trajectory whose body does not point exactly along its velocity (``synth --side-slip``).
+
+    The path (position, velocity, acceleration) is the wrapped trajectory's; the attitude is turned about
+    the body's z (up) axis by a slip angle ``beta(t) = beta_0 + sum_i A_i sin(w_i t + phi_i)``:
+    ``R_wb' = R_wb Rz(beta)``, so the body's sideways velocity is ``-|v_xy| sin(beta)`` and the body rate
+    ``omega' = Rz(beta)^T omega + beta' e_z`` (exact: the IMU stays consistent). ``beta_0`` is the
+    steady yaw between the IMU/base_link axes and the direction of travel that a real mounting has;
+    the sinusoids (periods 3-10 s) are the slowly varying slip of tyres, camber and steering. Both are
+    drawn from their own stream (``[seed, 7010]``): every other draw of a seeded drive is unchanged.
+    The figures come from a real car (:data:`SLIP_MOUNT_YAW_DEG`, :data:`SLIP_ANGLE_DEG`).
+    """
+
+    def __init__(self, body: Any, seed: int) -> None:
+        self.body = body
+        rng = np.random.default_rng([seed, 7010])
+        self.beta0 = float(np.deg2rad(rng.uniform(*SLIP_MOUNT_YAW_DEG)) * rng.choice((-1.0, 1.0)))
+        self.slip = Sinusoids(np.deg2rad(rng.uniform(*SLIP_ANGLE_DEG, 2)), 2 * np.pi / rng.uniform(3.0, 10.0, 2),
+                              rng.uniform(0, 2 * np.pi, 2))
+
+    def __getattr__(self, name: str) -> Any:  # turns, x_range, ... of the wrapped trajectory
+        if name == "body":  # not set yet (e.g. while unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.body, name)
+
+    def beta(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Slip angle [rad] and its rate [rad/s] at ``t_s`` (N,)."""
+        return self.beta0 + self.slip.d(t_s, 0), self.slip.d(t_s, 1)
+
+    def state(self, t_s: np.ndarray | float) -> TrajectoryState:
+        """The wrapped state with the attitude turned by the slip angle (class docstring)."""
+        st = self.body.state(t_s)
+        beta, beta_d = self.beta(st.t_s)
+        c, s = np.cos(beta), np.sin(beta)
+        zero, one = np.zeros_like(beta), np.ones_like(beta)
+        Rz = np.stack((np.stack((c, -s, zero), -1), np.stack((s, c, zero), -1), np.stack((zero, zero, one), -1)), -2)
+        omega = np.einsum("nji,nj->ni", Rz, st.omega_b)  # Rz^T omega
+        omega[:, 2] += beta_d
+        return TrajectoryState(t_s=st.t_s, R_wb=st.R_wb @ Rz, p_wb=st.p_wb, v_w=st.v_w, a_w=st.a_w, omega_b=omega)
