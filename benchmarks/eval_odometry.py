@@ -76,7 +76,7 @@ class CachedRunner:
         out = self._store[key]
         return lambda: out
 
-    def depth(self, img: Any) -> None:
+    def depth(self, img: Any, fx_over_w: float | None = None) -> None:
         return None
 
     def depth_to_numpy(self, depth: Any, out_size: tuple[int, int] | None, max_depth_m: float | None) -> np.ndarray:
