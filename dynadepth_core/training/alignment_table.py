@@ -26,6 +26,15 @@ all good windows of all bags (``pool_axis_gains``: a few hundred windows, where 
 scale is weak), multiplies the net's translations (and their covariance) by those gains, and only
 then solves the windows for the table. The gains are in the refresh's statistics.
 
+**The speed level's uncertainty** (``speed_sigma``, ``method.align_speed_sigma``). The IMU observes the
+velocity's changes; its level over a window comes from the net's mean translation times the window's
+scale. A net whose translation along the track is offset (it predicts roughly the drive's average
+forward step: the ninth session measured a slope of 0.11-0.60 against the true forward step) hands
+the table a level error the solver's covariance cannot contain: against the truth of four training
+drives its forward velocity had (e/sigma)^2 = 30. ``speed_sigma^2 v v^T`` on each frame's covariance is
+that unknown scale of the velocity along itself; 0.2 brought the per-axis (e/sigma)^2 to 0.7 / 1.6 / 1.3
+there (docs/TRAINING.md), and the training EKF then weighs the pose net's translation against it.
+
 The table is saved in the checkpoint, so ``--resume`` continues exactly.
 """
 
@@ -73,14 +82,17 @@ class AlignmentTable:
     window, stride: intervals per window and between window starts; min_condition: the solver's
     ``ok`` threshold (see ``imu.alignment``); batch_size: pose-net batch while refreshing; reweight:
     the solver's rounds of per-axis visual noise estimation (``method.align_reweight``); axis_gains:
-    correct the pose net's per-axis scale ratios before the solve (module docstring).
+    correct the pose net's per-axis scale ratios before the solve (module docstring); speed_sigma: the
+    relative 1-sigma of each velocity's level added to its covariance, ``speed_sigma^2 v v^T``
+    (``method.align_speed_sigma``, module docstring).
     """
 
     def __init__(self, window: int = 40, stride: int = 10, min_condition: float = 10.0, batch_size: int = 16,
-                 reweight: int = 0, axis_gains: bool = False):
-        if window < 3 or stride < 1 or reweight < 0:
-            raise TrainingError(f"alignment window {window} / stride {stride} / reweight {reweight}: use "
-                                "window >= 3, stride >= 1, reweight >= 0")
+                 reweight: int = 0, axis_gains: bool = False, speed_sigma: float = 0.0):
+        if window < 3 or stride < 1 or reweight < 0 or not speed_sigma >= 0:
+            raise TrainingError(f"alignment window {window} / stride {stride} / reweight {reweight} / speed_sigma "
+                                f"{speed_sigma}: use window >= 3, stride >= 1, reweight >= 0, speed_sigma >= 0")
+        self.speed_sigma = float(speed_sigma)
         self.window, self.stride, self.min_condition, self.batch_size = window, stride, min_condition, batch_size
         self.reweight = reweight
         self.axis_gains = axis_gains
@@ -174,7 +186,10 @@ class AlignmentTable:
                     R_k = R_cb @ iv[j]["dR"] @ R_cb.T  # R_{c_k c_k+1}
                     G = R_k.T @ G
         for k, items in acc.items():
-            entries[(bag, k)] = _fuse(items)
+            v, cov_v, g, cov_g = _fuse(items)
+            if self.speed_sigma > 0:  # the level the IMU cannot see: an unknown scale of v along itself
+                cov_v = cov_v + self.speed_sigma**2 * np.outer(v, v)
+            entries[(bag, k)] = (v, cov_v, g, cov_g)
         stats.frames_covered += len(acc)
 
     def _windows(self, ks: list[int]) -> list[list[int]]:

@@ -90,6 +90,10 @@ class MethodConfig:
     (``pool_axis_gains``) and correct the net's translations by them before the windows' alignment, so
     the velocity level along the track comes from the IMU's surge, not from the sideways weave's scale
     times the net's forward/sideways ratio (issue #18, docs/TRAINING.md).
+    align_speed_sigma (``imu`` only): relative 1-sigma of the speed *level* the alignment hands the
+    table: each frame's velocity covariance gets ``align_speed_sigma^2 v v^T`` (rank one, along the
+    velocity). The IMU observes velocity changes, not a constant offset of the pose net's translation,
+    which the solver's covariance cannot contain; 0 = the solver's covariance alone (docs/TRAINING.md).
     align_gyro_fallback (``imu`` only): a sample no good alignment window covers (every sample before
     the first refresh) gets the IMU warp of the gyro's rotation with the pose net's translation instead
     of no IMU terms: the gyro is metric-free and exact over a frame, so the IMU and consistency terms
@@ -116,6 +120,7 @@ class MethodConfig:
     align_min_condition: float = 10.0
     align_reweight: int = 3
     align_axis_gains: bool = False
+    align_speed_sigma: float = 0.0
     pose_trans_init: str = "none"
     imu_accel: bool = True
     align_gyro_fallback: bool = False
@@ -207,6 +212,9 @@ class TrainConfig:
                 "need method.align_window >= 3, align_stride >= 1, align_refresh_every >= 1, align_start >= 0, "
                 "align_reweight >= 0"
             )
+        if not 0.0 <= m.align_speed_sigma <= 2.0:
+            raise TrainConfigError(f"method.align_speed_sigma must be a relative 1-sigma in [0, 2] (e.g. 0.2), "
+                                   f"got {m.align_speed_sigma}")
         if m.pose_trans_init not in POSE_TRANS_INIT:
             raise TrainConfigError(
                 f"method.pose_trans_init must be one of {POSE_TRANS_INIT}, got {m.pose_trans_init!r}"

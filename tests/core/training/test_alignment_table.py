@@ -217,3 +217,37 @@ def test_axis_gains_undo_a_pose_net_too_long_along_the_track(handheld_bag: Path)
     assert forward_ratio[False] > 1.15, forward_ratio
     for k, (p, cov) in given.items():  # build() left the caller's intervals alone
         assert np.array_equal(intervals[k]["p"], p) and np.array_equal(intervals[k]["cov"], cov)
+
+
+def test_speed_sigma_covers_a_level_offset_the_imu_cannot_see(handheld_bag: Path) -> None:
+    """A 'pose net' whose translation carries a constant forward offset (the flattened forward response
+    the ninth session measured): the solver's covariance does not contain the error of the table's
+    velocity; ``speed_sigma`` adds the level's uncertainty along v, and changes nothing else."""
+    ds = BagDataset(handheld_bag, TINY_H, TINY_W, with_gt=True)
+    intervals = _intervals_from_truth(ds, 0.02, np.random.default_rng(0))
+    for x in intervals.values():  # +20 % of the mean step along the track, on every interval
+        x["p"] = x["p"] + np.array([0.0, 0.0, 0.2 * 0.5 * 0.1 * 1.2])
+    plain, wide = AlignmentTable(window=30, stride=5), AlignmentTable(window=30, stride=5, speed_sigma=0.2)
+    plain.build({0: intervals})
+    wide.build({0: intervals})
+    assert plain.entries.keys() == wide.entries.keys() and plain.entries
+    batch = collate([ds[i] for i in range(len(ds))])
+    z_plain, z_wide = [], []
+    for r in range(len(ds)):
+        key = (0, int(batch.frame_index[r, 1]))
+        if key not in plain.entries:
+            continue
+        (v, cv, g, cg), (v2, cv2, g2, cg2) = plain.entries[key], wide.entries[key]
+        np.testing.assert_array_equal(v, v2)  # the means and gravity are untouched
+        np.testing.assert_array_equal(g, g2)
+        np.testing.assert_array_equal(cg, cg2)
+        np.testing.assert_allclose(cv2 - cv, 0.04 * np.outer(v, v), rtol=1e-9, atol=1e-15)
+        e = v - batch.gt.v_ck[r].double().numpy()
+        z_plain.append(float(e @ np.linalg.solve(cv, e)))
+        z_wide.append(float(e @ np.linalg.solve(cv2, e)))
+    assert np.mean(z_plain) > 9.0  # overconfident: a 3-dof NEES far above 3
+    assert np.mean(z_wide) < 0.5 * np.mean(z_plain)
+    with pytest.raises(Exception, match="speed_sigma"):
+        AlignmentTable(speed_sigma=-0.1)
+    with pytest.raises(Exception, match="method.align_speed_sigma"):
+        config_from_dict(tiny_config_dict(method={"velocity_source": "imu", "align_speed_sigma": -1.0}))
