@@ -9,3 +9,9 @@
 # vertical axis overconfident (0.32-0.37 of intervals within 1 sigma), 0.3 underconfident (0.83-0.90).
 # Handheld rigs and drones violate it: leave it off there.
 nonholonomic_std: 0.1
+# The constraint's direction is base_link's x axis, but a real car moves a few tenths of a degree off it
+# (mounting yaw and slip: KITTI 2011_09_26_drive_0001's OXTS reads 0.087 m/s RMS sideways at 9.7 m/s, a
+# 0.51 deg RMS slip angle; python -m benchmarks.oxts_lateral). Applied every frame as white noise the
+# constraint cannot average that away, so the published covariances consider a 0.5 deg yaw (docs/EKF.md):
+# on synth --side-slip drives the GNSS-aided sideways (e/sigma)^2 went from 9.9-27 to 0.9-1.4.
+nonholonomic_yaw_std: 0.0087

@@ -32,8 +32,9 @@ VG_INITS = ("alignment", "nets", "static")
 EKF_BACKENDS = ("numpy", "torch")
 RANDOM_CHECKPOINT = "random"
 # EstimatorConfig overrides for wheeled vehicles (mirrored by config/estimator/wheeled_vehicle.yaml, which
-# says why; a test keeps the two equal): the no-side-slip constraint, 0.1 m/s chosen on validation seed 50.
-WHEELED_VEHICLE: dict[str, float] = {"nonholonomic_std": 0.1}
+# says why; a test keeps the two equal): the no-side-slip constraint, 0.1 m/s chosen on validation seed 50, and
+# the unobserved yaw of the direction of travel it considers, 0.0087 rad (0.5 deg: a real car's, KITTI's OXTS).
+WHEELED_VEHICLE: dict[str, float] = {"nonholonomic_std": 0.1, "nonholonomic_yaw_std": 0.0087}
 """``checkpoint`` value that builds a randomly initialised model (tests, benchmarks; no weights)."""
 
 
@@ -169,6 +170,12 @@ class EstimatorConfig:
         nonholonomic_std: [m/s] wheeled-vehicle pseudo-measurement "no side slip, no vertical speed"
             of base_link (``T_base_imu``) on the GNSS-aided filter; ``None`` (default) = off
             (handheld rigs and drones violate it).
+        nonholonomic_yaw_std: [rad] 1-sigma of the unobserved yaw between base_link's x axis and the
+            direction of travel (mounting, calibration, slip) while that constraint is on: a real car's is
+            a few tenths of a degree and steady, which the constraint, applied every frame as white noise,
+            cannot average away. The published covariances consider it: each relative motion's sideways
+            variance gets ``(std |t|)^2`` and the odometry's position ``std^2 q q^T`` (``q = z x p``, the
+            cross-track drift of a constant yaw over the distance). 0 = off.
         odom_scale_std, gnss_odom_scale_std: relative 1-sigma of the correlated (scale-like) part of the
             odometry's translation error, without / with GNSS speed: the published pose covariance adds
             ``s^2 p p^T`` (p: position since the origin) to the chained per-frame covariance, so it grows
@@ -233,6 +240,7 @@ class EstimatorConfig:
     gnss_refine_alignment: bool = True
     gnss_nis_gate: float | None = 22.46
     nonholonomic_std: float | None = None
+    nonholonomic_yaw_std: float = 0.0
     odom_scale_std: float = 0.03
     gnss_odom_scale_std: float = 0.005
     gravity_align_odom: bool = True
@@ -285,7 +293,8 @@ class EstimatorConfig:
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and 0 <= value < 1):
                 raise EstimatorConfigError(f"{name} must be in [0, 1) (relative), got {value}")
-        for name in ("gnss_min_speed_m_s", "gnss_unmodelled_accel", "odom_scale_std", "gnss_odom_scale_std"):
+        for name in ("gnss_min_speed_m_s", "gnss_unmodelled_accel", "odom_scale_std", "gnss_odom_scale_std",
+                     "nonholonomic_yaw_std"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value >= 0):
                 raise EstimatorConfigError(f"{name} must be >= 0, got {value}")

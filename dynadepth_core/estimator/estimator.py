@@ -424,6 +424,7 @@ class Estimator:
         t0_imu = self._prev.stamp_ns + cfg.time_offset_ns
         t1_imu = frame.stamp_ns + cfg.time_offset_ns
         fused: fs.FusedStep | None = None
+        aid: fs.Aiding | None = None
         T_dr, cov_dr = np.full((4, 4), np.nan), np.full((6, 6), np.nan)
         T_vio, cov_vio = np.full((4, 4), np.nan), np.full((6, 6), np.nan)
         T_gnss, cov_gnss = np.full((4, 4), np.nan), np.full((6, 6), np.nan)
@@ -544,6 +545,12 @@ class Estimator:
                 with self._stats_lock:
                     self._stats.resets += 1
                     self._stats.last_reset_reason = flags.reset_reason
+        yaw_std = cfg.nonholonomic_yaw_std if fused is not None and aid is not None and aid.R_base_b is not None \
+            else 0.0
+        if yaw_std > 0:  # the constraint's unobserved yaw: a sideways error along the motion (config docs)
+            side_c = self._T_c_base[:3, :3] @ np.array([0.0, 1.0, 0.0])
+            cov_rel = cov_rel.copy()
+            cov_rel[3:, 3:] += (yaw_std * float(np.linalg.norm(T_rel[:3, 3]))) ** 2 * np.outer(side_c, side_c)
         T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_c_base)
         T_ob, cov_ob = self._odom.step(T_b, cov_b)
         # A correlated (scale-like) translation error does not average over frames: the published
@@ -554,6 +561,10 @@ class Estimator:
             p_o = T_ob[:3, 3]
             cov_ob = cov_ob.copy()
             cov_ob[3:, 3:] += (s_odom * s_odom) * np.outer(p_o, p_o)
+        if yaw_std > 0:  # a constant yaw drifts the position across the track in proportion to the distance
+            q = np.cross(np.array([0.0, 0.0, 1.0]), T_ob[:3, 3])
+            cov_ob = cov_ob.copy()
+            cov_ob[3:, 3:] += (yaw_std * yaw_std) * np.outer(q, q)
         twist, cov_twist = twist_from_relative(T_b, cov_b, dt_s)
         return EstimatorResult(
             stamp_ns=frame.stamp_ns, depth=np.empty((0, 0), np.float32), K=frame.K,

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from dynadepth_core.estimator import Estimator, EstimatorConfig
+from dynadepth_core.estimator.errors import EstimatorConfigError
 from dynadepth_core.estimator.gnss import GnssBuffer, GnssSample, speed_and_variance, speeds_at, triad_rotation
 from dynadepth_core.imu import SinusoidTrajectory
 from tests.core.estimator.sim import T_CB, SimStream, StubModel, feed_stream, simulate
@@ -129,3 +130,34 @@ def test_the_wheeled_vehicle_yaml_is_the_profile_in_code() -> None:
     path = Path(__file__).resolve().parents[3] / "config" / "estimator" / "wheeled_vehicle.yaml"
     assert yaml.safe_load(path.read_text()) == WHEELED_VEHICLE
     EstimatorConfig(**WHEELED_VEHICLE)  # valid fields and values
+
+
+def test_the_constraints_unobserved_yaw_widens_the_published_sideways_covariance() -> None:
+    """``nonholonomic_yaw_std``: a car's direction of travel is a few tenths of a degree off base_link's x
+    axis, which the no-side-slip constraint cannot see. The published relative motion gets (std |t|)^2 more
+    sideways variance (the other axes unchanged) and the odometry's position a cross-track term that grows
+    with the distance; the motion itself is the same."""
+    traj = SinusoidTrajectory(v_w0=np.array([8.0, 0.0, 0.0]), amp_p=np.array([0.5, 0.0, 0.0]), amp_r=np.zeros(3))
+    sim = simulate(n_frames=30, speed=8.0, traj=traj)
+    out = {}
+    for yaw in (0.0, 0.01):
+        cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, nonholonomic_std=0.1,
+                              nonholonomic_yaw_std=yaw)
+        out[yaw] = feed_stream(Estimator(cfg, model=StubModel(sim)), sim, gnss=_gnss_epochs(sim))
+    fused = [k for k, r in enumerate(out[0.0]) if r.flags.gnss_aided and not r.flags.initialising]
+    assert len(fused) >= 3
+    for k in fused:
+        a, b = out[0.0][k], out[0.01][k]
+        np.testing.assert_allclose(b.T_ck_ck1, a.T_ck_ck1, atol=1e-12)
+        t = float(np.linalg.norm(a.T_ck_ck1[:3, 3]))
+        d = b.cov_ck_ck1 - a.cov_ck_ck1
+        side = EstimatorConfig(T_cb=T_CB).T_base_imu  # base_link = IMU here: its y axis in camera axes
+        y_c = (T_CB[:3, :3] @ side[:3, :3].T)[:, 1]
+        np.testing.assert_allclose(d[3:, 3:], (0.01 * t) ** 2 * np.outer(y_c, y_c), atol=1e-12)
+        np.testing.assert_allclose(d[:3, :], 0.0, atol=1e-15)
+    last_a, last_b = out[0.0][fused[-1]], out[0.01][fused[-1]]
+    p = last_a.T_odom_base[:3, 3]
+    grow = np.linalg.eigvalsh(last_b.cov_pose[3:, 3:] - last_a.cov_pose[3:, 3:]).max()
+    assert grow >= (0.01 * np.linalg.norm(p[:2])) ** 2  # at least the cross-track drift of the yaw
+    with pytest.raises(EstimatorConfigError, match="nonholonomic_yaw_std"):
+        EstimatorConfig(nonholonomic_yaw_std=-1.0)
