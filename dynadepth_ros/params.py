@@ -205,6 +205,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "[m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement "
               "of the GNSS-aided filter; 0 = off (handheld rigs and drones violate it)",
               float_range=(0.0, 100.0), dynamic=True),
+    ParamSpec("estimator.nonholonomic_yaw_std", _EST.nonholonomic_yaw_std,
+              "[rad] with nonholonomic_std: 1-sigma of the unobserved yaw between base_link's x axis and the "
+              "direction of travel (a real car's ~0.0087); the published covariances consider it; 0 = off",
+              float_range=(0.0, 0.5), dynamic=True),
     ParamSpec("estimator.odom_scale_std", _EST.odom_scale_std,
               "relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the "
               "published pose covariance adds s^2 p p^T so it grows with the distance like the drift; 0 = off",
