@@ -232,7 +232,7 @@ class ModelRunner:
         ]
         self._slot = 0
         # canonical depth of a focal-normalised model (depth() applies the factor), metric depth of any other
-        self._depth_fn: Callable[..., Any] = getattr(model, "predict_canonical_depth", model.predict_depth)
+        self._depth_fn: Callable[..., Any] = getattr(model, "predict_canonical_depth", None) or model.predict_depth  # type: ignore[assignment]
         self._pose_fn: Callable[..., Any] = model.pose  # type: ignore[assignment]
         self._pose_vg_fn: Callable[..., Any] = getattr(model, "pose_with_vg", self._pose_fn)
         cfg = getattr(model, "cfg", None)

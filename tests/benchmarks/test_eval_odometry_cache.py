@@ -35,10 +35,9 @@ def test_cached_pass_records_then_replays_the_same_ego_motion(tmp_path: Path) ->
     from benchmarks.eval_odometry import run_pass
     from dynadepth_core.data.toy_bag import write_toy_bag
     from dynadepth_core.evaluation.summary import summarize
-    from tests.core.evaluation.oracle import SPEC
-
     from dynadepth_core.nets import ModelConfig, build_model
     from dynadepth_core.training.checkpoint import save_checkpoint
+    from tests.core.evaluation.oracle import SPEC
 
     bag = write_toy_bag(tmp_path / "toy", SPEC)
     ckpt = tmp_path / "tiny.pt"

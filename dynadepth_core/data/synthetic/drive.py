@@ -16,7 +16,7 @@ import multiprocessing as mp
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -128,11 +128,8 @@ class SyntheticDrive:
             return
         style = style_for_seed(cfg.seed, cfg.style_index)
         lane_y, max_lat = ego_lane(style)
-        self.trajectory = VehicleTrajectory(
-            cfg.seed, self.duration_s + 2 * IMU_MARGIN_S, lane_y=lane_y, max_lateral_m=max_lat
-        )
-        if cfg.side_slip:
-            self.trajectory = SideSlipTrajectory(self.trajectory, cfg.seed)
+        car = VehicleTrajectory(cfg.seed, self.duration_s + 2 * IMU_MARGIN_S, lane_y=lane_y, max_lateral_m=max_lat)
+        self.trajectory: Any = SideSlipTrajectory(car, cfg.seed) if cfg.side_slip else car
         self.scene: Scene = generate_scene(
             cfg.seed,
             self.trajectory.x_range(self.duration_s + 1.0),

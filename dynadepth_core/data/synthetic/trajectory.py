@@ -8,8 +8,8 @@ Position (street frame):
     X(t) = u0 t - sum_i b_i / w_i (cos(w_i t + phi_i) - cos(phi_i))   forward speed u = X' in 5-15 m/s
     Y(t) = y_lane + sum_j a_j sin(k_j X(t) + psi_j)                   a lane-keeping meander
     Z(t) = z_imu + sum_m c_m sin(w_m t + phi_m)                       suspension heave (~1 cm)
-Attitude: yaw = heading of the velocity (no side slip; :class:`SideSlipTrajectory` adds one), pitch = suspension oscillation minus a
-squat/dive term proportional to the forward acceleration, roll = suspension oscillation;
+Attitude: yaw = heading of the velocity (no side slip; :class:`SideSlipTrajectory` adds one), pitch =
+suspension oscillation minus a squat/dive term proportional to the forward acceleration, roll = suspension oscillation;
 ``R_wb = Rz(yaw) Ry(pitch) Rx(roll)``. Every derivative is closed form, so
 :meth:`VehicleTrajectory.state` returns exact velocity, acceleration and body rate at any time.
 """

@@ -49,6 +49,6 @@ def test_runner_refuses_depth_without_the_focal_length(tmp_path: Path) -> None:
     model, _, _ = load_model(_checkpoint(tmp_path, 0.5), "cpu")
     runner = ModelRunner(model, (64, 128), torch.device("cpu"), torch.float32)
     img = runner.preprocess(np.zeros((64, 128, 3), np.uint8))
-    with pytest.raises(EstimatorError, match="focal-normalised.*fx / width"):
+    with pytest.raises(EstimatorError, match=r"focal-normalised.*fx / width"):
         runner.depth(img)
     assert runner.depth(img, 0.25).shape == (1, 1, 64, 128)

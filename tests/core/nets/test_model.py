@@ -105,7 +105,7 @@ def test_focal_normalised_depth_scales_with_fx_over_width() -> None:
     torch.testing.assert_close(wide, base * 0.6)
     assert big.shape == (1, 1, 128, 256)
     torch.testing.assert_close(float(big.median()), float(wide.median()), rtol=0.05, atol=0.0)
-    with pytest.raises(NetError, match="focal-normalised.*intrinsics K"):
+    with pytest.raises(NetError, match=r"focal-normalised.*intrinsics K"):
         focal.predict_depth(img)
     with pytest.raises(NetError, match="positive finite fx"):
         focal.predict_depth(img, _K(0.0, 128, 64))

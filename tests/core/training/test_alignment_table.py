@@ -249,5 +249,5 @@ def test_speed_sigma_covers_a_level_offset_the_imu_cannot_see(handheld_bag: Path
     assert np.mean(z_wide) < 0.5 * np.mean(z_plain)
     with pytest.raises(Exception, match="speed_sigma"):
         AlignmentTable(speed_sigma=-0.1)
-    with pytest.raises(Exception, match="method.align_speed_sigma"):
+    with pytest.raises(Exception, match=r"method\.align_speed_sigma"):
         config_from_dict(tiny_config_dict(method={"velocity_source": "imu", "align_speed_sigma": -1.0}))

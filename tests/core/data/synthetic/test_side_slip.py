@@ -55,5 +55,5 @@ def test_slipping_drive_keeps_the_imu_consistent(world: str) -> None:
 
 
 def test_side_slip_is_a_cars_option() -> None:
-    with pytest.raises(SynthError, match="--side-slip.*--motion vehicle"):
+    with pytest.raises(SynthError, match=r"--side-slip.*--motion vehicle"):
         SyntheticDrive(DriveConfig(frames=4, width=160, height=48, motion="drone", side_slip=True))
