@@ -24,7 +24,7 @@ def test_a_saturated_depth_head_is_reported(tmp_path: Path, tiny_datasets: tuple
     assert healthy["val_samples"] > 0 and healthy["val_depth_at_max"] < 0.01  # a fresh net starts at init_depth
     assert saturation_message(10, healthy["val_depth_at_max"], model.cfg.max_depth) is None
 
-    def at_max(img: torch.Tensor) -> torch.Tensor:  # what a collapsed head outputs: max_depth everywhere
+    def at_max(img: torch.Tensor, K: torch.Tensor | None = None) -> torch.Tensor:  # a collapsed head: max_depth
         return torch.full((img.shape[0], 1, *img.shape[-2:]), model.cfg.max_depth)
 
     monkeypatch.setattr(model, "predict_depth", at_max)
