@@ -58,6 +58,8 @@ method:                   # ablation switches (paper Table 3); all IMU terms off
   align_reweight: 3        # imu: rounds of per-axis visual noise estimation per window (the net's covariance is uncalibrated here)
   align_axis_gains: false  # imu: pool the pose net's per-axis scale ratios over all windows and correct them before the solve;
                           # off: the net's forward error is an offset the IMU cannot see, and the gains made it worse (docs/TRAINING.md)
+  align_speed_sigma: 0.2   # imu: relative 1-sigma of the table's speed level (the offset the IMU cannot see) in its velocity
+                          # covariance: per-axis (e/sigma)^2 30 -> 1.3 along the track; ekf_gain_mean 0.0026 -> 0.040 (docs/RESULTS.md)
   align_gyro_fallback: true  # imu: samples without an alignment prior get the gyro's rotation with the pose
                           # net's translation as their IMU motion (teaches rotation from step 0; docs/TRAINING.md)
   gyro_rotation: true    # every warp takes the gyro's rotation over the interval (docs/TRAINING.md)
