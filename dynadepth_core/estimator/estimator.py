@@ -96,6 +96,8 @@ class Estimator:
         # Odometry is of base_link: motion of the IMU moved to base_link with T_c_base = T_cb T_imu_base.
         self._T_c_base = self._T_cb_np @ transform_inverse_np(cfg.T_base_imu)
         self._T_base_c = transform_inverse_np(self._T_c_base)
+        side_c = self._T_c_base[:3, :3][:, 1]  # base_link's y (left) axis in camera axes (nonholonomic_yaw_std)
+        self._side_c_outer = np.outer(side_c, side_c)
         # per-axis calibration of the pose net's covariance (pose_var_scale) as factors on its std
         self._pose_std_scale = np.sqrt(np.asarray(cfg.pose_var_scale, dtype=np.float64))
         # ... and its online, innovation-matched per-axis factors (innovation_noise; kept over resets:
@@ -548,9 +550,8 @@ class Estimator:
         yaw_std = cfg.nonholonomic_yaw_std if fused is not None and aid is not None and aid.R_base_b is not None \
             else 0.0
         if yaw_std > 0:  # the constraint's unobserved yaw: a sideways error along the motion (config docs)
-            side_c = self._T_c_base[:3, :3] @ np.array([0.0, 1.0, 0.0])
             cov_rel = cov_rel.copy()
-            cov_rel[3:, 3:] += (yaw_std * float(np.linalg.norm(T_rel[:3, 3]))) ** 2 * np.outer(side_c, side_c)
+            cov_rel[3:, 3:] += (yaw_std * float(np.linalg.norm(T_rel[:3, 3]))) ** 2 * self._side_c_outer
         T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_c_base)
         T_ob, cov_ob = self._odom.step(T_b, cov_b)
         # A correlated (scale-like) translation error does not average over frames: the published
@@ -562,7 +563,7 @@ class Estimator:
             cov_ob = cov_ob.copy()
             cov_ob[3:, 3:] += (s_odom * s_odom) * np.outer(p_o, p_o)
         if yaw_std > 0:  # a constant yaw drifts the position across the track in proportion to the distance
-            q = np.cross(np.array([0.0, 0.0, 1.0]), T_ob[:3, 3])
+            q = np.array([-T_ob[1, 3], T_ob[0, 3], 0.0])  # z x p
             cov_ob = cov_ob.copy()
             cov_ob[3:, 3:] += (yaw_std * yaw_std) * np.outer(q, q)
         twist, cov_twist = twist_from_relative(T_b, cov_b, dt_s)

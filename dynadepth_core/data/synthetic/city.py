@@ -35,6 +35,7 @@ from dynadepth_core.data.synthetic.errors import SynthError
 from dynadepth_core.data.synthetic.randomize import Look, WorldParams, facade_color, sample_world, vehicle_color
 from dynadepth_core.data.synthetic.trajectory import (
     IMU_HEIGHT_M,
+    SideSlipTrajectory,
     Sinusoids,
     _euler_body_rate,
     body_oscillations,
@@ -773,8 +774,6 @@ def build_randomized(drive: Any, cfg: Any, traj_duration_s: float) -> None:
     drive.scene = generate_city(params, route)
     body: Any = route if profile is None else HandheldTrajectory(route, cfg.seed, traj_duration_s, profile)
     if cfg.side_slip:  # validate() allows it for the car only
-        from dynadepth_core.data.synthetic.trajectory import SideSlipTrajectory
-
         body = SideSlipTrajectory(body, cfg.seed)
     g, az = np.deg2rad(params.layout.grade_deg), params.layout.grade_azimuth_rad
     axis = np.array([-np.sin(az), np.cos(az), 0.0])  # rotating about it lifts the azimuth direction
