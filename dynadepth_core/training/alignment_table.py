@@ -35,6 +35,16 @@ drives its forward velocity had (e/sigma)^2 = 30. ``speed_sigma^2 v v^T`` on eac
 that unknown scale of the velocity along itself; 0.2 brought the per-axis (e/sigma)^2 to 0.7 / 1.6 / 1.3
 there (docs/TRAINING.md), and the training EKF then weighs the pose net's translation against it.
 
+**Geometric translations** (``translation="tracks"``, ``method.align_translation``). The pose net's
+translation along the track hardly follows the true forward step (the ninth session: a slope of
+0.11-0.60, an intercept near the drive's mean step), and the window's scale then turns that flattened
+profile into a velocity level the IMU cannot check. With ``tracks`` the refresh also runs the depth net
+on each triplet's middle frame and measures each interval's translation from Lucas-Kanade tracks lifted
+with that depth and rotated by the gyro (:mod:`dynadepth_core.geometry.tracks`): a slope of 0.97-1.07
+against the true forward step on the same drives (tenth session). Its scale is the depth's, which the
+window's scale absorbs; the rotation and its covariance stay the pose net's. An interval whose tracks
+fail keeps the pose net's translation and is counted (``track_fallbacks``).
+
 The table is saved in the checkpoint, so ``--resume`` continues exactly.
 """
 
@@ -64,6 +74,8 @@ class AlignmentStats:
     frames_total: int = 0
     gains: tuple[float, float, float] = (1.0, 1.0, 1.0)
     gain_windows: int = 0
+    track_intervals: int = 0
+    track_fallbacks: int = 0
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary (logged and stored in the checkpoint)."""
@@ -73,6 +85,7 @@ class AlignmentStats:
             "scale_median": float(np.median(sc)), "scale_iqr": float(np.subtract(*np.percentile(sc, [75, 25]))),
             "frames_covered": self.frames_covered, "frames_total": self.frames_total,
             "gains": [float(x) for x in self.gains], "gain_windows": self.gain_windows,
+            "track_intervals": self.track_intervals, "track_fallbacks": self.track_fallbacks,
         }
 
 
@@ -84,14 +97,21 @@ class AlignmentTable:
     the solver's rounds of per-axis visual noise estimation (``method.align_reweight``); axis_gains:
     correct the pose net's per-axis scale ratios before the solve (module docstring); speed_sigma: the
     relative 1-sigma of each velocity's level added to its covariance, ``speed_sigma^2 v v^T``
-    (``method.align_speed_sigma``, module docstring).
+    (``method.align_speed_sigma``, module docstring); translation: ``pose_net`` (the net's translations)
+    or ``tracks`` (geometric translations from tracks and the depth net, module docstring).
     """
 
+    TRANSLATIONS = ("pose_net", "tracks")
+
     def __init__(self, window: int = 40, stride: int = 10, min_condition: float = 10.0, batch_size: int = 16,
-                 reweight: int = 0, axis_gains: bool = False, speed_sigma: float = 0.0):
+                 reweight: int = 0, axis_gains: bool = False, speed_sigma: float = 0.0,
+                 translation: str = "pose_net"):
         if window < 3 or stride < 1 or reweight < 0 or not speed_sigma >= 0:
             raise TrainingError(f"alignment window {window} / stride {stride} / reweight {reweight} / speed_sigma "
                                 f"{speed_sigma}: use window >= 3, stride >= 1, reweight >= 0, speed_sigma >= 0")
+        if translation not in self.TRANSLATIONS:
+            raise TrainingError(f"alignment translation {translation!r}: use one of {self.TRANSLATIONS}")
+        self.translation = translation
         self.speed_sigma = float(speed_sigma)
         self.window, self.stride, self.min_condition, self.batch_size = window, stride, min_condition, batch_size
         self.reweight = reweight
@@ -102,24 +122,30 @@ class AlignmentTable:
     # ------------------------------------------------------------------ refresh
     @torch.no_grad()
     def refresh(self, model: Any, dataset: Any) -> AlignmentStats:
-        """Rebuild the table from ``model``'s pose net over ``dataset`` (BagDataset or its cache)."""
+        """Rebuild the table from ``model``'s pose net (and, for ``tracks``, its depth net) over
+        ``dataset`` (BagDataset or its cache)."""
         from dynadepth_core.training.step import pose_derotation
 
         was_training = model.training
         model.eval()
         per_bag: dict[int, dict[int, dict[str, np.ndarray]]] = {}
+        tracked = [0, 0]  # intervals measured by tracks, of which fell back to the net
         try:
             for i in range(0, len(dataset), self.batch_size):
                 batch = collate([dataset[j] for j in range(i, min(i + self.batch_size, len(dataset)))])
                 imgs = batch.images.float()
                 rot = pose_derotation(model, batch)
+                depth = (model.predict_depth(imgs[:, 1], batch.K.float())[:, 0].double().numpy()
+                         if self.translation == "tracks" else None)
                 for iv, (a, b), col in ((batch.prev, (0, 1), 0), (batch.next, (1, 2), 1)):
                     K, R_ab = (rot[0], rot[1 + col]) if rot is not None else (None, None)
                     pose, _ = model.pose_with_vg(*model.pose_pair(imgs[:, a], imgs[:, b], K, R_ab))
                     for r in range(imgs.shape[0]):
                         bag = int(batch.bag_index[r])
                         k = int(batch.frame_index[r, col])  # interval [k, k+1]
-                        per_bag.setdefault(bag, {})[k] = {
+                        if depth is not None and k in per_bag.get(bag, {}):
+                            continue  # an interval is in two triplets: measure it once
+                        x = {
                             "phi": pose.phi[r].double().numpy(), "p": pose.trans[r].double().numpy(),
                             "cov": pose.cov[r].double().numpy(),
                             "dR": iv.delta_R[r].double().numpy(),
@@ -128,9 +154,35 @@ class AlignmentTable:
                             "dt": iv.dt[r].double().numpy(),
                             "T_cb": batch.T_cb[r].double().numpy(),
                         }
+                        if depth is not None:
+                            tracked[0] += 1
+                            tracked[1] += not self._track_translation(x, imgs[r, a], imgs[r, b], depth[r],
+                                                                      batch.K[r], "b" if col == 0 else "a")
+                        per_bag.setdefault(bag, {})[k] = x
         finally:
             model.train(was_training)
-        return self.build(per_bag)
+        stats = self.build(per_bag)
+        stats.track_intervals, stats.track_fallbacks = tracked
+        return stats
+
+    @staticmethod
+    def _track_translation(x: dict[str, np.ndarray], img_a: torch.Tensor, img_b: torch.Tensor, depth: np.ndarray,
+                           K: torch.Tensor, depth_in: str) -> bool:
+        """Replace the interval ``x``'s translation (and its covariance block) by the tracks' estimate,
+        with the gyro's rotation; False (``x`` unchanged) when the tracks give none."""
+        from dynadepth_core.geometry.tracks import pair_translation
+
+        R_cb = x["T_cb"][:3, :3]
+        R_ab = R_cb @ x["dR"] @ R_cb.T  # the gyro's R_{c_a c_b}
+        est = pair_translation(img_a.numpy(), img_b.numpy(), depth, K.double().numpy(), R_ab, depth_in, x["p"])
+        if est is None or not np.all(np.isfinite(est.cov)):
+            return False
+        cov = x["cov"].copy()
+        cov[3:, :] = 0.0
+        cov[:, 3:] = 0.0
+        cov[3:, 3:] = est.cov
+        x["p"], x["cov"] = est.t, cov
+        return True
 
     def build(self, per_bag: dict[int, dict[int, dict[str, np.ndarray]]]) -> AlignmentStats:
         """The table from the pose net's intervals per bag (``{bag: {k: interval}}``, as :meth:`refresh`

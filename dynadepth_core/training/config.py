@@ -94,6 +94,9 @@ class MethodConfig:
     table: each frame's velocity covariance gets ``align_speed_sigma^2 v v^T`` (rank one, along the
     velocity). The IMU observes velocity changes, not a constant offset of the pose net's translation,
     which the solver's covariance cannot contain; 0 = the solver's covariance alone (docs/TRAINING.md).
+    align_translation (``imu`` only): the translations the alignment fits: ``pose_net`` (the net's) or
+    ``tracks`` (Lucas-Kanade tracks lifted with the depth net's depth and rotated by the gyro: geometric
+    along the track, where the net's translation is nearly a constant; docs/TRAINING.md).
     align_gyro_fallback (``imu`` only): a sample no good alignment window covers (every sample before
     the first refresh) gets the IMU warp of the gyro's rotation with the pose net's translation instead
     of no IMU terms: the gyro is metric-free and exact over a frame, so the IMU and consistency terms
@@ -121,6 +124,7 @@ class MethodConfig:
     align_reweight: int = 3
     align_axis_gains: bool = False
     align_speed_sigma: float = 0.0
+    align_translation: str = "pose_net"
     pose_trans_init: str = "none"
     imu_accel: bool = True
     align_gyro_fallback: bool = False
@@ -215,6 +219,8 @@ class TrainConfig:
         if not 0.0 <= m.align_speed_sigma <= 2.0:
             raise TrainConfigError(f"method.align_speed_sigma must be a relative 1-sigma in [0, 2] (e.g. 0.2), "
                                    f"got {m.align_speed_sigma}")
+        if m.align_translation not in ("pose_net", "tracks"):
+            raise TrainConfigError(f"method.align_translation must be 'pose_net' or 'tracks', got {m.align_translation!r}")
         if m.pose_trans_init not in POSE_TRANS_INIT:
             raise TrainConfigError(
                 f"method.pose_trans_init must be one of {POSE_TRANS_INIT}, got {m.pose_trans_init!r}"

@@ -233,7 +233,8 @@ class Trainer:
         m = cfg.method
         self.align_table: AlignmentTable | None = (
             AlignmentTable(m.align_window, m.align_stride, m.align_min_condition, reweight=m.align_reweight,
-                           axis_gains=m.align_axis_gains, speed_sigma=m.align_speed_sigma)
+                           axis_gains=m.align_axis_gains, speed_sigma=m.align_speed_sigma,
+                           translation=m.align_translation)
             if cfg.uses_imu and m.velocity_source == "imu"
             else None
         )

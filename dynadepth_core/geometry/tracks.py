@@ -1,0 +1,191 @@
+"""A camera's translation between two frames from sparse tracks, predicted depth and a known rotation.
+
+Used by the ``imu`` velocity source's alignment (``method.align_translation: tracks``, issue #18): the
+pose net's translation along the track is nearly the drive's average step (ninth session: a slope of
+0.11-0.60 against the true forward step), an offset the IMU cannot see. Geometry has no such prior:
+points tracked from one frame to the next (pyramidal Lucas-Kanade with a forward-backward check), lifted
+to 3-D with the depth net's depth in the frame that has it, rotated by the gyro's rotation, leave only
+the translation to be found, a three-parameter least-squares problem on the reprojection error (PnP
+with a known rotation; cf. Kneip et al., "Robust real-time visual odometry with a single camera and an
+IMU", BMVC 2011, who take the rotation from the gyro for the same reason: fewer unknowns, fewer
+degenerate cases).
+
+The result has the depth's scale, whatever it is; the alignment solves one scale per window, so a
+depth net that is 20 % too far gives metric velocities all the same. What matters is that the
+translation's *shape* over a window (its changes along the track) is geometric.
+
+Conventions: ``R``, ``t`` map the depth frame's points into the other frame, ``x_o = R x_d + t``
+(``geometry`` module's ``T_ab``: ``x_a = T_ab x_b``). Points are pixels (u, v) of the given ``K``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dynadepth_core.geometry.errors import GeometryError
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    """Feature tracking and the robust translation solve.
+
+    max_points: corners detected in the depth frame; quality / min_distance: ``goodFeaturesToTrack``'s;
+    window / levels: Lucas-Kanade's window [px] and pyramid levels; fb_max_px: largest forward-backward
+    disagreement kept [px]; cauchy_px: the Cauchy loss's scale on the reprojection error [px];
+    min_inliers: fewer points with a residual under 3 ``cauchy_px`` give no estimate; depth_rel_sigma:
+    the relative 1-sigma of one frame's depth level, added as ``sigma^2 t t^T`` (a depth net's scale
+    varies ~10 % from frame to frame; the residuals cannot see it, since a scaled depth fits a scaled
+    translation exactly).
+    """
+
+    max_points: int = 300
+    quality: float = 0.005
+    min_distance: int = 4
+    window: int = 15
+    levels: int = 2
+    fb_max_px: float = 0.5
+    cauchy_px: float = 1.0
+    min_inliers: int = 20
+    depth_rel_sigma: float = 0.1
+    iterations: int = 10
+
+
+@dataclass(frozen=True)
+class TranslationEstimate:
+    """t (3,) and its covariance (3, 3) in the convention of the module docstring; ``inliers`` the
+    points within 3 Cauchy scales; ``rms_px`` their reprojection RMS."""
+
+    t: np.ndarray
+    cov: np.ndarray
+    inliers: int
+    rms_px: float
+
+
+def to_gray_u8(img: np.ndarray) -> np.ndarray:
+    """(3, H, W) or (H, W, 3) RGB, float in [0, 1] or uint8 -> (H, W) uint8 grey."""
+    a = np.asarray(img)
+    if a.ndim != 3 or 3 not in (a.shape[0], a.shape[-1]):
+        raise GeometryError(f"image of shape {a.shape}: expected (3, H, W) or (H, W, 3) RGB")
+    if a.shape[0] == 3 and a.shape[-1] != 3:
+        a = np.moveaxis(a, 0, -1)
+    if a.dtype != np.uint8:
+        a = np.clip(a * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGB2GRAY)
+
+
+def track(gray_d: np.ndarray, gray_o: np.ndarray, opts: TrackOptions = TrackOptions()) -> tuple[np.ndarray, np.ndarray]:
+    """Corners of ``gray_d`` tracked into ``gray_o``: (N, 2) pixels in each, forward-backward checked."""
+    corners = cv2.goodFeaturesToTrack(gray_d, opts.max_points, opts.quality, opts.min_distance, blockSize=5)
+    if corners is None or len(corners) == 0:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    p_d = corners.astype(np.float32).reshape(-1, 1, 2)
+    lk = {"winSize": (opts.window, opts.window), "maxLevel": opts.levels,
+          "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+    p_o, st, _ = cv2.calcOpticalFlowPyrLK(gray_d, gray_o, p_d, None, **lk)
+    back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray_o, gray_d, p_o, None, **lk)
+    ok = (st.ravel() == 1) & (st_b.ravel() == 1) & (np.linalg.norm((back - p_d).reshape(-1, 2), axis=1) < opts.fb_max_px)
+    h, w = gray_o.shape
+    q = p_o.reshape(-1, 2)
+    ok &= (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
+    return p_d.reshape(-1, 2)[ok].astype(np.float64), q[ok].astype(np.float64)
+
+
+def solve_translation(
+    X: np.ndarray, uv_o: np.ndarray, K: np.ndarray, R: np.ndarray, t0: np.ndarray | None = None,
+    opts: TrackOptions = TrackOptions(),
+) -> TranslationEstimate | None:
+    """t minimising the Cauchy-robust reprojection error of ``R X + t`` at ``uv_o`` (pixels of ``K``).
+
+    X (N, 3): points in the depth frame; t0: a start (e.g. the pose net's; zero if None). Gauss-Newton
+    with iteratively reweighted residuals; covariance ``sigma^2 (J^T W J)^-1`` with sigma the weighted
+    residual RMS, plus the depth level's ``depth_rel_sigma^2 t t^T``. None when fewer than
+    ``min_inliers`` points remain in front of the camera and within 3 Cauchy scales."""
+    X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
+    uv = np.asarray(uv_o, dtype=np.float64).reshape(-1, 2)
+    if len(X) != len(uv):
+        raise GeometryError(f"{len(X)} points but {len(uv)} observations")
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    m = np.c_[(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy]  # normalised observations
+    a = X @ np.asarray(R, dtype=np.float64).T
+    t = np.zeros(3) if t0 is None else np.asarray(t0, dtype=np.float64).copy()
+    c = opts.cauchy_px / fx  # the loss scale in normalised units
+    H = np.eye(3)
+    w = r2 = np.zeros(len(X))
+    front = np.zeros(len(X), dtype=bool)
+    for _ in range(opts.iterations):
+        y = a + t
+        front = y[:, 2] > 1e-3
+        if front.sum() < opts.min_inliers:
+            return None
+        z = np.where(front, y[:, 2], 1.0)
+        pr = y[:, :2] / z[:, None]
+        r = (m - pr) * front[:, None]
+        r2 = (r**2).sum(1)
+        w = front / (1.0 + r2 / c**2)
+        # d(pr)/dt per point: [[1/z, 0, -x/z], [0, 1/z, -y/z]]
+        J = np.zeros((len(X), 2, 3))
+        J[:, 0, 0] = J[:, 1, 1] = 1.0 / z
+        J[:, 0, 2] = -pr[:, 0] / z
+        J[:, 1, 2] = -pr[:, 1] / z
+        H = np.einsum("n,nki,nkj->ij", w, J, J)
+        g = np.einsum("n,nki,nk->i", w, J, r)
+        try:
+            dt = np.linalg.solve(H + 1e-12 * np.eye(3), g)
+        except np.linalg.LinAlgError:
+            return None
+        t = t + dt
+        if np.linalg.norm(dt) < 1e-7 * (1.0 + np.linalg.norm(t)):
+            break
+    inl = front & (r2 < (3 * c) ** 2)
+    if inl.sum() < opts.min_inliers:
+        return None
+    sigma2 = float((w * r2).sum() / max(2.0 * w.sum() - 3.0, 1.0))
+    try:
+        cov = sigma2 * np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return None
+    cov = cov + opts.depth_rel_sigma**2 * np.outer(t, t)
+    return TranslationEstimate(t=t, cov=0.5 * (cov + cov.T), inliers=int(inl.sum()),
+                               rms_px=float(np.sqrt(r2[inl].mean()) * fx))
+
+
+def lift(uv: np.ndarray, depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (N, 2) with the (H, W) depth map at their nearest pixel -> (M, 3) points in the camera and
+    the mask (N,) of pixels with a finite positive depth."""
+    h, w = depth.shape
+    iu = np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)
+    iv = np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1)
+    d = depth[iv, iu].astype(np.float64)
+    ok = np.isfinite(d) & (d > 0)
+    x = (uv[ok, 0] - K[0, 2]) / K[0, 0]
+    y = (uv[ok, 1] - K[1, 2]) / K[1, 1]
+    return np.c_[x, y, np.ones_like(x)] * d[ok, None], ok
+
+
+def pair_translation(
+    img_a: np.ndarray, img_b: np.ndarray, depth: np.ndarray, K: np.ndarray, R_ab: np.ndarray,
+    depth_in: str, t0_ab: np.ndarray | None = None, opts: TrackOptions = TrackOptions(),
+) -> TranslationEstimate | None:
+    """``t_ab`` of ``x_a = R_ab x_b + t_ab`` from frames a, b (RGB), the depth (H, W) of frame
+    ``depth_in`` ('a' or 'b'), intrinsics ``K`` of those images and the rotation ``R_ab`` (the gyro's).
+    ``t0_ab``: a start (the pose net's). None when too few points track."""
+    if depth_in not in ("a", "b"):
+        raise GeometryError(f"depth_in {depth_in!r}: use 'a' or 'b'")
+    ga, gb = to_gray_u8(img_a), to_gray_u8(img_b)
+    R_ab = np.asarray(R_ab, dtype=np.float64)
+    if depth_in == "b":  # x_a = R_ab x_b + t_ab directly
+        uv_d, uv_o = track(gb, ga, opts)
+        X, ok = lift(uv_d, depth, K)
+        return solve_translation(X, uv_o[ok], K, R_ab, t0_ab, opts)
+    # depth in a: x_b = R_ba x_a + t_ba with R_ba = R_ab^T, t_ba = -R_ab^T t_ab
+    uv_d, uv_o = track(ga, gb, opts)
+    X, ok = lift(uv_d, depth, K)
+    R_ba = R_ab.T
+    t0 = None if t0_ab is None else -R_ba @ np.asarray(t0_ab, dtype=np.float64)
+    est = solve_translation(X, uv_o[ok], K, R_ba, t0, opts)
+    if est is None:
+        return None
+    return TranslationEstimate(t=-R_ab @ est.t, cov=R_ab @ est.cov @ R_ab.T, inliers=est.inliers, rms_px=est.rms_px)
