@@ -33,6 +33,7 @@ from dynadepth_core.estimator.config import (
     PRECISIONS,
     RANDOM_CHECKPOINT,
     VG_INITS,
+    VISUAL_TRANSLATIONS,
     EstimatorConfig,
 )
 from dynadepth_core.geometry.so3_np import quat_to_matrix
@@ -209,6 +210,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "[rad] with nonholonomic_std: 1-sigma of the unobserved yaw between base_link's x axis and the "
               "direction of travel (a real car's ~0.0087); the published covariances consider it; 0 = off",
               float_range=(0.0, 0.5), dynamic=True),
+    ParamSpec("estimator.visual_translation", _EST.visual_translation,
+              "translation of the visual measurement: pose_net, or tracks (Lucas-Kanade tracks lifted with the "
+              "predicted depth, the gyro's rotation; the pose net's where they fail; ~8 ms per frame)",
+              choices=VISUAL_TRANSLATIONS, dynamic=True),
     ParamSpec("estimator.odom_scale_std", _EST.odom_scale_std,
               "relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the "
               "published pose covariance adds s^2 p p^T so it grows with the distance like the drift; 0 = off",

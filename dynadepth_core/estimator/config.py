@@ -30,6 +30,7 @@ BACKENDS = ("auto", "eager", "compile", "jit", "onnxruntime")
 PARALLEL_NETS = ("auto", "parallel", "serial")  # not on/off: YAML and ROS -p would read those as booleans
 VG_INITS = ("alignment", "nets", "static")
 EKF_BACKENDS = ("numpy", "torch")
+VISUAL_TRANSLATIONS = ("pose_net", "tracks")
 RANDOM_CHECKPOINT = "random"
 # EstimatorConfig overrides for wheeled vehicles (mirrored by config/estimator/wheeled_vehicle.yaml, which
 # says why; a test keeps the two equal): the no-side-slip constraint, 0.1 m/s chosen on validation seed 50, and
@@ -170,6 +171,11 @@ class EstimatorConfig:
         nonholonomic_std: [m/s] wheeled-vehicle pseudo-measurement "no side slip, no vertical speed"
             of base_link (``T_base_imu``) on the GNSS-aided filter; ``None`` (default) = off
             (handheld rigs and drones violate it).
+        visual_translation: the translation of the visual measurement: ``pose_net`` (default) or
+            ``tracks``, Lucas-Kanade tracks of the previous frame lifted with this frame's predicted depth,
+            rotated by the gyro, the translation solved robustly (``geometry.tracks``; the pose net's
+            translation where the tracks fail or the IMU does not cover the interval). Measured in
+            docs/RESULTS.md (tenth session); costs ~8 ms per frame at 320x96.
         nonholonomic_yaw_std: [rad] 1-sigma of the unobserved yaw between base_link's x axis and the
             direction of travel (mounting, calibration, slip) while that constraint is on: a real car's is
             a few tenths of a degree and steady, which the constraint, applied every frame as white noise,
@@ -241,6 +247,7 @@ class EstimatorConfig:
     gnss_nis_gate: float | None = 22.46
     nonholonomic_std: float | None = None
     nonholonomic_yaw_std: float = 0.0
+    visual_translation: str = "pose_net"
     odom_scale_std: float = 0.03
     gnss_odom_scale_std: float = 0.005
     gravity_align_odom: bool = True
@@ -264,6 +271,7 @@ class EstimatorConfig:
         _choice("parallel_nets", self.parallel_nets, PARALLEL_NETS)
         _choice("vg_init", self.vg_init, VG_INITS)
         _choice("ekf_backend", self.ekf_backend, EKF_BACKENDS)
+        _choice("visual_translation", self.visual_translation, VISUAL_TRANSLATIONS)
         _check_rigid("T_cb", self.T_cb)
         _check_rigid("T_base_imu", self.T_base_imu)
         if self.input_size is not None and (min(self.input_size) < 32 or any(s % 32 for s in self.input_size)):

@@ -17,6 +17,7 @@ import dataclasses
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -353,6 +354,10 @@ class Estimator:
                 flags.bad_measurement = True
             if vg is not None and not (np.isfinite(vg[0]).all() and np.isfinite(vg[1]).all()):
                 vg = None
+            if cfg.visual_translation == "tracks" and not bridged and not flags.bad_measurement:
+                t_tr = time.perf_counter()
+                trans, cov_vis = self._tracks_translation(prev, img, depth_t, frame, trans, cov_vis)
+                timing["tracks"] = time.perf_counter() - t_tr
             t2 = time.perf_counter()
             dt_s = (frame.stamp_ns - prev.stamp_ns) * 1e-9
             T_vis = np.eye(4)
@@ -381,15 +386,45 @@ class Estimator:
         """``(K at the input size, R_{c_prev c_frame})`` for a ``pose_derotate`` pose net: the gyro's rotation
         over the interval (current bias estimate) in camera axes, the identity where the IMU does not cover
         it (the net then sees the turned pair it was not trained on; the filter's IMU-gap handling applies)."""
+        R = self._gyro_rotation_c(t0_cam_ns, frame)
+        return self._scaled_K(frame), np.eye(3) if R is None else R
+
+    def _gyro_rotation_c(self, t0_cam_ns: int, frame: Frame) -> np.ndarray | None:
+        """The gyro's ``R_{c_prev c_frame}`` (current bias estimate), None where the IMU does not cover it."""
         cfg = self.config
         t0, t1 = t0_cam_ns + cfg.time_offset_ns, frame.stamp_ns + cfg.time_offset_ns
-        R = np.eye(3)
         window = self._buffer.window(t0, t1) if t1 > t0 else None
-        if window is not None and window.max_gap_s <= cfg.max_imu_gap_s:
-            bias = self._state.bias_gyro if self._state is not None else None
-            R_cb = self._T_cb_np[:3, :3]
-            R = R_cb @ window.rotation(t0, t1, bias) @ R_cb.T
-        return self._scaled_K(frame), R
+        if window is None or window.max_gap_s > cfg.max_imu_gap_s:
+            return None
+        bias = self._state.bias_gyro if self._state is not None else None
+        R_cb = self._T_cb_np[:3, :3]
+        return R_cb @ window.rotation(t0, t1, bias) @ R_cb.T
+
+    def _tracks_translation(
+        self, prev: _Previous, img: Any, depth_t: Any, frame: Frame, trans: np.ndarray, cov_vis: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``visual_translation: tracks``: the pair's translation (and its covariance block) from tracks of
+        the previous frame lifted with this frame's depth and the gyro's rotation; the pose net's where
+        that is not possible (no IMU cover, no depth, too few tracks). Counted in the stats."""
+        from dynadepth_core.geometry.tracks import pair_translation
+
+        R = self._gyro_rotation_c(prev.stamp_ns, frame)
+        est = None
+        if R is not None and isinstance(depth_t, torch.Tensor) and isinstance(img, torch.Tensor) \
+                and isinstance(prev.img, torch.Tensor):
+            depth = self.runner.depth_to_numpy(depth_t, None, self.config.max_output_depth_m)
+            est = pair_translation(prev.img[0].float().cpu().numpy(), img[0].float().cpu().numpy(), depth,
+                                   self._scaled_K(frame), R, "b", trans)
+        with self._stats_lock:
+            if est is None or not (np.isfinite(est.t).all() and np.isfinite(est.cov).all()):
+                self._stats.tracks_fallbacks += 1
+                return trans, cov_vis
+            self._stats.tracks_used += 1
+        cov = cov_vis.copy()
+        cov[3:, :] = 0.0
+        cov[:, 3:] = 0.0
+        cov[3:, 3:] = est.cov
+        return est.t, cov
 
     def _scaled_K(self, frame: Frame) -> np.ndarray:
         h0, w0 = frame.image.shape[:2]

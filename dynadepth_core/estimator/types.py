@@ -146,6 +146,8 @@ class EstimatorStats:
     gnss_updates: speed updates applied; gnss_gated: speeds rejected by ``gnss_gate``.
     pose_noise_std_scale: the online factors on the pose net's standard deviations ``[rx ry rz tx ty
     tz]`` (square roots of ``Estimator.pose_noise.factors()``; ones while warming up or when off).
+    tracks_used / tracks_fallbacks: pairs whose translation came from tracks / fell back to the pose
+    net (``visual_translation: tracks`` only).
     """
 
     frames_in: int = 0
@@ -173,6 +175,8 @@ class EstimatorStats:
     gnss_updates: int = 0
     gnss_gated: int = 0
     pose_noise_std_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    tracks_used: int = 0
+    tracks_fallbacks: int = 0
 
     @property
     def imu_rejected(self) -> int:

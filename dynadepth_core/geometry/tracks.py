@@ -82,11 +82,15 @@ def track(gray_d: np.ndarray, gray_o: np.ndarray, opts: TrackOptions = TrackOpti
     if corners is None or len(corners) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
     p_d = corners.astype(np.float32).reshape(-1, 1, 2)
-    lk = {"winSize": (opts.window, opts.window), "maxLevel": opts.levels,
-          "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
-    p_o, st, _ = cv2.calcOpticalFlowPyrLK(gray_d, gray_o, p_d, None, **lk)
-    back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray_o, gray_d, p_o, None, **lk)
-    ok = (st.ravel() == 1) & (st_b.ravel() == 1) & (np.linalg.norm((back - p_d).reshape(-1, 2), axis=1) < opts.fb_max_px)
+    win = (opts.window, opts.window)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+    p_o, st, _ = cv2.calcOpticalFlowPyrLK(gray_d, gray_o, p_d, np.empty(0), winSize=win, maxLevel=opts.levels,
+                                          criteria=crit)
+    back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray_o, gray_d, p_o, np.empty(0), winSize=win, maxLevel=opts.levels,
+                                             criteria=crit)
+    fb = np.linalg.norm((np.asarray(back) - p_d).reshape(-1, 2), axis=1)
+    ok = (np.asarray(st).ravel() == 1) & (np.asarray(st_b).ravel() == 1) & (fb < opts.fb_max_px)
+    p_o = np.asarray(p_o)
     h, w = gray_o.shape
     q = p_o.reshape(-1, 2)
     ok &= (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)

@@ -220,7 +220,8 @@ class TrainConfig:
             raise TrainConfigError(f"method.align_speed_sigma must be a relative 1-sigma in [0, 2] (e.g. 0.2), "
                                    f"got {m.align_speed_sigma}")
         if m.align_translation not in ("pose_net", "tracks"):
-            raise TrainConfigError(f"method.align_translation must be 'pose_net' or 'tracks', got {m.align_translation!r}")
+            raise TrainConfigError(
+                f"method.align_translation must be 'pose_net' or 'tracks', got {m.align_translation!r}")
         if m.pose_trans_init not in POSE_TRANS_INIT:
             raise TrainConfigError(
                 f"method.pose_trans_init must be one of {POSE_TRANS_INIT}, got {m.pose_trans_init!r}"

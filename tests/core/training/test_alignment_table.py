@@ -251,3 +251,42 @@ def test_speed_sigma_covers_a_level_offset_the_imu_cannot_see(handheld_bag: Path
         AlignmentTable(speed_sigma=-0.1)
     with pytest.raises(Exception, match=r"method\.align_speed_sigma"):
         config_from_dict(tiny_config_dict(method={"velocity_source": "imu", "align_speed_sigma": -1.0}))
+
+
+def test_tracks_translation_gives_metric_velocities_with_the_depth_nets_depth(handheld_bag: Path) -> None:
+    """``translation="tracks"``: the refresh measures every interval's translation from tracks lifted with
+    the depth net's depth (here the truth's depth, to isolate the geometry: the tiny net is untrained),
+    rotated by the gyro; the window's IMU scale makes the velocities metric, although the pose net is
+    random. Each interval is measured once, and the stats count it."""
+    cfg = config_from_dict(tiny_config_dict(method={"velocity_source": "imu"}))
+    from dynadepth_core.nets.model import build_model
+
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    ds = BagDataset(handheld_bag, TINY_H, TINY_W, with_gt=True)
+    table = AlignmentTable(window=20, stride=5, translation="tracks")
+    order = iter(range(0, len(ds), table.batch_size))
+
+    def truth_depth(img: torch.Tensor, K: torch.Tensor | None = None) -> torch.Tensor:
+        i = next(order)
+        d = torch.stack([ds[j].gt.depth for j in range(i, i + img.shape[0])])
+        return torch.nan_to_num(d, nan=0.0)  # invalid pixels: no point is lifted there
+
+    model.predict_depth = truth_depth  # type: ignore[method-assign]
+    stats = table.refresh(model, ds)
+    n_intervals = len(ds) + 1  # triplets k-1, k, k+1 of one unbroken run
+    assert stats.track_intervals == n_intervals and stats.track_fallbacks <= 2, stats.summary()
+    assert stats.good >= 1 and table.entries
+    batch = collate([ds[i] for i in range(len(ds))])
+    ratios = []
+    for r in range(len(ds)):
+        e = table.entries.get((0, int(batch.frame_index[r, 1])))
+        if e is not None:
+            ratios.append(np.linalg.norm(e[0]) / np.linalg.norm(batch.gt.v_ck[r].double().numpy()))
+    assert len(ratios) >= len(ds) // 2
+    assert np.median(ratios) == pytest.approx(1.0, abs=0.15)
+    assert stats.summary()["track_intervals"] == n_intervals
+    with pytest.raises(Exception, match="translation"):
+        AlignmentTable(translation="flow")
+    with pytest.raises(Exception, match=r"method\.align_translation"):
+        config_from_dict(tiny_config_dict(method={"velocity_source": "imu", "align_translation": "flow"}))
