@@ -32,7 +32,7 @@ import numpy as np
 
 from dynadepth_core.files import write_json_atomic
 
-ROWS = ("fused", "fused_gnss", "vision", "imu", "gnss")
+ROWS = ("fused", "fused_gnss", "vision", "pose_net", "imu", "gnss")
 LAST_ESTIMATOR: list[Any] = [None]  # the estimator of the last cached pass (diagnostics)
 
 

@@ -141,10 +141,10 @@ depth_node:
       # [rad] with nonholonomic_std: 1-sigma of the unobserved yaw between base_link's x axis and the direction of
       #   travel (a real car's ~0.0087); the published covariances consider it; 0 = off; range 0..0.5; dynamic
       nonholonomic_yaw_std: 0.0
-      # translation of the visual measurement: pose_net, or tracks (Lucas-Kanade tracks lifted with the predicted
-      #   depth, the gyro's rotation; the pose net's where they fail; ~8 ms per frame); one of: pose_net, tracks;
+      # translation of the visual measurement: tracks (Lucas-Kanade tracks lifted with the predicted depth, the
+      #   gyro's rotation; the pose net's where they fail; ~10 ms per frame), or pose_net; one of: pose_net, tracks;
       #   dynamic
-      visual_translation: pose_net
+      visual_translation: tracks
       # relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the published pose
       #   covariance adds s^2 p p^T so it grows with the distance like the drift; 0 = off; range 0..1; dynamic
       odom_scale_std: 0.03

@@ -211,8 +211,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "direction of travel (a real car's ~0.0087); the published covariances consider it; 0 = off",
               float_range=(0.0, 0.5), dynamic=True),
     ParamSpec("estimator.visual_translation", _EST.visual_translation,
-              "translation of the visual measurement: pose_net, or tracks (Lucas-Kanade tracks lifted with the "
-              "predicted depth, the gyro's rotation; the pose net's where they fail; ~8 ms per frame)",
+              "translation of the visual measurement: tracks (Lucas-Kanade tracks lifted with the predicted "
+              "depth, the gyro's rotation; the pose net's where they fail; ~10 ms per frame), or pose_net",
               choices=VISUAL_TRANSLATIONS, dynamic=True),
     ParamSpec("estimator.odom_scale_std", _EST.odom_scale_std,
               "relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the "

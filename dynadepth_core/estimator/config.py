@@ -171,11 +171,13 @@ class EstimatorConfig:
         nonholonomic_std: [m/s] wheeled-vehicle pseudo-measurement "no side slip, no vertical speed"
             of base_link (``T_base_imu``) on the GNSS-aided filter; ``None`` (default) = off
             (handheld rigs and drones violate it).
-        visual_translation: the translation of the visual measurement: ``pose_net`` (default) or
-            ``tracks``, Lucas-Kanade tracks of the previous frame lifted with this frame's predicted depth,
+        visual_translation: the translation of the visual measurement: ``tracks`` (default), Lucas-Kanade
+            tracks of the previous frame lifted with this frame's predicted depth,
             rotated by the gyro, the translation solved robustly (``geometry.tracks``; the pose net's
-            translation where the tracks fail or the IMU does not cover the interval). Measured in
-            docs/RESULTS.md (tenth session); costs ~8 ms per frame at 320x96.
+            translation where the tracks fail or the IMU does not cover the interval), or ``pose_net``
+            (the pose net's translation, the paper's). Measured in docs/RESULTS.md (eleventh session:
+            camera + IMU RPE 14-16 % -> 2.6-3.9 % of the step on unseen car drives); ~10 ms per frame at
+            320x96 (``benchmarks.bench_tracks``).
         nonholonomic_yaw_std: [rad] 1-sigma of the unobserved yaw between base_link's x axis and the
             direction of travel (mounting, calibration, slip) while that constraint is on: a real car's is
             a few tenths of a degree and steady, which the constraint, applied every frame as white noise,
@@ -247,7 +249,7 @@ class EstimatorConfig:
     gnss_nis_gate: float | None = 22.46
     nonholonomic_std: float | None = None
     nonholonomic_yaw_std: float = 0.0
-    visual_translation: str = "pose_net"
+    visual_translation: str = "tracks"
     odom_scale_std: float = 0.03
     gnss_odom_scale_std: float = 0.005
     gravity_align_odom: bool = True

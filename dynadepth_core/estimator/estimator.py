@@ -59,6 +59,11 @@ from dynadepth_core.geometry.undistort import CameraCalibration
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
 _NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
+# visual_translation: tracks: the measurement's relative 1-sigma along / across the direction of travel, from the
+# validation drive's per-axis errors (seed 50: 3.9 % forward, i.e. the depth net's scale; 1.2 % / 0.6 % lateral /
+# vertical against a residual-RMS sigma of 0.3 %; docs/ESTIMATOR.md)
+_TRACKS_DEPTH_REL_SIGMA = 0.05
+_TRACKS_CROSS_REL_SIGMA = 0.01
 _GNSS_TIMEOUT_S = 1.0  # the GNSS-aided settings apply while the newest epoch is at most this old
 _GNSS_REACQUIRE = 3  # speeds gated in a row before the next one is taken ungated
 
@@ -354,6 +359,10 @@ class Estimator:
                 flags.bad_measurement = True
             if vg is not None and not (np.isfinite(vg[0]).all() and np.isfinite(vg[1]).all()):
                 vg = None
+            T_net = np.eye(4)
+            T_net[:3, :3] = so3_exp_np(phi)
+            T_net[:3, 3] = trans
+            cov_net = cov_vis
             if cfg.visual_translation == "tracks" and not bridged and not flags.bad_measurement:
                 t_tr = time.perf_counter()
                 trans, cov_vis = self._tracks_translation(prev, img, depth_t, frame, trans, cov_vis)
@@ -367,6 +376,7 @@ class Estimator:
             # OpenBLAS threads spinning beside the networks' OpenMP threads made them 2-3x slower
             with self._blas.limit(limits=1, user_api="blas"):
                 result = self._pair(frame, flags, dt_s, T_vis, phi, trans, cov_vis, vg, use_imu)
+            result.T_ck_ck1_pose_net, result.cov_ck_ck1_pose_net = T_net, cov_net
         imu_ekf = time.perf_counter() - t2
         timing["preprocess"], timing["nets"] = t1 - t0, t2 - t1
         timing["imu_ekf"] = imu_ekf
@@ -406,7 +416,7 @@ class Estimator:
         """``visual_translation: tracks``: the pair's translation (and its covariance block) from tracks of
         the previous frame lifted with this frame's depth and the gyro's rotation; the pose net's where
         that is not possible (no IMU cover, no depth, too few tracks). Counted in the stats."""
-        from dynadepth_core.geometry.tracks import pair_translation
+        from dynadepth_core.geometry.tracks import TrackOptions, pair_translation
 
         R = self._gyro_rotation_c(prev.stamp_ns, frame)
         est = None
@@ -414,7 +424,9 @@ class Estimator:
                 and isinstance(prev.img, torch.Tensor):
             depth = self.runner.depth_to_numpy(depth_t, None, self.config.max_output_depth_m)
             est = pair_translation(prev.img[0].float().cpu().numpy(), img[0].float().cpu().numpy(), depth,
-                                   self._scaled_K(frame), R, "b", trans)
+                                   self._scaled_K(frame), R, "b", trans,
+                                   TrackOptions(depth_rel_sigma=_TRACKS_DEPTH_REL_SIGMA,
+                                                cross_rel_sigma=_TRACKS_CROSS_REL_SIGMA))
         with self._stats_lock:
             if est is None or not (np.isfinite(est.t).all() and np.isfinite(est.cov).all()):
                 self._stats.tracks_fallbacks += 1

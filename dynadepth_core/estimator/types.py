@@ -86,8 +86,11 @@ class EstimatorResult:
     gain_norm: Frobenius norm of the EKF gain's pose block (NaN when vision-only) - a fusion health
         signal (pitfall 5 of DESIGN.md: a gain ~1e-4 means fusion does nothing).
     nis: normalised innovation squared of the pose-net measurement (chi^2, 6 dof; NaN if not fused).
-    T_ck_ck1_vision: (4, 4) the pose net's own estimate (the EKF measurement), for diagnostics.
-    cov_ck_ck1_vision: (6, 6) the pose net's covariance ``[rot, trans]``.
+    T_ck_ck1_vision: (4, 4) the visual measurement the EKF fused (the pose net's rotation; the translation
+        of ``visual_translation``: the tracks', or the pose net's), for diagnostics.
+    cov_ck_ck1_vision: (6, 6) its covariance ``[rot, trans]``.
+    T_ck_ck1_pose_net, cov_ck_ck1_pose_net: the pose net's own estimate and covariance (the same as the
+        ``vision`` pair with ``visual_translation: pose_net``): the pose-net-alone baseline.
     T_ck_ck1_imu: (4, 4) the filter's prior: the IMU propagated from the fused state (NaN-filled
         when vision-only); cov_ck_ck1_imu (6, 6) its covariance.
     T_ck_ck1_dead_reckoning, cov_ck_ck1_dead_reckoning: IMU-only strapdown dead reckoning started
@@ -116,6 +119,8 @@ class EstimatorResult:
     nis: float = float("nan")
     T_ck_ck1_vision: np.ndarray = field(default_factory=lambda: np.eye(4))
     cov_ck_ck1_vision: np.ndarray = field(default_factory=lambda: np.eye(6))
+    T_ck_ck1_pose_net: np.ndarray = field(default_factory=lambda: np.eye(4))
+    cov_ck_ck1_pose_net: np.ndarray = field(default_factory=lambda: np.eye(6))
     T_ck_ck1_imu: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
     cov_ck_ck1_imu: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
     T_ck_ck1_dead_reckoning: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))

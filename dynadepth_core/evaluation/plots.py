@@ -56,7 +56,8 @@ _DPI = 100
 _SOURCE_STYLE = {
     "gt": ("ground truth", "k", "-"),
     "fused": ("fused (EKF)", "tab:blue", "-"),
-    "vision": ("pose net", "tab:orange", "--"),
+    "vision": ("visual measurement", "tab:orange", "--"),
+    "pose_net": ("pose net", "tab:red", "-."),
     "imu": ("IMU only", "tab:green", ":"),
 }
 

@@ -35,11 +35,13 @@ from dynadepth_core.evaluation.velodyne import pointcloud2_xyz, project_velodyne
 
 __all__ = ["EvalOptions", "EvalRun", "SampleFrame", "run_evaluation"]
 
-MOTION_SOURCES = ("fused", "fused_gnss", "vision", "imu", "gnss", "filter_prior")
+MOTION_SOURCES = ("fused", "fused_gnss", "vision", "pose_net", "imu", "gnss", "filter_prior")
 """``fused`` the estimator's camera + IMU filter (without GNSS: what a VIO user gets;
 ``EstimatorResult.T_ck_ck1_vio`` while the GNSS-aided filter runs beside it); ``fused_gnss`` the
 published, GNSS-speed-aided filter (only when the bag has GNSS velocity and it was used);
-``vision`` the pose net alone; ``imu`` IMU-only strapdown dead reckoning from the filter's
+``vision`` the visual measurement the filter fused (the pose net's rotation with the translation of
+``visual_translation``: by default the tracks', which use the gyro's rotation); ``pose_net`` the pose
+net alone (``T_ck_ck1_pose_net``); ``imu`` IMU-only strapdown dead reckoning from the filter's
 initialisation (the visual-inertial alignment of the first ~1 s, never updated by vision:
 ``T_ck_ck1_dead_reckoning``); ``gnss`` GNSS velocity integrated with the gyro attitude
 (``T_ck_ck1_gnss``); ``filter_prior`` the filter's own IMU prediction of each interval from the
@@ -208,6 +210,10 @@ def _record_result(run: EvalRun, result: Any, previous_stamp: int | None) -> Non
     run.covs["fused_gnss"].append(np.asarray(result.cov_ck_ck1, dtype=np.float64))
     run.motions["vision"].append(np.asarray(result.T_ck_ck1_vision, dtype=np.float64))
     run.covs["vision"].append(np.asarray(result.cov_ck_ck1_vision, dtype=np.float64))
+    run.motions["pose_net"].append(np.asarray(getattr(result, "T_ck_ck1_pose_net", result.T_ck_ck1_vision),
+                                              dtype=np.float64))
+    run.covs["pose_net"].append(np.asarray(getattr(result, "cov_ck_ck1_pose_net", result.cov_ck_ck1_vision),
+                                           dtype=np.float64))
     nan4 = np.full((4, 4), np.nan)
     for source, T_name, cov_name in (("imu", "T_ck_ck1_dead_reckoning", "cov_ck_ck1_dead_reckoning"),
                                      ("gnss", "T_ck_ck1_gnss", "cov_ck_ck1_gnss"),

@@ -12,7 +12,8 @@ A value that cannot be computed (no ground truth of that kind, no covariance for
 motion) is ``null`` with a ``note``; NaN never reaches the JSON.
 
 Ego-motion per source (``fused`` = the camera + IMU EKF, ``fused_gnss`` = the GNSS-speed-aided EKF
-the node publishes when GNSS velocity arrives, ``vision`` = the pose net alone, ``imu`` = IMU-only
+the node publishes when GNSS velocity arrives, ``vision`` = the visual measurement it fused (tracks
+translation by default), ``pose_net`` = the pose net alone, ``imu`` = IMU-only
 dead reckoning, ``gnss`` = GNSS velocity + gyro dead reckoning; runner.MOTION_SOURCES): RPE over the
 intervals where the source and the ground truth exist; ATE of the chained motion started at the
 ground-truth first pose, SE(3) aligned without scale (``ate_alignment``), intervals the source lacks

@@ -38,7 +38,9 @@ class TrackOptions:
     min_inliers: fewer points with a residual under 3 ``cauchy_px`` give no estimate; depth_rel_sigma:
     the relative 1-sigma of one frame's depth level, added as ``sigma^2 t t^T`` (a depth net's scale
     varies ~10 % from frame to frame; the residuals cannot see it, since a scaled depth fits a scaled
-    translation exactly).
+    translation exactly); cross_rel_sigma: a relative 1-sigma across the direction of travel, added as
+    ``(sigma |t|)^2 (I - u u^T)`` (u = t/|t|): the error the residual RMS cannot see because it is common
+    to all points (the gyro's rotation error, depth errors that vary with the scene's layout); 0 = off.
     """
 
     max_points: int = 300
@@ -50,6 +52,7 @@ class TrackOptions:
     cauchy_px: float = 1.0
     min_inliers: int = 20
     depth_rel_sigma: float = 0.1
+    cross_rel_sigma: float = 0.0
     iterations: int = 10
 
 
@@ -152,6 +155,10 @@ def solve_translation(
     except np.linalg.LinAlgError:
         return None
     cov = cov + opts.depth_rel_sigma**2 * np.outer(t, t)
+    n = float(np.linalg.norm(t))
+    if opts.cross_rel_sigma > 0 and n > 0:
+        u = t / n
+        cov = cov + (opts.cross_rel_sigma * n) ** 2 * (np.eye(3) - np.outer(u, u))
     return TranslationEstimate(t=t, cov=0.5 * (cov + cov.T), inliers=int(inl.sum()),
                                rms_px=float(np.sqrt(r2[inl].mean()) * fx))
 

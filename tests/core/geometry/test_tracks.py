@@ -48,6 +48,24 @@ def test_solve_translation_is_exact_without_noise_and_robust_to_outliers() -> No
     np.testing.assert_allclose(est2.t, 2.0 * t, atol=1e-6)
 
 
+def test_cross_rel_sigma_widens_the_covariance_across_the_direction_of_travel_only() -> None:
+    rng = np.random.default_rng(2)
+    X = _points(rng, 200)
+    R = so3_exp(np.array([0.0, 0.01, 0.0]))
+    t = np.array([0.05, 0.0, 1.0])
+    uv = _project(X @ R.T + t) + rng.normal(0.0, 0.3, (200, 2))
+    base = solve_translation(X, uv, K, R, opts=TrackOptions(depth_rel_sigma=0.05))
+    wide = solve_translation(X, uv, K, R, opts=TrackOptions(depth_rel_sigma=0.05, cross_rel_sigma=0.01))
+    assert base is not None and wide is not None
+    np.testing.assert_allclose(wide.t, base.t)
+    u = wide.t / np.linalg.norm(wide.t)
+    added = wide.cov - base.cov
+    assert abs(u @ added @ u) < 1e-12  # nothing along the travel
+    side = np.cross(u, [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    np.testing.assert_allclose(side @ added @ side, (0.01 * np.linalg.norm(wide.t)) ** 2, rtol=1e-9)
+
+
 def test_solve_translation_gives_none_for_too_few_points() -> None:
     rng = np.random.default_rng(1)
     X = _points(rng, 10)
