@@ -106,6 +106,7 @@ class Estimator:
         self._side_c_outer = np.outer(side_c, side_c)
         # per-axis calibration of the pose net's covariance (pose_var_scale) as factors on its std
         self._pose_std_scale = np.sqrt(np.asarray(cfg.pose_var_scale, dtype=np.float64))
+        self._translation_from_tracks = False  # this frame's measured translation came from tracks
         # ... and its online, innovation-matched per-axis factors (innovation_noise; kept over resets:
         # they describe the net on this rig, not the filter's state)
         self.pose_noise: InnovationNoise | None = (
@@ -363,6 +364,7 @@ class Estimator:
             T_net[:3, :3] = so3_exp_np(phi)
             T_net[:3, 3] = trans
             cov_net = cov_vis
+            self._translation_from_tracks = False
             if cfg.visual_translation == "tracks" and not bridged and not flags.bad_measurement:
                 t_tr = time.perf_counter()
                 trans, cov_vis = self._tracks_translation(prev, img, depth_t, frame, trans, cov_vis)
@@ -432,6 +434,7 @@ class Estimator:
                 self._stats.tracks_fallbacks += 1
                 return trans, cov_vis
             self._stats.tracks_used += 1
+        self._translation_from_tracks = True
         cov = cov_vis.copy()
         cov[3:, :] = 0.0
         cov[:, 3:] = 0.0
@@ -746,9 +749,13 @@ class Estimator:
                          adapt: bool = True) -> np.ndarray:
         """The pose net's covariance as the filter uses it: scaled per axis (``pose_var_scale``), plus
         ``pose_scale_std^2 p p^T`` on the translation, a consider term for its slowly varying scale
-        error (docs/EKF.md), then matched to the innovations (``pose_noise``) unless ``adapt=False``."""
+        error (docs/EKF.md), then matched to the innovations (``pose_noise``) unless ``adapt=False``.
+        A translation from tracks keeps its own covariance (its depth-scale term replaces the net's
+        scale term; ``pose_var_scale`` is the net's): only its rotation block is scaled."""
         s = self.config.pose_scale_std if scale_std is None else scale_std
         d = self._pose_std_scale
+        if self._translation_from_tracks:
+            s, d = 0.0, np.r_[d[:3], np.ones(3)]
         out = np.array(cov_vis, dtype=np.float64, copy=True) * np.outer(d, d)  # per-axis calibration
         if s > 0:
             out[3:, 3:] += (s * s) * np.outer(trans, trans)

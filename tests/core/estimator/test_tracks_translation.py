@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dynadepth_core.estimator import EstimatorConfig
@@ -46,3 +47,17 @@ def test_visual_translation_is_validated() -> None:
     assert EstimatorConfig(visual_translation="tracks").visual_translation == "tracks"
     with pytest.raises(EstimatorConfigError, match="visual_translation"):
         EstimatorConfig(visual_translation="flow")
+
+
+def test_the_nets_scale_consider_term_does_not_apply_to_a_tracks_translation() -> None:
+    from dynadepth_core.estimator import Estimator
+
+    est = Estimator(EstimatorConfig(checkpoint="random", pose_scale_std=0.2, pose_var_scale=[4, 4, 4, 9, 9, 9]))
+    cov = np.diag([1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 4e-4])
+    t = np.array([0.0, 0.0, 1.0])
+    net = est._measurement_cov(cov, t, adapt=False)
+    np.testing.assert_allclose(np.diag(net)[3:], [9e-4, 9e-4, 9 * 4e-4 + 0.04])
+    est._translation_from_tracks = True
+    tracks = est._measurement_cov(cov, t, adapt=False)
+    np.testing.assert_allclose(tracks[3:, 3:], cov[3:, 3:])  # the tracks' own covariance
+    np.testing.assert_allclose(np.diag(tracks)[:3], 4e-6)  # the rotation is still the net's, calibrated
