@@ -132,13 +132,14 @@ def solve_translation(
         r = (m - pr) * front[:, None]
         r2 = (r**2).sum(1)
         w = front / (1.0 + r2 / c**2)
-        # d(pr)/dt per point: [[1/z, 0, -x/z], [0, 1/z, -y/z]]
-        J = np.zeros((len(X), 2, 3))
-        J[:, 0, 0] = J[:, 1, 1] = 1.0 / z
-        J[:, 0, 2] = -pr[:, 0] / z
-        J[:, 1, 2] = -pr[:, 1] / z
-        H = np.einsum("n,nki,nkj->ij", w, J, J)
-        g = np.einsum("n,nki,nk->i", w, J, r)
+        # d(pr)/dt per point: J = [[1/z, 0, -x/z], [0, 1/z, -y/z]]; H = sum w J^T J, g = sum w J^T r written
+        # out (einsum over (N, 2, 3) arrays was a third of the estimator's tracks time)
+        wz = w / z
+        wz2 = wz / z
+        px, py = pr[:, 0], pr[:, 1]
+        s0, sx, sy = wz2.sum(), (wz2 * px).sum(), (wz2 * py).sum()
+        H = np.array([[s0, 0.0, -sx], [0.0, s0, -sy], [-sx, -sy, (wz2 * (px * px + py * py)).sum()]])
+        g = np.array([(wz * r[:, 0]).sum(), (wz * r[:, 1]).sum(), -(wz * (px * r[:, 0] + py * r[:, 1])).sum()])
         try:
             dt = np.linalg.solve(H + 1e-12 * np.eye(3), g)
         except np.linalg.LinAlgError:
