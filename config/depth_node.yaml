@@ -142,7 +142,7 @@ depth_node:
       #   travel (a real car's ~0.0087); the published covariances consider it; 0 = off; range 0..0.5; dynamic
       nonholonomic_yaw_std: 0.0
       # translation of the visual measurement: tracks (Lucas-Kanade tracks lifted with the predicted depth, the
-      #   gyro's rotation; the pose net's where they fail; ~10 ms per frame), or pose_net; one of: pose_net, tracks;
+      #   gyro's rotation; the pose net's where they fail; ~9 ms per frame), or pose_net; one of: pose_net, tracks;
       #   dynamic
       visual_translation: tracks
       # relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the published pose

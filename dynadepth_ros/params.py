@@ -212,7 +212,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               float_range=(0.0, 0.5), dynamic=True),
     ParamSpec("estimator.visual_translation", _EST.visual_translation,
               "translation of the visual measurement: tracks (Lucas-Kanade tracks lifted with the predicted "
-              "depth, the gyro's rotation; the pose net's where they fail; ~10 ms per frame), or pose_net",
+              "depth, the gyro's rotation; the pose net's where they fail; ~9 ms per frame), or pose_net",
               choices=VISUAL_TRANSLATIONS, dynamic=True),
     ParamSpec("estimator.odom_scale_std", _EST.odom_scale_std,
               "relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the "

@@ -17,6 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from dynadepth_core.estimator.errors import EstimatorConfigError
+from dynadepth_core.geometry.tracks import TRANSLATION_SOURCES
 from dynadepth_core.imu.types import ImuNoise
 
 Device = Literal["auto", "cpu", "cuda"]
@@ -30,7 +31,7 @@ BACKENDS = ("auto", "eager", "compile", "jit", "onnxruntime")
 PARALLEL_NETS = ("auto", "parallel", "serial")  # not on/off: YAML and ROS -p would read those as booleans
 VG_INITS = ("alignment", "nets", "static")
 EKF_BACKENDS = ("numpy", "torch")
-VISUAL_TRANSLATIONS = ("pose_net", "tracks")
+VISUAL_TRANSLATIONS = TRANSLATION_SOURCES
 RANDOM_CHECKPOINT = "random"
 # EstimatorConfig overrides for wheeled vehicles (mirrored by config/estimator/wheeled_vehicle.yaml, which
 # says why; a test keeps the two equal): the no-side-slip constraint, 0.1 m/s chosen on validation seed 50, and
@@ -176,7 +177,7 @@ class EstimatorConfig:
             rotated by the gyro, the translation solved robustly (``geometry.tracks``; the pose net's
             translation where the tracks fail or the IMU does not cover the interval), or ``pose_net``
             (the pose net's translation, the paper's). Measured in docs/RESULTS.md (eleventh session:
-            camera + IMU RPE 14-16 % -> 2.5-4.1 % of the step on unseen car drives); ~10 ms per frame at
+            camera + IMU RPE 14-16 % -> 2.5-4.1 % of the step on unseen car drives); ~9 ms per frame at
             320x96 (``benchmarks.bench_tracks``).
         nonholonomic_yaw_std: [rad] 1-sigma of the unobserved yaw between base_link's x axis and the
             direction of travel (mounting, calibration, slip) while that constraint is on: a real car's is

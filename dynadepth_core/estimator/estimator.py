@@ -55,6 +55,7 @@ from dynadepth_core.estimator.vi_init import AlignmentWindow, InitOutcome, refin
 from dynadepth_core.geometry.so3_np import so3_exp as so3_exp_np
 from dynadepth_core.geometry.so3_np import so3_log as so3_log_np
 from dynadepth_core.geometry.so3_np import transform_inverse as transform_inverse_np
+from dynadepth_core.geometry.tracks import TrackOptions, pair_translation, with_translation_cov
 from dynadepth_core.geometry.undistort import CameraCalibration
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
@@ -62,8 +63,7 @@ _NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
 # visual_translation: tracks: the measurement's relative 1-sigma along / across the direction of travel, from the
 # validation drive's per-axis errors (seed 50: 3.9 % forward, i.e. the depth net's scale; 1.2 % / 0.6 % lateral /
 # vertical against a residual-RMS sigma of 0.3 %; docs/ESTIMATOR.md)
-_TRACKS_DEPTH_REL_SIGMA = 0.05
-_TRACKS_CROSS_REL_SIGMA = 0.01
+_TRACKS = TrackOptions(depth_rel_sigma=0.05, cross_rel_sigma=0.01)
 _GNSS_TIMEOUT_S = 1.0  # the GNSS-aided settings apply while the newest epoch is at most this old
 _GNSS_REACQUIRE = 3  # speeds gated in a row before the next one is taken ungated
 
@@ -345,7 +345,7 @@ class Estimator:
             pose_result = self.runner.pose_async(prev.img, img, with_vg=need_vg, rotation=rotation)
         depth_t = self.runner.depth(img, float(frame.K[0, 0]) / frame.image.shape[1])
         if prev is None or pose_result is None:
-            t2 = time.perf_counter()
+            t2 = t_filter = time.perf_counter()
             result = self._first_frame(frame, flags)
         else:
             phi, trans, cov_vis, vg = pose_result()
@@ -360,26 +360,26 @@ class Estimator:
                 flags.bad_measurement = True
             if vg is not None and not (np.isfinite(vg[0]).all() and np.isfinite(vg[1]).all()):
                 vg = None
+            t2 = t_filter = time.perf_counter()
             T_net = np.eye(4)
             T_net[:3, :3] = so3_exp_np(phi)
             T_net[:3, 3] = trans
-            cov_net = cov_vis
+            T_vis, cov_net = T_net, cov_vis
             self._translation_from_tracks = False
             if cfg.visual_translation == "tracks" and not bridged and not flags.bad_measurement:
-                t_tr = time.perf_counter()
                 trans, cov_vis = self._tracks_translation(prev, img, depth_t, frame, trans, cov_vis)
-                timing["tracks"] = time.perf_counter() - t_tr
-            t2 = time.perf_counter()
+                if self._translation_from_tracks:
+                    T_vis = T_net.copy()
+                    T_vis[:3, 3] = trans
+                t_filter = time.perf_counter()
+                timing["tracks"] = t_filter - t2
             dt_s = (frame.stamp_ns - prev.stamp_ns) * 1e-9
-            T_vis = np.eye(4)
-            T_vis[:3, :3] = so3_exp_np(phi)
-            T_vis[:3, 3] = trans
             # numpy's BLAS on one thread: the filter's and the alignment's matrices are small, and
             # OpenBLAS threads spinning beside the networks' OpenMP threads made them 2-3x slower
             with self._blas.limit(limits=1, user_api="blas"):
                 result = self._pair(frame, flags, dt_s, T_vis, phi, trans, cov_vis, vg, use_imu)
             result.T_ck_ck1_pose_net, result.cov_ck_ck1_pose_net = T_net, cov_net
-        imu_ekf = time.perf_counter() - t2
+        imu_ekf = time.perf_counter() - t_filter
         timing["preprocess"], timing["nets"] = t1 - t0, t2 - t1
         timing["imu_ekf"] = imu_ekf
         t3 = time.perf_counter()
@@ -418,28 +418,20 @@ class Estimator:
         """``visual_translation: tracks``: the pair's translation (and its covariance block) from tracks of
         the previous frame lifted with this frame's depth and the gyro's rotation; the pose net's where
         that is not possible (no IMU cover, no depth, too few tracks). Counted in the stats."""
-        from dynadepth_core.geometry.tracks import TrackOptions, pair_translation
-
         R = self._gyro_rotation_c(prev.stamp_ns, frame)
         est = None
         if R is not None and isinstance(depth_t, torch.Tensor) and isinstance(img, torch.Tensor) \
                 and isinstance(prev.img, torch.Tensor):
             depth = self.runner.depth_to_numpy(depth_t, None, self.config.max_output_depth_m)
             est = pair_translation(prev.img[0].float().cpu().numpy(), img[0].float().cpu().numpy(), depth,
-                                   self._scaled_K(frame), R, "b", trans,
-                                   TrackOptions(depth_rel_sigma=_TRACKS_DEPTH_REL_SIGMA,
-                                                cross_rel_sigma=_TRACKS_CROSS_REL_SIGMA))
+                                   self._scaled_K(frame), R, "b", trans, _TRACKS)
         with self._stats_lock:
-            if est is None or not (np.isfinite(est.t).all() and np.isfinite(est.cov).all()):
+            if est is None:
                 self._stats.tracks_fallbacks += 1
                 return trans, cov_vis
             self._stats.tracks_used += 1
         self._translation_from_tracks = True
-        cov = cov_vis.copy()
-        cov[3:, :] = 0.0
-        cov[:, 3:] = 0.0
-        cov[3:, 3:] = est.cov
-        return est.t, cov
+        return est.t, with_translation_cov(cov_vis, est.cov)
 
     def _scaled_K(self, frame: Frame) -> np.ndarray:
         h0, w0 = frame.image.shape[:2]

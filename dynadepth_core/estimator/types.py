@@ -102,7 +102,8 @@ class EstimatorResult:
     gnss_speed_nis: NIS (1 dof) of this frame's GNSS speed update (NaN without one).
     dt_s: seconds since the previous processed frame (0 on a first frame).
     latency_s: wall-clock seconds from the frame entering the estimator to this result.
-    timing_s: wall-clock seconds per stage: ``preprocess``, ``nets``, ``imu_ekf``, ``postprocess``.
+    timing_s: wall-clock seconds per stage: ``preprocess``, ``nets``, ``tracks`` (``visual_translation:
+        tracks`` only), ``imu_ekf``, ``postprocess``.
     """
 
     stamp_ns: int

@@ -1,6 +1,7 @@
 """A camera's translation between two frames from sparse tracks, predicted depth and a known rotation.
 
-Used by the ``imu`` velocity source's alignment (``method.align_translation: tracks``, issue #18): the
+Used by the estimator's visual measurement (``visual_translation: tracks``, the default, issue #15) and
+by the ``imu`` velocity source's alignment (``method.align_translation: tracks``, issue #18): the
 pose net's translation along the track is nearly the drive's average step (ninth session: a slope of
 0.11-0.60 against the true forward step), an offset the IMU cannot see. Geometry has no such prior:
 points tracked from one frame to the next (pyramidal Lucas-Kanade with a forward-backward check), lifted
@@ -26,6 +27,9 @@ import cv2
 import numpy as np
 
 from dynadepth_core.geometry.errors import GeometryError
+
+TRANSLATION_SOURCES = ("pose_net", "tracks")
+"""Where a relative pose's translation comes from: the pose net's, or :func:`pair_translation`."""
 
 
 @dataclass(frozen=True)
@@ -108,8 +112,9 @@ def solve_translation(
 
     X (N, 3): points in the depth frame; t0: a start (e.g. the pose net's; zero if None). Gauss-Newton
     with iteratively reweighted residuals; covariance ``sigma^2 (J^T W J)^-1`` with sigma the weighted
-    residual RMS, plus the depth level's ``depth_rel_sigma^2 t t^T``. None when fewer than
-    ``min_inliers`` points remain in front of the camera and within 3 Cauchy scales."""
+    residual RMS, plus the depth level's ``depth_rel_sigma^2 t t^T`` (and the ``cross_rel_sigma``
+    term). None when fewer than ``min_inliers`` points remain in front of the camera and within 3
+    Cauchy scales, or the result is not finite."""
     X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
     uv = np.asarray(uv_o, dtype=np.float64).reshape(-1, 2)
     if len(X) != len(uv):
@@ -160,8 +165,19 @@ def solve_translation(
     if opts.cross_rel_sigma > 0 and n > 0:
         u = t / n
         cov = cov + (opts.cross_rel_sigma * n) ** 2 * (np.eye(3) - np.outer(u, u))
+    if not (np.isfinite(t).all() and np.isfinite(cov).all()):
+        return None
     return TranslationEstimate(t=t, cov=0.5 * (cov + cov.T), inliers=int(inl.sum()),
                                rms_px=float(np.sqrt(r2[inl].mean()) * fx))
+
+
+def with_translation_cov(cov6: np.ndarray, cov_t: np.ndarray) -> np.ndarray:
+    """A ``[rot, trans]`` (6, 6) covariance whose translation block is ``cov_t`` (3, 3), e.g. the tracks',
+    and whose rotation-translation cross terms are dropped (the two come from different sensors)."""
+    out = np.zeros((6, 6))
+    out[:3, :3] = np.asarray(cov6, dtype=np.float64)[:3, :3]
+    out[3:, 3:] = cov_t
+    return out
 
 
 def lift(uv: np.ndarray, depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

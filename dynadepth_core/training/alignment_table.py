@@ -59,6 +59,7 @@ import numpy as np
 import torch
 
 from dynadepth_core.data.sample import Sample, VgPrior, collate
+from dynadepth_core.geometry.tracks import TRANSLATION_SOURCES, pair_translation, with_translation_cov
 from dynadepth_core.training.errors import TrainingError
 
 
@@ -101,16 +102,14 @@ class AlignmentTable:
     or ``tracks`` (geometric translations from tracks and the depth net, module docstring).
     """
 
-    TRANSLATIONS = ("pose_net", "tracks")
-
     def __init__(self, window: int = 40, stride: int = 10, min_condition: float = 10.0, batch_size: int = 16,
                  reweight: int = 0, axis_gains: bool = False, speed_sigma: float = 0.0,
                  translation: str = "pose_net"):
         if window < 3 or stride < 1 or reweight < 0 or not speed_sigma >= 0:
             raise TrainingError(f"alignment window {window} / stride {stride} / reweight {reweight} / speed_sigma "
                                 f"{speed_sigma}: use window >= 3, stride >= 1, reweight >= 0, speed_sigma >= 0")
-        if translation not in self.TRANSLATIONS:
-            raise TrainingError(f"alignment translation {translation!r}: use one of {self.TRANSLATIONS}")
+        if translation not in TRANSLATION_SOURCES:
+            raise TrainingError(f"alignment translation {translation!r}: use one of {TRANSLATION_SOURCES}")
         self.translation = translation
         self.speed_sigma = float(speed_sigma)
         self.window, self.stride, self.min_condition, self.batch_size = window, stride, min_condition, batch_size
@@ -170,18 +169,12 @@ class AlignmentTable:
                            K: torch.Tensor, depth_in: str) -> bool:
         """Replace the interval ``x``'s translation (and its covariance block) by the tracks' estimate,
         with the gyro's rotation; False (``x`` unchanged) when the tracks give none."""
-        from dynadepth_core.geometry.tracks import pair_translation
-
         R_cb = x["T_cb"][:3, :3]
         R_ab = R_cb @ x["dR"] @ R_cb.T  # the gyro's R_{c_a c_b}
         est = pair_translation(img_a.numpy(), img_b.numpy(), depth, K.double().numpy(), R_ab, depth_in, x["p"])
-        if est is None or not np.all(np.isfinite(est.cov)):
+        if est is None:
             return False
-        cov = x["cov"].copy()
-        cov[3:, :] = 0.0
-        cov[:, 3:] = 0.0
-        cov[3:, 3:] = est.cov
-        x["p"], x["cov"] = est.t, cov
+        x["p"], x["cov"] = est.t, with_translation_cov(x["cov"], est.cov)
         return True
 
     def build(self, per_bag: dict[int, dict[int, dict[str, np.ndarray]]]) -> AlignmentStats:

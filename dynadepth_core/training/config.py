@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from dynadepth_core.files import read_yaml_mapping, write_text_atomic
+from dynadepth_core.geometry.tracks import TRANSLATION_SOURCES
 from dynadepth_core.nets.errors import NetError
 from dynadepth_core.nets.model import PRESETS, ModelConfig, preset_config
 from dynadepth_core.training.errors import TrainConfigError
@@ -219,9 +220,9 @@ class TrainConfig:
         if not 0.0 <= m.align_speed_sigma <= 2.0:
             raise TrainConfigError(f"method.align_speed_sigma must be a relative 1-sigma in [0, 2] (e.g. 0.2), "
                                    f"got {m.align_speed_sigma}")
-        if m.align_translation not in ("pose_net", "tracks"):
+        if m.align_translation not in TRANSLATION_SOURCES:
             raise TrainConfigError(
-                f"method.align_translation must be 'pose_net' or 'tracks', got {m.align_translation!r}")
+                f"method.align_translation must be one of {TRANSLATION_SOURCES}, got {m.align_translation!r}")
         if m.pose_trans_init not in POSE_TRANS_INIT:
             raise TrainConfigError(
                 f"method.pose_trans_init must be one of {POSE_TRANS_INIT}, got {m.pose_trans_init!r}"
