@@ -60,10 +60,11 @@ from dynadepth_core.geometry.undistort import CameraCalibration
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
 _NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
-# visual_translation: tracks: the measurement's relative 1-sigma along / across the direction of travel, from the
-# validation drive's per-axis errors (seed 50: 3.9 % forward, i.e. the depth net's scale; 1.2 % / 0.6 % lateral /
-# vertical against a residual-RMS sigma of 0.3 %; docs/ESTIMATOR.md)
-_TRACKS = TrackOptions(depth_rel_sigma=0.05, cross_rel_sigma=0.01)
+# visual_translation: tracks: the measurement's relative 1-sigma along / sideways / up-down across the direction of
+# travel, from the validation drives' per-axis errors (seeds 50-53, twelfth session: RMS 3.0 / 1.15 / 0.42 % of the
+# step with lag-1 autocorrelations 0.55 / 0.73 / 0.48, so a white-noise-equivalent sigma of
+# rms * sqrt((1 + r) / (1 - r)) = 5.6 / 2.9 / 0.7 %; the residual-RMS part is ~0.3 %; docs/ESTIMATOR.md)
+_TRACKS = TrackOptions(depth_rel_sigma=0.056, cross_rel_sigma=0.029, cross_y_rel_sigma=0.007)
 _GNSS_TIMEOUT_S = 1.0  # the GNSS-aided settings apply while the newest epoch is at most this old
 _GNSS_REACQUIRE = 3  # speeds gated in a row before the next one is taken ungated
 

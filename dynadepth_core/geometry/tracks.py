@@ -37,26 +37,32 @@ class TrackOptions:
     """Feature tracking and the robust translation solve.
 
     max_points: corners detected in the depth frame; quality / min_distance: ``goodFeaturesToTrack``'s;
-    window / levels: Lucas-Kanade's window [px] and pyramid levels; fb_max_px: largest forward-backward
+    window / levels: Lucas-Kanade's window [px] and pyramid levels (7 px, 3 levels: with the true depth
+    and rotation a 15 px window made rendered car drives' steps 1.7-2.6 % short, a 7 px one within
+    -0.7..+0.4 %; twelfth session, docs/ESTIMATOR.md); fb_max_px: largest forward-backward
     disagreement kept [px]; cauchy_px: the Cauchy loss's scale on the reprojection error [px];
     min_inliers: fewer points with a residual under 3 ``cauchy_px`` give no estimate; depth_rel_sigma:
     the relative 1-sigma of one frame's depth level, added as ``sigma^2 t t^T`` (a depth net's scale
     varies ~10 % from frame to frame; the residuals cannot see it, since a scaled depth fits a scaled
-    translation exactly); cross_rel_sigma: a relative 1-sigma across the direction of travel, added as
-    ``(sigma |t|)^2 (I - u u^T)`` (u = t/|t|): the error the residual RMS cannot see because it is common
-    to all points (the gyro's rotation error, depth errors that vary with the scene's layout); 0 = off.
+    translation exactly); cross_rel_sigma / cross_y_rel_sigma: relative 1-sigmas across the direction of
+    travel u = t/|t|, added as ``(sigma |t|)^2 s s^T`` along s = the unit vector across u in the camera's
+    x-z plane (sideways, for a forward camera) and along u x s (toward the camera's y axis: up/down): the
+    error the residual RMS cannot see because it is common to all points (the gyro's rotation error,
+    depth errors that vary with the scene's layout); sideways and vertical errors differ 3x on car
+    drives, hence two; 0 = off.
     """
 
     max_points: int = 300
     quality: float = 0.005
     min_distance: int = 4
-    window: int = 15
-    levels: int = 2
+    window: int = 7
+    levels: int = 3
     fb_max_px: float = 0.5
     cauchy_px: float = 1.0
     min_inliers: int = 20
     depth_rel_sigma: float = 0.1
     cross_rel_sigma: float = 0.0
+    cross_y_rel_sigma: float = 0.0
     iterations: int = 10
 
 
@@ -81,6 +87,26 @@ def to_gray_u8(img: np.ndarray) -> np.ndarray:
     if a.dtype != np.uint8:
         a = np.clip(a * 255.0 + 0.5, 0, 255).astype(np.uint8)
     return cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGB2GRAY)
+
+
+NORMALISED_MEAN, NORMALISED_STD = 128.0, 45.0
+"""Grey level and spread :func:`normalised_gray` maps every frame to before tracking."""
+
+
+def normalised_gray(img: np.ndarray) -> np.ndarray:
+    """:func:`to_gray_u8` standardised to mean 128 and standard deviation 45 (clipped to 0-255).
+
+    Lucas-Kanade assumes a pixel keeps its brightness from frame to frame; an exposure or gain change
+    (auto-exposure, the evaluation's ``--degrade illumination``: brightness and contrast factors of
+    0.5-1.5 per frame) breaks that for every pixel at once. Standardising each frame undoes any such
+    affine change before tracking (twelfth session, validation drive: 24 of 59 pairs without an estimate
+    under ``illumination`` before, none after; docs/ESTIMATOR.md). A flat image stays flat."""
+    g = to_gray_u8(img).astype(np.float32)
+    std = float(g.std())
+    if std < 1e-3:
+        return np.full(g.shape, int(NORMALISED_MEAN), dtype=np.uint8)
+    out = (g - float(g.mean())) * (NORMALISED_STD / std) + NORMALISED_MEAN
+    return np.clip(out + 0.5, 0.0, 255.0).astype(np.uint8)
 
 
 def track(gray_d: np.ndarray, gray_o: np.ndarray, opts: TrackOptions = TrackOptions()) -> tuple[np.ndarray, np.ndarray]:
@@ -112,9 +138,9 @@ def solve_translation(
 
     X (N, 3): points in the depth frame; t0: a start (e.g. the pose net's; zero if None). Gauss-Newton
     with iteratively reweighted residuals; covariance ``sigma^2 (J^T W J)^-1`` with sigma the weighted
-    residual RMS, plus the depth level's ``depth_rel_sigma^2 t t^T`` (and the ``cross_rel_sigma``
-    term). None when fewer than ``min_inliers`` points remain in front of the camera and within 3
-    Cauchy scales, or the result is not finite."""
+    residual RMS, plus the depth level's ``depth_rel_sigma^2 t t^T`` (and the ``cross_rel_sigma`` /
+    ``cross_y_rel_sigma`` terms, :func:`cross_covariance`). None when fewer than ``min_inliers`` points
+    remain in front of the camera and within 3 Cauchy scales, or the result is not finite."""
     X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
     uv = np.asarray(uv_o, dtype=np.float64).reshape(-1, 2)
     if len(X) != len(uv):
@@ -161,14 +187,26 @@ def solve_translation(
     except np.linalg.LinAlgError:
         return None
     cov = cov + opts.depth_rel_sigma**2 * np.outer(t, t)
-    n = float(np.linalg.norm(t))
-    if opts.cross_rel_sigma > 0 and n > 0:
-        u = t / n
-        cov = cov + (opts.cross_rel_sigma * n) ** 2 * (np.eye(3) - np.outer(u, u))
+    cov = cov + cross_covariance(t, opts.cross_rel_sigma, opts.cross_y_rel_sigma)
     if not (np.isfinite(t).all() and np.isfinite(cov).all()):
         return None
     return TranslationEstimate(t=t, cov=0.5 * (cov + cov.T), inliers=int(inl.sum()),
                                rms_px=float(np.sqrt(r2[inl].mean()) * fx))
+
+
+def cross_covariance(t: np.ndarray, rel_x: float, rel_y: float) -> np.ndarray:
+    """(3, 3) ``(rel_x |t|)^2 s s^T + (rel_y |t|)^2 w w^T`` with s the unit vector across ``t`` in the
+    camera's x-z plane and w = u x s (u = t/|t|); zero for a zero t or zero sigmas. A t along the camera's
+    y axis has no x-z direction across it: s is then the camera's x axis."""
+    t = np.asarray(t, dtype=np.float64)
+    n = float(np.linalg.norm(t))
+    if n == 0.0 or (rel_x <= 0.0 and rel_y <= 0.0):
+        return np.zeros((3, 3))
+    u = t / n
+    s = np.cross(np.array([0.0, 1.0, 0.0]), u)
+    s = np.array([1.0, 0.0, 0.0]) if np.linalg.norm(s) < 1e-9 else s / np.linalg.norm(s)
+    w = np.cross(u, s)
+    return (rel_x * n) ** 2 * np.outer(s, s) + (rel_y * n) ** 2 * np.outer(w, w)
 
 
 def with_translation_cov(cov6: np.ndarray, cov_t: np.ndarray) -> np.ndarray:
@@ -197,12 +235,13 @@ def pair_translation(
     img_a: np.ndarray, img_b: np.ndarray, depth: np.ndarray, K: np.ndarray, R_ab: np.ndarray,
     depth_in: str, t0_ab: np.ndarray | None = None, opts: TrackOptions = TrackOptions(),
 ) -> TranslationEstimate | None:
-    """``t_ab`` of ``x_a = R_ab x_b + t_ab`` from frames a, b (RGB), the depth (H, W) of frame
+    """``t_ab`` of ``x_a = R_ab x_b + t_ab`` from frames a, b (RGB; each standardised by
+    :func:`normalised_gray` before tracking), the depth (H, W) of frame
     ``depth_in`` ('a' or 'b'), intrinsics ``K`` of those images and the rotation ``R_ab`` (the gyro's).
     ``t0_ab``: a start (the pose net's). None when too few points track."""
     if depth_in not in ("a", "b"):
         raise GeometryError(f"depth_in {depth_in!r}: use 'a' or 'b'")
-    ga, gb = to_gray_u8(img_a), to_gray_u8(img_b)
+    ga, gb = normalised_gray(img_a), normalised_gray(img_b)
     R_ab = np.asarray(R_ab, dtype=np.float64)
     if depth_in == "b":  # x_a = R_ab x_b + t_ab directly
         uv_d, uv_o = track(gb, ga, opts)

@@ -35,11 +35,13 @@ def _vision_rpe(bag: Path, translation: str) -> tuple[float, dict]:
 
 def test_tracks_measure_the_translation_better_than_the_pose_net(drive: Path) -> None:
     """On a 640x192 drive of the shipped model's own world (steps of ~1 m) the pose net's per-frame
-    translation error was 0.046 m, the tracks' 0.020 m (eleventh session); their error is the depth net's
-    scale error, the pose net's its own."""
+    translation error is 0.046 m, the tracks' 0.034 m; their error is the depth net's scale error, the
+    pose net's its own. (0.020 m with the eleventh session's 15 px window, whose 1-2 % short steps
+    happened to cancel this drive's depth, ~3 % too far over these 20 frames; over the whole 100-frame
+    drive the tracks are 3.7 % of the step against the net's 17.1 %, RESULTS.md.)"""
     net, _ = _vision_rpe(drive, "pose_net")
     tracks, _ = _vision_rpe(drive, "tracks")
-    assert tracks < 0.6 * net, (tracks, net)
+    assert tracks < 0.85 * net, (tracks, net)
     assert tracks < 0.04, tracks
 
 
@@ -61,3 +63,56 @@ def test_the_nets_scale_consider_term_does_not_apply_to_a_tracks_translation() -
     tracks = est._measurement_cov(cov, t, adapt=False)
     np.testing.assert_allclose(tracks[3:, 3:], cov[3:, 3:])  # the tracks' own covariance
     np.testing.assert_allclose(np.diag(tracks)[:3], 4e-6)  # the rotation is still the net's, calibrated
+
+
+def _frames(bag: Path) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], np.ndarray]:
+    """Rendered RGB (H, W, 3) and true depth (H, W) by stamp, and the camera's K, from the bag."""
+    from dynadepth_core.data.bag_reader import BagReader
+
+    images: dict[int, np.ndarray] = {}
+    depths: dict[int, np.ndarray] = {}
+    K = np.eye(3)
+    reader = BagReader(bag)
+    topics = ["/camera/image_raw", "/ground_truth/depth", "/camera/camera_info"]
+    for topic, _, msgtype, raw in reader.raw_messages(topics):
+        m = reader.deserialize(raw, msgtype)
+        stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+        if topic == "/camera/camera_info":
+            K = np.asarray(m.k, dtype=np.float64).reshape(3, 3)
+        elif topic == "/camera/image_raw":
+            images[stamp] = np.frombuffer(m.data, dtype=np.uint8).reshape(m.height, m.width, 3)
+        else:
+            depths[stamp] = np.frombuffer(m.data, dtype=np.float32).reshape(m.height, m.width)
+    return images, depths, K
+
+
+def test_with_the_true_depth_the_tracks_translation_has_no_scale_bias(drive: Path) -> None:
+    """The tracker itself, apart from the depth net: the true depth and rotation, the network's 320x96.
+    A 15 px Lucas-Kanade window made every rendered drive's steps 1.3-1.5 % short (twelfth session); the
+    7 px window of ``TrackOptions`` is within 1 % (measured +0.2-1.0 % on four drives)."""
+    import cv2
+
+    from dynadepth_core.geometry.tracks import TrackOptions, pair_translation
+
+    _, run = _vision_rpe(drive, "tracks")  # for its ground-truth camera trajectory
+    images, depths, K = _frames(drive)
+    stamps = sorted(images)
+    T_w_c, valid = run.gt_trajectory.camera_poses(stamps)
+    assert valid.all()
+    h0, w0 = next(iter(images.values())).shape[:2]
+    w, h = 320, 96
+    Ks = K.copy()
+    Ks[0] *= w / w0
+    Ks[1] *= h / h0
+    ratios = []
+    for i in range(len(stamps) - 1):
+        t0, t1 = stamps[i], stamps[i + 1]
+        T = np.linalg.inv(T_w_c[i]) @ T_w_c[i + 1]  # T_{c_prev c_frame}
+        a = cv2.resize(images[t0], (w, h), interpolation=cv2.INTER_AREA)
+        b = cv2.resize(images[t1], (w, h), interpolation=cv2.INTER_AREA)
+        depth = cv2.resize(depths[t1], (w, h), interpolation=cv2.INTER_NEAREST)
+        est = pair_translation(a, b, depth, Ks, T[:3, :3], "b", None, TrackOptions())
+        assert est is not None
+        ratios.append(est.t @ T[:3, 3] / (T[:3, 3] @ T[:3, 3]))
+    assert len(ratios) >= 15
+    assert abs(float(np.mean(ratios)) - 1.0) < 0.01, np.mean(ratios)

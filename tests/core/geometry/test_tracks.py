@@ -8,7 +8,15 @@ import pytest
 
 from dynadepth_core.geometry.errors import GeometryError
 from dynadepth_core.geometry.so3_np import so3_exp
-from dynadepth_core.geometry.tracks import TrackOptions, pair_translation, solve_translation, to_gray_u8
+from dynadepth_core.geometry.tracks import (
+    NORMALISED_STD,
+    TrackOptions,
+    cross_covariance,
+    normalised_gray,
+    pair_translation,
+    solve_translation,
+    to_gray_u8,
+)
 
 K = np.array([[240.0, 0.0, 160.0], [0.0, 240.0, 48.0], [0.0, 0.0, 1.0]])
 W, H = 320, 96
@@ -48,22 +56,31 @@ def test_solve_translation_is_exact_without_noise_and_robust_to_outliers() -> No
     np.testing.assert_allclose(est2.t, 2.0 * t, atol=1e-6)
 
 
-def test_cross_rel_sigma_widens_the_covariance_across_the_direction_of_travel_only() -> None:
+def test_cross_sigmas_widen_the_covariance_across_the_direction_of_travel_only() -> None:
     rng = np.random.default_rng(2)
     X = _points(rng, 200)
     R = so3_exp(np.array([0.0, 0.01, 0.0]))
-    t = np.array([0.05, 0.0, 1.0])
+    t = np.array([0.05, -0.02, 1.0])
     uv = _project(X @ R.T + t) + rng.normal(0.0, 0.3, (200, 2))
     base = solve_translation(X, uv, K, R, opts=TrackOptions(depth_rel_sigma=0.05))
-    wide = solve_translation(X, uv, K, R, opts=TrackOptions(depth_rel_sigma=0.05, cross_rel_sigma=0.01))
+    wide = solve_translation(X, uv, K, R, opts=TrackOptions(depth_rel_sigma=0.05, cross_rel_sigma=0.03,
+                                                            cross_y_rel_sigma=0.007))
     assert base is not None and wide is not None
     np.testing.assert_allclose(wide.t, base.t)
-    u = wide.t / np.linalg.norm(wide.t)
+    n = np.linalg.norm(wide.t)
+    u = wide.t / n
     added = wide.cov - base.cov
     assert abs(u @ added @ u) < 1e-12  # nothing along the travel
-    side = np.cross(u, [0.0, 1.0, 0.0])
+    side = np.cross([0.0, 1.0, 0.0], u)  # sideways: across the travel in the camera's x-z plane
     side /= np.linalg.norm(side)
-    np.testing.assert_allclose(side @ added @ side, (0.01 * np.linalg.norm(wide.t)) ** 2, rtol=1e-9)
+    updown = np.cross(u, side)
+    np.testing.assert_allclose(side @ added @ side, (0.03 * n) ** 2, rtol=1e-9)
+    np.testing.assert_allclose(updown @ added @ updown, (0.007 * n) ** 2, rtol=1e-9)
+    assert abs(side @ added @ updown) < 1e-12
+    assert np.all(cross_covariance(np.zeros(3), 0.03, 0.007) == 0.0)
+    # a motion straight along the camera's y axis still gets both terms, across it
+    up = cross_covariance(np.array([0.0, 2.0, 0.0]), 0.03, 0.007)
+    np.testing.assert_allclose(np.diag(up), [(0.06) ** 2, 0.0, (0.014) ** 2], atol=1e-15)
 
 
 def test_solve_translation_gives_none_for_too_few_points() -> None:
@@ -102,6 +119,29 @@ def test_pair_translation_recovers_the_motion_over_a_textured_plane(depth_in: st
     # the forward component is geometric, not a prior: a start 3x too long along z does not stick
     est2 = pair_translation(imgs["a"], imgs["b"], depth, K, R_ab, depth_in, t0_ab=np.array([0.0, 0.0, 0.9]))
     assert est2 is not None and abs(est2.t[2] - t_ab[2]) < 0.03
+
+
+def test_an_exposure_change_between_the_frames_does_not_change_the_translation() -> None:
+    """The evaluation's ``--degrade illumination`` (brightness and contrast factors in 0.5-1.5 per frame,
+    like an auto-exposure step): each frame's grey image is standardised before tracking, so the
+    tracks and the translation are those of the unchanged pair."""
+    Z = 8.0
+    t_ab = np.array([0.05, 0.0, 0.6])  # forward motion over a textured plane
+    Hmat = K @ (np.eye(3) + np.outer(t_ab, [0.0, 0.0, 1.0]) / Z) @ np.linalg.inv(K)
+    img_b = _texture(5)
+    img_a = np.stack([cv2.warpPerspective(c.astype(np.float32), Hmat, (W, H), flags=cv2.INTER_LINEAR) for c in img_b])
+    depth = np.full((H, W), Z)
+    clean = pair_translation(img_a, img_b, depth, K, np.eye(3), "b", np.zeros(3))
+    mean = img_a.mean()
+    dark = np.clip(((img_a * 0.55) - mean * 0.55) * 0.6 + mean * 0.55, 0.0, 1.0)  # brightness -45 %, contrast -40 %
+    changed = pair_translation(dark, img_b, depth, K, np.eye(3), "b", np.zeros(3))
+    assert clean is not None and changed is not None
+    np.testing.assert_allclose(clean.t, t_ab, atol=0.01)
+    np.testing.assert_allclose(changed.t, clean.t, atol=0.005)
+    assert changed.inliers >= 0.8 * clean.inliers
+    g = normalised_gray(dark)
+    assert abs(float(g.mean()) - 128.0) < 1.0 and abs(float(g.std()) - NORMALISED_STD) < 1.0
+    assert (normalised_gray(np.full((3, H, W), 0.3)) == 128).all()  # flat stays flat, no division by 0
 
 
 def test_featureless_images_give_no_estimate_and_bad_shapes_are_refused() -> None:
