@@ -55,7 +55,13 @@ from dynadepth_core.estimator.vi_init import AlignmentWindow, InitOutcome, refin
 from dynadepth_core.geometry.so3_np import so3_exp as so3_exp_np
 from dynadepth_core.geometry.so3_np import so3_log as so3_log_np
 from dynadepth_core.geometry.so3_np import transform_inverse as transform_inverse_np
-from dynadepth_core.geometry.tracks import TrackOptions, pair_translation, with_translation_cov
+from dynadepth_core.geometry.tracks import (
+    TrackOptions,
+    normalised_gray,
+    track,
+    translation_from_tracks,
+    with_translation_cov,
+)
 from dynadepth_core.geometry.undistort import CameraCalibration
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
@@ -69,10 +75,20 @@ _GNSS_TIMEOUT_S = 1.0  # the GNSS-aided settings apply while the newest epoch is
 _GNSS_REACQUIRE = 3  # speeds gated in a row before the next one is taken ungated
 
 
+def _track_frame(img: torch.Tensor, prev_gray: np.ndarray | None,
+                 ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """This frame's normalised grey image and, given the previous frame's, this frame's corners tracked
+    into it (``geometry.tracks.track``: pixels here, pixels there). Needs no depth: it runs in the
+    runner's second thread while the depth net runs (cv2 releases the GIL)."""
+    gray = normalised_gray(img[0].float().cpu().numpy())
+    return gray, None if prev_gray is None else track(gray, prev_gray, _TRACKS)
+
+
 @dataclass
 class _Previous:
     stamp_ns: int
     img: torch.Tensor
+    gray: np.ndarray | None = None  # normalised grey of img (visual_translation: tracks), made once per frame
 
 
 class Estimator:
@@ -344,7 +360,11 @@ class Estimator:
             need_vg = self._state is None and use_imu and cfg.vg_init == "nets"
             rotation = self._pose_rotation(prev.stamp_ns, frame) if self.runner.pose_derotate else None
             pose_result = self.runner.pose_async(prev.img, img, with_vg=need_vg, rotation=rotation)
+        tracked = None  # visual_translation: tracks: grey + tracking need no depth, so they run beside the depth net
+        if cfg.visual_translation == "tracks" and isinstance(img, torch.Tensor):
+            tracked = self.runner.run_async(_track_frame, img, None if prev is None else prev.gray)
         depth_t = self.runner.depth(img, float(frame.K[0, 0]) / frame.image.shape[1])
+        gray, uv = tracked() if tracked is not None else (None, None)
         if prev is None or pose_result is None:
             t2 = t_filter = time.perf_counter()
             result = self._first_frame(frame, flags)
@@ -368,7 +388,7 @@ class Estimator:
             T_vis, cov_net = T_net, cov_vis
             self._translation_from_tracks = False
             if cfg.visual_translation == "tracks" and not bridged and not flags.bad_measurement:
-                trans, cov_vis = self._tracks_translation(prev, img, depth_t, frame, trans, cov_vis)
+                trans, cov_vis = self._tracks_translation(prev, uv, depth_t, frame, trans, cov_vis)
                 if self._translation_from_tracks:
                     T_vis = T_net.copy()
                     T_vis[:3, 3] = trans
@@ -387,7 +407,7 @@ class Estimator:
         out_size = frame.image.shape[:2] if cfg.depth_at_input_resolution else None
         result.depth = self.runner.depth_to_numpy(depth_t, out_size, cfg.max_output_depth_m)
         result.K = frame.K.copy() if cfg.depth_at_input_resolution else self._scaled_K(frame)
-        self._prev = _Previous(frame.stamp_ns, img)
+        self._prev = _Previous(frame.stamp_ns, img, gray)
         t4 = time.perf_counter()
         timing["postprocess"] = t4 - t3
         result.timing_s = timing
@@ -414,18 +434,18 @@ class Estimator:
         return R_cb @ window.rotation(t0, t1, bias) @ R_cb.T
 
     def _tracks_translation(
-        self, prev: _Previous, img: Any, depth_t: Any, frame: Frame, trans: np.ndarray, cov_vis: np.ndarray,
+        self, prev: _Previous, uv: tuple[np.ndarray, np.ndarray] | None, depth_t: Any, frame: Frame,
+        trans: np.ndarray, cov_vis: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """``visual_translation: tracks``: the pair's translation (and its covariance block) from tracks of
-        the previous frame lifted with this frame's depth and the gyro's rotation; the pose net's where
-        that is not possible (no IMU cover, no depth, too few tracks). Counted in the stats."""
+        """``visual_translation: tracks``: the pair's translation (and its covariance block) from this
+        frame's corners tracked into the previous frame (``uv``, :func:`_track_frame`), lifted with this
+        frame's depth and turned by the gyro's rotation; the pose net's where that is not possible (no
+        IMU cover, no depth, no tracks). Counted in the stats."""
         R = self._gyro_rotation_c(prev.stamp_ns, frame)
         est = None
-        if R is not None and isinstance(depth_t, torch.Tensor) and isinstance(img, torch.Tensor) \
-                and isinstance(prev.img, torch.Tensor):
+        if R is not None and uv is not None and isinstance(depth_t, torch.Tensor):
             depth = self.runner.depth_to_numpy(depth_t, None, self.config.max_output_depth_m)
-            est = pair_translation(prev.img[0].float().cpu().numpy(), img[0].float().cpu().numpy(), depth,
-                                   self._scaled_K(frame), R, "b", trans, _TRACKS)
+            est = translation_from_tracks(uv[0], uv[1], depth, self._scaled_K(frame), R, "b", trans, _TRACKS)
         with self._stats_lock:
             if est is None:
                 self._stats.tracks_fallbacks += 1

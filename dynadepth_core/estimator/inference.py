@@ -349,6 +349,13 @@ class ModelRunner:
             return functools.partial(self.pose, img_a, img_b, with_vg, rotation)
         return self._pool.submit(self.pose, img_a, img_b, with_vg, rotation).result
 
+    def run_async(self, fn: Callable[..., Any], *args: Any) -> Callable[[], Any]:
+        """``fn(*args)`` in the runner's second thread after what was queued there (the pose net), or
+        when the result is asked for without ``parallel``; returns a function giving its result."""
+        if self._pool is None:
+            return functools.partial(fn, *args)
+        return self._pool.submit(fn, *args).result
+
     def depth_to_numpy(
         self, depth: torch.Tensor, out_size: tuple[int, int] | None, max_depth_m: float | None
     ) -> np.ndarray:

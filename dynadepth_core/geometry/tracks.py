@@ -202,10 +202,10 @@ def cross_covariance(t: np.ndarray, rel_x: float, rel_y: float) -> np.ndarray:
     n = float(np.linalg.norm(t))
     if n == 0.0 or (rel_x <= 0.0 and rel_y <= 0.0):
         return np.zeros((3, 3))
-    u = t / n
-    s = np.cross(np.array([0.0, 1.0, 0.0]), u)
-    s = np.array([1.0, 0.0, 0.0]) if np.linalg.norm(s) < 1e-9 else s / np.linalg.norm(s)
-    w = np.cross(u, s)
+    ux, uy, uz = t / n
+    h = float(np.hypot(ux, uz))  # e_y x u = (uz, 0, -ux): its length is that of u's x-z part
+    s = np.array([uz / h, 0.0, -ux / h]) if h > 1e-9 else np.array([1.0, 0.0, 0.0])
+    w = np.array([uy * s[2] - uz * s[1], uz * s[0] - ux * s[2], ux * s[1] - uy * s[0]])  # u x s
     return (rel_x * n) ** 2 * np.outer(s, s) + (rel_y * n) ** 2 * np.outer(w, w)
 
 
@@ -238,18 +238,33 @@ def pair_translation(
     """``t_ab`` of ``x_a = R_ab x_b + t_ab`` from frames a, b (RGB; each standardised by
     :func:`normalised_gray` before tracking), the depth (H, W) of frame
     ``depth_in`` ('a' or 'b'), intrinsics ``K`` of those images and the rotation ``R_ab`` (the gyro's).
-    ``t0_ab``: a start (the pose net's). None when too few points track."""
+    ``t0_ab``: a start (the pose net's). None when too few points track. The same as
+    :func:`track` on the two :func:`normalised_gray` images (depth frame first) followed by
+    :func:`translation_from_tracks`; the estimator runs the two halves apart (the tracking beside the
+    depth net)."""
+    _check_depth_in(depth_in)
+    ga, gb = normalised_gray(img_a), normalised_gray(img_b)
+    uv_d, uv_o = track(gb, ga, opts) if depth_in == "b" else track(ga, gb, opts)
+    return translation_from_tracks(uv_d, uv_o, depth, K, R_ab, depth_in, t0_ab, opts)
+
+
+def _check_depth_in(depth_in: str) -> None:
     if depth_in not in ("a", "b"):
         raise GeometryError(f"depth_in {depth_in!r}: use 'a' or 'b'")
-    ga, gb = normalised_gray(img_a), normalised_gray(img_b)
+
+
+def translation_from_tracks(
+    uv_d: np.ndarray, uv_o: np.ndarray, depth: np.ndarray, K: np.ndarray, R_ab: np.ndarray,
+    depth_in: str, t0_ab: np.ndarray | None = None, opts: TrackOptions = TrackOptions(),
+) -> TranslationEstimate | None:
+    """:func:`pair_translation` from tracks already made: ``uv_d`` (N, 2) pixels of the depth frame
+    ``depth_in`` and ``uv_o`` (N, 2) the same points in the other frame (:func:`track`'s output)."""
+    _check_depth_in(depth_in)
     R_ab = np.asarray(R_ab, dtype=np.float64)
+    X, ok = lift(uv_d, depth, K)
     if depth_in == "b":  # x_a = R_ab x_b + t_ab directly
-        uv_d, uv_o = track(gb, ga, opts)
-        X, ok = lift(uv_d, depth, K)
         return solve_translation(X, uv_o[ok], K, R_ab, t0_ab, opts)
     # depth in a: x_b = R_ba x_a + t_ba with R_ba = R_ab^T, t_ba = -R_ab^T t_ab
-    uv_d, uv_o = track(ga, gb, opts)
-    X, ok = lift(uv_d, depth, K)
     R_ba = R_ab.T
     t0 = None if t0_ab is None else -R_ba @ np.asarray(t0_ab, dtype=np.float64)
     est = solve_translation(X, uv_o[ok], K, R_ba, t0, opts)
