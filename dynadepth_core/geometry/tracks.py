@@ -36,20 +36,19 @@ TRANSLATION_SOURCES = ("pose_net", "tracks")
 class TrackOptions:
     """Feature tracking and the robust translation solve.
 
-    max_points: corners detected in the depth frame; quality / min_distance: ``goodFeaturesToTrack``'s;
-    window / levels: Lucas-Kanade's window [px] and pyramid levels (7 px, 3 levels: with the true depth
-    and rotation a 15 px window made rendered car drives' steps 1.7-2.6 % short, a 7 px one within
-    -0.7..+0.4 %; twelfth session, docs/ESTIMATOR.md); fb_max_px: largest forward-backward
-    disagreement kept [px]; cauchy_px: the Cauchy loss's scale on the reprojection error [px];
-    min_inliers: fewer points with a residual under 3 ``cauchy_px`` give no estimate; depth_rel_sigma:
-    the relative 1-sigma of one frame's depth level, added as ``sigma^2 t t^T`` (a depth net's scale
-    varies ~10 % from frame to frame; the residuals cannot see it, since a scaled depth fits a scaled
-    translation exactly); cross_rel_sigma / cross_y_rel_sigma: relative 1-sigmas across the direction of
-    travel u = t/|t|, added as ``(sigma |t|)^2 s s^T`` along s = the unit vector across u in the camera's
-    x-z plane (sideways, for a forward camera) and along u x s (toward the camera's y axis: up/down): the
-    error the residual RMS cannot see because it is common to all points (the gyro's rotation error,
-    depth errors that vary with the scene's layout); sideways and vertical errors differ 3x on car
-    drives, hence two; 0 = off.
+    max_points: corners detected in the depth frame; quality / min_distance: ``goodFeaturesToTrack``'s; window /
+    levels: Lucas-Kanade's window [px] and pyramid levels (7 px, 3 levels: with the true depth and rotation a 15 px
+    window made rendered car drives' steps 1.7-2.6 % short, a 7 px one within -0.7..+0.4 %; twelfth session,
+    docs/ESTIMATOR.md); fb_max_px: largest forward-backward disagreement kept [px]; cauchy_px: the Cauchy loss's
+    scale on the reprojection error [px]; min_inliers: fewer points with a residual under 3 ``cauchy_px`` give no
+    estimate; depth_rel_sigma: the relative 1-sigma of one frame's depth level, added as ``sigma^2 t t^T`` (the
+    shipped depth net's steps err ~3 % RMS from frame to frame on the validation drives; the residuals cannot see
+    it, since a scaled depth fits a scaled translation exactly); cross_rel_sigma / cross_y_rel_sigma: relative
+    1-sigmas across the direction of travel u = t/|t|, added as ``(sigma |t|)^2 s s^T`` along s = the unit vector
+    across u in the camera's x-z plane (sideways, for a forward camera) and along u x s (toward the camera's y axis:
+    up/down): the error the residual RMS cannot see because it is common to all points (the gyro's rotation error,
+    depth errors that vary with the scene's layout); sideways and vertical errors differ 3x on car drives, hence
+    two; 0 = off.
     """
 
     max_points: int = 300
