@@ -38,7 +38,7 @@ class TrackOptions:
 
     max_points: corners detected in the depth frame; quality / min_distance: ``goodFeaturesToTrack``'s; window /
     levels: Lucas-Kanade's window [px] and pyramid levels (7 px, 3 levels: with the true depth and rotation a 15 px
-    window made rendered car drives' steps 1.7-2.6 % short, a 7 px one within -0.7..+0.4 %; twelfth session,
+    window made rendered car drives' steps 1.7-2.6 % short, a 7 px one within -0.8..+0.4 %; twelfth session,
     docs/ESTIMATOR.md); fb_max_px: largest forward-backward disagreement kept [px]; cauchy_px: the Cauchy loss's
     scale on the reprojection error [px]; min_inliers: fewer points with a residual under 3 ``cauchy_px`` give no
     estimate; depth_rel_sigma: the relative 1-sigma of one frame's depth level, added as ``sigma^2 t t^T`` (the

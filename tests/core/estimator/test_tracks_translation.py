@@ -65,37 +65,17 @@ def test_the_nets_scale_consider_term_does_not_apply_to_a_tracks_translation() -
     np.testing.assert_allclose(np.diag(tracks)[:3], 4e-6)  # the rotation is still the net's, calibrated
 
 
-def _frames(bag: Path) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], np.ndarray]:
-    """Rendered RGB (H, W, 3) and true depth (H, W) by stamp, and the camera's K, from the bag."""
-    from dynadepth_core.data.bag_reader import BagReader
-
-    images: dict[int, np.ndarray] = {}
-    depths: dict[int, np.ndarray] = {}
-    K = np.eye(3)
-    reader = BagReader(bag)
-    topics = ["/camera/image_raw", "/ground_truth/depth", "/camera/camera_info"]
-    for topic, _, msgtype, raw in reader.raw_messages(topics):
-        m = reader.deserialize(raw, msgtype)
-        stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
-        if topic == "/camera/camera_info":
-            K = np.asarray(m.k, dtype=np.float64).reshape(3, 3)
-        elif topic == "/camera/image_raw":
-            images[stamp] = np.frombuffer(m.data, dtype=np.uint8).reshape(m.height, m.width, 3)
-        else:
-            depths[stamp] = np.frombuffer(m.data, dtype=np.float32).reshape(m.height, m.width)
-    return images, depths, K
-
-
 def test_with_the_true_depth_the_tracks_translation_has_no_scale_bias(drive: Path) -> None:
     """The tracker itself, apart from the depth net: the true depth and rotation, the network's 320x96.
     A 15 px Lucas-Kanade window made every rendered drive's steps 1.3-1.5 % short (twelfth session); the
     7 px window of ``TrackOptions`` is within 1 % (measured +0.2-1.0 % on four drives)."""
     import cv2
 
+    from benchmarks.tracks_bias import bag_frames
     from dynadepth_core.geometry.tracks import TrackOptions, pair_translation
 
     _, run = _vision_rpe(drive, "tracks")  # for its ground-truth camera trajectory
-    images, depths, K = _frames(drive)
+    images, depths, K = bag_frames(drive)
     stamps = sorted(images)
     T_w_c, valid = run.gt_trajectory.camera_poses(stamps)
     assert valid.all()
