@@ -67,8 +67,9 @@ def test_the_nets_scale_consider_term_does_not_apply_to_a_tracks_translation() -
 
 def test_with_the_true_depth_the_tracks_translation_has_no_scale_bias(drive: Path) -> None:
     """The tracker itself, apart from the depth net: the true depth and rotation, the network's 320x96.
-    A 15 px Lucas-Kanade window made every rendered drive's steps 1.3-1.5 % short (twelfth session); the
-    7 px window of ``TrackOptions`` is within 1 % (measured +0.2-1.0 % on four drives)."""
+    A 15 px Lucas-Kanade window made the rendered car drives' steps 1.2-2.6 % short (2.1 % on this one);
+    the 7 px window of ``TrackOptions`` is within -0.8..+1.0 % on them (twelfth session,
+    ``benchmarks/tracks_bias.py``)."""
     import cv2
 
     from benchmarks.tracks_bias import bag_frames
