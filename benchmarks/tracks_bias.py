@@ -1,14 +1,15 @@
 """Benchmark: the tracks' translation error along the travel, per Lucas-Kanade window, on rendered drives.
 
 Usage: ``.venv/bin/python -m benchmarks.tracks_bias --bag NAME=PATH ... [--windows 15/2 9/3 7/3]
-[--checkpoint C]``
+[--checkpoint C] [--degrade illumination [--seed S]] [--no-normalise]``
 
 For every consecutive frame pair of each bag (``dynadepth synth`` drives: they have
 ``/ground_truth/depth`` and ``/ground_truth/odom``), at the network's input size: the translation of
 ``geometry.tracks.pair_translation`` with the true rotation and (a) the bag's true depth - the tracker
 alone - and (b) the depth net's depth (the shipped model unless ``--checkpoint``). Prints, per window
 ``size/levels``, the mean error along the true step (% of the step: the bias) and the mean |error|
-(% of the mean step). The twelfth session chose the 7 px / 3-level window on the validation drives with
+(% of the mean step), and the pairs without an estimate ("fails": the estimator then uses the pose
+net's translation). The twelfth session chose the 7 px / 3-level window on the validation drives with
 it (docs/RESULTS.md). The ground-truth camera motion comes from ``dynadepth eval``'s trajectory.
 """
 
@@ -78,8 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bag", nargs="+", required=True, help="NAME=PATH of dynadepth synth drives")
     p.add_argument("--windows", nargs="+", default=["15/2", "9/3", "7/3"], help="LK window/levels")
     p.add_argument("--checkpoint", default=None, help="depth net (default: the shipped model)")
+    p.add_argument("--degrade", default="none", help="degrade the images as dynadepth eval --degrade does")
+    p.add_argument("--seed", type=int, default=0, help="the degradation's draw")
+    p.add_argument("--no-normalise", action="store_true", help="track on plain grey images (TrackOptions.normalise)")
     args = p.parse_args(argv)
     from dynadepth_core.estimator import Estimator, EstimatorConfig
+    from dynadepth_core.evaluation.degrade import degrade_image
 
     cfg = EstimatorConfig() if args.checkpoint is None else EstimatorConfig(checkpoint=args.checkpoint)
     runner = Estimator(cfg).runner
@@ -99,14 +104,16 @@ def main(argv: list[str] | None = None) -> int:
         Ks[0] *= w / w0
         Ks[1] *= h / h0
         pairs = []
+        index = {t: i for i, t in enumerate(stamps)}
+        rgb = {t: degrade_image(images[t], args.degrade, args.seed, index[t]) for t in stamps}
         for t0, t1 in itertools.pairwise(stamps):
-            img_a, img_b = runner.preprocess(images[t0]), runner.preprocess(images[t1])
+            img_a, img_b = runner.preprocess(rgb[t0]), runner.preprocess(rgb[t1])
             pred = runner.depth_to_numpy(runner.depth(img_b, float(K[0, 0]) / w0), None, None)
             true = cv2.resize(depths[t1], (w, h), interpolation=cv2.INTER_NEAREST)
             pairs.append((img_a[0].float().numpy().copy(), img_b[0].float().numpy().copy(), true, pred))
         for win in args.windows:
             size, levels = (int(x) for x in win.split("/"))
-            opts = dataclasses.replace(TrackOptions(), window=size, levels=levels)
+            opts = dataclasses.replace(TrackOptions(), window=size, levels=levels, normalise=not args.no_normalise)
             gt = _errors(pairs, Ks, motions, opts)
             net = _errors([(a, b, d, d) for a, b, _, d in pairs], Ks, motions, opts)
             print(f"| {name} | {win} | {gt[0]:+.2f}, {gt[1]:.2f} (fails {gt[2]}) | {net[0]:+.2f}, {net[1]:.2f}"

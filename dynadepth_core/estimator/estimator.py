@@ -57,8 +57,8 @@ from dynadepth_core.geometry.so3_np import so3_log as so3_log_np
 from dynadepth_core.geometry.so3_np import transform_inverse as transform_inverse_np
 from dynadepth_core.geometry.tracks import (
     TrackOptions,
-    normalised_gray,
     track,
+    tracking_gray,
     translation_from_tracks,
     with_translation_cov,
 )
@@ -80,7 +80,7 @@ def _track_frame(img: torch.Tensor, prev_gray: np.ndarray | None,
     """This frame's normalised grey image and, given the previous frame's, this frame's corners tracked
     into it (``geometry.tracks.track``: pixels here, pixels there). Needs no depth: it runs in the
     runner's second thread while the depth net runs (cv2 releases the GIL)."""
-    gray = normalised_gray(img[0].float().cpu().numpy())
+    gray = tracking_gray(img[0].float().cpu().numpy(), _TRACKS)
     return gray, None if prev_gray is None else track(gray, prev_gray, _TRACKS)
 
 

@@ -48,7 +48,8 @@ class TrackOptions:
     across u in the camera's x-z plane (sideways, for a forward camera) and along u x s (toward the camera's y axis:
     up/down): the error the residual RMS cannot see because it is common to all points (the gyro's rotation error,
     depth errors that vary with the scene's layout); sideways and vertical errors differ 3x on car drives, hence
-    two; 0 = off.
+    two; 0 = off. normalise: track on :func:`normalised_gray` images (default) instead of plain
+    :func:`to_gray_u8` ones (False only to measure what the standardisation does).
     """
 
     max_points: int = 300
@@ -63,6 +64,7 @@ class TrackOptions:
     cross_rel_sigma: float = 0.0
     cross_y_rel_sigma: float = 0.0
     iterations: int = 10
+    normalise: bool = True
 
 
 @dataclass(frozen=True)
@@ -98,14 +100,21 @@ def normalised_gray(img: np.ndarray) -> np.ndarray:
     Lucas-Kanade assumes a pixel keeps its brightness from frame to frame; an exposure or gain change
     (auto-exposure, the evaluation's ``--degrade illumination``: brightness and contrast factors of
     0.5-1.5 per frame) breaks that for every pixel at once. Standardising each frame undoes any such
-    affine change before tracking (twelfth session, validation drive: 24 of 59 pairs without an estimate
-    under ``illumination`` before, none after; docs/ESTIMATOR.md). A flat image stays flat."""
+    affine change before tracking (twelfth session, validation drive under ``illumination``: 23 of 59
+    pairs without an estimate before, none after; ``benchmarks/tracks_bias.py``). A flat image stays
+    flat."""
     g = to_gray_u8(img).astype(np.float32)
     std = float(g.std())
     if std < 1e-3:
         return np.full(g.shape, int(NORMALISED_MEAN), dtype=np.uint8)
     out = (g - float(g.mean())) * (NORMALISED_STD / std) + NORMALISED_MEAN
     return np.clip(out + 0.5, 0.0, 255.0).astype(np.uint8)
+
+
+def tracking_gray(img: np.ndarray, opts: TrackOptions = TrackOptions()) -> np.ndarray:
+    """The grey image :func:`track` is given: :func:`normalised_gray`, or :func:`to_gray_u8` without
+    ``opts.normalise``."""
+    return normalised_gray(img) if opts.normalise else to_gray_u8(img)
 
 
 def track(gray_d: np.ndarray, gray_o: np.ndarray, opts: TrackOptions = TrackOptions()) -> tuple[np.ndarray, np.ndarray]:
@@ -238,11 +247,11 @@ def pair_translation(
     :func:`normalised_gray` before tracking), the depth (H, W) of frame
     ``depth_in`` ('a' or 'b'), intrinsics ``K`` of those images and the rotation ``R_ab`` (the gyro's).
     ``t0_ab``: a start (the pose net's). None when too few points track. The same as
-    :func:`track` on the two :func:`normalised_gray` images (depth frame first) followed by
+    :func:`track` on the two :func:`tracking_gray` images (depth frame first) followed by
     :func:`translation_from_tracks`; the estimator runs the two halves apart (the tracking beside the
     depth net)."""
     _check_depth_in(depth_in)
-    ga, gb = normalised_gray(img_a), normalised_gray(img_b)
+    ga, gb = tracking_gray(img_a, opts), tracking_gray(img_b, opts)
     uv_d, uv_o = track(gb, ga, opts) if depth_in == "b" else track(ga, gb, opts)
     return translation_from_tracks(uv_d, uv_o, depth, K, R_ab, depth_in, t0_ab, opts)
 
