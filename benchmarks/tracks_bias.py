@@ -23,26 +23,28 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dynadepth_core.data.bag_reader import BagReader
+from dynadepth_core.data.bag_reader import BagReader, header_stamp_ns
+from dynadepth_core.data.convert import camera_info_K, depth_msg_to_m, image_msg_to_rgb
 from dynadepth_core.geometry.tracks import TrackOptions, pair_translation
 
 
 def bag_frames(bag: Path) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], np.ndarray]:
-    """Rendered RGB (H, W, 3) uint8 and true depth (H, W) by header stamp, and the camera's K."""
+    """Rendered RGB (H, W, 3) uint8 and true depth (H, W, metres, NaN invalid) by header stamp, and the
+    camera's K (the project's message converters, ``data.convert``)."""
     images: dict[int, np.ndarray] = {}
     depths: dict[int, np.ndarray] = {}
     K = np.eye(3)
     reader = BagReader(bag)
     topics = ["/camera/image_raw", "/ground_truth/depth", "/camera/camera_info"]
-    for topic, _, msgtype, raw in reader.raw_messages(topics):
+    for topic, t_bag, msgtype, raw in reader.raw_messages(topics):
         m = reader.deserialize(raw, msgtype)
-        stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+        stamp = header_stamp_ns(m, t_bag)
         if topic == "/camera/camera_info":
-            K = np.asarray(m.k, dtype=np.float64).reshape(3, 3)
+            K = camera_info_K(m)
         elif topic == "/camera/image_raw":
-            images[stamp] = np.frombuffer(m.data, dtype=np.uint8).reshape(m.height, m.width, 3)
+            images[stamp] = image_msg_to_rgb(m)
         else:
-            depths[stamp] = np.frombuffer(m.data, dtype=np.float32).reshape(m.height, m.width)
+            depths[stamp] = depth_msg_to_m(m)
     return images, depths, K
 
 

@@ -177,8 +177,8 @@ class EstimatorConfig:
             rotated by the gyro, the translation solved robustly (``geometry.tracks``; the pose net's
             translation where the tracks fail or the IMU does not cover the interval), or ``pose_net``
             (the pose net's translation, the paper's). Measured in docs/RESULTS.md (eleventh session:
-            camera + IMU RPE 14-16 % -> 2.5-4.1 % of the step on unseen car drives); ~9 ms per frame at
-            320x96 (``benchmarks.bench_tracks``).
+            camera + IMU RPE 14-16 % -> 2.5-4.1 % of the step on unseen car drives; twelfth session, with an
+            unbiased tracker: 2.4-3.7 %); ~5 ms per pair at 320x96 (``benchmarks.bench_tracks``: 4.7 ms).
         nonholonomic_yaw_std: [rad] 1-sigma of the unobserved yaw between base_link's x axis and the
             direction of travel (mounting, calibration, slip) while that constraint is on: a real car's is
             a few tenths of a degree and steady, which the constraint, applied every frame as white noise,

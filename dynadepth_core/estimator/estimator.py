@@ -17,7 +17,6 @@ import dataclasses
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
@@ -365,6 +364,7 @@ class Estimator:
             tracked = self.runner.run_async(_track_frame, img, None if prev is None else prev.gray)
         depth_t = self.runner.depth(img, float(frame.K[0, 0]) / frame.image.shape[1])
         gray, uv = tracked() if tracked is not None else (None, None)
+        depth_net: np.ndarray | None = None  # the depth at the network's size, numpy (made once, if the tracks need it)
         if prev is None or pose_result is None:
             t2 = t_filter = time.perf_counter()
             result = self._first_frame(frame, flags)
@@ -388,7 +388,9 @@ class Estimator:
             T_vis, cov_net = T_net, cov_vis
             self._translation_from_tracks = False
             if cfg.visual_translation == "tracks" and not bridged and not flags.bad_measurement:
-                trans, cov_vis = self._tracks_translation(prev, uv, depth_t, frame, trans, cov_vis)
+                if isinstance(depth_t, torch.Tensor):
+                    depth_net = self.runner.depth_to_numpy(depth_t, None, cfg.max_output_depth_m)
+                trans, cov_vis = self._tracks_translation(prev, uv, depth_net, frame, trans, cov_vis)
                 if self._translation_from_tracks:
                     T_vis = T_net.copy()
                     T_vis[:3, 3] = trans
@@ -405,7 +407,10 @@ class Estimator:
         timing["imu_ekf"] = imu_ekf
         t3 = time.perf_counter()
         out_size = frame.image.shape[:2] if cfg.depth_at_input_resolution else None
-        result.depth = self.runner.depth_to_numpy(depth_t, out_size, cfg.max_output_depth_m)
+        if depth_net is not None and (out_size is None or tuple(out_size) == self.input_size):
+            result.depth = depth_net  # the tracks' conversion is already the published one
+        else:
+            result.depth = self.runner.depth_to_numpy(depth_t, out_size, cfg.max_output_depth_m)
         result.K = frame.K.copy() if cfg.depth_at_input_resolution else self._scaled_K(frame)
         self._prev = _Previous(frame.stamp_ns, img, gray)
         t4 = time.perf_counter()
@@ -434,17 +439,16 @@ class Estimator:
         return R_cb @ window.rotation(t0, t1, bias) @ R_cb.T
 
     def _tracks_translation(
-        self, prev: _Previous, uv: tuple[np.ndarray, np.ndarray] | None, depth_t: Any, frame: Frame,
+        self, prev: _Previous, uv: tuple[np.ndarray, np.ndarray] | None, depth: np.ndarray | None, frame: Frame,
         trans: np.ndarray, cov_vis: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         """``visual_translation: tracks``: the pair's translation (and its covariance block) from this
         frame's corners tracked into the previous frame (``uv``, :func:`_track_frame`), lifted with this
-        frame's depth and turned by the gyro's rotation; the pose net's where that is not possible (no
-        IMU cover, no depth, no tracks). Counted in the stats."""
+        frame's depth (network size) and turned by the gyro's rotation; the pose net's where that is not
+        possible (no IMU cover, no depth, no tracks). Counted in the stats."""
         R = self._gyro_rotation_c(prev.stamp_ns, frame)
         est = None
-        if R is not None and uv is not None and isinstance(depth_t, torch.Tensor):
-            depth = self.runner.depth_to_numpy(depth_t, None, self.config.max_output_depth_m)
+        if R is not None and uv is not None and depth is not None:
             est = translation_from_tracks(uv[0], uv[1], depth, self._scaled_K(frame), R, "b", trans, _TRACKS)
         with self._stats_lock:
             if est is None:
