@@ -13,16 +13,20 @@ attitude): RPE translation [m] and in % of the mean step, drift (SE(3)-aligned A
 NEES (6 dof), the per-axis 1-sigma shares (rx ry rz tx ty tz, camera axes) and the mean (e/sigma)^2 of
 the translation axes (ideal 1; ``nees_per_axis``).
 
-``--cache DIR`` memoises the pose net's outputs per (bag, degradation, checkpoint, frames) so that
+``--cache DIR`` memoises the networks' outputs per (bag, degradation, checkpoint, frames) so that
 filter settings can be compared in seconds (``--set unmodelled_accel=0.3``): the first run records
-(depth net skipped: this command scores ego-motion only), later runs replay the recorded outputs
-through the very same estimator. Without ``--cache`` the networks run every time. Ground truth is
-read by the evaluator only, for the scores.
+the pose net's outputs and each frame's network-size depth (the tracks' translation lifts its points
+with it), later runs replay them through the very same estimator (same numbers to the digit). Until
+2026-12-24 the cache skipped the depth net and handed the estimator a constant 10 m depth, which the
+tracks' translation (the default since the eleventh session) then used: cached runs scored the
+fused odometry 5.9 % instead of 1.9 % on one validation drive. Without ``--cache`` the networks run
+every time. Ground truth is read by the evaluator only, for the scores.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import sys
 from pathlib import Path
@@ -36,21 +40,17 @@ ROWS = ("fused", "fused_gnss", "vision", "pose_net", "imu", "gnss")
 LAST_ESTIMATOR: list[Any] = [None]  # the estimator of the last cached pass (diagnostics)
 
 
-class _Key:
-    """What ``preprocess`` hands back in cache mode: the image's hash (+ the real tensor when recording)."""
-
-    __slots__ = ("digest", "tensor")
-
-    def __init__(self, digest: str, tensor: Any) -> None:
-        self.digest, self.tensor = digest, tensor
+def _digest(img: Any) -> str:
+    """Hash of a preprocessed network input (1, 3, h, w): the cache's key for what the nets saw."""
+    arr = np.ascontiguousarray(img.detach().to("cpu").float().numpy())
+    return hashlib.blake2b(arr.data, digest_size=16).hexdigest()
 
 
 class CachedRunner:
-    """Wraps ``ModelRunner``: pose outputs recorded into / replayed from ``store`` (keyed by image hashes).
-
-    The depth net is never run (ego-motion only): ``depth`` returns None and ``depth_to_numpy`` a
-    constant 10 m image, so the eval's depth scores of such a run are meaningless (not reported).
-    """
+    """Wraps ``ModelRunner``: pose outputs and depth maps recorded into / replayed from ``store``
+    (keyed by hashes of the network inputs; a depth as its network-size (1, 1, h, w) float32 output,
+    resized and masked on the way out by the real ``depth_to_numpy``). ``preprocess`` is the real one
+    (cheap), so the estimator's tracks run on the real images; they run synchronously here."""
 
     def __init__(self, real: Any, store: dict[str, Any], record: bool) -> None:
         self._real, self._store, self._record = real, store, record
@@ -59,28 +59,38 @@ class CachedRunner:
         self.parallel = False
         self.pose_derotate = real.pose_derotate
 
-    def preprocess(self, image: np.ndarray) -> _Key:
-        digest = hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=16).hexdigest()
-        tensor = self._real.preprocess(image).clone() if self._record else None
-        return _Key(digest, tensor)
+    def preprocess(self, image: np.ndarray) -> Any:
+        return self._real.preprocess(image).clone()
 
-    def pose_async(self, a: _Key, b: _Key, with_vg: bool = False, rotation: Any = None) -> Any:
-        key = f"{a.digest}:{b.digest}:{int(with_vg)}"
+    def _miss(self, key: str) -> None:
+        if not self._record:
+            raise KeyError(f"cache miss ({key}): delete the cache file to record again")
+
+    def pose_async(self, a: Any, b: Any, with_vg: bool = False, rotation: Any = None) -> Any:
+        key = f"{_digest(a)}:{_digest(b)}:{int(with_vg)}"
         if rotation is not None:  # a derotating pose net's input depends on the gyro's rotation too
             key += ":" + hashlib.blake2b(np.round(np.asarray(rotation[1], np.float64), 7).tobytes(),
                                          digest_size=8).hexdigest()
         if key not in self._store:
-            if not self._record:
-                raise KeyError(f"pose-net cache miss ({key}): delete the cache file to record again")
-            self._store[key] = self._real.pose(a.tensor, b.tensor, with_vg, rotation)
+            self._miss(key)
+            self._store[key] = self._real.pose(a, b, with_vg, rotation)
         out = self._store[key]
         return lambda: out
 
-    def depth(self, img: Any, fx_over_w: float | None = None) -> None:
-        return None
+    def run_async(self, fn: Any, *args: Any) -> Any:
+        return functools.partial(fn, *args)
+
+    def depth(self, img: Any, fx_over_w: float | None = None) -> Any:
+        import torch
+
+        key = f"depth:{_digest(img)}:{fx_over_w!r}"
+        if key not in self._store:
+            self._miss(key)
+            self._store[key] = self._real.depth(img, fx_over_w).to("cpu", torch.float32).numpy().copy()
+        return torch.from_numpy(self._store[key])
 
     def depth_to_numpy(self, depth: Any, out_size: tuple[int, int] | None, max_depth_m: float | None) -> np.ndarray:
-        return np.full(out_size or (self.height, self.width), 10.0, np.float32)
+        return self._real.depth_to_numpy(depth.clone(), out_size, max_depth_m)
 
 
 def _checkpoint_tag(checkpoint: str | None) -> str:
@@ -110,7 +120,7 @@ def run_pass(bag: Path, checkpoint: str | None, degrade: str, estimator_options:
     if cache is None:
         return run_evaluation(options)
     cache.mkdir(parents=True, exist_ok=True)
-    path = cache / f"{bag.name}_{degrade}_{max_frames or 'all'}_{_checkpoint_tag(checkpoint)}.npz"
+    path = cache / f"{bag.name}_{degrade}_{max_frames or 'all'}_{_checkpoint_tag(checkpoint)}_v2.npz"
     record = not path.exists()
     store: dict[str, Any] = {} if record else load_store(path)
     original = runner_mod._make_estimator
@@ -132,11 +142,16 @@ def run_pass(bag: Path, checkpoint: str | None, degrade: str, estimator_options:
 
 
 def save_store(store: dict[str, Any], path: Path) -> None:
-    """The pose-net cache as plain arrays (``.npz``, no pickle), written atomically (temp + rename).
+    """The cache as plain arrays (``.npz``, no pickle), written atomically (temp + rename).
 
-    store: key -> ``(phi (3,), trans (3,), cov (6, 6), (v, g) | None)`` as ``ModelRunner.pose`` returns."""
+    store: key -> ``(phi (3,), trans (3,), cov (6, 6), (v, g) | None)`` as ``ModelRunner.pose`` returns,
+    or ``"depth:..."`` -> the depth net's (1, 1, h, w) output."""
     arrays: dict[str, np.ndarray] = {}
-    for key, (phi, trans, cov, vg) in store.items():
+    for key, value in store.items():
+        if key.startswith("depth:"):
+            arrays[f"{key}|depth"] = value
+            continue
+        phi, trans, cov, vg = value
         arrays[f"{key}|phi"], arrays[f"{key}|trans"], arrays[f"{key}|cov"] = phi, trans, cov
         if vg is not None:
             arrays[f"{key}|v"], arrays[f"{key}|g"] = vg
@@ -153,7 +168,8 @@ def load_store(path: Path) -> dict[str, Any]:
         for name in data.files:
             key, field = name.rsplit("|", 1)
             fields.setdefault(key, {})[field] = data[name]
-    return {k: (f["phi"], f["trans"], f["cov"], (f["v"], f["g"]) if "v" in f else None) for k, f in fields.items()}
+    return {k: f["depth"] if "depth" in f else (f["phi"], f["trans"], f["cov"], (f["v"], f["g"]) if "v" in f else None)
+            for k, f in fields.items()}
 
 
 def _fmt(x: Any, spec: str = ".3f") -> str:

@@ -26,6 +26,7 @@ import numpy as np
 from dynadepth_core.data.bag_reader import BagReader, header_stamp_ns
 from dynadepth_core.data.convert import camera_info_K, depth_msg_to_m, image_msg_to_rgb
 from dynadepth_core.geometry.tracks import TrackOptions, pair_translation
+from dynadepth_core.geometry.undistort import scale_intrinsic_rows
 
 
 def bag_frames(bag: Path) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], np.ndarray]:
@@ -102,9 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         stamps = sorted(images)
         motions = camera_motions(bag, stamps)
         h0, w0 = images[stamps[0]].shape[:2]
-        Ks = K.copy()
-        Ks[0] *= w / w0
-        Ks[1] *= h / h0
+        Ks = scale_intrinsic_rows(K, w / w0, h / h0)  # as the estimator: cv2.resize's pixel centres
         pairs = []
         index = {t: i for i, t in enumerate(stamps)}
         rgb = {t: degrade_image(images[t], args.degrade, args.seed, index[t]) for t in stamps}

@@ -264,7 +264,27 @@ class EstimatorConfig:
             self.input_size = (int(self.input_size[0]), int(self.input_size[1]))
         if isinstance(self.imu_noise, dict):
             self.imu_noise = ImuNoise(**self.imu_noise)
+        self._coerce_numbers()
         self.validate()
+
+    def _coerce_numbers(self) -> None:
+        """Number fields given as text become numbers: YAML 1.1 (PyYAML, ROS parameter files) reads
+        ``1e-4`` without a dot as the string "1e-4". Text that is no number is a clear error here,
+        instead of a failure deep in the filter."""
+        for f in dataclasses.fields(self):
+            kind = str(f.type).replace(" ", "")
+            if kind not in ("float", "float|None", "int", "int|None"):
+                continue
+            value = getattr(self, f.name)
+            if not isinstance(value, str):
+                continue
+            try:
+                number = float(value)
+            except ValueError:
+                raise EstimatorConfigError(
+                    f"{f.name} must be a number, got the text {value!r}: write it as a number (e.g. 1.0e-4)"
+                ) from None
+            setattr(self, f.name, int(number) if kind.startswith("int") and number.is_integer() else number)
 
     def validate(self) -> None:
         """Raise :class:`EstimatorConfigError` naming the first bad value and what is allowed."""

@@ -61,7 +61,7 @@ from dynadepth_core.geometry.tracks import (
     translation_from_tracks,
     with_translation_cov,
 )
-from dynadepth_core.geometry.undistort import CameraCalibration
+from dynadepth_core.geometry.undistort import CameraCalibration, scale_intrinsic_rows
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
 _NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
@@ -459,11 +459,10 @@ class Estimator:
         return est.t, with_translation_cov(cov_vis, est.cov)
 
     def _scaled_K(self, frame: Frame) -> np.ndarray:
+        """The frame's K for the network-size image it was resized to (``cv2.resize``: pixel centres,
+        so the principal point moves by half a pixel, ``c' = (c + 0.5) s - 0.5``)."""
         h0, w0 = frame.image.shape[:2]
-        K = frame.K.copy()
-        K[0] *= self.input_size[1] / w0
-        K[1] *= self.input_size[0] / h0
-        return K
+        return scale_intrinsic_rows(frame.K, self.input_size[1] / w0, self.input_size[0] / h0)
 
     def _first_frame(self, frame: Frame, flags: EstimatorFlags) -> EstimatorResult:
         """No pair yet: depth only; start the odometry (gravity-aligned from the accelerometer if any)."""

@@ -28,6 +28,7 @@ from dynadepth_core.evaluation.errors import EvaluationError
 from dynadepth_core.evaluation.gt import read_depth_png
 from dynadepth_core.evaluation.metrics import DEFAULT_MAX_DEPTH_M, DEFAULT_MIN_DEPTH_M, DEPTH_KEYS, DepthAccumulator
 from dynadepth_core.evaluation.velodyne import project_velodyne, read_velodyne_bin
+from dynadepth_core.geometry.undistort import scale_intrinsic_rows
 
 __all__ = [
     "GT_KINDS",
@@ -124,7 +125,7 @@ def kitti_camera(calib: Path, camera: str, height: int, width: int) -> tuple[np.
 
     ``calib``: the recording day's folder (``calib_cam_to_cam.txt``, ``calib_velo_to_cam.txt``,
     ``calib_imu_to_velo.txt``) or its ``calib_cam_to_cam.txt``. K is ``P_rect_0X[:, :3]`` scaled from
-    ``S_rect_0X`` to the image (a downscaled copy keeps its principal point inside the image); an
+    ``S_rect_0X`` to the image with pixel centres mapped as ``cv2.resize`` maps them (``c' = (c + 0.5) s - 0.5``); an
     image of another aspect ratio (a crop) is refused. ``T_cam_velo`` maps lidar points into the
     rectified camera (``R_rect_00`` and the ``P_rect`` offset included): None when the velodyne
     calibration is missing.
@@ -145,9 +146,7 @@ def kitti_camera(calib: Path, camera: str, height: int, width: int) -> tuple[np.
             f"image {width}x{height} has another aspect ratio than S_rect_{camera} {src_w:.0f}x{src_h:.0f} "
             "(a crop?): scaling K would be wrong; pass --intrinsics FX FY CX CY of the image"
         )
-    K = p_rect.reshape(3, 4)[:, :3].copy()
-    K[0] *= sx
-    K[1] *= sy
+    K = scale_intrinsic_rows(p_rect.reshape(3, 4)[:, :3], sx, sy)  # pixel centres, as cv2.resize
     try:
         kc = load_calib(folder)
     except KittiError:

@@ -25,6 +25,20 @@ def test_round_trip_and_unknown_keys() -> None:
     assert EstimatorConfig.from_dict({"input_size": [0, 0]}).input_size is None
 
 
+def test_numbers_written_as_yaml_text_are_read_as_numbers() -> None:
+    """PyYAML (YAML 1.1, as ROS parameter files) reads ``1e-4`` without a dot as text: such a value is
+    taken as the number, and text that is no number names the field instead of failing in the filter."""
+    import yaml
+
+    loaded = yaml.safe_load("p0_bias_accel_var: 1e-4\nnis_gate: 2e1\npose_noise_warmup: 1e1\n")
+    assert isinstance(loaded["p0_bias_accel_var"], str)  # the pitfall itself
+    cfg = EstimatorConfig.from_dict(loaded)
+    assert cfg.p0_bias_accel_var == 1e-4 and cfg.nis_gate == 20.0
+    assert cfg.pose_noise_warmup == 10 and isinstance(cfg.pose_noise_warmup, int)
+    with pytest.raises(EstimatorConfigError, match="unmodelled_accel must be a number, got the text 'fast'"):
+        EstimatorConfig(unmodelled_accel="fast")  # type: ignore[arg-type]
+
+
 def test_invalid_values_name_the_field() -> None:
     with pytest.raises(EstimatorConfigError, match="precision must be one of"):
         EstimatorConfig(precision="int8")

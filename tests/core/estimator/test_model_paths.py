@@ -10,6 +10,7 @@ import pytest
 
 from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorConfigError, EstimatorResult
 from dynadepth_core.estimator.inference import cpu_has_fast_bf16
+from dynadepth_core.geometry.undistort import scale_intrinsic_rows
 from tests.core.estimator.sim import K_TEST, T_CB, feed_stream, simulate
 from tests.core.estimator.test_replay import textured
 
@@ -22,9 +23,7 @@ def run(
                              "vg_init": "nets", **kw})
     est = Estimator(cfg)
     h, w = image_hw
-    K = K_TEST.copy()
-    K[0] *= w / 128
-    K[1] *= h / 64
+    K = scale_intrinsic_rows(K_TEST, w / 128, h / 64)  # the image's K (pixel centres, as cv2.resize maps them)
     events = sorted([(int(t), 0, i) for i, t in enumerate(sim.imu_ns)] + [(int(t), 1, k) for k, t in
                                                                           enumerate(sim.frame_ns)])
     out: list[EstimatorResult] = []
@@ -67,7 +66,10 @@ def test_depth_resolution_and_intrinsics() -> None:
     np.testing.assert_allclose(big[1].K[0, 0], K_TEST[0, 0] * 2)
     small = run("fp32", n_frames=2, image_hw=(128, 256), depth_at_input_resolution=False)
     assert small[1].depth.shape == (64, 128)
-    np.testing.assert_allclose(small[1].K, K_TEST)  # rescaled back to the network resolution
+    # rescaled back to the network resolution: f/2 and c' = (c + 0.5)/2 - 0.5 (cv2.resize's pixel centres; the
+    # corner rule c/2 put the principal point 0.25 px off, a 0.13 % sideways bias in the tracks' translation)
+    np.testing.assert_allclose(small[1].K, K_TEST, atol=1e-12)
+    assert not np.allclose(big[1].K[:2, 2] / 2, small[1].K[:2, 2])
     # Same network input either way: the downsampled big depth matches the model-resolution one.
     np.testing.assert_allclose(big[1].depth[::2, ::2].mean(), small[1].depth.mean(), rtol=0.02)
 

@@ -76,7 +76,9 @@ def test_kitti_K_is_scaled_to_the_image_and_crops_are_refused(tmp_path: Path) ->
     calib = _calib(tmp_path / "calib")
     K, T_cam_velo = kitti_camera(calib, "02", 150, 497)  # the downscaled raw drive of shared/data/real
     assert K[0, 0] == pytest.approx(721.5377 * 497 / 1242) and K[1, 1] == pytest.approx(721.5377 * 150 / 375)
-    assert K[0, 2] == pytest.approx(609.5593 * 497 / 1242) and K[1, 2] == pytest.approx(172.854 * 150 / 375)
+    # pixel centres map as cv2.resize maps them: c' = (c + 0.5) s - 0.5
+    assert K[0, 2] == pytest.approx((609.5593 + 0.5) * 497 / 1242 - 0.5)
+    assert K[1, 2] == pytest.approx((172.854 + 0.5) * 150 / 375 - 0.5)
     assert 0 < K[0, 2] < 497 and 0 < K[1, 2] < 150
     assert T_cam_velo is None  # no velodyne calibration in this folder
     with pytest.raises(EvaluationError, match="aspect ratio"):
