@@ -10,8 +10,9 @@ run and the ego-motion rows are printed as a Markdown table: ``fused`` (camera +
 user gets), ``fused_gnss`` (camera + IMU + GNSS speed), ``vision`` (the pose net alone), ``imu``
 (IMU-only dead reckoning from the alignment), ``gnss`` (GNSS velocity integrated with the gyro
 attitude): RPE translation [m] and in % of the mean step, drift (SE(3)-aligned ATE / path length),
-NEES (6 dof), the per-axis 1-sigma shares (rx ry rz tx ty tz, camera axes) and the mean (e/sigma)^2 of
-the translation axes (ideal 1; ``nees_per_axis``).
+NEES (6 dof), the per-axis 1-sigma shares (rx ry rz tx ty tz, camera axes), the mean (e/sigma)^2 of
+the translation axes (ideal 1; ``nees_per_axis``) and the translation's mean error per camera axis in %
+of the step (``trans_bias_pct``: the systematic part).
 
 ``--cache DIR`` memoises the networks' outputs per (bag, degradation, checkpoint, frames) so that
 filter settings can be compared in seconds (``--set unmodelled_accel=0.3``): the first run records
@@ -189,16 +190,19 @@ def table_rows(name: str, summary: dict[str, Any]) -> list[str]:
         axes_s = " ".join(f"{v:.2f}" for v in axes) if axes else "–"
         per_axis = block.get("nees_per_axis")
         nees_s = " ".join(f"{v:.2g}" for v in per_axis[3:]) if per_axis else "–"
+        bias = block.get("trans_bias_pct")
+        bias_s = " ".join(f"{v:+.2f}" for v in bias) if bias else "–"
         out.append(
             f"| {name} | {source} | {block['rpe_trans_m']:.3f} ({100 * block['rpe_trans_m'] / step:.1f} %) "
             f"| {_fmt(block.get('drift_ate_pct'), '.2f')} | {_fmt(block.get('nees'), '.2f')} "
-            f"| {_fmt(block.get('within_sigma', {}).get('1sigma'), '.2f')} | {axes_s} | {nees_s} |"
+            f"| {_fmt(block.get('within_sigma', {}).get('1sigma'), '.2f')} | {axes_s} | {nees_s} | {bias_s} |"
         )
     return out
 
 
 HEADER = ("| drive | source | RPE t [m] (% of step) | drift ATE/len [%] | NEES | ≤1σ (6-DoF) "
-          "| ≤1σ per axis rx ry rz tx ty tz | (e/σ)² tx ty tz |\n|---|---|---|---|---|---|---|---|")
+          "| ≤1σ per axis rx ry rz tx ty tz | (e/σ)² tx ty tz | bias tx ty tz [% of step] |\n"
+          "|---|---|---|---|---|---|---|---|---|")
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:

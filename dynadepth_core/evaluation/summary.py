@@ -96,6 +96,11 @@ def _source_summary(arrays: MotionArrays, source: str) -> dict[str, Any]:
         block["note"] = f"no {source} motion was produced (e.g. no IMU coverage)"
         return block
     block.update(rpe(arrays.T_gt[ok], est[ok]))
+    # systematic part of the translation error per camera axis (x right, y down, z forward), % of the mean
+    # step: a principal point off by a fraction of a pixel, a depth scale error, ... show here first
+    mean_err = (est[ok][:, :3, 3] - arrays.T_gt[ok][:, :3, 3]).mean(axis=0)
+    step_m = block.get("gt_step_m")
+    block["trans_bias_pct"] = [100.0 * float(x) / step_m for x in mean_err] if step_m else None
     steps = len(arrays.T_w_gt) - 1
     block["bridged_intervals"] = arrays.bridged[source]
     if arrays.bridged[source] < steps:

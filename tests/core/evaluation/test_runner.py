@@ -49,6 +49,9 @@ def test_oracle_estimator_scores_perfectly(toy_bag: Path, monkeypatch: pytest.Mo
     assert vision["ate_unaligned_m"] > 0.1
     # translation errors of 0.1 m against sigma 0.1 m: NEES = 1 per interval
     assert vision["nees"] == pytest.approx(1.0, abs=1e-2)
+    # the planted +0.1 m on x is all systematic: the mean error per camera axis, in % of the mean step
+    assert vision["trans_bias_pct"] == pytest.approx([10.0 / vision["gt_step_m"], 0.0, 0.0], abs=1e-2)
+    assert fused["trans_bias_pct"] == pytest.approx([0.0, 0.0, 0.0], abs=1e-2)
     assert imu["intervals"] == SPEC.frames - 2 and imu["bridged_intervals"] == 1
     assert imu["nees"] is None and "no covariance" in imu["note"]
 
