@@ -68,12 +68,13 @@ def test_the_nets_scale_consider_term_does_not_apply_to_a_tracks_translation() -
 def test_with_the_true_depth_the_tracks_translation_has_no_scale_bias(drive: Path) -> None:
     """The tracker itself, apart from the depth net: the true depth and rotation, the network's 320x96.
     A 15 px Lucas-Kanade window made the rendered car drives' steps 1.2-2.6 % short (2.1 % on this one);
-    the 7 px window of ``TrackOptions`` is within -0.8..+1.0 % on them (twelfth session,
-    ``benchmarks/tracks_bias.py``)."""
+    the 7 px window of ``TrackOptions`` is within -0.8..+0.6 % on the validation and test drives
+    (``python -m benchmarks.tracks_bias``, twelfth and thirteenth sessions)."""
     import cv2
 
     from benchmarks.tracks_bias import bag_frames
     from dynadepth_core.geometry.tracks import TrackOptions, pair_translation
+    from dynadepth_core.geometry.undistort import scale_intrinsic_rows
 
     _, run = _vision_rpe(drive, "tracks")  # for its ground-truth camera trajectory
     images, depths, K = bag_frames(drive)
@@ -82,9 +83,7 @@ def test_with_the_true_depth_the_tracks_translation_has_no_scale_bias(drive: Pat
     assert valid.all()
     h0, w0 = next(iter(images.values())).shape[:2]
     w, h = 320, 96
-    Ks = K.copy()
-    Ks[0] *= w / w0
-    Ks[1] *= h / h0
+    Ks = scale_intrinsic_rows(K, w / w0, h / h0)  # the K of the resized images, as the estimator's
     ratios = []
     for i in range(len(stamps) - 1):
         t0, t1 = stamps[i], stamps[i + 1]
