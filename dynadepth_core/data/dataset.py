@@ -16,6 +16,7 @@ and, with ``with_gt`` and GT in the bags, a :class:`~dynadepth_core.data.sample.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import struct
 from collections.abc import Sequence
@@ -98,6 +99,23 @@ class Rejection:
     detail: str
 
 
+def stride_phases(st: BagStreams, stride: int) -> list[BagStreams]:
+    """``st`` as ``stride`` frame sequences, frames p, p+stride, p+2 stride, ... for p < stride (the
+    IMU, GT odometry and GNSS streams shared); ``[st]`` for stride 1. Phases with fewer than three
+    frames (no triplet) are left out."""
+    if stride == 1:
+        return [st]
+    out = []
+    for p in range(stride):
+        idx = np.arange(p, st.frame_stamps_ns.size, stride)
+        if idx.size >= 3:
+            out.append(dataclasses.replace(
+                st, frame_stamps_ns=st.frame_stamps_ns[idx], frame_bag_ns=st.frame_bag_ns[idx],
+                depth_bag_ns=st.depth_bag_ns[idx],
+            ))
+    return out
+
+
 def resize_K(K: np.ndarray, size_from: tuple[int, int], size_to: tuple[int, int]) -> np.ndarray:
     """Intrinsics ``K (3, 3)`` of an ``(h0, w0)`` image for the image resized to ``(h1, w1)``.
 
@@ -152,6 +170,10 @@ class BagDataset(Dataset[Sample]):
         dtype: float dtype of the non-image outputs (K, T_cb, IMU, preintegration, GT).
         default_typestore: typestore for bags without embedded message definitions.
         progress: show a tqdm bar while indexing (long bags).
+        frame_stride: triplets of every ``frame_stride``-th frame, (k-s, k, k+s), with the IMU of the
+            whole span between them: more parallax on slow platforms (a drone or a handheld camera
+            moves ~0.1 m per 10 Hz frame). Each bag becomes ``s`` frame sequences, one per phase
+            (frames p, p+s, p+2s, ...), each its own ``bag_index``; 1 = consecutive frames.
     """
 
     def __init__(
@@ -172,10 +194,14 @@ class BagDataset(Dataset[Sample]):
         dtype: torch.dtype = torch.float32,
         default_typestore: str | None = None,
         progress: bool = False,
+        frame_stride: int = 1,
     ) -> None:
         paths = [bags] if isinstance(bags, str | os.PathLike) else list(bags)
         if not paths:
             raise DatasetError("BagDataset needs at least one bag path")
+        if int(frame_stride) != frame_stride or frame_stride < 1:
+            raise DatasetError(f"frame_stride must be a whole number >= 1, got {frame_stride!r}")
+        self.frame_stride = int(frame_stride)
         if height <= 0 or width <= 0:
             raise DatasetError(f"image size must be positive, got height={height}, width={width}")
         self.height, self.width = int(height), int(width)
@@ -188,7 +214,7 @@ class BagDataset(Dataset[Sample]):
         streams = []
         for p in paths:
             with BagReader(p, default_typestore=default_typestore) as reader:
-                streams.append(read_streams(reader, topics, progress=progress))
+                streams.extend(stride_phases(read_streams(reader, topics, progress=progress), self.frame_stride))
         self.pad_to = int(max_imu_samples) if max_imu_samples is not None else max(
             default_pad_to(median_period_ns(s.frame_stamps_ns), median_period_ns(s.imu_stamps_ns)) for s in streams
         )
@@ -198,11 +224,12 @@ class BagDataset(Dataset[Sample]):
         self._entries: list[_BagEntry] = []
         samples: list[tuple[int, int]] = []
         for b, st in enumerate(streams):
+            n_rejected = len(self.rejected)
             entry, ivs = self._index_bag(st, rig_obj, time_offset_ns, min_imu_samples, K, len(intervals))
             intervals.extend(ivs)
             self._entries.append(entry)
             row = entry.interval_row
-            kinds = {r.k: r.kind for r in self.rejected if r.bag == st.path}
+            kinds = {r.k: r.kind for r in self.rejected[n_rejected:]}
             for k in range(1, entry.frame_stamps_ns.size - 1):
                 if row[k - 1] >= 0 and row[k] >= 0:
                     samples.append((b, k))

@@ -41,6 +41,8 @@ class DataConfig:
     flips; forced to 0 while IMU terms are on (DESIGN.md section 6, pitfall 3). imu_noise_file: YAML
     of IMU noise densities for the EKF (``config/imu_*.yaml``); null = ``ImuNoise()`` defaults.
     topics: topic mapping of bags from other tools (``config/mappings`` preset or YAML); null = detected.
+    frame_stride: training triplets (k-s, k, k+s) of every s-th frame (``BagDataset``'s ``frame_stride``):
+    more parallax per triplet for slow platforms (drones, handheld); the validation set keeps 1.
     """
 
     time_offset_ns: int | None = None
@@ -51,6 +53,7 @@ class DataConfig:
     flip_prob: float = 0.5
     imu_noise_file: str | None = None
     topics: str | None = None
+    frame_stride: int = 1
 
 
 @dataclass
@@ -243,6 +246,9 @@ class TrainConfig:
             raise TrainConfigError("optim.batch_size and optim.max_steps must be >= 1 and optim.lr > 0")
         if not 0.0 < o.decay_at <= 1.0 or not 0.0 < o.decay_factor <= 1.0:
             raise TrainConfigError("optim.decay_at and optim.decay_factor must be in (0, 1]")
+        if isinstance(self.data.frame_stride, bool) or not isinstance(self.data.frame_stride, int) \
+                or self.data.frame_stride < 1:
+            raise TrainConfigError(f"data.frame_stride must be a whole number >= 1, got {self.data.frame_stride!r}")
         if not 0.0 <= self.data.flip_prob <= 1.0:
             raise TrainConfigError(f"data.flip_prob must be in [0, 1], got {self.data.flip_prob}")
         if self.run.checkpoint_every < 1 or self.run.log_every < 1:

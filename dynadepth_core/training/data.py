@@ -46,8 +46,10 @@ def open_bag_dataset(
     max_imu_gap_s: float = 0.05,
     with_gt: bool = True,
     topics: str | None = None,
+    frame_stride: int = 1,
 ) -> Dataset[Sample]:
-    """A ``BagDataset`` over ``bags`` at the model's input size (imported lazily).
+    """A ``BagDataset`` over ``bags`` at the model's input size (imported lazily); ``frame_stride``:
+    triplets of every s-th frame (``BagDataset``).
 
     ``topics``: a topic mapping (``config/mappings`` preset name or YAML path) for bags made by other
     tools; None = detected from the first bag's topics (the project's schema when it matches).
@@ -75,6 +77,7 @@ def open_bag_dataset(
         time_offset_ns=time_offset_ns,
         max_imu_gap_s=max_imu_gap_s,
         with_gt=with_gt,
+        frame_stride=frame_stride,
     )
     if len(ds) == 0:
         raise TrainingError(f"no usable training samples in {list(map(str, bags))} (see `dynadepth inspect`)")

@@ -273,7 +273,7 @@ class Trainer:
         oracle = cfg.uses_imu and cfg.method.velocity_source == "oracle"
         base = open_bag_dataset(
             self.req.bags, h, w, cfg.data.time_offset_ns, cfg.data.max_imu_gap_s, topics=cfg.data.topics,
-            with_gt=oracle,
+            with_gt=oracle, frame_stride=cfg.data.frame_stride,
         )
         if cfg.uses_imu and cfg.method.velocity_source == "gnss":
             missing = getattr(base, "bags_without_gnss", [])

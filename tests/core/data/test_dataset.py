@@ -167,3 +167,29 @@ def test_direct_mcap_reads_match_range_reads(toy_bag: Path) -> None:
     for a, b in ((direct.images, fallback.images), (direct.gt.depth, fallback.gt.depth)):
         assert torch.allclose(a, b, equal_nan=True, rtol=0, atol=0)
     ds.close()
+
+
+def test_frame_stride_triplets_span_every_other_frame(toy_bag: Path) -> None:
+    ds = BagDataset(toy_bag, 32, 64, frame_stride=2, dtype=torch.float64)
+    # 8 frames -> phases (0, 2, 4, 6) and (1, 3, 5, 7), two triplets each
+    assert len(ds) == 4 and len(ds.bags) == 2 and ds.rejected == []
+    seen = set()
+    for i in range(len(ds)):
+        s = ds[i]
+        stamps = ((s.stamps_ns - SPEC.t0_ns) // 100_000_000).tolist()
+        assert stamps[1] - stamps[0] == stamps[2] - stamps[1] == 2
+        seen.add(stamps[1])
+        for j, k in enumerate(stamps):  # the images are the bag's frames k-2, k, k+2
+            want = torch.from_numpy(toy_image(SPEC, k)).permute(2, 0, 1).double() / 255
+            assert torch.allclose(s.images[j].double(), want, atol=1e-6)
+        assert float(s.prev.dt) == pytest.approx(0.2) and float(s.next.dt) == pytest.approx(0.2)
+        assert int(s.next.mask.sum()) == 22  # 20 samples inside + 2 interpolated ends
+        assert s.gt is not None and s.gt.T_ck_ck1 is not None and s.gt.v_ck is not None and s.gt.g_ck is not None
+        # the IMU over the whole 0.2 s reproduces the ground-truth motion between frames k and k+2
+        t = camera_centric_motion(s.next.preintegration(), s.T_cb, s.gt.v_ck, s.gt.g_ck)
+        assert float((t[:3, 3] - s.gt.T_ck_ck1[:3, 3]).norm()) < 2e-4
+        assert float(s.gt.T_ck_ck1[2, 3]) == pytest.approx(2.0, abs=5e-3)  # 2 m at 10 m/s
+    assert seen == {2, 3, 4, 5}
+    for bad in (0, -1, 1.5):
+        with pytest.raises(DatasetError, match="frame_stride"):
+            BagDataset(toy_bag, 32, 64, frame_stride=bad)  # type: ignore[arg-type]

@@ -51,6 +51,9 @@ def test_bad_values_are_named() -> None:
         config_from_dict({"method": {"velocity_source": "gt_odom"}})
     with pytest.raises(TrainConfigError, match=r"unknown config key 'method\.gravity_source'"):
         config_from_dict({"method": {"gravity_source": "net"}})
+    with pytest.raises(TrainConfigError, match=r"data\.frame_stride must be a whole number >= 1, got 0"):
+        config_from_dict({"data": {"frame_stride": 0}})
+    assert config_from_dict({"data": {"frame_stride": 3}}).data.frame_stride == 3
 
 
 def test_oracle_is_never_the_default() -> None:
