@@ -167,3 +167,16 @@ def test_init_from_rescales_the_translation_head_without_changing_the_net(
             ),
             datasets=tiny_datasets,
         )
+
+
+def test_frame_stride_reaches_the_training_set_only(tmp_path: Path, tiny_bag: Path) -> None:
+    cfg = config_from_dict(tiny_config_dict(data={"frame_stride": 2, "cache_in_memory": False}, optim={"max_steps": 1}))
+    req = TrainRequest(bags=[str(tiny_bag)], val_bags=[str(tiny_bag)], out_dir=tmp_path / "run", device="cpu",
+                       quiet=True)
+    trainer = Trainer(cfg, req)
+    assert trainer.val_set is not None
+    # 10 frames: two phases of 5 frames, 3 triplets each, spanning 2 frame periods; validation keeps 1
+    assert len(trainer.train_set) == 6 and len(trainer.val_set) == 8  # type: ignore[arg-type]
+    assert trainer.train_set[0].stamps_ns.diff().tolist() == [200_000_000, 200_000_000]
+    assert trainer.val_set[0].stamps_ns.diff().tolist() == [100_000_000, 100_000_000]
+    assert trainer.run()["step"] == 1
