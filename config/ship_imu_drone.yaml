@@ -14,7 +14,8 @@ val:
     extra: [--motion, drone]
 dynadepth_config: config/train_cpu_imu_gyro.yaml  # the gyro rotation in every warp (a first run without it learned no rotation by step 400)
 baseline_config: null
-max_steps: 6000           # 5,975 s on a 2-core AVX-512 EPYC (2026-12-21; the training process held ~9.5 GB with 72 drives cached)
+max_steps: 6000           # 5,975 s on a 2-core AVX-512 EPYC (2026-12-21; ~9.5 GB with 72 drives cached); the measured
+                          # figures (docs/RESULTS.md, fourteenth session) are of 3,000 steps: 4,070 s on a 2-core Xeon
 parallel: false
 render_workers: 2
 model_name: dynadepth_imu_drone

@@ -1,5 +1,8 @@
 # The imu recipe with the gyro's rotation in every warp (method.gyro_rotation): the pose net learns only the
-# translation. Otherwise config/train_cpu_imu.yaml. Used by config/ship_imu_drone.yaml.
+# translation; triplets 3 frames apart (data.frame_stride) and the alignment on tracks' translations.
+# Otherwise config/train_cpu_imu.yaml. Used by config/ship_imu_drone.yaml. Stride 3 against 1 (both with tracks,
+# 3,000 steps, the same 72 drone drives): mean metric AbsRel 0.258 -> 0.243 and median-scaled 0.176 -> 0.153 on
+# the five drone/handheld test drives, ekf_gain_mean 0.032 -> 0.157 (docs/RESULTS.md, fourteenth session).
 # DynaDepth without a speed sensor (velocity_source: imu): scale from visual-inertial alignment. See docs/TRAINING.md.
 # Every key is optional (defaults in dynadepth_core/training/config.py); unknown keys are errors.
 
@@ -21,6 +24,7 @@ model:
                           # (the randomized world draws fx/W in 0.55-1.00; docs/TRAINING.md). 0 = off
 
 data:
+  frame_stride: 3         # triplets (k-3, k, k+3): ~0.3-0.45 m of baseline at a drone's ~1-1.5 m/s and 10 Hz
   time_offset_ns: null    # camera-IMU clock offset t_imu = t_cam + offset [ns]; null = the rig's
   max_imu_gap_s: 0.05     # [s] an IMU gap longer than this rejects the frame interval
   cache_in_memory: true   # decode every sample once (uint8 in RAM)
@@ -53,11 +57,12 @@ method:                   # ablation switches (paper Table 3); all IMU terms off
   align_stride: 10        # imu: intervals between window starts
   align_start: 2000       # imu: first alignment refresh [steps]: the pose net and depth need training first (a first
                           # refresh at 400 gave windows of scale 12.6 and the depth net saturated at max_depth, 2026-12-21)
-  align_refresh_every: 200  # imu: refresh period [steps]
+  align_refresh_every: 500  # imu: refresh period [steps] (a tracks refresh measures every interval: ~4 min here)
   align_min_condition: 10.0  # imu: skip windows whose scale/gravity are worse than ~10 % / ~6 deg (1 sigma)
   align_reweight: 3        # imu: rounds of per-axis visual noise estimation per window (the net's covariance is uncalibrated here)
   align_axis_gains: false  # imu: pool the pose net's per-axis scale ratios over all windows and correct them before the solve;
                           # off: the net's forward error is an offset the IMU cannot see, and the gains made it worse (docs/TRAINING.md)
+  align_translation: tracks  # imu: the windows' translations from tracks lifted with the depth net (docs/TRAINING.md)
   align_speed_sigma: 0.2   # imu: relative 1-sigma of the table's speed level (the offset the IMU cannot see) in its velocity
                           # covariance: per-axis (e/sigma)^2 30 -> 1.3 along the track; ekf_gain_mean 0.0026 -> 0.040 (docs/RESULTS.md)
   align_gyro_fallback: true  # imu: samples without an alignment prior get the gyro's rotation with the pose

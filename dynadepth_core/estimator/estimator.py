@@ -16,7 +16,9 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -90,6 +92,16 @@ class _Previous:
     gray: np.ndarray | None = None  # normalised grey of img (visual_translation: tracks), made once per frame
 
 
+
+def _trained_frame_stride(meta: dict[str, Any]) -> int:
+    """``data.frame_stride`` of the checkpoint's training config (1 when absent or unreadable)."""
+    data = (meta.get("train_config") or {}).get("data") or {}
+    try:
+        return max(int(data.get("frame_stride", 1)), 1)
+    except (TypeError, ValueError):
+        return 1
+
+
 class Estimator:
     """Online metric depth + fused odometry (see module docstring and docs/ESTIMATOR.md).
 
@@ -111,6 +123,12 @@ class Estimator:
             input_size, self.meta = (int(size[0]), int(size[1])), {"checkpoint": "<in-memory model>"}
             set_model_input_size(model, input_size)
         self.input_size: tuple[int, int] = input_size
+        stride = _trained_frame_stride(self.meta)
+        if stride > 1 and cfg.visual_translation == "pose_net":
+            warnings.warn(
+                f"{self.meta.get('checkpoint')} was trained on triplets {stride} frames apart (data.frame_stride "
+                f"{stride}): its pose net predicts the motion over {stride} frames, not one; use "
+                "visual_translation: tracks (the default) with it", UserWarning, stacklevel=2)
         self.runner = ModelRunner(
             model, input_size, self.device, dtype, cfg.channels_last, cfg.backend, cfg.parallel_nets
         )

@@ -52,3 +52,19 @@ def test_runner_refuses_depth_without_the_focal_length(tmp_path: Path) -> None:
     with pytest.raises(EstimatorError, match=r"focal-normalised.*fx / width"):
         runner.depth(img)
     assert runner.depth(img, 0.25).shape == (1, 1, 64, 128)
+
+
+def test_a_strided_model_warns_against_pose_net_translations(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    cfg = ModelConfig(encoder_width=0.125, pose_encoder_width=0.125, decoder_width=0.25, height=64, width=128,
+                      scales=(0,), vg_net="shared")
+    path = tmp_path / "strided.pt"
+    save_checkpoint(path, build_model(cfg).eval(), {"data": {"frame_stride": 3}}, {"step": 1})
+    base = {"checkpoint": str(path), "device": "cpu", "precision": "fp32", "input_size": (64, 128)}
+    with pytest.warns(UserWarning, match=r"3 frames apart.*visual_translation: tracks"):
+        Estimator(EstimatorConfig(**base, visual_translation="pose_net"))  # type: ignore[arg-type]
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Estimator(EstimatorConfig(**base))  # type: ignore[arg-type]  # tracks: nothing to say
