@@ -89,7 +89,8 @@ def forward_axis_c(rig: Rig) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Rejection:
-    """A rejected frame interval [k, k+1] of one bag (stamps: camera clock, ns)."""
+    """A rejected frame interval [k, k+1] of one bag (stamps: camera clock, ns). With ``frame_stride``
+    s > 1, k counts frames of one phase sequence (bag frame p + k s); the stamps say which."""
 
     bag: str
     k: int
@@ -560,7 +561,7 @@ class BagDataset(Dataset[Sample]):
         )
 
     def sample_info(self, index: int) -> tuple[str, int]:
-        """``(bag path, k)`` of sample ``index`` (k = middle frame)."""
+        """``(bag path, k)`` of sample ``index`` (k = middle frame; of its phase sequence with ``frame_stride`` > 1)."""
         b, k = (int(x) for x in self._samples[index])
         return self._entries[b].path, k
 
