@@ -92,7 +92,6 @@ class _Previous:
     gray: np.ndarray | None = None  # normalised grey of img (visual_translation: tracks), made once per frame
 
 
-
 def _trained_frame_stride(meta: dict[str, Any]) -> int:
     """``data.frame_stride`` of the checkpoint's training config (1 when absent or unreadable)."""
     data = (meta.get("train_config") or {}).get("data") or {}
