@@ -145,6 +145,24 @@ depth_node:
       #   gyro's rotation; the pose net's where they fail; ~9 ms per frame), or pose_net; one of: pose_net, tracks;
       #   dynamic
       visual_translation: tracks
+      # the depth net's scale on this drive measured at run time and applied to the published depth: imu
+      #   (free-scale visual-inertial alignment of the tracks' translations), gnss (GNSS distance over the tracks'
+      #   translations), off, or auto (= the model's velocity_source); one of: auto, gnss, imu, off; dynamic
+      online_scale: "auto"
+      # [s] span of one online_scale alignment window; range 0.5..30; dynamic
+      online_scale_window_s: 2.0
+      # [frames] intervals between two online_scale window solves; range 1..1000; dynamic
+      online_scale_every: 10
+      # excitation (alignment condition) an online_scale imu window needs; car motion stays below ~15; range
+      #   0..1e+06; dynamic
+      online_scale_min_condition: 20.0
+      # relative 1-sigma at which the online scale is applied; range 0.001..1; dynamic
+      online_scale_apply_std: 0.05
+      # largest relative 1-sigma of an online_scale window that is used (weakly excited ones are not); range
+      #   0.001..1; dynamic
+      online_scale_max_window_std: 0.08
+      # [1/sqrt(s)] random walk of the online log-scale between windows; range 0..1; dynamic
+      online_scale_walk: 0.05
       # relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the published pose
       #   covariance adds s^2 p p^T so it grows with the distance like the drift; 0 = off; range 0..1; dynamic
       odom_scale_std: 0.03

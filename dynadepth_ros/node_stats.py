@@ -164,6 +164,11 @@ class NodeStats:
                 "ekf_gain_norm": f"{est.last_gain_norm:.4g}",
                 "ekf_nis": f"{est.last_nis:.3g}",
                 "pose_noise_std_scale": " ".join(f"{x:.3g}" for x in est.pose_noise_std_scale),
+                # online_scale: the factor on the published depth, measured from the IMU (1 = the net's)
+                "depth_scale": f"{est.depth_scale:.4g}",
+                "depth_scale_estimate": f"{est.depth_scale_estimate:.4g}",
+                "depth_scale_rel_std": f"{est.depth_scale_rel_std:.3g}",
+                "depth_scale_windows": f"{est.depth_scale_windows} used, {est.depth_scale_windows_rejected} rejected",
             })
             if np.isfinite(est.last_nis) and est.last_nis > NIS_CHI2_6DOF_999:
                 health = "innovation above the chi2(6) 99.9 % bound"

@@ -29,6 +29,7 @@ from dynadepth_core.errors import DynaDepthError
 from dynadepth_core.estimator.config import (
     BACKENDS,
     DEVICES,
+    ONLINE_SCALES,
     PARALLEL_NETS,
     PRECISIONS,
     RANDOM_CHECKPOINT,
@@ -214,6 +215,26 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "translation of the visual measurement: tracks (Lucas-Kanade tracks lifted with the predicted "
               "depth, the gyro's rotation; the pose net's where they fail; ~9 ms per frame), or pose_net",
               choices=VISUAL_TRANSLATIONS, dynamic=True),
+    ParamSpec("estimator.online_scale", _EST.online_scale,
+              "the depth net's scale on this drive measured at run time and applied to the published depth: imu "
+              "(free-scale visual-inertial alignment of the tracks' translations), gnss (GNSS distance over the "
+              "tracks' translations), off, or auto (= the model's velocity_source)", choices=ONLINE_SCALES,
+              dynamic=True),
+    ParamSpec("estimator.online_scale_window_s", _EST.online_scale_window_s,
+              "[s] span of one online_scale alignment window", float_range=(0.5, 30.0), dynamic=True),
+    ParamSpec("estimator.online_scale_every", _EST.online_scale_every,
+              "[frames] intervals between two online_scale window solves", int_range=(1, 1000, 1), dynamic=True),
+    ParamSpec("estimator.online_scale_min_condition", _EST.online_scale_min_condition,
+              "excitation (alignment condition) an online_scale imu window needs; car motion stays below ~15",
+              float_range=(0.0, 1e6), dynamic=True),
+    ParamSpec("estimator.online_scale_apply_std", _EST.online_scale_apply_std,
+              "relative 1-sigma at which the online scale is applied", float_range=(0.001, 1.0), dynamic=True),
+    ParamSpec("estimator.online_scale_max_window_std", _EST.online_scale_max_window_std,
+              "largest relative 1-sigma of an online_scale window that is used (weakly excited ones are not)",
+              float_range=(0.001, 1.0), dynamic=True),
+    ParamSpec("estimator.online_scale_walk", _EST.online_scale_walk,
+              "[1/sqrt(s)] random walk of the online log-scale between windows", float_range=(0.0, 1.0),
+              dynamic=True),
     ParamSpec("estimator.odom_scale_std", _EST.odom_scale_std,
               "relative 1-sigma of the correlated (scale-like) odometry translation error without GNSS: the "
               "published pose covariance adds s^2 p p^T so it grows with the distance like the drift; 0 = off",

@@ -164,6 +164,17 @@ def _print_summary(summary: dict[str, Any]) -> None:
         print(f"  {mode:<13}" + " ".join(f(row[k]) for k in DEPTH_KEYS))
     ratio = depth["scale_ratio"]
     print(f"  scale ratio median(gt)/median(pred): {f(ratio['mean'])} ± {f(ratio['std'])}")
+    online = summary.get("estimator", {}).get("online_scale")
+    if online is not None:
+        print(f"  online scale (IMU): {f(online['estimate'])} ± {f(online['rel_std'])} (relative), "
+              f"windows used {online['windows_used']}, rejected {online['windows_rejected']}, "
+              f"applied from result {online['first_applied_result']}")
+        after = summary.get("depth_online_scaled")
+        if after is not None:
+            row = after["metric"]
+            print(f"  {'metric, scaled':<13}" + " ".join(f(row[k]) for k in DEPTH_KEYS)
+                  + f"   (the {after['images']} frames after it applied; scale ratio "
+                  f"{f(after['scale_ratio']['mean'])} ± {f(after['scale_ratio']['std'])})")
     print("ego-motion     rpe_t[m] rpe_r[deg] ate[m]  nees")
     for source, block in summary["ego_motion"].items():
         print(f"  {source:<13}" + " ".join(f(block.get(k)) for k in ("rpe_trans_m", "rpe_rot_deg", "ate_m", "nees")))

@@ -32,6 +32,7 @@ PARALLEL_NETS = ("auto", "parallel", "serial")  # not on/off: YAML and ROS -p wo
 VG_INITS = ("alignment", "nets", "static")
 EKF_BACKENDS = ("numpy", "torch")
 VISUAL_TRANSLATIONS = TRANSLATION_SOURCES
+ONLINE_SCALES = ("auto", "off", "imu", "gnss")
 RANDOM_CHECKPOINT = "random"
 # EstimatorConfig overrides for wheeled vehicles (mirrored by config/estimator/wheeled_vehicle.yaml, which
 # says why; a test keeps the two equal): the no-side-slip constraint, 0.1 m/s chosen on validation seed 50, and
@@ -179,6 +180,23 @@ class EstimatorConfig:
             (the pose net's translation, the paper's). Measured in docs/RESULTS.md (eleventh session:
             camera + IMU RPE 14-16 % -> 2.5-4.1 % of the step on unseen car drives; twelfth session, with an
             unbiased tracker: 2.4-3.7 %); ~5 ms per pair at 320x96 (``benchmarks.bench_tracks``: 4.7 ms).
+        online_scale: the depth net's scale on this drive measured at run time (``estimator.online_scale``)
+            and, once its relative 1-sigma is at most ``online_scale_apply_std``, multiplied into the
+            published depth and the filter's visual translation: ``imu`` by free-scale visual-inertial
+            alignment of windows of the tracks' translations against the IMU; ``gnss`` by the distance the
+            GNSS speed integrates to over windows of the tracks' translations (while GNSS arrives); ``off``;
+            ``auto`` (default) = the checkpoint's ``velocity_source`` (``imu`` or ``gnss``: the sensor its
+            scale was learned from measures it here too), ``off`` for any other. Needs ``visual_translation:
+            tracks`` and ``vg_init: alignment``. Measured: docs/RESULTS.md (fifteenth session).
+        online_scale_window_s: [s] span of one alignment window (the newest intervals).
+        online_scale_every: [frames] intervals between two window solves (windows overlap when it is
+            shorter than the window). online_scale_apply_std: relative 1-sigma at which the estimate is applied.
+        online_scale_min_condition: the excitation a window's solve needs (``align_visual_inertial``'s
+            ``condition``): drone and handheld windows reach 19-64, a car's at most 15, and those car
+            windows gave s = 2.0-2.8 with a stated 1-sigma of 7 % (fifteenth session, docs/RESULTS.md).
+        online_scale_max_window_std: largest relative 1-sigma of a window that is used (others are
+            counted as rejected: weak excitation, e.g. a car at steady speed).
+        online_scale_walk: [1/sqrt(s)] random walk of the log-scale between windows.
         nonholonomic_yaw_std: [rad] 1-sigma of the unobserved yaw between base_link's x axis and the
             direction of travel (mounting, calibration, slip) while that constraint is on: a real car's is
             a few tenths of a degree and steady, which the constraint, applied every frame as white noise,
@@ -251,6 +269,13 @@ class EstimatorConfig:
     nonholonomic_std: float | None = None
     nonholonomic_yaw_std: float = 0.0
     visual_translation: str = "tracks"
+    online_scale: str = "auto"
+    online_scale_window_s: float = 2.0
+    online_scale_every: int = 10
+    online_scale_min_condition: float = 20.0
+    online_scale_apply_std: float = 0.05
+    online_scale_max_window_std: float = 0.08
+    online_scale_walk: float = 0.05
     odom_scale_std: float = 0.03
     gnss_odom_scale_std: float = 0.005
     gravity_align_odom: bool = True
@@ -295,6 +320,22 @@ class EstimatorConfig:
         _choice("vg_init", self.vg_init, VG_INITS)
         _choice("ekf_backend", self.ekf_backend, EKF_BACKENDS)
         _choice("visual_translation", self.visual_translation, VISUAL_TRANSLATIONS)
+        _choice("online_scale", self.online_scale, ONLINE_SCALES)
+        if self.online_scale in ("imu", "gnss") and (self.visual_translation != "tracks"
+                                                     or self.vg_init != "alignment"):
+            raise EstimatorConfigError(
+                f"online_scale: {self.online_scale} measures the depth's scale from the tracks' translations: it "
+                f"needs visual_translation: tracks and vg_init: alignment (got {self.visual_translation}, "
+                f"{self.vg_init}); set online_scale: off or auto")
+        for name in ("online_scale_window_s", "online_scale_apply_std", "online_scale_max_window_std",
+                     "online_scale_min_condition"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise EstimatorConfigError(f"{name} must be a positive number, got {value}")
+        if int(self.online_scale_every) < 1:
+            raise EstimatorConfigError(f"online_scale_every must be >= 1 frame, got {self.online_scale_every}")
+        if not (np.isfinite(self.online_scale_walk) and self.online_scale_walk >= 0):
+            raise EstimatorConfigError(f"online_scale_walk must be >= 0 [1/sqrt(s)], got {self.online_scale_walk}")
         _check_rigid("T_cb", self.T_cb)
         _check_rigid("T_base_imu", self.T_base_imu)
         if self.input_size is not None and (min(self.input_size) < 32 or any(s % 32 for s in self.input_size)):

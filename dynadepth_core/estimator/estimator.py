@@ -45,6 +45,7 @@ from dynadepth_core.estimator.inference import (
 )
 from dynadepth_core.estimator.innovation_noise import InnovationNoise
 from dynadepth_core.estimator.intake import Frame, StreamIntake
+from dynadepth_core.estimator.online_scale import OnlineScale
 from dynadepth_core.estimator.odometry import (
     OdometryChain,
     gravity_aligned_rotation,
@@ -90,6 +91,18 @@ class _Previous:
     stamp_ns: int
     img: torch.Tensor
     gray: np.ndarray | None = None  # normalised grey of img (visual_translation: tracks), made once per frame
+
+
+def _online_scale_mode(cfg: EstimatorConfig, meta: dict[str, Any]) -> str | None:
+    """``online_scale`` resolved to ``"imu"``, ``"gnss"`` or None (off): ``auto`` follows the checkpoint's
+    ``velocity_source`` (``imu`` / ``gnss``; anything else off) when the tracks and the alignment start are in
+    use (config docs)."""
+    if cfg.online_scale != "auto":
+        return None if cfg.online_scale == "off" else cfg.online_scale
+    if cfg.visual_translation != "tracks" or cfg.vg_init != "alignment":
+        return None
+    source = ((meta.get("train_config") or {}).get("method") or {}).get("velocity_source")
+    return source if source in ("imu", "gnss") else None
 
 
 def _trained_frame_stride(meta: dict[str, Any]) -> int:
@@ -171,6 +184,16 @@ class Estimator:
             cfg.align_min_condition, cfg.p0_bias_gyro_var, cfg.p0_bias_accel_var,
         )
         self.alignment: InitOutcome | None = None  # the last successful initialisation (diagnostics)
+        # online_scale: the depth net's scale on this drive from the IMU (online_scale.py); None when off
+        self.online_scale: OnlineScale | None = None
+        self.online_scale_mode = _online_scale_mode(cfg, self.meta)
+        if self.online_scale_mode is not None:
+            self.online_scale = OnlineScale(
+                self._T_cb_np, cfg.imu_noise, window_s=cfg.online_scale_window_s,
+                solve_every=cfg.online_scale_every, min_condition=cfg.online_scale_min_condition,
+                max_window_std=cfg.online_scale_max_window_std, walk_per_sqrt_s=cfg.online_scale_walk,
+                apply_std=cfg.online_scale_apply_std)
+        self._raw_vis: tuple[np.ndarray, np.ndarray] | None = None  # this pair's unscaled tracks T_vis, cov
         self._dr_state: fs.CarriedState | None = None  # IMU-only dead reckoning (a baseline, never fused)
         self._process_lock = threading.Lock()
         self._stats_lock = threading.Lock()
@@ -220,6 +243,11 @@ class Estimator:
         with self._stats_lock:
             snap = dataclasses.replace(self._stats)
         snap.imu_overflow = self._buffer.overflow
+        if self.online_scale is not None:
+            online = self.online_scale.snapshot()
+            snap.depth_scale, snap.depth_scale_estimate, snap.depth_scale_rel_std = (
+                online.scale, online.estimate, online.rel_std)
+            snap.depth_scale_windows, snap.depth_scale_windows_rejected = online.windows_used, online.windows_rejected
         return snap
 
     @property
@@ -344,6 +372,8 @@ class Estimator:
         if not keep_pending:
             self._gnss.clear()
         self._align.clear()
+        if self.online_scale is not None:  # the estimate describes the net on this drive: it is kept
+            self.online_scale.break_chain()
         if odometry:
             self._odom = OdometryChain()
         self._reset_flag = reason
@@ -404,6 +434,7 @@ class Estimator:
             T_net[:3, 3] = trans
             T_vis, cov_net = T_net, cov_vis
             self._translation_from_tracks = False
+            self._raw_vis = None
             if cfg.visual_translation == "tracks" and not bridged and not flags.bad_measurement:
                 if isinstance(depth_t, torch.Tensor):
                     depth_net = self.runner.depth_to_numpy(depth_t, None, cfg.max_output_depth_m)
@@ -411,6 +442,7 @@ class Estimator:
                 if self._translation_from_tracks:
                     T_vis = T_net.copy()
                     T_vis[:3, 3] = trans
+                    T_vis, trans, cov_vis = self._apply_online_scale(T_vis, cov_vis)
                 t_filter = time.perf_counter()
                 timing["tracks"] = t_filter - t2
             dt_s = (frame.stamp_ns - prev.stamp_ns) * 1e-9
@@ -428,6 +460,12 @@ class Estimator:
             result.depth = depth_net  # the tracks' conversion is already the published one
         else:
             result.depth = self.runner.depth_to_numpy(depth_t, out_size, cfg.max_output_depth_m)
+        if self.online_scale is not None:
+            result.depth_scale = self.online_scale.scale
+            if result.depth_scale != 1.0:  # the IMU-measured scale of the net on this drive (online_scale.py)
+                result.depth = result.depth * np.float32(result.depth_scale)
+                if cfg.max_output_depth_m is not None:
+                    result.depth[result.depth > cfg.max_output_depth_m] = np.nan
         result.K = frame.K.copy() if cfg.depth_at_input_resolution else self._scaled_K(frame)
         self._prev = _Previous(frame.stamp_ns, img, gray)
         t4 = time.perf_counter()
@@ -475,6 +513,46 @@ class Estimator:
         self._translation_from_tracks = True
         return est.t, with_translation_cov(cov_vis, est.cov)
 
+    def _feed_online_scale(self, window: Any, t0_imu: int, t1_imu: int, state: fs.CarriedState, gnss_on: bool,
+                           dt_s: float) -> None:
+        """This fused pair into ``online_scale``: the net's own tracks translation with the IMU window
+        (``imu``: alignment windows, with the biases the fused step ended with) or with the distance the GNSS
+        speed integrates to (``gnss``, while GNSS arrives). A pair without tracks breaks the chain."""
+        assert self.online_scale is not None and self._prev is not None
+        if self._raw_vis is None:  # the windows need consecutive tracked intervals
+            self.online_scale.break_chain()
+            return
+        raw_T, raw_cov = self._raw_vis
+        if self.online_scale_mode == "imu":
+            self.online_scale.add(window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu, raw_T,
+                                  self._measurement_cov(raw_cov, raw_T[:3, 3], adapt=False),
+                                  state.bias_gyro, state.bias_accel)
+            return
+        if not gnss_on:
+            return
+        t0, t1 = self._prev.stamp_ns, t1_imu - self.config.time_offset_ns  # camera clock, as the GNSS buffer
+        dist = gnss_distance(self._gnss.in_interval(t0, t1), self._gnss.at_or_before(t0), t0, t1,
+                             self.config.gnss_var_floor)
+        if dist is not None and dist[0] >= self.config.gnss_min_speed_m_s * dt_s:
+            self.online_scale.add_distance(t1, dt_s, dist[0], dist[1], float(np.linalg.norm(raw_T[:3, 3])))
+
+    def _apply_online_scale(self, T_vis: np.ndarray, cov_vis: np.ndarray,
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The tracks' ``T_vis`` (4, 4) and covariance (6, 6) with the online scale applied (the
+        translation times ``s``, its block times ``s^2``); keeps the net's own pair for the scale's
+        next window (``_raw_vis``)."""
+        if self.online_scale is None:
+            return T_vis, T_vis[:3, 3], cov_vis
+        self._raw_vis = (T_vis.copy(), np.array(cov_vis, dtype=np.float64, copy=True))
+        s = self.online_scale.scale
+        if s == 1.0:
+            return T_vis, T_vis[:3, 3], cov_vis
+        T_out, cov_out = T_vis.copy(), np.array(cov_vis, dtype=np.float64, copy=True)
+        T_out[:3, 3] *= s
+        cov_out[3:, :] *= s
+        cov_out[:, 3:] *= s
+        return T_out, T_out[:3, 3].copy(), cov_out
+
     def _scaled_K(self, frame: Frame) -> np.ndarray:
         """The frame's K for the network-size image it was resized to (``cv2.resize``: pixel centres,
         so the principal point moves by half a pixel, ``c' = (c + 0.5) s - 0.5``)."""
@@ -519,6 +597,8 @@ class Estimator:
             window = self._buffer.window(t0_imu, t1_imu)
             if window is None or window.max_gap_s > cfg.max_imu_gap_s:
                 flags.imu_gap = True
+                if self.online_scale is not None:
+                    self.online_scale.break_chain()
                 with self._stats_lock:
                     self._stats.imu_gaps += 1
             elif self._state is None and cfg.vg_init == "alignment":
@@ -532,6 +612,12 @@ class Estimator:
                 if outcome is not None:  # the state at this frame: the filter runs from the next pair
                     self.alignment = outcome
                     self._state = outcome.state
+                    if self.online_scale_mode == "imu" and self._translation_from_tracks:
+                        was_applied = self.online_scale.applied
+                        self.online_scale.seed(outcome, self.online_scale.scale)
+                        if not was_applied and self.online_scale.applied and outcome.free is not None:
+                            # the window's translations were the net's: start from its free-scale solve
+                            self._state = self._align.start_state(outcome.free, outcome.delta_R)
                     self._filter_started()
                     if cfg.baselines:
                         self._dr_state = outcome.state
@@ -559,6 +645,8 @@ class Estimator:
                 fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                      self._T_cb_np, phi, trans, self._adapted(R_net),
                                      noise, self._ekf_config, cfg.ekf_backend, gate, aid)
+                if self.online_scale is not None:
+                    self._feed_online_scale(window, t0_imu, t1_imu, fused.next_state, gnss_on, dt_s)
                 if self.pose_noise is not None:  # the filter's own innovation (skipped when non-finite)
                     self.pose_noise.update(fused.innovation, np.diag(R_net))
                     std_scale = tuple(float(x) for x in np.sqrt(self.pose_noise.factors()))
@@ -574,8 +662,11 @@ class Estimator:
                         self._stats.gnss_updates += int(fused.speed_accepted)
                         self._stats.gnss_gated += int(not fused.speed_accepted)
                 if cfg.baselines and gnss_on and self._vio_state is not None:  # camera + IMU beside the GNSS one
+                    trans_v, cov_v = trans, cov_vis
+                    if self.online_scale_mode == "gnss" and self._raw_vis is not None:  # no GNSS in this one
+                        trans_v, cov_v = self._raw_vis[0][:3, 3], self._raw_vis[1]
                     vio = fs.fuse_step(self._vio_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
-                                       self._T_cb_np, phi, trans, self._measurement_cov(cov_vis, trans),
+                                       self._T_cb_np, phi, trans_v, self._measurement_cov(cov_v, trans_v),
                                        self._filter_noise, self._ekf_config, cfg.ekf_backend, cfg.nis_gate)
                     self._vio_state = vio.next_state
                     T_vio, cov_vio = vio.T_ck_ck1, vio.cov_ck_ck1

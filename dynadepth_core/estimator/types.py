@@ -101,6 +101,8 @@ class EstimatorResult:
         attitude, heading and tilt from the initialisation; a baseline; NaN without GNSS).
     gnss_speed_nis: NIS (1 dof) of this frame's GNSS speed update (NaN without one).
     dt_s: seconds since the previous processed frame (0 on a first frame).
+    depth_scale: the factor ``online_scale`` applied to this frame's depth (and its visual translation):
+        the depth net's scale on this drive measured from the IMU; 1.0 while off or not yet applied.
     latency_s: wall-clock seconds from the frame entering the estimator to this result.
     timing_s: wall-clock seconds per stage: ``preprocess``, ``nets``, ``tracks`` (``visual_translation:
         tracks`` only), ``imu_ekf``, ``postprocess``.
@@ -132,6 +134,7 @@ class EstimatorResult:
     cov_ck_ck1_gnss: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
     gnss_speed_nis: float = float("nan")
     dt_s: float = 0.0
+    depth_scale: float = 1.0
     latency_s: float = 0.0
     timing_s: dict[str, float] = field(default_factory=dict)
 
@@ -154,6 +157,10 @@ class EstimatorStats:
     tz]`` (square roots of ``Estimator.pose_noise.factors()``; ones while warming up or when off).
     tracks_used / tracks_fallbacks: pairs whose translation came from tracks / fell back to the pose
     net (``visual_translation: tracks`` only).
+    depth_scale / depth_scale_estimate / depth_scale_rel_std / depth_scale_windows /
+    depth_scale_windows_rejected: ``online_scale``: the factor applied to the depth now (1.0 until
+    applied), the running estimate and its relative 1-sigma (NaN before the first window), windows
+    used and rejected (``estimator.online_scale``).
     """
 
     frames_in: int = 0
@@ -183,6 +190,11 @@ class EstimatorStats:
     pose_noise_std_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     tracks_used: int = 0
     tracks_fallbacks: int = 0
+    depth_scale: float = 1.0
+    depth_scale_estimate: float = float("nan")
+    depth_scale_rel_std: float = float("nan")
+    depth_scale_windows: int = 0
+    depth_scale_windows_rejected: int = 0
 
     @property
     def imu_rejected(self) -> int:

@@ -123,21 +123,25 @@ class AlignmentWindow:
         if not res.ok:
             return None
         free = res if self.fix_scale is None else align_visual_inertial(**args, min_condition=0.0)
-        # Re-express g at the last frame: G_N = R_{c_N c_0} from the gyro chain the solve used.
+        stamps = np.array([self._t[0][0]] + [t1 for _, t1 in self._t], dtype=np.int64)
+        outcome = InitOutcome(self.start_state(res, dR), res, free, len(self._pre), self.span_s, stamps, dR.copy(),
+                              be.copy(), dt.copy(), rot=np.array(self._rot), trans=np.array(self._trans))
+        self.clear()
+        return outcome
+
+    def start_state(self, res: AlignmentResult, delta_R: np.ndarray) -> CarriedState:
+        """The filter's state at the window's last frame from a solve of it: ``v`` and ``g`` re-expressed
+        there (``G_N = R_{c_N c_0}`` from the gyro chain ``delta_R`` (N, 3, 3) the solve used), their
+        covariance from the solve (floored)."""
         R_cb = self.T_cb[:3, :3]
         R_c0_cN = np.eye(3)
-        for k in range(dR.shape[0]):
-            R_c0_cN = R_c0_cN @ (R_cb @ dR[k] @ R_cb.T)
+        for k in range(delta_R.shape[0]):
+            R_c0_cN = R_c0_cN @ (R_cb @ delta_R[k] @ R_cb.T)
         G_N = R_c0_cN.T
         cov_v = res.cov_v_ck[-1] + _MIN_VEL_VAR * np.eye(3)
         cov_g = G_N @ res.cov_g_c0 @ G_N.T + _MIN_GRAV_VAR * np.eye(3)
-        state = initial_state(res.v_ck[-1], G_N @ res.g_c0, 1.0, 1.0, self.p0_bias_gyro_var, self.p0_bias_accel_var,
-                              cov_v=cov_v, cov_g=cov_g)
-        stamps = np.array([self._t[0][0]] + [t1 for _, t1 in self._t], dtype=np.int64)
-        outcome = InitOutcome(state, res, free, len(self._pre), self.span_s, stamps, dR.copy(), be.copy(), dt.copy(),
-                              rot=np.array(self._rot), trans=np.array(self._trans))
-        self.clear()
-        return outcome
+        return initial_state(res.v_ck[-1], G_N @ res.g_c0, 1.0, 1.0, self.p0_bias_gyro_var, self.p0_bias_accel_var,
+                             cov_v=cov_v, cov_g=cov_g)
 
 
 def refine_with_speeds(

@@ -103,6 +103,7 @@ class EvalRun:
     frames: int = 0
     depth: DepthAccumulator = field(default_factory=DepthAccumulator)
     baseline_depth: DepthAccumulator | None = None
+    depth_online_scaled: DepthAccumulator | None = None  # the frames whose depth carried an online scale != 1
     result_stamps_ns: list[int] = field(default_factory=list)
     interval_stamps_ns: list[tuple[int, int]] = field(default_factory=list)
     motions: dict[str, list[np.ndarray]] = field(default_factory=lambda: {s: [] for s in MOTION_SOURCES})
@@ -122,6 +123,8 @@ class EvalRun:
     warnings: list[str] = field(default_factory=list)
     inference: dict[str, Any] = field(default_factory=dict)
     alignment: dict[str, Any] | None = None
+    online_scale: dict[str, Any] | None = None  # the estimator's online depth scale (None when off)
+    depth_scales: list[float] = field(default_factory=list)  # the scale applied to each result's depth
     odometry: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # stamp -> T_odom_base, cov
     T_cb: np.ndarray = field(default_factory=lambda: np.eye(4))
 
@@ -241,6 +244,20 @@ def _alignment_info(outcome: Any) -> dict[str, Any] | None:
     }
 
 
+def _online_scale_info(online: Any, applied: list[float]) -> dict[str, Any] | None:
+    """The estimator's online depth scale (``Estimator.online_scale``) as plain numbers: the final
+    estimate, its relative 1-sigma, windows used / rejected, the first result index it was applied to."""
+    if online is None:
+        return None
+    snap = online.snapshot()
+    first = next((i for i, s in enumerate(applied) if s != 1.0), None)
+    return {
+        "estimate": snap.estimate, "rel_std": snap.rel_std, "applied": snap.applied, "final_scale": snap.scale,
+        "windows_used": snap.windows_used, "windows_rejected": snap.windows_rejected,
+        "first_applied_result": first, "results": len(applied),
+    }
+
+
 def _iter_progress(items: Iterable[Any], total: int, enabled: bool) -> Iterable[Any]:
     if not enabled:
         return items
@@ -265,6 +282,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
     options.validate()
     run = EvalRun(options=options)
     run.depth = DepthAccumulator(options.min_depth, options.max_depth, options.crop)
+    run.depth_online_scaled = DepthAccumulator(options.min_depth, options.max_depth, options.crop)
     baseline = None
     if options.baseline_checkpoint:
         baseline = _Baseline(options.baseline_checkpoint, options.device)
@@ -281,11 +299,14 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
         frame_index_of: dict[int, int] = {}
         previous_stamp: int | None = None
         baseline_preds: dict[int, np.ndarray] = {}
+        scale_of: dict[int, float] = {}  # result stamp -> the online scale its depth carried
 
         def handle_results(results: list[Any]) -> None:
             nonlocal previous_stamp
             for result in results:
                 _record_result(run, result, previous_stamp)
+                run.depth_scales.append(float(getattr(result, "depth_scale", 1.0)))
+                scale_of[int(result.stamp_ns)] = run.depth_scales[-1]
                 previous_stamp = int(result.stamp_ns)
                 index = frame_index_of.get(previous_stamp)
                 if index in samples:
@@ -300,6 +321,8 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
             stamp, pred = pred_item
             pred = _resize_like(pred, gt_depth)
             run.depth.add(pred, gt_depth)
+            if scale_of.pop(stamp, 1.0) != 1.0 and run.depth_online_scaled is not None:
+                run.depth_online_scaled.add(pred, gt_depth)
             base = baseline_preds.pop(stamp, None)
             if base is not None and run.baseline_depth is not None:
                 run.baseline_depth.add(_resize_like(base, gt_depth), gt_depth)
@@ -358,6 +381,7 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
             run.motions["fused_gnss"] = [nan4] * len(run.motions["fused_gnss"])
             run.covs["fused_gnss"] = [None] * len(run.covs["fused_gnss"])
         run.alignment = _alignment_info(getattr(estimator, "alignment", None))
+        run.online_scale = _online_scale_info(getattr(estimator, "online_scale", None), run.depth_scales)
         matcher.finish()
         run.unmatched_gt_depth = matcher.dropped_gts
         _set_child_to_camera(run, ctx)

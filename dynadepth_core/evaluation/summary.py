@@ -231,6 +231,7 @@ def summarize(run: EvalRun) -> dict[str, Any]:
             "gnss_aided_intervals": run.gnss_aided,
             "gnss_gated_intervals": run.gnss_gated,
             "alignment": run.alignment,
+            "online_scale": run.online_scale,
         },
         "odometry_covariance": odometry_calibration(run, arrays) if arrays else None,
         "translation_uncertainty": {
@@ -240,6 +241,9 @@ def summarize(run: EvalRun) -> dict[str, Any]:
         "unmatched_gt_depth": run.unmatched_gt_depth,
         "warnings": list(run.warnings),
     }
+    if run.online_scale is not None:  # steady state: only the frames after the online scale applied
+        scaled = run.depth_online_scaled
+        out["depth_online_scaled"] = scaled.summary() if scaled is not None and scaled.count else None
     if run.baseline_depth is not None:
         out["baseline"] = {
             "checkpoint": opts.baseline_checkpoint,

@@ -1,0 +1,111 @@
+"""The depth net's scale measured online from the IMU (estimator.online_scale): recovers a known scale
+on an excited 6-DoF clip, stays unapplied on a constant-velocity clip, and the estimator's config and
+``auto`` resolution."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dynadepth_core.estimator import EstimatorConfig
+from dynadepth_core.estimator.errors import EstimatorConfigError
+from dynadepth_core.estimator.estimator import _online_scale_mode
+from dynadepth_core.estimator.online_scale import OnlineScale
+from dynadepth_core.imu import ImuNoise, SinusoidTrajectory, imu_from_trajectory, sample_stamps_ns
+from tests.core.estimator.sim import T_CB, inv
+
+NOISE = ImuNoise(1e-3, 1e-2, 1e-5, 1e-4)
+SIGMA_T = 0.005  # visual translation 1-sigma per interval [m] (tracks on a ~0.15 m drone step)
+SIGMA_R = 1e-3  # rad
+HANDHELD = SinusoidTrajectory(v_w0=np.array([0.8, 0.2, 0.0]), amp_p=np.array([0.6, 0.5, 0.3]),
+                              freq_p=np.array([0.35, 0.5, 0.45]), amp_r=np.array([0.15, 0.2, 0.3]))
+CRUISE = SinusoidTrajectory(v_w0=np.array([1.2, 0.0, 0.0]), amp_p=np.zeros(3), amp_r=np.zeros(3))
+
+
+def _feed(online: OnlineScale, traj: SinusoidTrajectory, net_over_metric: float, seconds: float,
+          seed: int = 0) -> None:
+    """10 Hz frames whose visual translation is ``net_over_metric`` x the true one (a depth net whose depth is
+    that factor too far) plus noise, with a 200 Hz IMU, fed interval by interval."""
+    rng = np.random.default_rng(seed)
+    t0 = 1_000_000_000
+    n = int(round(seconds * 10))
+    frames = t0 + np.arange(n + 1) * 100_000_000
+    imu_ns = sample_stamps_ns(t0 - 50_000_000, int(frames[-1]) + 50_000_000, 200.0)
+    imu = imu_from_trajectory(traj.state((imu_ns - t0) * 1e-9), NOISE, rng, stamp_offset_ns=t0)
+    st = traj.state((frames - t0) * 1e-9)
+    T_wb = np.tile(np.eye(4), (n + 1, 1, 1))
+    T_wb[:, :3, :3], T_wb[:, :3, 3] = st.R_wb, st.p_wb
+    T_wc = T_wb @ inv(T_CB)
+    cov = np.diag([SIGMA_R**2] * 3 + [SIGMA_T**2] * 3)
+    for k in range(n):
+        T = inv(T_wc[k]) @ T_wc[k + 1]
+        T[:3, 3] = net_over_metric * T[:3, 3] + rng.normal(0, SIGMA_T, 3)
+        sel = (imu.stamps_ns >= frames[k] - 10_000_000) & (imu.stamps_ns <= frames[k + 1] + 10_000_000)
+        online.add(imu.stamps_ns[sel], imu.gyro[sel], imu.accel[sel], int(frames[k]), int(frames[k + 1]), T, cov)
+
+
+def test_recovers_the_scale_of_a_depth_net_25_percent_too_far() -> None:
+    online = OnlineScale(T_CB, NOISE, window_s=3.0)
+    assert online.scale == 1.0 and not online.applied
+    _feed(online, HANDHELD, 1.25, seconds=12.0)
+    snap = online.snapshot()
+    assert snap.windows_used >= 3, snap
+    assert online.applied
+    # metric = s * net: the net's translations are 1.25x too long -> s = 0.8
+    assert abs(online.scale - 0.8) < 0.02, snap
+    assert snap.rel_std < 0.05
+
+
+def test_constant_velocity_is_not_applied() -> None:
+    """No excitation: scale and gravity tilt are not separable; the estimate must not be applied."""
+    online = OnlineScale(T_CB, NOISE, window_s=3.0)
+    _feed(online, CRUISE, 1.25, seconds=9.0)
+    snap = online.snapshot()
+    assert not online.applied and online.scale == 1.0, snap
+    assert snap.windows_used == 0 and snap.windows_ill_conditioned > 0, snap  # skipped and counted
+
+
+def test_a_broken_chain_restarts_the_window() -> None:
+    online = OnlineScale(T_CB, NOISE, window_s=3.0)
+    _feed(online, HANDHELD, 1.25, seconds=2.5)
+    online.break_chain()
+    _feed(online, HANDHELD, 1.25, seconds=2.5, seed=1)
+    assert online.snapshot().windows_used == 0  # neither piece alone spans a window
+
+
+def test_bad_parameters_name_the_key() -> None:
+    with pytest.raises(ValueError, match="apply_std"):
+        OnlineScale(T_CB, NOISE, apply_std=0.0)
+    with pytest.raises(ValueError, match="solve_every"):
+        OnlineScale(T_CB, NOISE, solve_every=0)
+
+
+def test_config_checks_and_auto_resolution() -> None:
+    with pytest.raises(EstimatorConfigError, match="visual_translation: tracks"):
+        EstimatorConfig(online_scale="imu", visual_translation="pose_net", device="cpu")
+    with pytest.raises(EstimatorConfigError, match="online_scale"):
+        EstimatorConfig(online_scale="lidar", device="cpu")
+    with pytest.raises(EstimatorConfigError, match="online_scale_apply_std"):
+        EstimatorConfig(online_scale_apply_std=-1.0, device="cpu")
+    imu_meta = {"train_config": {"method": {"velocity_source": "imu"}}}
+    gnss_meta = {"train_config": {"method": {"velocity_source": "gnss"}}}
+    oracle_meta = {"train_config": {"method": {"velocity_source": "oracle"}}}
+    auto = EstimatorConfig(device="cpu")
+    assert _online_scale_mode(auto, imu_meta) == "imu" and _online_scale_mode(auto, gnss_meta) == "gnss"
+    assert _online_scale_mode(auto, oracle_meta) is None and _online_scale_mode(auto, {"checkpoint": "random"}) is None
+    assert _online_scale_mode(EstimatorConfig(online_scale="off", device="cpu"), imu_meta) is None
+    assert _online_scale_mode(EstimatorConfig(online_scale="imu", device="cpu"), gnss_meta) == "imu"
+    assert _online_scale_mode(EstimatorConfig(visual_translation="pose_net", device="cpu"), imu_meta) is None
+
+
+def test_gnss_distance_windows() -> None:
+    """``online_scale: gnss``: the ratio of the GNSS distance to the net's translation over 2 s windows."""
+    online = OnlineScale(T_CB, NOISE, window_s=2.0, solve_every=10)
+    rng = np.random.default_rng(0)
+    for k in range(60):  # 10 Hz, 10 m/s; the net's steps 1.25 x too long, GNSS speed 0.05 m/s noise
+        online.add_distance(k * 100_000_000, 0.1, 1.0 + rng.normal(0, 0.005), (0.005) ** 2, 1.25 * (1.0 + 0.03 * rng.normal()))
+    snap = online.snapshot()
+    assert snap.windows_used >= 4 and online.applied, snap
+    assert abs(online.scale - 0.8) < 0.02, snap
+    online.add_distance(61 * 100_000_000, 0.1, 0.0, 0.0, 0.0)  # standing still: no window of its own
+    assert online.applied

@@ -1,0 +1,52 @@
+"""``online_scale: imu`` end to end: the estimator on a rendered drone drive (``dynadepth synth --motion
+drone``) with the shipped model, through ``dynadepth eval``'s runner: the scale is measured from the IMU,
+applied exactly to the published depth from the frame it is known, and it agrees with what the depth
+needs against ground truth (which the estimator never sees)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def drone(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("online_scale") / "drone7"
+    subprocess.run([sys.executable, "-m", "dynadepth_core.cli.main", "synth", "--out", str(out), "--seed", "7",
+                    "--frames", "60", "--width", "320", "--height", "96", "--world", "randomized",
+                    "--motion", "drone", "--workers", "1"], check=True, capture_output=True, timeout=600)
+    return out
+
+
+def _run(bag: Path, mode: str) -> tuple[object, dict]:
+    from dynadepth_core.evaluation.runner import EvalOptions, run_evaluation
+    from dynadepth_core.evaluation.summary import summarize
+
+    run = run_evaluation(EvalOptions(bag=bag, device="cpu", progress=False,
+                                     estimator_options={"online_scale": mode, "precision": "fp32"}))
+    return run, summarize(run)
+
+
+def test_the_imu_scale_is_applied_to_the_published_depth(drone: Path) -> None:
+    off_run, off = _run(drone, "off")
+    on_run, on = _run(drone, "imu")
+    assert off["estimator"]["online_scale"] is None and set(off_run.depth_scales) == {1.0}
+    info = on["estimator"]["online_scale"]
+    assert info["applied"] and info["windows_used"] >= 1, info
+    first = info["first_applied_result"]
+    # not before the 2 s start-up window at 10 Hz (its free-scale solve is the first window)
+    assert first is not None and 18 <= first <= 50, info
+    scales = np.array(on_run.depth_scales)
+    assert (scales[:first] == 1.0).all() and (scales[first:] != 1.0).all()
+    # the same depth net output, multiplied: each frame's median ratio gt / pred divides by its scale
+    ratio_off, ratio_on = np.array(off_run.depth.ratios), np.array(on_run.depth.ratios)
+    assert ratio_off.shape == ratio_on.shape == scales.shape
+    np.testing.assert_allclose(ratio_on * scales, ratio_off, rtol=2e-3)
+    # the IMU's scale is the one the net's depth needs against ground truth (median(gt) / median(pred) per
+    # frame; measured 1.119 against 1.129 on this drive with the shipped car-world model)
+    assert abs(info["estimate"] / float(ratio_off.mean()) - 1.0) < 0.08, (info, ratio_off.mean())
+    assert on["depth_online_scaled"]["images"] == len(scales) - first
