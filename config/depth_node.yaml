@@ -147,7 +147,8 @@ depth_node:
       visual_translation: tracks
       # the depth net's scale on this drive measured at run time and applied to the published depth: imu
       #   (free-scale visual-inertial alignment of the tracks' translations), gnss (GNSS distance over the tracks'
-      #   translations), off, or auto (= the model's velocity_source); one of: auto, gnss, imu, off; dynamic
+      #   translations), off, or auto (= imu for a model trained with velocity_source imu); one of: auto, gnss,
+      #   imu, off; dynamic
       online_scale: "auto"
       # [s] span of one online_scale alignment window; range 0.5..30; dynamic
       online_scale_window_s: 2.0

@@ -218,8 +218,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("estimator.online_scale", _EST.online_scale,
               "the depth net's scale on this drive measured at run time and applied to the published depth: imu "
               "(free-scale visual-inertial alignment of the tracks' translations), gnss (GNSS distance over the "
-              "tracks' translations), off, or auto (= the model's velocity_source)", choices=ONLINE_SCALES,
-              dynamic=True),
+              "tracks' translations), off, or auto (= imu for a model trained with velocity_source imu)",
+              choices=ONLINE_SCALES, dynamic=True),
     ParamSpec("estimator.online_scale_window_s", _EST.online_scale_window_s,
               "[s] span of one online_scale alignment window", float_range=(0.5, 30.0), dynamic=True),
     ParamSpec("estimator.online_scale_every", _EST.online_scale_every,

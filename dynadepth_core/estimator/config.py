@@ -185,9 +185,11 @@ class EstimatorConfig:
             published depth and the filter's visual translation: ``imu`` by free-scale visual-inertial
             alignment of windows of the tracks' translations against the IMU; ``gnss`` by the distance the
             GNSS speed integrates to over windows of the tracks' translations (while GNSS arrives); ``off``;
-            ``auto`` (default) = the checkpoint's ``velocity_source`` (``imu`` or ``gnss``: the sensor its
-            scale was learned from measures it here too), ``off`` for any other. Needs ``visual_translation:
-            tracks`` and ``vg_init: alignment``. Measured: docs/RESULTS.md (fifteenth session).
+            ``auto`` (default) = ``imu`` for a checkpoint trained with ``velocity_source: imu`` (the IMU its
+            scale was learned from measures it here too; on drone / handheld test drives mean |1 - scale|
+            0.128 -> 0.038), ``off`` for any other. ``gnss`` is not automatic: on the shipped model's own
+            world it cost 0.004 metric AbsRel, on held-out streets it gained 0.027 (fifteenth session).
+            Needs ``visual_translation: tracks`` and ``vg_init: alignment``. Measured: docs/RESULTS.md.
         online_scale_window_s: [s] span of one alignment window (the newest intervals).
         online_scale_every: [frames] intervals between two window solves (windows overlap when it is
             shorter than the window). online_scale_apply_std: relative 1-sigma at which the estimate is applied.

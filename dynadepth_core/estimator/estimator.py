@@ -45,13 +45,13 @@ from dynadepth_core.estimator.inference import (
 )
 from dynadepth_core.estimator.innovation_noise import InnovationNoise
 from dynadepth_core.estimator.intake import Frame, StreamIntake
-from dynadepth_core.estimator.online_scale import OnlineScale
 from dynadepth_core.estimator.odometry import (
     OdometryChain,
     gravity_aligned_rotation,
     relative_to_body,
     twist_from_relative,
 )
+from dynadepth_core.estimator.online_scale import OnlineScale
 from dynadepth_core.estimator.types import EstimatorFlags, EstimatorResult, EstimatorStats
 from dynadepth_core.estimator.vi_init import AlignmentWindow, InitOutcome, refine_with_speeds
 from dynadepth_core.geometry.so3_np import so3_exp as so3_exp_np
@@ -94,15 +94,15 @@ class _Previous:
 
 
 def _online_scale_mode(cfg: EstimatorConfig, meta: dict[str, Any]) -> str | None:
-    """``online_scale`` resolved to ``"imu"``, ``"gnss"`` or None (off): ``auto`` follows the checkpoint's
-    ``velocity_source`` (``imu`` / ``gnss``; anything else off) when the tracks and the alignment start are in
-    use (config docs)."""
+    """``online_scale`` resolved to ``"imu"``, ``"gnss"`` or None (off): ``auto`` is ``imu`` for a checkpoint
+    trained with ``velocity_source: imu`` when the tracks and the alignment start are in use, off otherwise
+    (``gnss`` only when asked for: on the shipped model's own world it costs a little, config docs)."""
     if cfg.online_scale != "auto":
         return None if cfg.online_scale == "off" else cfg.online_scale
     if cfg.visual_translation != "tracks" or cfg.vg_init != "alignment":
         return None
     source = ((meta.get("train_config") or {}).get("method") or {}).get("velocity_source")
-    return source if source in ("imu", "gnss") else None
+    return "imu" if source == "imu" else None
 
 
 def _trained_frame_stride(meta: dict[str, Any]) -> int:
@@ -612,7 +612,8 @@ class Estimator:
                 if outcome is not None:  # the state at this frame: the filter runs from the next pair
                     self.alignment = outcome
                     self._state = outcome.state
-                    if self.online_scale_mode == "imu" and self._translation_from_tracks:
+                    if self.online_scale is not None and self.online_scale_mode == "imu" \
+                            and self._translation_from_tracks:
                         was_applied = self.online_scale.applied
                         self.online_scale.seed(outcome, self.online_scale.scale)
                         if not was_applied and self.online_scale.applied and outcome.free is not None:

@@ -254,6 +254,7 @@ def _online_scale_info(online: Any, applied: list[float]) -> dict[str, Any] | No
     return {
         "estimate": snap.estimate, "rel_std": snap.rel_std, "applied": snap.applied, "final_scale": snap.scale,
         "windows_used": snap.windows_used, "windows_rejected": snap.windows_rejected,
+        "windows_ill_conditioned": snap.windows_ill_conditioned,
         "first_applied_result": first, "results": len(applied),
     }
 

@@ -28,7 +28,7 @@ def _feed(online: OnlineScale, traj: SinusoidTrajectory, net_over_metric: float,
     that factor too far) plus noise, with a 200 Hz IMU, fed interval by interval."""
     rng = np.random.default_rng(seed)
     t0 = 1_000_000_000
-    n = int(round(seconds * 10))
+    n = round(seconds * 10)
     frames = t0 + np.arange(n + 1) * 100_000_000
     imu_ns = sample_stamps_ns(t0 - 50_000_000, int(frames[-1]) + 50_000_000, 200.0)
     imu = imu_from_trajectory(traj.state((imu_ns - t0) * 1e-9), NOISE, rng, stamp_offset_ns=t0)
@@ -91,7 +91,8 @@ def test_config_checks_and_auto_resolution() -> None:
     gnss_meta = {"train_config": {"method": {"velocity_source": "gnss"}}}
     oracle_meta = {"train_config": {"method": {"velocity_source": "oracle"}}}
     auto = EstimatorConfig(device="cpu")
-    assert _online_scale_mode(auto, imu_meta) == "imu" and _online_scale_mode(auto, gnss_meta) == "gnss"
+    assert _online_scale_mode(auto, imu_meta) == "imu" and _online_scale_mode(auto, gnss_meta) is None
+    assert _online_scale_mode(EstimatorConfig(online_scale="gnss", device="cpu"), gnss_meta) == "gnss"
     assert _online_scale_mode(auto, oracle_meta) is None and _online_scale_mode(auto, {"checkpoint": "random"}) is None
     assert _online_scale_mode(EstimatorConfig(online_scale="off", device="cpu"), imu_meta) is None
     assert _online_scale_mode(EstimatorConfig(online_scale="imu", device="cpu"), gnss_meta) == "imu"
@@ -103,7 +104,8 @@ def test_gnss_distance_windows() -> None:
     online = OnlineScale(T_CB, NOISE, window_s=2.0, solve_every=10)
     rng = np.random.default_rng(0)
     for k in range(60):  # 10 Hz, 10 m/s; the net's steps 1.25 x too long, GNSS speed 0.05 m/s noise
-        online.add_distance(k * 100_000_000, 0.1, 1.0 + rng.normal(0, 0.005), (0.005) ** 2, 1.25 * (1.0 + 0.03 * rng.normal()))
+        visual = 1.25 * (1.0 + 0.03 * rng.normal())
+        online.add_distance(k * 100_000_000, 0.1, 1.0 + rng.normal(0, 0.005), 0.005**2, visual)
     snap = online.snapshot()
     assert snap.windows_used >= 4 and online.applied, snap
     assert abs(online.scale - 0.8) < 0.02, snap
