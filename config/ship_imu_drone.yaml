@@ -7,9 +7,9 @@ train:
     seeds: {from: 1, to: 72}
     frames: 100
     extra: [--motion, drone]
-val:
+val:                      # outside the training seeds (checked): until 2026-12-24 it was seed 50, a training drive
   - world: randomized
-    seeds: [50]
+    seeds: [80]
     frames: 60
     extra: [--motion, drone]
 dynadepth_config: config/train_cpu_imu_gyro.yaml  # the gyro rotation in every warp (a first run without it learned no rotation by step 400)

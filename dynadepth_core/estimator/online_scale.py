@@ -214,8 +214,13 @@ class OnlineScale:
         gyro = np.concatenate([p.gyro for p in pend])[first]
         accel = np.concatenate([p.accel for p in pend])[first]
         bg, ba = (None if b is None else torch.as_tensor(np.asarray(b, np.float64)) for b in self._bias)
-        pre = preintegrate(stamps, gyro, accel, np.array([p.t0_ns for p in pend]), np.array([p.t1_ns for p in pend]),
-                           bias_gyro=bg, bias_accel=ba, noise=self.noise)
+        try:
+            pre = preintegrate(stamps, gyro, accel, np.array([p.t0_ns for p in pend]),
+                               np.array([p.t1_ns for p in pend]), bias_gyro=bg, bias_accel=ba, noise=self.noise)
+        except ImuError:  # samples that do not cover an interval: the chain restarts (counted)
+            self._ill += 1
+            self._intervals.clear()
+            return
         for k, p in enumerate(pend):
             self._intervals.append(_Interval(
                 pre.delta_R[k].numpy().copy(), pre.alpha[k].numpy().copy(), pre.beta[k].numpy().copy(),

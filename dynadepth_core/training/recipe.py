@@ -114,7 +114,8 @@ def load_recipe(path: str | Path) -> Recipe:
 
 
 def check_recipe(r: Recipe) -> None:
-    """Training never sees evaluation seeds or the held-out family, nor ground-truth velocity."""
+    """Training never sees evaluation seeds or the held-out family, nor ground-truth velocity; validation
+    never sees a training seed's scene."""
     from dynadepth_core.training.config import load_config
 
     for ds in r.train + r.val:
@@ -126,6 +127,15 @@ def check_recipe(r: Recipe) -> None:
         bad = [s for s in ds.seeds if s >= EVAL_SEEDS_FROM]
         if bad:
             raise TrainingError(f"seeds {bad} are reserved for evaluation (>= {EVAL_SEEDS_FROM}): use smaller seeds")
+    trained = {(ds.world, s) for ds in r.train for s in ds.seeds}
+    for ds in r.val:
+        overlap = sorted(s for s in ds.seeds if (ds.world, s) in trained)
+        if overlap:  # a seed renders the same scene: validation would select and calibrate on a training drive
+            raise TrainingError(
+                f"validation seeds {overlap} of world {ds.world!r} are also training seeds: the same seed renders "
+                "the same scene, so model selection and the covariance calibration would see training data; "
+                "pick validation seeds outside the training range (and below "
+                f"{EVAL_SEEDS_FROM})")
     cfg = load_config(REPO / r.dynadepth_config if not Path(r.dynadepth_config).is_absolute() else r.dynadepth_config)
     if cfg.uses_imu and cfg.method.velocity_source not in ("gnss", "imu"):
         raise TrainingError(

@@ -172,6 +172,8 @@ def test_gnss_velocity_reaches_the_filter_over_dds(run: Run) -> None:
     # the online factors on the pose net's sigma are published too (six positive numbers)
     assert all(float(x) > 0 for x in diag["pose_noise_std_scale"].split()) and \
         len(diag["pose_noise_std_scale"].split()) == 6, diag
+    # online_scale: off for the shipped gnss model (auto), so the published depth is the net's
+    assert float(diag["depth_scale"]) == 1.0 and diag["depth_scale_windows"] == "0 used, 0 rejected", diag
 
 
 def test_use_sim_time_stamps_diagnostics_with_bag_time(run: Run) -> None:

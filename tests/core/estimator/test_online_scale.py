@@ -111,3 +111,16 @@ def test_gnss_distance_windows() -> None:
     assert abs(online.scale - 0.8) < 0.02, snap
     online.add_distance(61 * 100_000_000, 0.1, 0.0, 0.0, 0.0)  # standing still: no window of its own
     assert online.applied
+
+
+def test_imu_samples_that_do_not_cover_an_interval_restart_the_chain() -> None:
+    """A malformed window (samples ending before the interval does) must not raise into the estimator."""
+    online = OnlineScale(T_CB, NOISE, window_s=0.3, solve_every=1)
+    stamps = np.arange(0, 100_000_001, 5_000_000, dtype=np.int64)
+    gyro, accel = np.zeros((stamps.size, 3)), np.tile([0.0, 0.0, 9.81], (stamps.size, 1))
+    T = np.eye(4)
+    T[2, 3] = 0.1
+    for k in range(4):  # the interval claims [k, k + 1] x 100 ms but the samples stop at 100 ms
+        online.add(stamps, gyro, accel, k * 100_000_000, (k + 1) * 100_000_000, T, np.eye(6) * 1e-4)
+    snap = online.snapshot()
+    assert snap.windows_used == 0 and snap.windows_ill_conditioned >= 1 and not online.applied, snap

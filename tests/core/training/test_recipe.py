@@ -37,6 +37,18 @@ def test_evaluation_seeds_are_refused(tmp_path: Path) -> None:
         load_recipe(_write(tmp_path, "  - {world: randomized, seeds: [3, 100], frames: 10}"))
 
 
+def test_a_validation_seed_that_is_also_a_training_seed_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(TrainingError, match=r"validation seeds \[50\] of world 'default' are also training"):
+        load_recipe(_write(tmp_path, "  - {world: default, seeds: {from: 40, to: 60}, frames: 10}"))
+    # another world's seed 50 is another scene
+    assert load_recipe(_write(tmp_path, "  - {world: randomized, seeds: {from: 40, to: 60}, frames: 10}"))
+
+
+def test_every_shipped_recipe_loads() -> None:
+    for name in ("ship.yaml", "ship_imu.yaml", "ship_imu_drone.yaml", "ship_imu_lowrate.yaml", "ship_transinit.yaml"):
+        load_recipe(REPO / "config" / name)
+
+
 def test_side_by_side_runs_share_the_cores_and_a_single_run_keeps_its_config() -> None:
     assert share_threads(2, cores=2) == 1  # the shipped pair on a 2-core machine: one thread each
     assert share_threads(2, cores=16) == 8
