@@ -16,7 +16,9 @@ Sections (one run, side by side):
    model that costs nothing), fed in lockstep: the numpy hot path without GNSS, with 10 Hz GNSS,
    with GNSS and the evaluation baselines (``baselines=True``), and the reference torch filter;
    steady state and the frames while the alignment initialises apart; plus ``feed_imu`` cost per
-   sample. Issue #15's budget: well under 5 ms per frame.
+   sample. Issue #15's budget: well under 5 ms per frame. Beside it ``online_scale`` (imu) alone: the
+   cost per frame interval of ``OnlineScale.add`` (its windows solved every 10 frames) on a 6-DoF clip
+   whose visual translations are 1.25x too long, and its estimate against the true 0.8.
 Writes JSON atomically.
 """
 
@@ -30,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
 from torch import nn
 
 from dynadepth_core.estimator import Estimator, EstimatorConfig
@@ -181,6 +184,49 @@ def bench_imu_ekf(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def bench_online_scale(args: argparse.Namespace, seconds: float = 12.0, net_over_metric: float = 1.25,
+                       ) -> dict[str, Any]:
+    """``online_scale: imu`` alone (``estimator.online_scale.OnlineScale.add`` per frame interval, its default
+    2 s windows solved every 10 frames) on a handheld-like 6-DoF clip whose visual translations are
+    ``net_over_metric`` x the true ones: the cost per interval (mean, p95, the solving intervals) and the
+    estimate against the true ``1 / net_over_metric``."""
+    from dynadepth_core.estimator.online_scale import OnlineScale
+    from dynadepth_core.imu import ImuNoise
+
+    rng = np.random.default_rng(0)
+    traj = SinusoidTrajectory(v_w0=np.array([0.8, 0.2, 0.0]), amp_p=np.array([0.6, 0.5, 0.3]),
+                              freq_p=np.array([0.35, 0.5, 0.45]), amp_r=np.array([0.15, 0.2, 0.3]))
+    noise = ImuNoise(1e-3, 1e-2, 1e-5, 1e-4)
+    t0, n = 1_000_000_000, round(seconds * args.cam_hz)
+    frames = t0 + np.round(np.arange(n + 1) * 1e9 / args.cam_hz).astype(np.int64)
+    imu_ns = sample_stamps_ns(t0 - 50_000_000, int(frames[-1]) + 50_000_000, args.imu_hz)
+    imu = imu_from_trajectory(traj.state((imu_ns - t0) * 1e-9), noise, rng, stamp_offset_ns=t0)
+    st = traj.state((frames - t0) * 1e-9)
+    T_wc = np.tile(np.eye(4), (n + 1, 1, 1))
+    T_wc[:, :3, :3], T_wc[:, :3, 3] = st.R_wb, st.p_wb
+    T_wc = T_wc @ np.linalg.inv(T_CB)
+    cov = np.diag([1e-6] * 3 + [2.5e-5] * 3)
+    online = OnlineScale(T_CB, noise)
+    blas = ThreadpoolController()
+    costs, solved = [], []
+    for k in range(n):
+        T = np.linalg.inv(T_wc[k]) @ T_wc[k + 1]
+        T[:3, 3] = net_over_metric * T[:3, 3] + rng.normal(0, 0.005, 3)
+        sel = (imu.stamps_ns >= frames[k] - 10_000_000) & (imu.stamps_ns <= frames[k + 1] + 10_000_000)
+        before = online.snapshot().windows_used + online.snapshot().windows_rejected
+        t = time.perf_counter()
+        with blas.limit(limits=1, user_api="blas"):  # as the estimator calls it (numpy's BLAS on one thread)
+            online.add(imu.stamps_ns[sel], imu.gyro[sel], imu.accel[sel], int(frames[k]), int(frames[k + 1]), T, cov)
+        costs.append(time.perf_counter() - t)
+        snap = online.snapshot()
+        solved.append(snap.windows_used + snap.windows_rejected + snap.windows_ill_conditioned > before)
+    snap = online.snapshot()
+    solving = [c for c, s_ in zip(costs, solved) if s_]
+    return _stats(costs) | {"intervals": n, "solves": len(solving), "solving_mean_ms": 1e3 * float(np.mean(solving))
+                            if solving else float("nan"), "estimate": snap.estimate, "truth": 1.0 / net_over_metric,
+                            "rel_std": snap.rel_std}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=10, help="measured frames per configuration")
@@ -201,6 +247,7 @@ def main() -> None:
                "threads": torch.get_num_threads(), "cpu_fast_bf16": cpu_has_fast_bf16(),
                "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
     imu = bench_imu_ekf(args)
+    imu["online_scale"] = bench_online_scale(args)
     rows = [] if args.skip_nets else bench_nets(args)
     print(f"machine: {machine}")
     print(f"\nIMU/EKF per frame at {args.imu_hz:.0f} Hz IMU, {args.cam_hz:.0f} Hz camera "
@@ -213,6 +260,10 @@ def main() -> None:
               f"initialising ({i['frames']} frames) mean {i['mean_ms']:5.2f} ms  max {i['max_ms']:6.1f} ms")
     print(f"  torch reference / numpy: x{imu['ratio_torch_over_numpy']:.1f}")
     print(f"  feed_imu: {imu['feed_imu_us']:.1f} us/sample")
+    o = imu["online_scale"]
+    print(f"  online_scale (imu) per interval: mean {o['mean_ms']:5.2f} ms  p95 {o['p95_ms']:5.2f} ms | the "
+          f"{o['solves']} solving intervals of {o['intervals']}: mean {o['solving_mean_ms']:5.1f} ms | estimate "
+          f"{o['estimate']:.3f} ± {o['rel_std']:.3f} (truth {o['truth']:.3f})")
     if rows:
         print("\nper-frame cost (ms, mean / p95) and speed-up vs fp32 eager of the same preset:")
         print(f"  {'preset':<6} {'size':>8} {'prec':>5} {'nets':>15} {'imu_ekf':>13} {'pre+post':>9} "

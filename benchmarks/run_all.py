@@ -145,6 +145,10 @@ def _rows_estimator(d: dict[str, Any]) -> list[Row]:
                      "well under 5"))
         rows.append((tag, "torch / numpy", ie.get("ratio_torch_over_numpy", float("nan")), ""))
         rows.append((tag, "feed_imu us/sample", ie.get("feed_imu_us", float("nan")), ""))
+        o = ie.get("online_scale")
+        if o:
+            value = f"{o['mean_ms']:.2f} ({o['solving_mean_ms']:.1f})"
+            rows.append((tag, "online_scale ms/interval mean (solving)", value, ""))
     return rows
 
 
