@@ -216,6 +216,29 @@ def scale_histogram(ratios: Mapping[str, Sequence[float]]) -> bytes:
     return _png(fig)
 
 
+def online_scale(ratios: Sequence[float], scales: Sequence[float]) -> bytes:
+    """``online_scale`` over the drive: per scored image the net's own scale against ground truth
+    (``median(gt) / median(net)`` = the published image's ratio times the scale applied to it), the scale
+    the estimator applied (measured from the IMU / GNSS, never from ground truth) and the published
+    image's ratio; 1 = metric."""
+    r = np.asarray(ratios, dtype=np.float64)
+    s = np.asarray(scales, dtype=np.float64)
+    n = min(len(r), len(s))
+    r, s = r[:n], s[:n]
+    fig, ax = plt.subplots(figsize=(8, 3.4))
+    k = np.arange(n)
+    ax.plot(k, r * s, color="tab:gray", lw=1.2, label="the net's scale: median(gt) / median(net)")
+    ax.plot(k, s, color="tab:blue", lw=2, label="online_scale applied (from the sensors)")
+    ax.plot(k, r, color="tab:red", lw=1.2, label="published: median(gt) / median(published)")
+    ax.axhline(1.0, color="k", ls="--", lw=1)
+    ax.set_xlabel("image (scored, in order)")
+    ax.set_ylabel("scale")
+    ax.set_title(f"published scale {np.mean(r):.3f} ± {np.std(r):.3f}, the net's {np.mean(r * s):.3f} ± "
+                 f"{np.std(r * s):.3f}" if n else "no ground-truth depth")
+    ax.legend(fontsize=8)
+    return _png(fig)
+
+
 def _plane_axes(positions: np.ndarray) -> tuple[int, int]:
     """The two world axes with the largest extent (top view of a gravity-aligned drive: x and y)."""
     extent = positions.max(axis=0) - positions.min(axis=0)

@@ -162,6 +162,8 @@ def _html(summary: dict[str, Any], figures: dict[str, bytes], curves: dict[str, 
     captions = {
         "depth_strip.png": "image | prediction | ground truth | absolute relative error (metric)",
         "scale_ratio_hist.png": "per-image scale ratio median(gt)/median(pred) (paper Fig. 1b)",
+        "online_scale.png": "online_scale: the net's scale, the scale measured from the sensors and applied, "
+                            "and the published depth's",
         "trajectory_topview.png": "trajectory, top view: ground truth vs fused vs pose net vs IMU",
         "translation_uncertainty.png": "per-axis |t| and variance of the translation (paper Table 5)",
         "training_curves.png": "training: AbsRel and mean ego-motion variance (paper Fig. 3)",
@@ -194,6 +196,8 @@ def write_report(run: EvalRun, summary: dict[str, Any], out_dir: str | os.PathLi
     if run.baseline_depth is not None:
         ratios["baseline"] = run.baseline_depth.ratios
     figures["scale_ratio_hist.png"] = plots.scale_histogram(ratios)
+    if run.online_scale is not None and run.depth.ratios:
+        figures["online_scale.png"] = plots.online_scale(run.depth.ratios, run.scored_depth_scales)
     arrays = motion_arrays(run)
     if arrays is not None:
         positions = {"gt": arrays.T_w_gt[:, :3, 3]}

@@ -125,6 +125,7 @@ class EvalRun:
     alignment: dict[str, Any] | None = None
     online_scale: dict[str, Any] | None = None  # the estimator's online depth scale (None when off)
     depth_scales: list[float] = field(default_factory=list)  # the scale applied to each result's depth
+    scored_depth_scales: list[float] = field(default_factory=list)  # ... to each scored image (depth.ratios' order)
     odometry: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # stamp -> T_odom_base, cov
     T_cb: np.ndarray = field(default_factory=lambda: np.eye(4))
 
@@ -322,7 +323,10 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
             stamp, pred = pred_item
             pred = _resize_like(pred, gt_depth)
             run.depth.add(pred, gt_depth)
-            if scale_of.pop(stamp, 1.0) != 1.0 and run.depth_online_scaled is not None:
+            applied = scale_of.pop(stamp, 1.0)
+            if run.depth.count > len(run.scored_depth_scales):  # scored (the accumulator may skip an image)
+                run.scored_depth_scales.append(applied)
+            if applied != 1.0 and run.depth_online_scaled is not None:
                 run.depth_online_scaled.add(pred, gt_depth)
             base = baseline_preds.pop(stamp, None)
             if base is not None and run.baseline_depth is not None:

@@ -31,7 +31,7 @@ def _run(bag: Path, mode: str) -> tuple[object, dict]:
     return run, summarize(run)
 
 
-def test_the_imu_scale_is_applied_to_the_published_depth(drone: Path) -> None:
+def test_the_imu_scale_is_applied_to_the_published_depth(drone: Path, tmp_path: Path) -> None:
     off_run, off = _run(drone, "off")
     on_run, on = _run(drone, "imu")
     assert off["estimator"]["online_scale"] is None and set(off_run.depth_scales) == {1.0}
@@ -50,3 +50,10 @@ def test_the_imu_scale_is_applied_to_the_published_depth(drone: Path) -> None:
     # frame; measured 1.119 against 1.129 on this drive with the shipped car-world model)
     assert abs(info["estimate"] / float(ratio_off.mean()) - 1.0) < 0.08, (info, ratio_off.mean())
     assert on["depth_online_scaled"]["images"] == len(scales) - first
+    # the report draws it (the scale per scored image, in the ratios' order)
+    from dynadepth_core.evaluation.report import write_report
+
+    assert on_run.scored_depth_scales == list(scales)
+    index = write_report(on_run, on, tmp_path / "report")  # type: ignore[arg-type]
+    assert (tmp_path / "report" / "online_scale.png").stat().st_size > 1000
+    assert "online_scale.png" in index.read_text()
