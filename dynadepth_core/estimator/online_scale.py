@@ -90,7 +90,7 @@ class OnlineScale:
     apply_std: float = 0.05
     _x: float = float("nan")  # log scale
     _P: float = float("inf")  # its variance
-    _t_ns: int | None = None  # IMU-clock stamp of the estimate (end of its last window)
+    _t_ns: int | None = None  # stamp of the estimate (end of its last window; the clock the windows are fed in)
     _used: int = 0
     _rejected: int = 0
     _ill: int = 0
