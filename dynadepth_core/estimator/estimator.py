@@ -462,7 +462,9 @@ class Estimator:
             result.depth = self.runner.depth_to_numpy(depth_t, out_size, cfg.max_output_depth_m)
         if self.online_scale is not None:
             result.depth_scale = self.online_scale.scale
-            if result.depth_scale != 1.0:  # the IMU-measured scale of the net on this drive (online_scale.py)
+            if result.depth_scale != 1.0:  # the measured scale of the net on this drive (online_scale.py)
+                if cfg.max_output_depth_m is not None:  # the cap applies to the scaled depth, not the net's
+                    result.depth = self.runner.depth_to_numpy(depth_t, out_size, None)
                 result.depth = result.depth * np.float32(result.depth_scale)
                 if cfg.max_output_depth_m is not None:
                     result.depth[result.depth > cfg.max_output_depth_m] = np.nan

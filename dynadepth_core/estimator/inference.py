@@ -370,7 +370,9 @@ class ModelRunner:
         if max_depth_m is not None:
             bad |= arr > max_depth_m
         if bad.any():
-            arr[bad] = np.nan  # in place: the network output is a fresh tensor every frame
+            if max_depth_m is not None:  # the cap must not reach the tensor: it may be converted again
+                arr = arr.copy()  # (uncapped, e.g. to scale it first: estimator online_scale)
+            arr[bad] = np.nan  # otherwise in place: invalid stays invalid, the output is fresh every frame
         return arr
 
 

@@ -124,3 +124,28 @@ def test_imu_samples_that_do_not_cover_an_interval_restart_the_chain() -> None:
         online.add(stamps, gyro, accel, k * 100_000_000, (k + 1) * 100_000_000, T, np.eye(6) * 1e-4)
     snap = online.snapshot()
     assert snap.windows_used == 0 and snap.windows_ill_conditioned >= 1 and not online.applied, snap
+
+
+def test_the_applied_scale_multiplies_the_published_depth_before_its_cap() -> None:
+    """With a scale applied, the published depth is the net's times s, and ``max_output_depth_m`` caps the
+    scaled depth (not the net's): a point the net puts beyond the cap but s brings inside stays."""
+    import math
+
+    from dynadepth_core.estimator import Estimator
+
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (96, 320, 3), dtype=np.uint8)
+    K = np.array([[200.0, 0, 160], [0, 200.0, 48], [0, 0, 1]])
+    plain = Estimator(EstimatorConfig(checkpoint="random", device="cpu", precision="fp32", online_scale="off"))
+    net = plain.feed_image(1_000_000_000, image, K)[0].depth
+    cap = float(np.nanpercentile(net, 50))
+    est = Estimator(EstimatorConfig(checkpoint="random", device="cpu", precision="fp32", online_scale="imu",
+                                    max_output_depth_m=cap))
+    assert est.online_scale is not None
+    est.online_scale._x, est.online_scale._P = math.log(0.5), 0.0  # as if measured: s = 0.5, applied
+    res = est.feed_image(1_000_000_000, image, K)[0]
+    assert res.depth_scale == pytest.approx(0.5)
+    expect = net * np.float32(0.5)
+    expect[expect > cap] = np.nan
+    np.testing.assert_allclose(res.depth, expect, rtol=1e-5, equal_nan=True)
+    assert np.isfinite(res.depth[net > cap]).any()  # beyond the cap for the net, inside it once scaled
