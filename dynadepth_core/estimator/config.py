@@ -194,8 +194,8 @@ class EstimatorConfig:
         online_scale_every: [frames] intervals between two window solves (windows overlap when it is
             shorter than the window). online_scale_apply_std: relative 1-sigma at which the estimate is applied.
         online_scale_min_condition: the excitation a window's solve needs (``align_visual_inertial``'s
-            ``condition``): drone and handheld windows reach 19-64, a car's at most 15, and those car
-            windows gave s = 2.0-2.8 with a stated 1-sigma of 7 % (fifteenth session, docs/RESULTS.md).
+            ``condition``): drone and handheld windows reach 17-64 (most above 20), a car's at most 15, and
+            those car windows gave s = 2.0-2.8 with a stated 1-sigma of 7 % (fifteenth session, RESULTS.md).
         online_scale_max_window_std: largest relative 1-sigma of a window that is used (others are
             counted as rejected: weak excitation, e.g. a car at steady speed).
         online_scale_walk: [1/sqrt(s)] random walk of the log-scale between windows.
