@@ -166,7 +166,7 @@ def _print_summary(summary: dict[str, Any]) -> None:
     print(f"  scale ratio median(gt)/median(pred): {f(ratio['mean'])} ± {f(ratio['std'])}")
     online = summary.get("estimator", {}).get("online_scale")
     if online is not None:
-        print(f"  online scale (IMU): {f(online['estimate'])} ± {f(online['rel_std'])} (relative), "
+        print(f"  online scale ({online.get('mode')}): {f(online['estimate'])} ± {f(online['rel_std'])} (relative), "
               f"windows used {online['windows_used']}, rejected {online['windows_rejected']}, "
               f"applied from result {online['first_applied_result']}")
         after = summary.get("depth_online_scaled")

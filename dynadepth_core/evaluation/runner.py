@@ -245,7 +245,7 @@ def _alignment_info(outcome: Any) -> dict[str, Any] | None:
     }
 
 
-def _online_scale_info(online: Any, applied: list[float]) -> dict[str, Any] | None:
+def _online_scale_info(online: Any, applied: list[float], mode: str | None = None) -> dict[str, Any] | None:
     """The estimator's online depth scale (``Estimator.online_scale``) as plain numbers: the final
     estimate, its relative 1-sigma, windows used / rejected, the first result index it was applied to."""
     if online is None:
@@ -253,7 +253,8 @@ def _online_scale_info(online: Any, applied: list[float]) -> dict[str, Any] | No
     snap = online.snapshot()
     first = next((i for i, s in enumerate(applied) if s != 1.0), None)
     return {
-        "estimate": snap.estimate, "rel_std": snap.rel_std, "applied": snap.applied, "final_scale": snap.scale,
+        "mode": mode, "estimate": snap.estimate, "rel_std": snap.rel_std, "applied": snap.applied,
+        "final_scale": snap.scale,
         "windows_used": snap.windows_used, "windows_rejected": snap.windows_rejected,
         "windows_ill_conditioned": snap.windows_ill_conditioned,
         "first_applied_result": first, "results": len(applied),
@@ -386,7 +387,8 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
             run.motions["fused_gnss"] = [nan4] * len(run.motions["fused_gnss"])
             run.covs["fused_gnss"] = [None] * len(run.covs["fused_gnss"])
         run.alignment = _alignment_info(getattr(estimator, "alignment", None))
-        run.online_scale = _online_scale_info(getattr(estimator, "online_scale", None), run.depth_scales)
+        run.online_scale = _online_scale_info(getattr(estimator, "online_scale", None), run.depth_scales,
+                                              getattr(estimator, "online_scale_mode", None))
         matcher.finish()
         run.unmatched_gt_depth = matcher.dropped_gts
         _set_child_to_camera(run, ctx)
