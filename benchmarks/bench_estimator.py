@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -184,6 +185,38 @@ def bench_imu_ekf(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+ONLINE_SCALE_NOISE_SIGMA_T = 0.005  # visual translation 1-sigma per interval [m] (tracks on a ~0.1 m step)
+
+
+def scaled_intervals(
+    traj: SinusoidTrajectory, T_cb: np.ndarray, seconds: float, cam_hz: float, imu_hz: float,
+    net_over_metric: float, noise: Any, seed: int = 0,
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, int, int, np.ndarray, np.ndarray]]:
+    """``OnlineScale.add``'s arguments for each frame interval of ``traj`` (``cam_hz`` frames, an ``imu_hz`` IMU
+    with ``noise``): the IMU samples bracketing the interval, its bounds [ns], the camera's ``T_ck_ck1`` with the
+    translation ``net_over_metric`` x the true one (a depth net that far off) plus noise, and its covariance."""
+    rng = np.random.default_rng(seed)
+    t0, n = 1_000_000_000, round(seconds * cam_hz)
+    frames = t0 + np.round(np.arange(n + 1) * 1e9 / cam_hz).astype(np.int64)
+    imu_ns = sample_stamps_ns(t0 - 50_000_000, int(frames[-1]) + 50_000_000, imu_hz)
+    imu = imu_from_trajectory(traj.state((imu_ns - t0) * 1e-9), noise, rng, stamp_offset_ns=t0)
+    st = traj.state((frames - t0) * 1e-9)
+    T_wc = np.tile(np.eye(4), (n + 1, 1, 1))
+    T_wc[:, :3, :3], T_wc[:, :3, 3] = st.R_wb, st.p_wb
+    T_wc = T_wc @ np.linalg.inv(T_cb)
+    cov = np.diag([1e-6] * 3 + [ONLINE_SCALE_NOISE_SIGMA_T**2] * 3)
+    for k in range(n):
+        T = np.linalg.inv(T_wc[k]) @ T_wc[k + 1]
+        T[:3, 3] = net_over_metric * T[:3, 3] + rng.normal(0, ONLINE_SCALE_NOISE_SIGMA_T, 3)
+        sel = (imu.stamps_ns >= frames[k] - 10_000_000) & (imu.stamps_ns <= frames[k + 1] + 10_000_000)
+        yield imu.stamps_ns[sel], imu.gyro[sel], imu.accel[sel], int(frames[k]), int(frames[k + 1]), T, cov
+
+
+HANDHELD_MOTION = dict(v_w0=np.array([0.8, 0.2, 0.0]), amp_p=np.array([0.6, 0.5, 0.3]),
+                       freq_p=np.array([0.35, 0.5, 0.45]), amp_r=np.array([0.15, 0.2, 0.3]))
+"""A handheld-like 6-DoF ``SinusoidTrajectory`` (walking speed, tens of cm of weave, turning)."""
+
+
 def bench_online_scale(args: argparse.Namespace, seconds: float = 12.0, net_over_metric: float = 1.25,
                        ) -> dict[str, Any]:
     """``online_scale: imu`` alone (``estimator.online_scale.OnlineScale.add`` per frame interval, its default
@@ -193,38 +226,26 @@ def bench_online_scale(args: argparse.Namespace, seconds: float = 12.0, net_over
     from dynadepth_core.estimator.online_scale import OnlineScale
     from dynadepth_core.imu import ImuNoise
 
-    rng = np.random.default_rng(0)
-    traj = SinusoidTrajectory(v_w0=np.array([0.8, 0.2, 0.0]), amp_p=np.array([0.6, 0.5, 0.3]),
-                              freq_p=np.array([0.35, 0.5, 0.45]), amp_r=np.array([0.15, 0.2, 0.3]))
     noise = ImuNoise(1e-3, 1e-2, 1e-5, 1e-4)
-    t0, n = 1_000_000_000, round(seconds * args.cam_hz)
-    frames = t0 + np.round(np.arange(n + 1) * 1e9 / args.cam_hz).astype(np.int64)
-    imu_ns = sample_stamps_ns(t0 - 50_000_000, int(frames[-1]) + 50_000_000, args.imu_hz)
-    imu = imu_from_trajectory(traj.state((imu_ns - t0) * 1e-9), noise, rng, stamp_offset_ns=t0)
-    st = traj.state((frames - t0) * 1e-9)
-    T_wc = np.tile(np.eye(4), (n + 1, 1, 1))
-    T_wc[:, :3, :3], T_wc[:, :3, 3] = st.R_wb, st.p_wb
-    T_wc = T_wc @ np.linalg.inv(T_CB)
-    cov = np.diag([1e-6] * 3 + [2.5e-5] * 3)
     online = OnlineScale(T_CB, noise)
     blas = ThreadpoolController()
     costs, solved = [], []
-    for k in range(n):
-        T = np.linalg.inv(T_wc[k]) @ T_wc[k + 1]
-        T[:3, 3] = net_over_metric * T[:3, 3] + rng.normal(0, 0.005, 3)
-        sel = (imu.stamps_ns >= frames[k] - 10_000_000) & (imu.stamps_ns <= frames[k + 1] + 10_000_000)
-        before = online.snapshot().windows_used + online.snapshot().windows_rejected
+    clip = scaled_intervals(SinusoidTrajectory(**HANDHELD_MOTION), T_CB, seconds, args.cam_hz, args.imu_hz,
+                            net_over_metric, noise)
+    for interval in clip:
+        before = online.snapshot()
         t = time.perf_counter()
         with blas.limit(limits=1, user_api="blas"):  # as the estimator calls it (numpy's BLAS on one thread)
-            online.add(imu.stamps_ns[sel], imu.gyro[sel], imu.accel[sel], int(frames[k]), int(frames[k + 1]), T, cov)
+            online.add(*interval)
         costs.append(time.perf_counter() - t)
-        snap = online.snapshot()
-        solved.append(snap.windows_used + snap.windows_rejected + snap.windows_ill_conditioned > before)
+        after = online.snapshot()
+        solved.append(sum((after.windows_used, after.windows_rejected, after.windows_ill_conditioned))
+                      > sum((before.windows_used, before.windows_rejected, before.windows_ill_conditioned)))
     snap = online.snapshot()
     solving = [c for c, s_ in zip(costs, solved) if s_]
-    return _stats(costs) | {"intervals": n, "solves": len(solving), "solving_mean_ms": 1e3 * float(np.mean(solving))
-                            if solving else float("nan"), "estimate": snap.estimate, "truth": 1.0 / net_over_metric,
-                            "rel_std": snap.rel_std}
+    return _stats(costs) | {"intervals": len(costs), "solves": len(solving),
+                            "solving_mean_ms": 1e3 * float(np.mean(solving)) if solving else float("nan"),
+                            "estimate": snap.estimate, "truth": 1.0 / net_over_metric, "rel_std": snap.rel_std}
 
 
 def main() -> None:

@@ -188,7 +188,7 @@ class EstimatorConfig:
             ``auto`` (default) = ``imu`` for a checkpoint trained with ``velocity_source: imu`` (the IMU its
             scale was learned from measures it here too; on drone / handheld test drives mean |1 - scale|
             0.128 -> 0.038), ``off`` for any other. ``gnss`` is not automatic: on the shipped model's own
-            world it cost 0.004 metric AbsRel, on held-out streets it gained 0.027 (fifteenth session).
+            world it cost 0.003 metric AbsRel, on held-out streets it gained 0.027 (fifteenth session).
             Needs ``visual_translation: tracks`` and ``vg_init: alignment``. Measured: docs/RESULTS.md.
         online_scale_window_s: [s] span of one alignment window (the newest intervals).
         online_scale_every: [frames] intervals between two window solves (windows overlap when it is

@@ -545,7 +545,7 @@ class Estimator:
         next window (``_raw_vis``)."""
         if self.online_scale is None:
             return T_vis, T_vis[:3, 3], cov_vis
-        self._raw_vis = (T_vis.copy(), np.array(cov_vis, dtype=np.float64, copy=True))
+        self._raw_vis = (T_vis, cov_vis)  # fresh arrays of this pair, not written afterwards
         s = self.online_scale.scale
         if s == 1.0:
             return T_vis, T_vis[:3, 3], cov_vis

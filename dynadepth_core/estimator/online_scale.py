@@ -94,14 +94,13 @@ class OnlineScale:
     _used: int = 0
     _rejected: int = 0
     _ill: int = 0
-    _since_solve: int = 0
+    _since_solve: int = 0  # intervals since the last solve (an instance is fed one kind: add or add_distance)
     _last: tuple[float, float] = (float("nan"), float("nan"))
     _applied: bool = False
     _intervals: deque[_Interval] = field(default_factory=deque)  # preintegrated, oldest first
     _pending: deque[_Pending] = field(default_factory=deque)  # newer ones, not yet preintegrated
     _bias: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
     _distances: deque[tuple[float, float, float, float]] = field(default_factory=deque)  # dt, gnss, var, visual
-    _since_distance: int = 0
 
     def __post_init__(self) -> None:
         for name in ("window_s", "max_window_std", "min_window_std", "apply_std"):
@@ -165,10 +164,10 @@ class OnlineScale:
         while len(self._distances) > 2 and sum(d[0] for d in self._distances) - self._distances[0][0] \
                 >= self.window_s - 1e-6:
             self._distances.popleft()
-        self._since_distance += 1
-        if sum(d[0] for d in self._distances) < self.window_s - 1e-6 or self._since_distance < self.solve_every:
+        self._since_solve += 1
+        if sum(d[0] for d in self._distances) < self.window_s - 1e-6 or self._since_solve < self.solve_every:
             return False
-        self._since_distance = 0
+        self._since_solve = 0
         gnss, var, visual = (sum(d[i] for d in self._distances) for i in (1, 2, 3))
         if not (gnss > 0 and visual > 0):
             self._ill += 1
@@ -180,14 +179,12 @@ class OnlineScale:
         self._intervals.clear()
         self._pending.clear()
         self._distances.clear()
-        self._since_solve = self._since_distance = 0
+        self._since_solve = 0
 
     # ----------------------------------------------------------------------------------- output
     @property
     def applied(self) -> bool:
         """Once the estimate is good enough it stays applied (no jump back to the net's scale)."""
-        if not self._applied and math.isfinite(self._x) and math.sqrt(self._P) <= self.apply_std:
-            self._applied = True
         return self._applied
 
     @property
@@ -264,6 +261,7 @@ class OnlineScale:
             self._x, self._P = self._x + k * (z - self._x), (1.0 - k) * P
         self._t_ns = t_ns
         self._used += 1
+        self._applied = self._applied or math.sqrt(self._P) <= self.apply_std
         return True
 
 

@@ -7,18 +7,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from benchmarks.bench_estimator import HANDHELD_MOTION, scaled_intervals
 from dynadepth_core.estimator import EstimatorConfig
 from dynadepth_core.estimator.errors import EstimatorConfigError
 from dynadepth_core.estimator.estimator import _online_scale_mode
 from dynadepth_core.estimator.online_scale import OnlineScale
-from dynadepth_core.imu import ImuNoise, SinusoidTrajectory, imu_from_trajectory, sample_stamps_ns
-from tests.core.estimator.sim import T_CB, inv
+from dynadepth_core.imu import ImuNoise, SinusoidTrajectory
+from tests.core.estimator.sim import T_CB
 
 NOISE = ImuNoise(1e-3, 1e-2, 1e-5, 1e-4)
-SIGMA_T = 0.005  # visual translation 1-sigma per interval [m] (tracks on a ~0.15 m drone step)
-SIGMA_R = 1e-3  # rad
-HANDHELD = SinusoidTrajectory(v_w0=np.array([0.8, 0.2, 0.0]), amp_p=np.array([0.6, 0.5, 0.3]),
-                              freq_p=np.array([0.35, 0.5, 0.45]), amp_r=np.array([0.15, 0.2, 0.3]))
+HANDHELD = SinusoidTrajectory(**HANDHELD_MOTION)
 CRUISE = SinusoidTrajectory(v_w0=np.array([1.2, 0.0, 0.0]), amp_p=np.zeros(3), amp_r=np.zeros(3))
 
 
@@ -26,22 +24,8 @@ def _feed(online: OnlineScale, traj: SinusoidTrajectory, net_over_metric: float,
           seed: int = 0) -> None:
     """10 Hz frames whose visual translation is ``net_over_metric`` x the true one (a depth net whose depth is
     that factor too far) plus noise, with a 200 Hz IMU, fed interval by interval."""
-    rng = np.random.default_rng(seed)
-    t0 = 1_000_000_000
-    n = round(seconds * 10)
-    frames = t0 + np.arange(n + 1) * 100_000_000
-    imu_ns = sample_stamps_ns(t0 - 50_000_000, int(frames[-1]) + 50_000_000, 200.0)
-    imu = imu_from_trajectory(traj.state((imu_ns - t0) * 1e-9), NOISE, rng, stamp_offset_ns=t0)
-    st = traj.state((frames - t0) * 1e-9)
-    T_wb = np.tile(np.eye(4), (n + 1, 1, 1))
-    T_wb[:, :3, :3], T_wb[:, :3, 3] = st.R_wb, st.p_wb
-    T_wc = T_wb @ inv(T_CB)
-    cov = np.diag([SIGMA_R**2] * 3 + [SIGMA_T**2] * 3)
-    for k in range(n):
-        T = inv(T_wc[k]) @ T_wc[k + 1]
-        T[:3, 3] = net_over_metric * T[:3, 3] + rng.normal(0, SIGMA_T, 3)
-        sel = (imu.stamps_ns >= frames[k] - 10_000_000) & (imu.stamps_ns <= frames[k + 1] + 10_000_000)
-        online.add(imu.stamps_ns[sel], imu.gyro[sel], imu.accel[sel], int(frames[k]), int(frames[k + 1]), T, cov)
+    for interval in scaled_intervals(traj, T_CB, seconds, 10.0, 200.0, net_over_metric, NOISE, seed):
+        online.add(*interval)
 
 
 def test_recovers_the_scale_of_a_depth_net_25_percent_too_far() -> None:
@@ -142,7 +126,8 @@ def test_the_applied_scale_multiplies_the_published_depth_before_its_cap() -> No
     est = Estimator(EstimatorConfig(checkpoint="random", device="cpu", precision="fp32", online_scale="imu",
                                     max_output_depth_m=cap))
     assert est.online_scale is not None
-    est.online_scale._x, est.online_scale._P = math.log(0.5), 0.0  # as if measured: s = 0.5, applied
+    online = est.online_scale  # as if measured: s = 0.5 with no uncertainty, applied
+    online._x, online._P, online._applied = math.log(0.5), 0.0, True
     res = est.feed_image(1_000_000_000, image, K)[0]
     assert res.depth_scale == pytest.approx(0.5)
     expect = net * np.float32(0.5)
