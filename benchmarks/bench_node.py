@@ -187,6 +187,9 @@ def run_config(preset: str, precision: str, backend: str, args: argparse.Namespa
         "frames_received": len(in_window), "camera_hz": args.camera_hz, "imu_hz": args.imu_hz,
         "imu_published": imu_sent, "imu_received_by_node": int(diag.get("imu_received", "0")),
         "frames_dropped_stale": int(diag.get("frames_dropped_stale", "0")),
+        # frames whose networks ran while they waited for IMU coverage (nets_ahead), of those processed
+        "frames_nets_ahead": int(diag.get("estimator_frames_nets_ahead", "0")),
+        "frames_processed_by_node": int(diag.get("estimator_frames_processed", "0")),
         "nets_mean_ms": float(diag.get("nets_mean_ms", "nan")),
         # image received by the node -> depth published (queue wait + estimator + publishing)
         "node_processing_mean_ms": float(diag.get("processing_mean_ms", "nan")),

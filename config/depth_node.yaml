@@ -195,6 +195,13 @@ depth_node:
     # images waiting for inference: 1 = only the newest (stale frames dropped, lowest latency); more = bursts
     #   processed in order, oldest dropped beyond it (bag tests, offline-like use); range 1..1000; read only
     frame_queue: 1
+    # run the networks on a frame while it waits for its IMU coverage (the filter then runs when the IMU
+    #   arrives; results unchanged); read only
+    nets_ahead: true
+    # the executor takes IMU messages at most this often [s], all queued ones at once: fewer wake-ups of the
+    #   executor thread (0.29 -> 0.09 of a core at 200 Hz) for up to this much later IMU coverage; 0 = one
+    #   wake-up per message; range 0..0.1; read only
+    imu_batch_s: 0.02
     # period of /diagnostics [s]; range 0.1..60; read only
     diagnostics_period_s: 1.0
     # qos.*: see the keys below

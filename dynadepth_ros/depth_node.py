@@ -6,10 +6,12 @@ duck-typed), leaves every decision to the estimator (checkpoint fallback, thread
 :mod:`dynadepth_core.estimator.runtime`; undistortion: its intake) and publishes (:mod:`.outputs`).
 
 Threads: the executor thread (``main`` spins a SingleThreadedExecutor) runs the short callbacks (IMU
-drained in batches into ``Estimator.feed_imu``; images queued in ``frame_queue`` slots, stale ones dropped
-and counted; camera_info; /diagnostics). The inference thread (a plain thread: rclpy's executor
-busy-polls and took the GIL from the networks, docs/PERFORMANCE.md) decodes and submits frames, runs
-those that became ready and publishes; ``inference_thread=False`` leaves it to :meth:`DepthNode.work_once`.
+taken at most every ``imu_batch_s`` and drained in batches into ``Estimator.feed_imu``; images queued in
+``frame_queue`` slots, stale ones dropped and counted; camera_info; /diagnostics). The inference thread
+(a plain thread: rclpy's executor busy-polls and took the GIL from the networks, docs/PERFORMANCE.md)
+decodes and submits frames, runs those that became ready and publishes; while the newest frame waits for
+its IMU coverage it runs that frame's networks ahead (``nets_ahead``, :meth:`Estimator.prepare`);
+``inference_thread=False`` leaves it to :meth:`DepthNode.work_once`.
 A bad message never stops the node: it is counted in /diagnostics and logged once per kind every 10 s.
 """
 
@@ -86,7 +88,8 @@ class DepthNode(Node):
                                  callback_group=inputs)
         self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, p.qos["camera_info"].profile(),
                                  callback_group=inputs)
-        self._imu_sub: Any = self.create_subscription(Imu, "imu", self._on_imu, p.qos["imu"].profile(),
+        self._last_imu_take = 0.0  # time.monotonic() of the last IMU callback's end
+        self._imu_sub: Any = self.create_subscription(Imu, "imu", self._on_imu_batched, p.qos["imu"].profile(),
                                                       callback_group=imu_group)
         # optional: GNSS velocity (speed updates of the filter, estimator.use_gnss); the node runs without it
         self.create_subscription(TwistWithCovarianceStamped, "gnss/velocity", self._on_gnss, p.qos["gnss"].profile(),
@@ -145,6 +148,21 @@ class DepthNode(Node):
                 self._pending_params = new
             self._wake.set()
         return SetParametersResult(successful=True)
+
+    def _on_imu_batched(self, msg: Imu) -> None:
+        """The IMU subscription's callback: first wait until ``imu_batch_s`` after the previous one, so
+        that one executor wake-up takes every message queued meanwhile (:meth:`_on_imu` drains them).
+
+        An executor round costs ~1.5 ms of Python (wait-set rebuild, take, dispatch) against ~0.3 ms
+        for the sample itself; at 200 Hz one round per message kept the executor thread at 0.29 of a
+        core, competing with the networks on a 2-core machine (docs/PERFORMANCE.md). The wait sleeps
+        (GIL released); other callbacks wait for it at most ``imu_batch_s``.
+        """
+        wait = self.params.imu_batch_s - (time.monotonic() - self._last_imu_take)
+        if wait > 0:
+            time.sleep(wait)
+        self._on_imu(msg)
+        self._last_imu_take = time.monotonic()
 
     @guarded("internal")
     def _on_imu(self, msg: Imu) -> None:
@@ -242,7 +260,17 @@ class DepthNode(Node):
                 self._publish(result)
             results += ready
             if item is None:
+                if not ready and self.params.nets_ahead:
+                    self._prepare()
                 return results
+
+    def _prepare(self) -> None:
+        """The networks on the frame that waits for its IMU coverage (``nets_ahead``; the IMU callback
+        wakes this thread when it is covered and the filter runs then)."""
+        try:
+            self._estimator.prepare()
+        except DynaDepthError as err:
+            self.bad.report("estimator", str(err))
 
     @guarded("internal")
     def _work(self) -> None:  # one round of work_once; a failure is counted and logged, the node goes on

@@ -152,6 +152,7 @@ class NodeStats:
                 "estimator_frames_in": str(est.frames_in),
                 "estimator_frames_processed": str(est.frames_processed),
                 "estimator_frames_dropped": str(est.frames_dropped),
+                "estimator_frames_nets_ahead": str(est.frames_nets_ahead),
                 "estimator_imu_rejected": str(est.imu_rejected),
                 "estimator_imu_overflow": str(est.imu_overflow),
                 "estimator_imu_gaps": str(est.imu_gaps),

@@ -261,6 +261,18 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "bursts processed in order, oldest dropped beyond it (bag tests, offline-like use)",
         int_range=(1, 1000, 1),
     ),
+    ParamSpec(
+        "nets_ahead", True,
+        "run the networks on a frame while it waits for its IMU coverage (the filter then runs when the IMU "
+        "arrives; results unchanged)",
+    ),
+    ParamSpec(
+        "imu_batch_s", 0.02,
+        "the executor takes IMU messages at most this often [s], all queued ones at once: fewer wake-ups of "
+        "the executor thread (0.29 -> 0.09 of a core at 200 Hz) for up to this much later IMU coverage; 0 = "
+        "one wake-up per message",
+        float_range=(0.0, 0.1),
+    ),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics [s]", float_range=(0.1, 60.0)),
     *(
         spec
@@ -366,6 +378,8 @@ class NodeParams:
     publish_tf: bool = True
     diagnostics_period_s: float = 1.0
     frame_queue: int = 1
+    imu_batch_s: float = 0.02
+    nets_ahead: bool = True
     threads: int = 0
     qos: dict[str, QosSettings] = field(default_factory=dict)
 
@@ -443,6 +457,8 @@ def params_from_values(values: dict[str, Any]) -> NodeParams:
         publish_tf=bool(merged["publish.tf"]),
         diagnostics_period_s=float(merged["diagnostics_period_s"]),
         frame_queue=int(merged["frame_queue"]),
+        imu_batch_s=float(merged["imu_batch_s"]),
+        nets_ahead=bool(merged["nets_ahead"]),
         threads=int(merged["threads"]),
         qos={
             topic: QosSettings(str(merged[f"qos.{topic}.reliability"]), int(merged[f"qos.{topic}.depth"]))

@@ -17,6 +17,7 @@ import dataclasses
 import threading
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -84,6 +85,21 @@ def _track_frame(img: torch.Tensor, prev_gray: np.ndarray | None,
     runner's second thread while the depth net runs (cv2 releases the GIL)."""
     gray = tracking_gray(img[0].float().cpu().numpy(), _TRACKS)
     return gray, None if prev_gray is None else track(gray, prev_gray, _TRACKS)
+
+
+@dataclass
+class _Vision:
+    """One frame's network work (:meth:`Estimator._start_vision`): the preprocessed image, the depth net's
+    output, the pose net's and the tracking's pending results (against ``prev``), the stage times [s]."""
+
+    frame: Frame
+    prev: _Previous | None
+    img: torch.Tensor
+    depth_t: torch.Tensor
+    pose_result: Callable[[], Any] | None
+    tracked: Callable[[], Any] | None
+    preprocess_s: float
+    depth_s: float
 
 
 @dataclass
@@ -202,6 +218,7 @@ class Estimator:
         self._buffer = self._intake.buffer
         self._odom = OdometryChain()
         self._prev: _Previous | None = None
+        self._ahead: _Vision | None = None  # networks run ahead of the frame's IMU coverage (prepare)
         self._state: fs.CarriedState | None = None
         self._reset_flag: str | None = None
 
@@ -309,6 +326,27 @@ class Estimator:
         frame = self._intake.peek()
         return frame is not None and self._intake.readiness(frame, now_ns, self._prev is None) is not None
 
+    def prepare(self, now_ns: int | None = None) -> bool:
+        """Run the networks on the oldest pending frame while it waits for IMU coverage; True when they ran.
+
+        A live node calls this when :meth:`poll` returned nothing: it works on the newest image, whose
+        IMU coverage (the first sample after its stamp) is still on its way, and the depth net (the
+        largest cost) needs no IMU. The depth net, the tracking and the pose net run now (the pose net
+        again later if it needs the gyro's rotation, ``pose_derotate``, or the filter's start from the
+        nets, or if a reset changed the previous frame meanwhile); :meth:`poll` then has only the filter
+        left. The result is the one ``poll`` alone would give (the same networks on the same inputs).
+        A frame prepared and then dropped costs its networks for nothing.
+        """
+        with self._process_lock:
+            frame = self._intake.peek()
+            if frame is None or (self._ahead is not None and self._ahead.frame is frame):
+                return False
+            if self._intake.readiness(frame, now_ns, self._prev is None) is not None:
+                return False  # ready now: poll runs it
+            # a derotated pose net needs the gyro's rotation over the interval: it runs in poll
+            self._ahead = self._start_vision(frame, self._prev, False, None, pose=not self.runner.pose_derotate)
+            return True
+
     def poll(self, now_ns: int | None = None) -> list[EstimatorResult]:
         """Process every pending frame that is ready, oldest first; returns their results.
 
@@ -363,6 +401,7 @@ class Estimator:
     def _do_reset(self, reason: str, odometry: bool, keep_pending: bool = False) -> None:
         if not keep_pending:
             self._intake.clear()
+            self._ahead = None
         self._prev = None
         self._state = None
         self._dr_state = None
@@ -398,18 +437,23 @@ class Estimator:
         if self._reset_flag is not None:
             flags.reset, flags.reset_reason, self._reset_flag = True, self._reset_flag, None
         timing: dict[str, float] = {}
-        t0 = time.perf_counter()
-        img = self.runner.preprocess(frame.image)
-        t1 = time.perf_counter()
-        pose_result = None
-        if prev is not None:  # the pose net may run beside the depth net (parallel_nets)
-            need_vg = self._state is None and use_imu and cfg.vg_init == "nets"
-            rotation = self._pose_rotation(prev.stamp_ns, frame) if self.runner.pose_derotate else None
-            pose_result = self.runner.pose_async(prev.img, img, with_vg=need_vg, rotation=rotation)
-        tracked = None  # visual_translation: tracks: grey + tracking need no depth, so they run beside the depth net
-        if cfg.visual_translation == "tracks" and isinstance(img, torch.Tensor):
-            tracked = self.runner.run_async(_track_frame, img, None if prev is None else prev.gray)
-        depth_t = self.runner.depth(img, float(frame.K[0, 0]) / frame.image.shape[1])
+        need_vg = prev is not None and self._state is None and use_imu and cfg.vg_init == "nets"
+        rotation = self._pose_rotation(prev.stamp_ns, frame) if prev is not None and self.runner.pose_derotate else None
+        vision, self._ahead = self._ahead, None
+        if vision is None or vision.frame is not frame:
+            vision = self._start_vision(frame, prev, need_vg, rotation)
+        else:  # the networks ran while the frame waited for IMU coverage (prepare): keep what still holds
+            if vision.prev is not prev:  # a reset in between: the pair's work was against another frame
+                vision.pose_result = vision.tracked = None
+            if prev is not None and (vision.pose_result is None or need_vg or rotation is not None):
+                vision.pose_result = self.runner.pose_async(prev.img, vision.img, with_vg=need_vg, rotation=rotation)
+            if vision.tracked is None and cfg.visual_translation == "tracks" and isinstance(vision.img, torch.Tensor):
+                vision.tracked = self.runner.run_async(_track_frame, vision.img, None if prev is None else prev.gray)
+            timing["nets_ahead"] = vision.depth_s
+            with self._stats_lock:
+                self._stats.frames_nets_ahead += 1
+        img, depth_t, pose_result, tracked = vision.img, vision.depth_t, vision.pose_result, vision.tracked
+        t1 = time.perf_counter()  # the depth net is done: what follows waits for the pose net and the tracks
         gray, uv = tracked() if tracked is not None else (None, None)
         depth_net: np.ndarray | None = None  # the depth at the network's size, numpy (made once, if the tracks need it)
         if prev is None or pose_result is None:
@@ -452,7 +496,7 @@ class Estimator:
                 result = self._pair(frame, flags, dt_s, T_vis, phi, trans, cov_vis, vg, use_imu)
             result.T_ck_ck1_pose_net, result.cov_ck_ck1_pose_net = T_net, cov_net
         imu_ekf = time.perf_counter() - t_filter
-        timing["preprocess"], timing["nets"] = t1 - t0, t2 - t1
+        timing["preprocess"], timing["nets"] = vision.preprocess_s, vision.depth_s + t2 - t1
         timing["imu_ekf"] = imu_ekf
         t3 = time.perf_counter()
         out_size = frame.image.shape[:2] if cfg.depth_at_input_resolution else None
@@ -476,6 +520,26 @@ class Estimator:
         result.latency_s = t4 - frame.t_in
         self._account(result)
         return result
+
+    def _start_vision(
+        self, frame: Frame, prev: _Previous | None, need_vg: bool, rotation: tuple[np.ndarray, np.ndarray] | None,
+        pose: bool = True,
+    ) -> _Vision:
+        """Preprocess ``frame``; start the pose net (unless ``pose`` is False) and the tracking against ``prev``
+        (in the runner's second thread, beside the depth net, with ``parallel_nets``); run the depth net;
+        return them all."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        img = self.runner.preprocess(frame.image)
+        t1 = time.perf_counter()
+        pose_result = None
+        if prev is not None and pose:  # the pose net may run beside the depth net (parallel_nets)
+            pose_result = self.runner.pose_async(prev.img, img, with_vg=need_vg, rotation=rotation)
+        tracked = None  # visual_translation: tracks: grey + tracking need no depth, so they run beside the depth net
+        if cfg.visual_translation == "tracks" and isinstance(img, torch.Tensor):
+            tracked = self.runner.run_async(_track_frame, img, None if prev is None else prev.gray)
+        depth_t = self.runner.depth(img, float(frame.K[0, 0]) / frame.image.shape[1])
+        return _Vision(frame, prev, img, depth_t, pose_result, tracked, t1 - t0, time.perf_counter() - t1)
 
     def _pose_rotation(self, t0_cam_ns: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         """``(K at the input size, R_{c_prev c_frame})`` for a ``pose_derotate`` pose net: the gyro's rotation

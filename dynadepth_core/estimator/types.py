@@ -157,6 +157,7 @@ class EstimatorStats:
     tz]`` (square roots of ``Estimator.pose_noise.factors()``; ones while warming up or when off).
     tracks_used / tracks_fallbacks: pairs whose translation came from tracks / fell back to the pose
     net (``visual_translation: tracks`` only).
+    frames_nets_ahead: frames whose networks ran while they waited for IMU coverage (``Estimator.prepare``).
     depth_scale / depth_scale_estimate / depth_scale_rel_std / depth_scale_windows /
     depth_scale_windows_rejected: ``online_scale``: the factor applied to the depth now (1.0 until
     applied), the running estimate and its relative 1-sigma (NaN before the first window), windows
@@ -190,6 +191,7 @@ class EstimatorStats:
     pose_noise_std_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     tracks_used: int = 0
     tracks_fallbacks: int = 0
+    frames_nets_ahead: int = 0
     depth_scale: float = 1.0
     depth_scale_estimate: float = float("nan")
     depth_scale_rel_std: float = float("nan")

@@ -174,6 +174,8 @@ def test_gnss_velocity_reaches_the_filter_over_dds(run: Run) -> None:
         len(diag["pose_noise_std_scale"].split()) == 6, diag
     # online_scale: off for the shipped gnss model (auto), so the published depth is the net's
     assert float(diag["depth_scale"]) == 1.0 and diag["depth_scale_windows"] == "0 used, 0 rejected", diag
+    # nets_ahead: frames whose networks ran while they waited for IMU coverage, a part of those processed
+    assert 0 <= int(diag["estimator_frames_nets_ahead"]) <= int(diag["estimator_frames_processed"]), diag
 
 
 def test_use_sim_time_stamps_diagnostics_with_bag_time(run: Run) -> None:
