@@ -49,7 +49,12 @@ class TrackOptions:
     up/down): the error the residual RMS cannot see because it is common to all points (the gyro's rotation error,
     depth errors that vary with the scene's layout); sideways and vertical errors differ 3x on car drives, hence
     two; 0 = off. normalise: track on :func:`normalised_gray` images (default) instead of plain
-    :func:`to_gray_u8` ones (False only to measure what the standardisation does).
+    :func:`to_gray_u8` ones (False only to measure what the standardisation does). grid: corners detected per
+    cell of (rows, columns), each cell with its share of ``max_points`` and its own quality threshold
+    (:func:`detect_corners`), so that a few high-contrast corners (the evaluation's moving-object squares, a
+    lamp) cannot raise the threshold for the whole image; (2, 2) chosen on the 640x192 validation drives
+    (sixteenth session, docs/RESULTS.md: camera + IMU RPE mean 2.03 -> 1.98 % clean, 5.85 -> 5.40 % under
+    moving objects; 4 x 2, 6 x 2 and 8 x 3 within 0.1 of it); (1, 1) = one detection over the whole image.
     """
 
     max_points: int = 300
@@ -65,6 +70,7 @@ class TrackOptions:
     cross_y_rel_sigma: float = 0.0
     iterations: int = 10
     normalise: bool = True
+    grid: tuple[int, int] = (2, 2)
 
 
 @dataclass(frozen=True)
@@ -117,9 +123,29 @@ def tracking_gray(img: np.ndarray, opts: TrackOptions = TrackOptions()) -> np.nd
     return normalised_gray(img) if opts.normalise else to_gray_u8(img)
 
 
+def detect_corners(gray: np.ndarray, opts: TrackOptions = TrackOptions()) -> np.ndarray | None:
+    """Shi-Tomasi corners of ``gray`` ((N, 1, 2) float32 or None): over the whole image, or per cell of
+    ``opts.grid`` (rows, columns), each cell with its share of ``max_points`` and its own quality threshold."""
+    rows, cols = opts.grid
+    if rows * cols <= 1:
+        return cv2.goodFeaturesToTrack(gray, opts.max_points, opts.quality, opts.min_distance, blockSize=5)
+    h, w = gray.shape
+    per_cell = max(1, -(-opts.max_points // (rows * cols)))
+    found = []
+    for r in range(rows):
+        y0, y1 = r * h // rows, (r + 1) * h // rows
+        for c in range(cols):
+            x0, x1 = c * w // cols, (c + 1) * w // cols
+            cell = np.ascontiguousarray(gray[y0:y1, x0:x1])
+            pts = cv2.goodFeaturesToTrack(cell, per_cell, opts.quality, opts.min_distance, blockSize=5)
+            if pts is not None and len(pts):
+                found.append(pts.reshape(-1, 2) + np.array([x0, y0], dtype=np.float32))
+    return np.concatenate(found).reshape(-1, 1, 2).astype(np.float32) if found else None
+
+
 def track(gray_d: np.ndarray, gray_o: np.ndarray, opts: TrackOptions = TrackOptions()) -> tuple[np.ndarray, np.ndarray]:
     """Corners of ``gray_d`` tracked into ``gray_o``: (N, 2) pixels in each, forward-backward checked."""
-    corners = cv2.goodFeaturesToTrack(gray_d, opts.max_points, opts.quality, opts.min_distance, blockSize=5)
+    corners = detect_corners(gray_d, opts)
     if corners is None or len(corners) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
     p_d = corners.astype(np.float32).reshape(-1, 1, 2)

@@ -151,3 +151,28 @@ def test_featureless_images_give_no_estimate_and_bad_shapes_are_refused() -> Non
         pair_translation(flat, flat, np.full((H, W), 5.0), K, np.eye(3), "c")
     with pytest.raises(GeometryError, match="RGB"):
         to_gray_u8(np.zeros((H, W)))
+
+
+def test_corners_per_cell_are_not_starved_by_a_few_high_contrast_ones() -> None:
+    """A faint texture with one black square on white (the evaluation's moving-object squares): one detection
+    over the image keeps almost only the square's strong corners (the quality threshold is relative to the
+    strongest); per 2 x 2 cell every cell gets its share and the translation is still found."""
+    from dynadepth_core.geometry.tracks import detect_corners
+
+    faint = (0.5 + 0.02 * (_texture(7) - 0.5)).mean(0)  # a low-contrast scene
+    img = faint.copy()
+    img[4:44, 15:65] = 1.0  # a black square on a white frame, inside the top-left cell: strong corners
+    img[9:39, 20:60] = 0.0
+    gray = to_gray_u8(np.stack([img] * 3))
+    whole = detect_corners(gray, TrackOptions(grid=(1, 1)))
+    cells = detect_corners(gray, TrackOptions(grid=(2, 2)))
+    assert whole is not None and cells is not None
+
+    def per_cell(pts: np.ndarray) -> list[int]:
+        p = pts.reshape(-1, 2)
+        return [int(((p[:, 0] >= c * W / 2) & (p[:, 0] < (c + 1) * W / 2) & (p[:, 1] >= r * H / 2)
+                     & (p[:, 1] < (r + 1) * H / 2)).sum()) for r in range(2) for c in range(2)]
+
+    assert max(per_cell(whole)[1:]) < 5  # the square took (almost) all of them: the other cells are empty
+    assert min(per_cell(cells)[1:]) >= 20  # per cell, every other cell has corners of the scene
+    assert len(cells) <= TrackOptions().max_points + 4
