@@ -199,7 +199,7 @@ depth_node:
     #   arrives; results unchanged); read only
     nets_ahead: true
     # the executor takes IMU messages at most this often [s], all queued ones at once: fewer wake-ups of the
-    #   executor thread (0.29 -> 0.09 of a core at 200 Hz) for up to this much later IMU coverage; 0 = one
+    #   executor thread (0.22-0.29 -> 0.12-0.13 of a core at 200 Hz) for up to this much later IMU coverage; 0 = one
     #   wake-up per message; range 0..0.1; read only
     imu_batch_s: 0.02
     # period of /diagnostics [s]; range 0.1..60; read only

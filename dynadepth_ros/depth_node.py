@@ -153,9 +153,10 @@ class DepthNode(Node):
         """The IMU subscription's callback: first wait until ``imu_batch_s`` after the previous one, so
         that one executor wake-up takes every message queued meanwhile (:meth:`_on_imu` drains them).
 
-        An executor round costs ~1.5 ms of Python (wait-set rebuild, take, dispatch) against ~0.3 ms
-        for the sample itself; at 200 Hz one round per message kept the executor thread at 0.29 of a
-        core, competing with the networks on a 2-core machine (docs/PERFORMANCE.md). The wait sleeps
+        An executor round costs ~1 ms of Python (wait-set rebuild, take, dispatch) against ~0.1 ms for
+        the sample itself (deserialisation ~30 us, conversion and the estimator's buffer ~15 us); at
+        200 Hz one round per message kept the executor thread at 0.22-0.29 of a core, competing with the
+        networks on a 2-core machine (docs/PERFORMANCE.md). The wait sleeps
         (GIL released); other callbacks wait for it at most ``imu_batch_s``.
         """
         wait = self.params.imu_batch_s - (time.monotonic() - self._last_imu_take)

@@ -269,7 +269,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "imu_batch_s", 0.02,
         "the executor takes IMU messages at most this often [s], all queued ones at once: fewer wake-ups of "
-        "the executor thread (0.29 -> 0.09 of a core at 200 Hz) for up to this much later IMU coverage; 0 = "
+        "the executor thread (0.22-0.29 -> 0.12-0.13 of a core at 200 Hz) for up to this much later IMU coverage; 0 = "
         "one wake-up per message",
         float_range=(0.0, 0.1),
     ),
