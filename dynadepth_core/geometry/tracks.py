@@ -37,9 +37,12 @@ class TrackOptions:
     """Feature tracking and the robust translation solve.
 
     max_points: corners detected in the depth frame; quality / min_distance: ``goodFeaturesToTrack``'s; window /
-    levels: Lucas-Kanade's window [px] and pyramid levels (7 px, 3 levels: with the true depth and rotation a 15 px
-    window made rendered car drives' steps 1.7-2.6 % short, a 7 px one within -0.8..+0.4 %; twelfth session,
-    docs/ESTIMATOR.md); fb_max_px: largest forward-backward disagreement kept [px]; cauchy_px: the Cauchy loss's
+    levels: Lucas-Kanade's window [px] and pyramid levels above the image (7 px: with the true depth and rotation
+    a 15 px window made rendered car drives' steps 1.7-2.6 % short, a 7 px one within -0.8..+0.4 %; twelfth
+    session, docs/ESTIMATOR.md; 2 levels, not 3: under the evaluation's moving-object squares 3 levels left
+    15-30 of ~100 pairs without an estimate, the coarsest level's window covering a square for most points,
+    2 levels about one, clean pairs as accurate; sixteenth session, docs/RESULTS.md); fb_max_px: largest
+    forward-backward disagreement kept [px]; cauchy_px: the Cauchy loss's
     scale on the reprojection error [px]; min_inliers: fewer points with a residual under 3 ``cauchy_px`` give no
     estimate; depth_rel_sigma: the relative 1-sigma of one frame's depth level, added as ``sigma^2 t t^T`` (the
     shipped depth net's steps err ~3 % RMS from frame to frame on the validation drives; the residuals cannot see
@@ -61,7 +64,7 @@ class TrackOptions:
     quality: float = 0.005
     min_distance: int = 4
     window: int = 7
-    levels: int = 3
+    levels: int = 2
     fb_max_px: float = 0.5
     cauchy_px: float = 1.0
     min_inliers: int = 20
