@@ -500,18 +500,17 @@ class Estimator:
         timing["imu_ekf"] = imu_ekf
         t3 = time.perf_counter()
         out_size = frame.image.shape[:2] if cfg.depth_at_input_resolution else None
-        if depth_net is not None and (out_size is None or tuple(out_size) == self.input_size):
+        if self.online_scale is not None:
+            result.depth_scale = self.online_scale.scale
+        if result.depth_scale != 1.0:  # the measured scale of the net on this drive (online_scale.py)
+            # one conversion without the cap: the cap applies to the scaled depth, not to the net's
+            result.depth = self.runner.depth_to_numpy(depth_t, out_size, None) * np.float32(result.depth_scale)
+            if cfg.max_output_depth_m is not None:
+                result.depth[result.depth > cfg.max_output_depth_m] = np.nan
+        elif depth_net is not None and (out_size is None or tuple(out_size) == self.input_size):
             result.depth = depth_net  # the tracks' conversion is already the published one
         else:
             result.depth = self.runner.depth_to_numpy(depth_t, out_size, cfg.max_output_depth_m)
-        if self.online_scale is not None:
-            result.depth_scale = self.online_scale.scale
-            if result.depth_scale != 1.0:  # the measured scale of the net on this drive (online_scale.py)
-                if cfg.max_output_depth_m is not None:  # the cap applies to the scaled depth, not the net's
-                    result.depth = self.runner.depth_to_numpy(depth_t, out_size, None)
-                result.depth = result.depth * np.float32(result.depth_scale)
-                if cfg.max_output_depth_m is not None:
-                    result.depth[result.depth > cfg.max_output_depth_m] = np.nan
         result.K = frame.K.copy() if cfg.depth_at_input_resolution else self._scaled_K(frame)
         self._prev = _Previous(frame.stamp_ns, img, gray)
         t4 = time.perf_counter()

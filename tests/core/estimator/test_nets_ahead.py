@@ -9,12 +9,16 @@ from dynadepth_core.estimator import Estimator, EstimatorConfig, EstimatorResult
 from tests.core.estimator.sim import K_TEST, T_CB, StubModel, index_image, simulate
 
 
-def _stream(est: Estimator, sim, image, prepare: bool, reset_at: int | None = None) -> list[EstimatorResult]:  # type: ignore[no-untyped-def]
+def _stream(est: Estimator, sim, image, prepare: bool, reset_at: int | None = None,  # type: ignore[no-untyped-def]
+            frames: list[int] | None = None, imu_gap: tuple[int, int] | None = None) -> list[EstimatorResult]:
     """Feed IMU and images in stamp order; after each image (which waits for the next IMU sample) call
-    ``prepare`` when asked; optionally reset the filter right after a prepared frame."""
+    ``prepare`` when asked; optionally reset the filter right after a prepared frame, feed only ``frames``
+    and leave out the IMU samples strictly between the stamps ``imu_gap``."""
     # an image before the IMU sample of its own stamp: it arrives first and waits (as live, the node's case)
-    events = sorted([(int(t), 0, k) for k, t in enumerate(sim.frame_ns)]
-                    + [(int(t), 1, i) for i, t in enumerate(sim.imu_ns)])
+    frames = list(range(len(sim.frame_ns))) if frames is None else frames
+    gap = imu_gap or (0, 0)
+    events = sorted([(int(sim.frame_ns[k]), 0, k) for k in frames]
+                    + [(int(t), 1, i) for i, t in enumerate(sim.imu_ns) if not gap[0] < t < gap[1]])
     out: list[EstimatorResult] = []
     for stamp, kind, i in events:
         if kind == 1:
@@ -55,16 +59,37 @@ def test_prepared_frames_give_the_results_of_poll_alone() -> None:
     assert all("nets_ahead" in r.timing_s for r in ahead[1:]) and "nets_ahead" not in plain[1].timing_s
 
 
-def test_a_reset_between_prepare_and_poll_reruns_the_pair() -> None:
+def test_a_reset_after_prepare_drops_the_prepared_frame_with_the_others() -> None:
     sim = simulate(n_frames=8)
 
     def run(prepare: bool) -> list[EstimatorResult]:
         est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", vg_init="nets"), model=StubModel(sim))
-        return _stream(est, sim, index_image, prepare, reset_at=4)
+        out = _stream(est, sim, index_image, prepare, reset_at=4)
+        assert est._ahead is None or est._ahead.frame.stamp_ns != int(sim.frame_ns[4])
+        return out
 
     plain, ahead = run(False), run(True)
     _assert_same(plain, ahead)
-    assert sum(r.flags.reset for r in ahead) == 1
+    assert sum(r.flags.reset for r in ahead) == 1 and int(sim.frame_ns[4]) not in [r.stamp_ns for r in ahead]
+
+
+def test_a_reset_inside_poll_discards_the_prepared_pair_but_keeps_the_depth() -> None:
+    """Frame 4 missing and no IMU between frames 3 and 5: frame 5 was prepared against frame 3, then its
+    processing resets the filter (a long gap the IMU does not bridge) and it becomes a first frame. The
+    pose net's pair (3, 5) ran ahead for nothing; the published results equal the plain run's."""
+    sim = simulate(n_frames=8)
+    t3, t5 = int(sim.frame_ns[3]), int(sim.frame_ns[5])
+
+    def run(prepare: bool) -> tuple[list[EstimatorResult], StubModel]:
+        model = StubModel(sim)
+        est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", vg_init="nets", long_gap_s=0.15), model=model)
+        return _stream(est, sim, index_image, prepare, frames=[0, 1, 2, 3, 5, 6, 7], imu_gap=(t3, t5)), model
+
+    (plain, _), (ahead, model) = run(False), run(True)
+    _assert_same(plain, ahead)
+    (after_gap,) = [r for r in ahead if r.stamp_ns == t5]
+    assert after_gap.flags.reset and after_gap.flags.first_frame
+    assert (3, 5) in model.pose_calls  # the prepared pair, discarded by the reset
 
 
 def test_prepare_with_a_real_network_and_tracks() -> None:
