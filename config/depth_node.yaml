@@ -136,7 +136,7 @@ depth_node:
       # re-solve the alignment's gravity/velocity with the GNSS speeds of its window; dynamic
       gnss_refine_alignment: true
       # [m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement of the
-      #   GNSS-aided filter; 0 = off (handheld rigs and drones violate it); range 0..100; dynamic
+      #   filter, with GNSS and without; 0 = off (handheld rigs and drones violate it); range 0..100; dynamic
       nonholonomic_std: 0.0
       # [rad] with nonholonomic_std: 1-sigma of the unobserved yaw between base_link's x axis and the direction of
       #   travel (a real car's ~0.0087); the published covariances consider it; 0 = off; range 0..0.5; dynamic

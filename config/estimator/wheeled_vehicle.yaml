@@ -1,8 +1,11 @@
 # EstimatorConfig overrides for wheeled vehicles (cars, wheeled robots): the "no side slip, no
 # vertical speed" constraint of base_link (needs base_link -> IMU, T_base_imu, from /tf_static or
-# the node's T_base_imu parameter). Used with GNSS speed: the filter's velocity direction then no
-# longer depends on the pose net, and while the filter initialises the published motion takes the
-# vehicle's direction instead of the pose net's, so degraded images do not steer it.
+# the node's T_base_imu parameter), on the filter with and without GNSS: the velocity's direction no
+# longer depends on the pose net, and while the GNSS-aided filter initialises the published motion takes
+# the vehicle's direction instead of the pose net's, so degraded images do not steer it. Without GNSS
+# (the camera + IMU filter; before 2026-12-24 the constraint was not applied there) it took the camera +
+# IMU RPE on the 640x192 validation drives from 1.96 to 1.87 % of the step (moving objects 3.91 -> 3.65,
+# illumination 2.69 -> 2.48; docs/RESULTS.md, seventeenth session).
 # dynadepth eval --estimator-config config/estimator/wheeled_vehicle.yaml ...;
 # benchmarks.eval_odometry --estimator-config ...; the node: -p estimator.nonholonomic_std:=0.1.
 # 0.1 m/s chosen on validation seed 50 only (docs/EKF.md, "Wheeled-vehicle profile"): 0.03 made the

@@ -171,8 +171,11 @@ class EstimatorConfig:
         gnss_refine_alignment: re-solve the alignment's start (gravity, velocity) with the GNSS speeds
             of its window for the GNSS-aided filter (``vi_init.refine_with_speeds``).
         nonholonomic_std: [m/s] wheeled-vehicle pseudo-measurement "no side slip, no vertical speed"
-            of base_link (``T_base_imu``) on the GNSS-aided filter; ``None`` (default) = off
-            (handheld rigs and drones violate it).
+            of base_link (``T_base_imu``) on the filter, with GNSS and without (the camera + IMU filter,
+            also the one beside the GNSS-aided filter, since 2026-12-24: camera + IMU RPE on the 640x192
+            validation drives 1.96 -> 1.87 % clean, 3.91 -> 3.65 % under moving objects, 2.69 -> 2.48 % with
+            illumination changes; docs/RESULTS.md, seventeenth session); ``None`` (default) = off (handheld
+            rigs and drones violate it).
         visual_translation: the translation of the visual measurement: ``tracks`` (default), Lucas-Kanade
             tracks of the previous frame lifted with this frame's predicted depth,
             rotated by the gyro, the translation solved robustly (``geometry.tracks``; the pose net's

@@ -702,7 +702,7 @@ class Estimator:
                     self._vio_state = self._state
                 newest = self._gnss.at_or_before(frame.stamp_ns) if cfg.use_gnss else None
                 gnss_on = newest is not None and (frame.stamp_ns - newest.stamp_ns) * 1e-9 <= _GNSS_TIMEOUT_S
-                aid = self._aiding(self._prev.stamp_ns, frame.stamp_ns) if gnss_on else None
+                aid = self._aiding(self._prev.stamp_ns, frame.stamp_ns) if gnss_on else self._vio_aiding()
                 if gnss_on and self._gnss_dr is None and cfg.baselines:
                     self._start_gnss_dead_reckoning(self._prev.stamp_ns)
                 noise, scale_std, gate = (self._gnss_noise, self._gnss_scale_std, self._gnss_nis_gate) if gnss_on \
@@ -731,11 +731,13 @@ class Estimator:
                     trans_v, cov_v = trans, cov_vis
                     if self.online_scale_mode == "gnss" and self._raw_vis is not None:  # no GNSS in this one
                         trans_v, cov_v = self._raw_vis[0][:3, 3], self._raw_vis[1]
+                    vio_aid = self._vio_aiding()  # a car's no-side-slip term needs no GNSS
                     vio = fs.fuse_step(self._vio_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                        self._T_cb_np, phi, trans_v, self._measurement_cov(cov_v, trans_v),
-                                       self._filter_noise, self._ekf_config, cfg.ekf_backend, cfg.nis_gate)
+                                       self._filter_noise, self._ekf_config, cfg.ekf_backend, cfg.nis_gate, vio_aid)
                     self._vio_state = vio.next_state
-                    T_vio, cov_vio = vio.T_ck_ck1, vio.cov_ck_ck1
+                    T_vio, cov_vio = vio.T_ck_ck1, self._yaw_considered(vio.T_ck_ck1, vio.cov_ck_ck1,
+                                                                        vio_aid is not None)
                 elif cfg.baselines:
                     self._vio_state = fused.next_state
                 if self._dr_state is not None:
@@ -787,11 +789,9 @@ class Estimator:
                 with self._stats_lock:
                     self._stats.resets += 1
                     self._stats.last_reset_reason = flags.reset_reason
-        yaw_std = cfg.nonholonomic_yaw_std if fused is not None and aid is not None and aid.R_base_b is not None \
-            else 0.0
-        if yaw_std > 0:  # the constraint's unobserved yaw: a sideways error along the motion (config docs)
-            cov_rel = cov_rel.copy()
-            cov_rel[3:, 3:] += (yaw_std * float(np.linalg.norm(T_rel[:3, 3]))) ** 2 * self._side_c_outer
+        constrained = fused is not None and aid is not None and aid.R_base_b is not None
+        yaw_std = cfg.nonholonomic_yaw_std if constrained else 0.0
+        cov_rel = self._yaw_considered(T_rel, cov_rel, constrained)
         T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_c_base)
         T_ob, cov_ob = self._odom.step(T_b, cov_b)
         # A correlated (scale-like) translation error does not average over frames: the published
@@ -838,6 +838,24 @@ class Estimator:
         if cfg.nonholonomic_std is not None:
             aid.R_base_b, aid.nonholonomic_var = self._R_base_b, cfg.nonholonomic_std**2
         return aid if aid.speed is not None or aid.R_base_b is not None else None
+
+    def _vio_aiding(self) -> fs.Aiding | None:
+        """The camera + IMU filter's aiding: the wheeled vehicle's no-side-slip term (``nonholonomic_std``;
+        it needs no GNSS), or None."""
+        cfg = self.config
+        if cfg.nonholonomic_std is None:
+            return None
+        return fs.Aiding(R_base_b=self._R_base_b, nonholonomic_var=cfg.nonholonomic_std**2)
+
+    def _yaw_considered(self, T: np.ndarray, cov: np.ndarray, constrained: bool) -> np.ndarray:
+        """``nonholonomic_yaw_std``'s sideways term on a constrained filter's relative-motion covariance: the
+        constraint's unobserved yaw (mounting, slip) is a sideways error along the motion (config docs)."""
+        yaw_std = self.config.nonholonomic_yaw_std if constrained else 0.0
+        if yaw_std <= 0 or not np.isfinite(cov).all():
+            return cov
+        out = cov.copy()
+        out[3:, 3:] += (yaw_std * float(np.linalg.norm(T[:3, 3]))) ** 2 * self._side_c_outer
+        return out
 
     def _gyro_rotation(self, T_vis: np.ndarray, cov_vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """While the filter initialises: the pose net's motion with the gyro's rotation of the same interval

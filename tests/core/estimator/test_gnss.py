@@ -161,3 +161,31 @@ def test_the_constraints_unobserved_yaw_widens_the_published_sideways_covariance
     assert grow >= (0.01 * np.linalg.norm(p[:2])) ** 2  # at least the cross-track drift of the yaw
     with pytest.raises(EstimatorConfigError, match="nonholonomic_yaw_std"):
         EstimatorConfig(nonholonomic_yaw_std=-1.0)
+
+
+def test_the_no_side_slip_constraint_also_holds_the_camera_imu_filter() -> None:
+    """``nonholonomic_std`` needs no GNSS: without GNSS messages the published (camera + IMU) filter, and with
+    them the camera + IMU filter beside the GNSS-aided one (``T_ck_ck1_vio``), keep a pose net that points
+    sideways from steering the vehicle's velocity off its own x axis. (Until 2026-12-24 the constraint acted on
+    the GNSS-aided filter only.)"""
+    traj = SinusoidTrajectory(v_w0=np.array([8.0, 0.0, 0.0]), amp_p=np.array([0.5, 0.0, 0.0]), amp_r=np.zeros(3))
+    sim = simulate(n_frames=30, speed=8.0, traj=traj)
+    step = float(np.linalg.norm(sim.T_ck_ck1[1][:3, 3]))
+    sideways = np.array([0.1 * step, 0.0, 0.0])  # camera x = right
+    err: dict[tuple[str, float | None], float] = {}
+    for nh in (None, 0.1):
+        for gnss in (False, True):
+            cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, nonholonomic_std=nh,
+                                  baselines=gnss)
+            res = feed_stream(Estimator(cfg, model=StubModel(sim, pose_bias=sideways)), sim,
+                              gnss=_gnss_epochs(sim) if gnss else [])
+            fused = [(k, r) for k, r in enumerate(res) if not r.flags.initialising and not r.flags.vision_only]
+            assert len(fused) >= 10
+            assert all(r.flags.gnss_aided == gnss for _, r in fused)
+            T = [r.T_ck_ck1_vio if gnss else r.T_ck_ck1 for _, r in fused]
+            assert all(np.isfinite(t).all() for t in T)
+            err[("gnss" if gnss else "none", nh)] = float(np.mean(
+                [abs(t[0, 3] - sim.T_ck_ck1[k][0, 3]) for t, (k, _) in zip(T, fused, strict=True)]))
+    for case in ("none", "gnss"):
+        assert err[(case, None)] > 0.05 * step, err  # the net's sideways direction, followed
+        assert err[(case, 0.1)] < 0.25 * err[(case, None)], err
