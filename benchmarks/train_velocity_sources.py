@@ -7,7 +7,8 @@ Trains one model per velocity source with the shipped recipe's data (``--recipe`
 (one torch thread each, the 2-core CPU layout of ``make model``), then evaluates every model with
 ``benchmarks.eval_generalization`` (``dynadepth eval``: the node's estimator) on the default world's
 unseen seeds and writes ``OUT/sources.md`` / ``.json``: depth (metric and median-scaled AbsRel, scale
-ratio) and ego-motion (fused and pose-net RPE, NEES) per source.
+ratio), ego-motion (camera + IMU fused, the visual measurement (tracks), the pose net alone: RPE; fused NEES)
+and the training EKF's mean translation gain over the last 10 % of the run per source.
 
 The rows (``--variants``):
 
@@ -28,6 +29,7 @@ eval JSONs are not recomputed.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import shlex
 import subprocess
@@ -86,6 +88,16 @@ def train_rows(names: list[str], bags: dict[str, list[Path]], args: argparse.Nam
     return runs
 
 
+def _late_gain(metrics: Path) -> float | None:
+    """Mean ``ekf_gain_trans`` over the last 10 % of a run's logged rows (None without a log or a gain)."""
+    if not metrics.is_file():
+        return None
+    with metrics.open(newline="") as f:
+        gains = [float(r["ekf_gain_trans"]) for r in csv.DictReader(f) if r.get("ekf_gain_trans")]
+    tail = gains[-max(1, len(gains) // 10):]
+    return sum(tail) / len(tail) if tail else None
+
+
 def _mean(xs: list[float]) -> float:
     return sum(xs) / len(xs) if xs else float("nan")
 
@@ -111,6 +123,8 @@ def table(names: list[str], runs: dict[str, Path], eval_dir: Path, seeds: list[i
             "scale_std": [d["depth"]["scale_ratio"]["std"] for d in per],
             "fused_rpe_m": [e.get("fused", {}).get("rpe_trans_m") for e in ego],
             "vision_rpe_m": [e.get("vision", {}).get("rpe_trans_m") for e in ego],
+            "pose_net_rpe_m": [e.get("pose_net", {}).get("rpe_trans_m") for e in ego],
+            "ekf_gain_trans": _late_gain(runs[name] / "metrics.csv"),
             "fused_nees": [e.get("fused", {}).get("nees") for e in ego],
             "step_m": [e.get("fused", {}).get("gt_step_m") for e in ego],
             "run": str(runs[name]),
@@ -131,16 +145,18 @@ def write_markdown(result: dict[str, Any], path: Path, command: str) -> str:
         f"# Where the scale comes from: {result['steps']} training steps per row, same data and schedule",
         "",
         "| source | metric AbsRel | scale mean (± std over frames, seed avg.) | median-scaled AbsRel | "
-        "fused RPE [m] | pose-net RPE [m] | fused NEES |",
-        "|---|---|---|---|---|---|---|",
+        "fused RPE [m] | visual (tracks) RPE [m] | pose-net RPE [m] | fused NEES | training EKF gain |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, row in result["rows"].items():
         if row is None:
-            lines.append(f"| {name} | – | – | – | – | – | – |")
+            lines.append(f"| {name} | – | – | – | – | – | – | – | – |")
             continue
         scale = f"{_mean(row['scale_mean']):.3f} ± {_mean(row['scale_std']):.3f}"
         lines.append(f"| {name} | {_fmt(row['metric_abs_rel'])} | {scale} | {_fmt(row['median_scaled_abs_rel'])} | "
-                     f"{_fmt(row['fused_rpe_m'])} | {_fmt(row['vision_rpe_m'])} | {_fmt(row['fused_nees'], 1)} |")
+                     f"{_fmt(row['fused_rpe_m'])} | {_fmt(row['vision_rpe_m'])} | "
+                     f"{_fmt(row.get('pose_net_rpe_m', []))} | {_fmt(row['fused_nees'], 1)} | "
+                     f"{_fmt([row.get('ekf_gain_trans')], 4)} |")
     lines += ["", f"Command: `{command}`", ""]
     text = "\n".join(lines)
     write_text_atomic(path, text)

@@ -44,12 +44,18 @@ def test_table_averages_the_eval_jsons_and_marks_missing_rows(tmp_path: Path) ->
         doc = {"depth": {"metric": {"abs_rel": rel}, "median_scaled": {"abs_rel": rel / 2},
                          "scale_ratio": {"mean": scale, "std": 0.05}},
                "ego_motion": {"fused": {"rpe_trans_m": 0.1, "nees": 6.0, "gt_step_m": 1.0},
-                              "vision": {"rpe_trans_m": 0.2}}}
+                              "vision": {"rpe_trans_m": 0.2}, "pose_net": {"rpe_trans_m": 0.4}}}
         (tmp_path / "json" / f"src_gnss_default_s{seed}.json").write_text(json.dumps(doc))
     runs = {"gnss": tmp_path / "runs" / "gnss", "oracle": tmp_path / "runs" / "oracle"}
+    runs["gnss"].mkdir(parents=True)
+    # the training EKF's gain: the mean over the last 10 % of the logged rows (rows 19-20 of 20 here)
+    rows = "\n".join(f"{10 * k},{0.5 if k > 18 else 0.1}" for k in range(1, 21))
+    (runs["gnss"] / "metrics.csv").write_text("step,ekf_gain_trans\n" + rows + "\n")
     result = table(["gnss", "oracle"], runs, tmp_path, [100, 101], 50)
     row = result["rows"]["gnss"]
     assert row["metric_abs_rel"] == [0.10, 0.20] and result["rows"]["oracle"] is None
+    assert row["pose_net_rpe_m"] == [0.4, 0.4] and row["ekf_gain_trans"] == 0.5
     text = write_markdown(result, tmp_path / "sources.md", "cmd")
     assert "| gnss | 0.150 (0.100 / 0.200) | 1.000 ± 0.050 |" in text
+    assert "| 0.200 (0.200 / 0.200) | 0.400 (0.400 / 0.400) | 6.0 (6.0 / 6.0) | 0.5000 |" in text
     assert "| oracle | – |" in text
