@@ -308,7 +308,22 @@ def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
     if isinstance(spec.default, list):
         desc.type = ParameterType.PARAMETER_DOUBLE_ARRAY
         desc.dynamic_typing = True  # accept [1, 0, ...] written as integers in YAML
+    elif isinstance(spec.default, float):
+        desc.type = ParameterType.PARAMETER_DOUBLE
+        desc.dynamic_typing = True  # accept -p imu_batch_s:=0 (an integer); params_from_values checks and converts
     return desc
+
+
+def _as_float(name: str, value: Any) -> float:
+    """A float parameter's value: integers are taken (``-p x:=0``), anything else is a one-line error; its
+    ``float_range`` is checked here too (rclpy checks it for double values only)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParameterError(f"parameter {name} must be a number, got {value!r}")
+    out = float(value)
+    rng = SPECS[name].float_range
+    if rng is not None and not rng[0] <= out <= rng[1]:
+        raise ParameterError(f"parameter {name} = {out} is outside its range [{rng[0]}, {rng[1]}]")
+    return out
 
 
 def declare_parameters(node: Node) -> None:
@@ -445,6 +460,8 @@ def params_from_values(values: dict[str, Any]) -> NodeParams:
     merged = {spec.name: spec.default for spec in PARAMETERS}
     merged.update({k: v for k, v in values.items() if k in SPECS})
     for name, value in merged.items():
+        if isinstance(SPECS[name].default, float):
+            merged[name] = value = _as_float(name, value)
         check_value(name, value)
     return NodeParams(
         estimator=estimator_config_from_values(merged),

@@ -22,6 +22,7 @@ from dynadepth_ros.params import (
     flatten_yaml_parameters,
     parameters_to_yaml_dict,
     params_from_values,
+    read_parameters,
 )
 from tests.conftest import REPO
 
@@ -215,3 +216,33 @@ def test_filter_and_gnss_parameters_map_onto_the_estimator() -> None:
     assert cfg.nis_gate == 22.46 and cfg.align_fix_scale is None and cfg.align_window_s == 1.5
     assert cfg.gnss_gate is None and cfg.gnss_time_offset_ns == 37_000_000 and cfg.gnss_unmodelled_accel is None
     assert cfg.nonholonomic_std == 0.1 and cfg.pose_scale_std == 0.05 and not cfg.use_gnss
+
+
+def test_a_float_parameter_takes_an_integer_and_refuses_a_non_number() -> None:
+    """``-p imu_batch_s:=0`` (an integer where a float is declared) used to stop the node with rclpy's
+    type error; it is taken as 0.0 now. A non-number is a one-line error naming the parameter, at
+    declaration and as a run-time change, and the float range still holds for integers."""
+    from dynadepth_ros.depth_node import DepthNode
+
+    context = rclpy.Context()
+    rclpy.init(args=["--ros-args", "-p", "checkpoint:=random", "-p", "imu_batch_s:=0",
+                     "-p", "estimator.nonholonomic_std:=1"], context=context)
+    try:
+        node = DepthNode(context=context)
+        try:
+            params = read_parameters(node)
+            assert params.imu_batch_s == 0.0 and isinstance(params.imu_batch_s, float)
+            assert params.estimator.nonholonomic_std == 1.0
+            result = node.set_parameters([Parameter("estimator.nonholonomic_std", value="fast")])[0]
+            assert not result.successful and "estimator.nonholonomic_std must be a number" in result.reason
+            assert node.get_parameter("estimator.nonholonomic_std").value == 1
+            assert node.set_parameters([Parameter("estimator.nonholonomic_std", value=0)])[0].successful
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    with pytest.raises(ParameterError, match="imu_batch_s must be a number"):
+        params_from_values({"imu_batch_s": "abc"})
+    ranged = next(spec for spec in PARAMETERS if isinstance(spec.default, float) and spec.float_range is not None)
+    with pytest.raises(ParameterError, match=f"{ranged.name} = .* outside its range"):
+        params_from_values({ranged.name: int(ranged.float_range[1]) + 1})
