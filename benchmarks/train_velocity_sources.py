@@ -29,7 +29,6 @@ eval JSONs are not recomputed.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shlex
 import subprocess
@@ -40,7 +39,9 @@ from typing import Any
 import yaml
 
 from dynadepth_core.files import write_json_atomic, write_text_atomic
+from dynadepth_core.training.logger import read_metrics
 from dynadepth_core.training.recipe import load_recipe, render, run_finished, run_trainings, train_command
+from dynadepth_core.training.ship import gain_summary
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -89,13 +90,9 @@ def train_rows(names: list[str], bags: dict[str, list[Path]], args: argparse.Nam
 
 
 def _late_gain(metrics: Path) -> float | None:
-    """Mean ``ekf_gain_trans`` over the last 10 % of a run's logged rows (None without a log or a gain)."""
-    if not metrics.is_file():
-        return None
-    with metrics.open(newline="") as f:
-        gains = [float(r["ekf_gain_trans"]) for r in csv.DictReader(f) if r.get("ekf_gain_trans")]
-    tail = gains[-max(1, len(gains) // 10):]
-    return sum(tail) / len(tail) if tail else None
+    """The run's ``ekf_gain_mean`` as a shipped model card records it (:func:`training.ship.gain_summary`:
+    the mean translation gain over the last 10 % of the logged rows); None without a log or a gain."""
+    return gain_summary(read_metrics(metrics))["ekf_gain_mean"] if metrics.is_file() else None
 
 
 def _mean(xs: list[float]) -> float:

@@ -702,7 +702,7 @@ class Estimator:
                     self._vio_state = self._state
                 newest = self._gnss.at_or_before(frame.stamp_ns) if cfg.use_gnss else None
                 gnss_on = newest is not None and (frame.stamp_ns - newest.stamp_ns) * 1e-9 <= _GNSS_TIMEOUT_S
-                aid = self._aiding(self._prev.stamp_ns, frame.stamp_ns) if gnss_on else self._vio_aiding()
+                aid = self._aiding(self._prev.stamp_ns, frame.stamp_ns) if gnss_on else self._vehicle_aiding()
                 if gnss_on and self._gnss_dr is None and cfg.baselines:
                     self._start_gnss_dead_reckoning(self._prev.stamp_ns)
                 noise, scale_std, gate = (self._gnss_noise, self._gnss_scale_std, self._gnss_nis_gate) if gnss_on \
@@ -731,7 +731,7 @@ class Estimator:
                     trans_v, cov_v = trans, cov_vis
                     if self.online_scale_mode == "gnss" and self._raw_vis is not None:  # no GNSS in this one
                         trans_v, cov_v = self._raw_vis[0][:3, 3], self._raw_vis[1]
-                    vio_aid = self._vio_aiding()  # a car's no-side-slip term needs no GNSS
+                    vio_aid = self._vehicle_aiding()  # a car's no-side-slip term needs no GNSS
                     vio = fs.fuse_step(self._vio_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                        self._T_cb_np, phi, trans_v, self._measurement_cov(cov_v, trans_v),
                                        self._filter_noise, self._ekf_config, cfg.ekf_backend, cfg.nis_gate, vio_aid)
@@ -820,7 +820,7 @@ class Estimator:
         """The GNSS-aided filter's velocity measurements for the interval (camera clock stamps): the
         speed of the newest GNSS epoch inside it (at its own time), and the optional no-side-slip term."""
         cfg = self.config
-        aid = fs.Aiding()
+        aid = self._vehicle_aiding() or fs.Aiding()
         # [t0, t1]: an epoch at the frame time itself that arrived after that frame was processed
         # still updates the next interval (at its start)
         samples = self._gnss.in_interval(t0_cam_ns - 1, t1_cam_ns)
@@ -835,13 +835,11 @@ class Estimator:
                     aid.vertical_speed = float(samples[-1].v_enu[2])
                     aid.vertical_var = float(up_var) if np.isfinite(up_var) and up_var > cfg.gnss_var_floor \
                         else cfg.gnss_var_floor
-        if cfg.nonholonomic_std is not None:
-            aid.R_base_b, aid.nonholonomic_var = self._R_base_b, cfg.nonholonomic_std**2
         return aid if aid.speed is not None or aid.R_base_b is not None else None
 
-    def _vio_aiding(self) -> fs.Aiding | None:
-        """The camera + IMU filter's aiding: the wheeled vehicle's no-side-slip term (``nonholonomic_std``;
-        it needs no GNSS), or None."""
+    def _vehicle_aiding(self) -> fs.Aiding | None:
+        """The wheeled vehicle's no-side-slip term (``nonholonomic_std``), or None: the camera + IMU filter's
+        whole aiding (it needs no GNSS), and the start of the GNSS-aided filter's (:meth:`_aiding`)."""
         cfg = self.config
         if cfg.nonholonomic_std is None:
             return None
