@@ -200,6 +200,18 @@ def table_rows(name: str, summary: dict[str, Any]) -> list[str]:
     return out
 
 
+def common_row(name: str, summary: dict[str, Any]) -> str:
+    """One markdown row of a drive's ``ego_motion_common`` block (``–`` where it has none)."""
+    block = summary.get("ego_motion_common")
+    if not block:
+        return f"| {name} | – | – | – | – | – |"
+    cells = []
+    for source in ("fused", "vision", "pose_net", "imu"):
+        b = block[source]
+        cells.append(f"{100 * b['rpe_trans_m'] / b['gt_step_m']:.2f}" if b.get("gt_step_m") else "–")
+    return f"| {name} | {block['intervals']}/{block['of']} | " + " | ".join(cells) + " |"
+
+
 HEADER = ("| drive | source | RPE t [m] (% of step) | drift ATE/len [%] | NEES | ≤1σ (6-DoF) "
           "| ≤1σ per axis rx ry rz tx ty tz | (e/σ)² tx ty tz | bias tx ty tz [% of step] |\n"
           "|---|---|---|---|---|---|---|---|---|")
@@ -236,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     options.update(_parse_set(args.set))
     results: dict[str, Any] = {"checkpoint": args.checkpoint or "default", "estimator_options": options, "drives": {}}
     print(HEADER)
+    common: list[str] = []
     for item in args.bag:
         name, sep, path = item.partition("=")
         bag = Path(path if sep else name)
@@ -244,8 +257,14 @@ def main(argv: list[str] | None = None) -> int:
             label = name if degrade == "none" else f"{name}_{degrade}"
             summary = evaluate(bag, args.checkpoint, degrade, options, args.cache, args.max_frames)
             results["drives"][label] = {"ego_motion": summary["ego_motion"], "estimator": summary["estimator"],
-                                        "odometry_covariance": summary.get("odometry_covariance")}
+                                        "odometry_covariance": summary.get("odometry_covariance"),
+                                        "ego_motion_common": summary.get("ego_motion_common")}
             print("\n".join(table_rows(label, summary)), flush=True)
+            common.append(common_row(label, summary))
+    print("\nSame intervals (where fused, vision, pose_net and imu all have a motion; RPE t, % of the step):")
+    print("| drive | intervals | fused | vision (tracks) | pose_net | imu (dead reckoning) |\n"
+          "|---|---|---|---|---|---|")
+    print("\n".join(common))
     if args.json:
         write_json_atomic(args.json, results)
     return 0

@@ -18,3 +18,11 @@ nonholonomic_std: 0.1
 # constraint cannot average that away, so the published covariances consider a 0.5 deg yaw (docs/EKF.md):
 # on synth --side-slip drives the GNSS-aided sideways (e/sigma)^2 went from 9.9-27 to 0.9-1.4.
 nonholonomic_yaw_std: 0.0087
+# The camera + IMU filter on a car (eighteenth session, chosen on the 640x192 validation drives v640_50-53,
+# docs/RESULTS.md): a chi^2 gate on the visual update (6 dof, 99.9 %): the IMU prior, held by the
+# constraint, keeps frames whose tracks' translation is far off (a depth net misjudging one frame's scale
+# under occluders or an exposure jump); it never fired on clean validation images. With it, a smaller
+# unmodelled acceleration than the default 0.3 (a car's motion is smooth). Camera + IMU RPE mean 1.87 ->
+# 1.83 % clean, 3.65 -> 3.18 % under moving objects, 2.48 -> 2.30 % with illumination changes.
+nis_gate: 22.46
+unmodelled_accel: 0.2

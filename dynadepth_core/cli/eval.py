@@ -178,6 +178,10 @@ def _print_summary(summary: dict[str, Any]) -> None:
     print("ego-motion     rpe_t[m] rpe_r[deg] ate[m]  nees")
     for source, block in summary["ego_motion"].items():
         print(f"  {source:<13}" + " ".join(f(block.get(k)) for k in ("rpe_trans_m", "rpe_rot_deg", "ate_m", "nees")))
+    common = summary.get("ego_motion_common")
+    if common:  # the filter against each sensor alone, on the intervals they all have
+        print(f"  same {common['intervals']} of {common['of']} intervals, rpe_t[m]: "
+              + "  ".join(f"{s} {f(common[s]['rpe_trans_m'])}" for s in common["sources"]))
 
 
 def run(args: argparse.Namespace) -> int:

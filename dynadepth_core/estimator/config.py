@@ -36,8 +36,12 @@ ONLINE_SCALES = ("auto", "off", "imu", "gnss")
 RANDOM_CHECKPOINT = "random"
 # EstimatorConfig overrides for wheeled vehicles (mirrored by config/estimator/wheeled_vehicle.yaml, which
 # says why; a test keeps the two equal): the no-side-slip constraint, 0.1 m/s chosen on validation seed 50, and
-# the unobserved yaw of the direction of travel it considers, 0.0087 rad (0.5 deg: a real car's, KITTI's OXTS).
-WHEELED_VEHICLE: dict[str, float] = {"nonholonomic_std": 0.1, "nonholonomic_yaw_std": 0.0087}
+# the unobserved yaw of the direction of travel it considers, 0.0087 rad (0.5 deg: a real car's, KITTI's OXTS);
+# and, since the eighteenth session, the camera + IMU filter's smaller unmodelled acceleration (0.2, a car's
+# motion is smooth and the constraint holds two of its axes) and its chi^2 gate on the visual update (22.46,
+# 6 dof 99.9 %): both chosen on the 640x192 validation drives (docs/RESULTS.md, eighteenth session).
+WHEELED_VEHICLE: dict[str, float] = {"nonholonomic_std": 0.1, "nonholonomic_yaw_std": 0.0087,
+                                     "unmodelled_accel": 0.2, "nis_gate": 22.46}
 """``checkpoint`` value that builds a randomly initialised model (tests, benchmarks; no weights)."""
 
 

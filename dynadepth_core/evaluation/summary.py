@@ -195,6 +195,27 @@ def _empty_depth() -> dict[str, Any]:
     }
 
 
+COMMON_SOURCES = ("fused", "vision", "pose_net", "imu")
+"""The camera + IMU filter and the baselines it must beat, compared on the same intervals."""
+
+
+def common_interval_rpe(arrays: MotionArrays, sources: tuple[str, ...] = COMMON_SOURCES) -> dict[str, Any] | None:
+    """RPE of each of ``sources`` on the intervals where all of them have a motion.
+
+    Each source's own block averages over the intervals it has: the IMU-only dead reckoning starts at the
+    alignment (~2 s in), while the filter's row also holds the intervals published before it (vision
+    only). "Better than each sensor alone" is a comparison on the same intervals: this block. None when no
+    interval has them all."""
+    ok = np.all([np.isfinite(arrays.est[s]).all(axis=(1, 2)) for s in sources], axis=0)
+    if not ok.any():
+        return None
+    out: dict[str, Any] = {"intervals": int(ok.sum()), "of": len(ok), "sources": list(sources)}
+    for source in sources:
+        stats = rpe(arrays.T_gt[ok], arrays.est[source][ok])
+        out[source] = {k: stats[k] for k in ("rpe_trans_m", "rpe_trans_rmse_m", "rpe_rot_deg", "gt_step_m")}
+    return out
+
+
 def summarize(run: EvalRun) -> dict[str, Any]:
     """The eval JSON (contract keys first, then details)."""
     opts = run.options
@@ -214,6 +235,7 @@ def summarize(run: EvalRun) -> dict[str, Any]:
         "frames": run.frames,
         "depth": depth,
         "ego_motion": ego,
+        "ego_motion_common": common_interval_rpe(arrays) if arrays is not None else None,
         "bag": str(opts.bag),
         "checkpoint": opts.checkpoint or "default",
         "degrade": opts.degrade,

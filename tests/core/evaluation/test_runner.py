@@ -168,3 +168,34 @@ def test_cli_estimator_config_is_applied_and_a_bad_one_is_one_line(
     assert main(["eval", "--bag", str(toy_bag), "--estimator-config", str(cfg), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "must hold a mapping of EstimatorConfig fields" in err[0]
+
+
+def test_the_filter_and_the_dead_reckoning_are_compared_on_the_same_intervals() -> None:
+    """The IMU-only row starts at the alignment; the filter's row also holds the vision-only intervals
+    published before it. ``ego_motion_common`` compares them where both exist."""
+    from dynadepth_core.evaluation.pose_metrics import rpe
+    from dynadepth_core.evaluation.summary import MotionArrays, common_interval_rpe
+
+    n, first = 10, 3
+    T_gt = np.tile(np.eye(4), (n, 1, 1))
+    T_gt[:, 2, 3] = 1.0  # 1 m forward per interval
+
+    def moved(dx: np.ndarray) -> np.ndarray:
+        T = T_gt.copy()
+        T[:, 0, 3] += dx
+        return T
+
+    fused = moved(np.r_[np.full(first, 0.3), np.zeros(n - first)])  # vision only before the alignment
+    imu = moved(np.full(n, 0.05))
+    imu[:first] = np.nan  # dead reckoning starts at the alignment
+    arrays = MotionArrays(T_gt=T_gt, est={"fused": fused, "vision": moved(np.full(n, 0.1)),
+                                          "pose_net": moved(np.full(n, 0.2)), "imu": imu})
+    block = common_interval_rpe(arrays)
+    assert block is not None and block["intervals"] == n - first and block["of"] == n
+    assert block["fused"]["rpe_trans_m"] == pytest.approx(0.0, abs=1e-12)
+    assert block["imu"]["rpe_trans_m"] == pytest.approx(0.05)
+    assert block["vision"]["rpe_trans_m"] == pytest.approx(0.1)
+    # over its own intervals the filter's row reads worse than the dead reckoning's (0.09 > 0.05)
+    assert rpe(T_gt, fused)["rpe_trans_m"] == pytest.approx(0.3 * first / n)
+    arrays.est["imu"] = np.full((n, 4, 4), np.nan)
+    assert common_interval_rpe(arrays) is None
