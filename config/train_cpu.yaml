@@ -23,6 +23,7 @@ data:
   flip_prob: 0.5          # horizontal flips; forced to 0 while IMU terms are on (motion not mirrored)
   imu_noise_file: null    # IMU noise densities YAML for the EKF (config/imu_*.yaml); null = defaults
   topics: null            # topic mapping of foreign bags (config/mappings: kitti2bag, kitti2mcap, dynadepth_kitti) or YAML; null = detected
+  occlusion_prob: 0.0     # per frame: flat-colour rectangles on the network inputs only (docs/TRAINING.md); 0 = off
 
 loss:                     # paper Sec. 4.1: lambda_1..4 = 1e-3, 0.5, 0.01, 1e-3
   smoothness: 1.0e-3      # lambda_1, divided by 2^s at scale s

@@ -43,6 +43,9 @@ class DataConfig:
     topics: topic mapping of bags from other tools (``config/mappings`` preset or YAML); null = detected.
     frame_stride: training triplets (k-s, k, k+s) of every s-th frame (``BagDataset``'s ``frame_stride``):
     more parallax per triplet for slow platforms (drones, handheld); the validation set keeps 1.
+    occlusion_prob: probability per frame of flat-coloured rectangles pasted on the network inputs only
+    (``training.data.occlude``; the losses see the original frames): robustness to occluders (moving
+    objects, a wiper, dirt) in the depth's scale; 0 = off.
     """
 
     time_offset_ns: int | None = None
@@ -54,6 +57,7 @@ class DataConfig:
     imu_noise_file: str | None = None
     topics: str | None = None
     frame_stride: int = 1
+    occlusion_prob: float = 0.0
 
 
 @dataclass
@@ -251,6 +255,8 @@ class TrainConfig:
             raise TrainConfigError(f"data.frame_stride must be a whole number >= 1, got {self.data.frame_stride!r}")
         if not 0.0 <= self.data.flip_prob <= 1.0:
             raise TrainConfigError(f"data.flip_prob must be in [0, 1], got {self.data.flip_prob}")
+        if not 0.0 <= self.data.occlusion_prob <= 1.0:
+            raise TrainConfigError(f"data.occlusion_prob must be in [0, 1], got {self.data.occlusion_prob}")
         if self.run.checkpoint_every < 1 or self.run.log_every < 1:
             raise TrainConfigError("run.checkpoint_every and run.log_every must be >= 1")
         try:

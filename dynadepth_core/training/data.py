@@ -9,11 +9,11 @@ Samples and batches are :class:`~dynadepth_core.data.sample.Sample` records (sta
   (also for one process), so the order is a pure function of (seed, epoch, rank): resuming at step
   n skips exactly the batches already seen.
 * :func:`augment` applies colour jitter to the network inputs only (losses see the original
-  images, as monodepth2) and horizontal flips. Flips are only allowed without IMU terms: a flipped
-  image sequence needs a mirrored IMU motion ``M T M`` with ``M = diag(-1, 1, 1)`` (negated lateral
-  translation and yaw/roll, see :func:`mirror_motion`), which the raw IMU samples fed to the EKF
-  cannot be given consistently, so the trainer sets the flip probability to 0 then
-  (DESIGN.md section 6, pitfall 3).
+  images, as monodepth2), optional occluders on the network inputs (:func:`occlude`) and horizontal
+  flips. Flips are only allowed without IMU terms: a flipped image sequence needs a mirrored IMU
+  motion ``M T M`` with ``M = diag(-1, 1, 1)`` (negated lateral translation and yaw/roll, see
+  :func:`mirror_motion`), which the raw IMU samples fed to the EKF cannot be given consistently, so
+  the trainer sets the flip probability to 0 then (DESIGN.md section 6, pitfall 3).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from dynadepth_core.data.sample import GroundTruth, Sample, collate
 from dynadepth_core.training.errors import TrainingError
 
 __all__ = [
-    "CachedDataset", "ResumableBatches", "augment", "collate", "color_jitter", "flip_batch", "mirror_motion",
+    "CachedDataset", "ResumableBatches", "augment", "collate", "color_jitter", "flip_batch", "mirror_motion", "occlude",
     "open_bag_dataset",
 ]
 
@@ -219,10 +219,40 @@ def color_jitter(images: torch.Tensor, gen: torch.Generator, strength: float = 0
     return x.clamp(0.0, 1.0)
 
 
-def augment(batch: Sample, gen: torch.Generator, flip_prob: float, jitter: bool) -> tuple[Sample, torch.Tensor]:
-    """-> (batch for the losses, maybe flipped; network input images (B,3,3,H,W), also jittered)."""
+def occlude(images: torch.Tensor, gen: torch.Generator, prob: float, max_boxes: int = 3,
+            size: tuple[float, float] = (0.15, 0.45)) -> torch.Tensor:
+    """Occluders pasted on network inputs: each frame of each sample, with probability ``prob`` and on
+    its own (an occluder moves, unlike the scene), gets 1..``max_boxes`` rectangles of a flat random
+    colour, side ``size`` x the image height (aspect 0.5-2), anywhere in the image.
+
+    images (B, 3, 3, H, W) in [0, 1] -> a new tensor of the same shape. For the network inputs only: the
+    losses see the original frames, so the nets learn to predict the scene behind the occluder (the depth
+    from its context, the motion from what stays visible) instead of a depth for the occluder. The draw
+    depends only on ``gen``."""
+    b, f, _, h, w = images.shape
+    out = images.clone()
+    hit = torch.rand(b, f, generator=gen) < prob
+    for i, j in hit.nonzero().tolist():
+        n = int(torch.randint(1, max_boxes + 1, (1,), generator=gen))
+        u = torch.rand(n, 6, generator=gen)
+        for k in range(n):
+            side = (size[0] + (size[1] - size[0]) * float(u[k, 0])) * h
+            aspect = 2.0 ** (2.0 * float(u[k, 1]) - 1.0)
+            bh, bw = max(1, min(h, round(side))), max(1, min(w, round(side * aspect)))
+            y0, x0 = int(float(u[k, 2]) * (h - bh + 1)), int(float(u[k, 3]) * (w - bw + 1))
+            colour = torch.rand(3, generator=gen, dtype=images.dtype).view(3, 1, 1)
+            out[i, j, :, y0:y0 + bh, x0:x0 + bw] = colour
+    return out
+
+
+def augment(batch: Sample, gen: torch.Generator, flip_prob: float, jitter: bool,
+            occlusion_prob: float = 0.0) -> tuple[Sample, torch.Tensor]:
+    """-> (batch for the losses, maybe flipped; network input images (B,3,3,H,W), also jittered and,
+    with ``occlusion_prob`` > 0, occluded (:func:`occlude`))."""
     b = batch.images.shape[0]
     flip = torch.rand(b, generator=gen) < flip_prob if flip_prob > 0 else torch.zeros(b, dtype=torch.bool)
     batch = flip_batch(batch, flip)
     net_images = color_jitter(batch.images, gen) if jitter else batch.images
+    if occlusion_prob > 0:  # drawn after the jitter: configs without it keep their augmentation draws
+        net_images = occlude(net_images, gen, occlusion_prob)
     return batch, net_images

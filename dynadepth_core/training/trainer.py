@@ -365,7 +365,8 @@ class Trainer:
         gen = step_generator(cfg.run.seed, self.step, self.info.rank)
         if self.align_table is not None:
             batch = self.align_table.augment(batch)
-        batch, net_images = augment(batch, gen, cfg.effective_flip_prob(), cfg.data.color_jitter)
+        batch, net_images = augment(batch, gen, cfg.effective_flip_prob(), cfg.data.color_jitter,
+                                    cfg.data.occlusion_prob)
         batch, net_images = self._to_device(batch, net_images)
         if cfg.run.channels_last:
             b, f, c, h, w = net_images.shape

@@ -96,3 +96,32 @@ def test_augment_flips_images_intrinsics_and_gt_motion_together() -> None:
     assert flipped.next is batch.next and torch.equal(batch.images, imgs)  # IMU untouched, input not modified
     _, jittered = augment(batch, torch.Generator().manual_seed(0), flip_prob=0.0, jitter=True)
     assert not torch.equal(jittered, imgs) and float(jittered.min()) >= 0.0 and float(jittered.max()) <= 1.0
+
+
+def test_occluders_go_on_the_network_inputs_only_one_frame_at_a_time() -> None:
+    from dynadepth_core.training.data import occlude
+
+    imgs = torch.rand(4, 3, 3, 48, 64)
+    K = torch.tensor([[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]]).expand(4, 3, 3).clone()
+    batch = Sample(
+        images=imgs, K=K, T_cb=torch.eye(4).expand(4, 4, 4), fwd_c=torch.tensor([0.0, 0.0, 1.0]).expand(4, 3),
+        stamps_ns=torch.zeros(4, 3, dtype=torch.int64), frame_index=torch.arange(12).view(4, 3),
+        bag_index=torch.zeros(4, dtype=torch.int64), prev=_interval(4), next=_interval(4),
+    )
+    out, net_in = augment(batch, torch.Generator().manual_seed(1), flip_prob=0.0, jitter=False, occlusion_prob=1.0)
+    assert torch.equal(out.images, imgs)  # the losses see the original frames
+    changed = (net_in != imgs).any(dim=2)  # (B, 3, H, W)
+    per_frame = changed.flatten(2).float().mean(-1)
+    assert bool((per_frame > 0.01).all())  # every frame got a rectangle at probability 1 ...
+    assert not torch.equal(changed[:, 0], changed[:, 1])  # ... each frame its own
+    # a changed pixel holds the rectangle's flat colour: within a frame, few distinct colours
+    i, j = 0, 0
+    colours = net_in[i, j].permute(1, 2, 0)[changed[i, j]].unique(dim=0)
+    assert 1 <= len(colours) <= 3
+    again = occlude(imgs, torch.Generator().manual_seed(1), 1.0)
+    assert torch.equal(again, occlude(imgs, torch.Generator().manual_seed(1), 1.0))  # a function of the generator
+    assert torch.equal(occlude(imgs, torch.Generator().manual_seed(1), 0.0), imgs)
+    # off by default: the draws of a config without it are those of before
+    _, plain = augment(batch, torch.Generator().manual_seed(1), flip_prob=0.0, jitter=True)
+    _, plain0 = augment(batch, torch.Generator().manual_seed(1), flip_prob=0.0, jitter=True, occlusion_prob=0.0)
+    assert torch.equal(plain, plain0)
