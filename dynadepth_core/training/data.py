@@ -234,7 +234,7 @@ def occlude(images: torch.Tensor, gen: torch.Generator, prob: float, max_boxes: 
     hit = torch.rand(b, f, generator=gen) < prob
     for i, j in hit.nonzero().tolist():
         n = int(torch.randint(1, max_boxes + 1, (1,), generator=gen))
-        u = torch.rand(n, 6, generator=gen)
+        u = torch.rand(n, 4, generator=gen)
         for k in range(n):
             side = (size[0] + (size[1] - size[0]) * float(u[k, 0])) * h
             aspect = 2.0 ** (2.0 * float(u[k, 1]) - 1.0)
