@@ -205,10 +205,8 @@ def common_row(name: str, summary: dict[str, Any]) -> str:
     block = summary.get("ego_motion_common")
     if not block:
         return f"| {name} | – | – | – | – | – |"
-    cells = []
-    for source in ("fused", "vision", "pose_net", "imu"):
-        b = block[source]
-        cells.append(f"{100 * b['rpe_trans_m'] / b['gt_step_m']:.2f}" if b.get("gt_step_m") else "–")
+    cells = [f"{100 * block[s]['rpe_trans_m'] / block[s]['gt_step_m']:.2f}" if block[s].get("gt_step_m") else "–"
+             for s in block["sources"]]  # evaluation.summary.COMMON_SOURCES, the header's order
     return f"| {name} | {block['intervals']}/{block['of']} | " + " | ".join(cells) + " |"
 
 
