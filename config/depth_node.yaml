@@ -92,6 +92,10 @@ depth_node:
       # conditioning the alignment needs (1/condition ~ worst 1-sigma of gravity direction [rad]); range 0..1e+06;
       #   dynamic
       align_min_condition: 10.0
+      # while the alignment window fills, publish the newest translation from a solve of the window so far (the
+      #   visual translations smoothed through the IMU) once it holds this many intervals; 0 = off (the visual
+      #   translation); range 0..1000; dynamic
+      align_smooth_min_intervals: 0
       # chi^2 (6 dof) gate on a pose-net update's NIS (22.46 = 99.9 %); 0 = never gate; range 0..1e+06; dynamic
       nis_gate: 0.0
       # relative 1-sigma of the pose net's translation scale error (consider term Gamma_t + s^2 p p^T); range 0..0.99;

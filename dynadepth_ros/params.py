@@ -153,6 +153,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("estimator.align_min_condition", _EST.align_min_condition,
               "conditioning the alignment needs (1/condition ~ worst 1-sigma of gravity direction [rad])",
               float_range=(0.0, 1e6), dynamic=True),
+    ParamSpec("estimator.align_smooth_min_intervals", _EST.align_smooth_min_intervals,
+              "while the alignment window fills, publish the newest translation from a solve of the window so "
+              "far (the visual translations smoothed through the IMU) once it holds this many intervals; 0 = "
+              "off (the visual translation)", int_range=(0, 1000, 1), dynamic=True),
     ParamSpec("estimator.nis_gate", float(_EST.nis_gate or 0.0),
               "chi^2 (6 dof) gate on a pose-net update's NIS (22.46 = 99.9 %); 0 = never gate",
               float_range=(0.0, 1e6), dynamic=True),

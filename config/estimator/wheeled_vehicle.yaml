@@ -26,3 +26,9 @@ nonholonomic_yaw_std: 0.0087
 # 1.83 % clean, 3.65 -> 3.18 % under moving objects, 2.48 -> 2.30 % with illumination changes.
 nis_gate: 22.46
 unmodelled_accel: 0.2
+# While the alignment window fills (the first 2 s), the published translation of the newest interval from a
+# solve of the window so far once it holds 6 intervals: the tracks smoothed through the IMU, past frames only;
+# the start itself is unchanged (nineteenth session, the same validation drives): camera + IMU RPE 1.83 -> 1.79 %
+# clean, 3.18 -> 2.83 % under moving objects, 2.30 -> 2.28 % with illumination changes (3 / 4 / 8 intervals:
+# 1.82 / 1.81 / 1.81 clean, 2.76 / 2.80 / 2.92 moving objects, 2.40 / 2.39 / 2.27 illumination).
+align_smooth_min_intervals: 6

@@ -39,9 +39,10 @@ RANDOM_CHECKPOINT = "random"
 # the unobserved yaw of the direction of travel it considers, 0.0087 rad (0.5 deg: a real car's, KITTI's OXTS);
 # and, since the eighteenth session, the camera + IMU filter's smaller unmodelled acceleration (0.2, a car's
 # motion is smooth and the constraint holds two of its axes) and its chi^2 gate on the visual update (22.46,
-# 6 dof 99.9 %): both chosen on the 640x192 validation drives (docs/RESULTS.md, eighteenth session).
+# 6 dof 99.9 %): both chosen on the 640x192 validation drives (docs/RESULTS.md, eighteenth session); since the
+# nineteenth, the start-up frames smoothed through the IMU from the sixth interval on (same drives).
 WHEELED_VEHICLE: dict[str, float] = {"nonholonomic_std": 0.1, "nonholonomic_yaw_std": 0.0087,
-                                     "unmodelled_accel": 0.2, "nis_gate": 22.46}
+                                     "unmodelled_accel": 0.2, "nis_gate": 22.46, "align_smooth_min_intervals": 6}
 """``checkpoint`` value that builds a randomly initialised model (tests, benchmarks; no weights)."""
 
 
@@ -112,6 +113,13 @@ class EstimatorConfig:
             nets are metric); ``None`` estimates it (needs excitation: handheld/drone motion).
         align_min_condition: conditioning the alignment needs (``imu.alignment``; 1/condition is the
             worst 1-sigma of gravity direction [rad] / relative scale).
+        align_smooth_min_intervals: while the window fills, the published translation of the newest interval
+            is taken from a solve of the intervals so far (past frames only: the visual translations
+            smoothed through the IMU, ``vi_init.AlignmentWindow``) once it holds this many; its covariance
+            stays the visual one (an upper bound). The start itself is unchanged. 0 (default) = off (the
+            visual translation). The wheeled-vehicle profile uses 6: camera + IMU RPE on the 640x192
+            validation drives 1.83 -> 1.79 % clean, 3.18 -> 2.83 % under moving objects, 2.30 -> 2.28 % with
+            illumination changes (docs/EKF.md, nineteenth session); on two drone validation drives mixed.
         nis_gate: chi^2 threshold (6 dof) on a pose-net update's NIS; a larger NIS keeps the IMU
             prior for that frame (``gain_norm`` 0, ``flags.gated``); 22.46 = the 99.9 % quantile.
             Default ``None`` (never gate): measured on the synthetic drives it never fired on clean
@@ -251,6 +259,7 @@ class EstimatorConfig:
     align_max_window_s: float = 3.0
     align_fix_scale: float | None = 1.0
     align_min_condition: float = 10.0
+    align_smooth_min_intervals: int = 0
     nis_gate: float | None = None
     pose_scale_std: float = 0.2
     pose_var_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
@@ -394,6 +403,11 @@ class EstimatorConfig:
         if int(self.pose_noise_settle) != self.pose_noise_settle or self.pose_noise_settle < 0:
             raise EstimatorConfigError(f"pose_noise_settle must be an integer >= 0, got {self.pose_noise_settle}")
         self.pose_noise_settle = int(self.pose_noise_settle)
+        if not (isinstance(self.align_smooth_min_intervals, (int, np.integer))
+                and not isinstance(self.align_smooth_min_intervals, bool) and self.align_smooth_min_intervals >= 0):
+            raise EstimatorConfigError(
+                f"align_smooth_min_intervals must be an integer >= 0 (0 = off), got {self.align_smooth_min_intervals!r}"
+            )
         if not (np.isfinite(self.align_min_condition) and self.align_min_condition >= 0):
             raise EstimatorConfigError(f"align_min_condition must be >= 0, got {self.align_min_condition}")
         if not (np.isfinite(self.unmodelled_accel) and self.unmodelled_accel >= 0):

@@ -198,6 +198,7 @@ class Estimator:
         self._align = AlignmentWindow(
             self._T_cb_np, cfg.imu_noise, cfg.align_window_s, cfg.align_max_window_s, cfg.align_fix_scale,
             cfg.align_min_condition, cfg.p0_bias_gyro_var, cfg.p0_bias_accel_var,
+            smooth_min_intervals=cfg.align_smooth_min_intervals,
         )
         self.alignment: InitOutcome | None = None  # the last successful initialisation (diagnostics)
         # online_scale: the depth net's scale on this drive from the IMU (online_scale.py); None when off
@@ -674,6 +675,12 @@ class Estimator:
                 T_init, cov_init = self._gyro_rotation(T_vis, cov_vis)
                 if not (np.isfinite(T_init).all() and np.isfinite(cov_init).all()):  # absurd gyro samples
                     T_init, cov_init = T_vis, cov_vis
+                elif self._align.newest_translation is not None:
+                    # the window so far smoothed through the IMU (``align_smooth_min_intervals``); the tracks'
+                    # covariance is kept: an upper bound (the solve's own, without its v-g cross term, made
+                    # the vertical axis overconfident: 0.31-0.34 of intervals within 1 sigma on validation)
+                    T_init = T_init.copy()
+                    T_init[:3, 3] = self._align.newest_translation
                 if outcome is not None:  # the state at this frame: the filter runs from the next pair
                     self.alignment = outcome
                     self._state = outcome.state

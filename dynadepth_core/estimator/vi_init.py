@@ -72,9 +72,13 @@ class AlignmentWindow:
     _cov: list[np.ndarray] = field(default_factory=list)
     _pre: list[tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]] = field(default_factory=list)
     _t: list[tuple[int, int]] = field(default_factory=list)
+    smooth_min_intervals: int = 0
     last: AlignmentResult | None = None
     attempts: int = 0
     last_rotation: tuple[np.ndarray, np.ndarray] | None = None  # the newest interval's gyro R_bk_bk+1, cov (3, 3)
+    # the newest interval's translation p_ck_ck+1 (3,) in camera axes from a solve of the window so far
+    # (``smooth_min_intervals``); None when off, with too few intervals or when the solve failed
+    newest_translation: np.ndarray | None = None
 
     def clear(self) -> None:
         """Drop everything (reset, IMU gap, vision-only frame: the chain of intervals is broken)."""
@@ -108,18 +112,53 @@ class AlignmentWindow:
         while len(self._pre) > 2 and self.span_s > self.max_window_s + 1e-9:
             for lst in (self._rot, self._trans, self._cov, self._pre, self._t):  # type: ignore[attr-defined]
                 lst.pop(0)
+        self.newest_translation = None
         if self.span_s < self.window_s - 1e-6 or len(self._pre) < 2:
+            if self.smooth_min_intervals and len(self._pre) >= max(self.smooth_min_intervals, 2):
+                self.newest_translation = self._provisional()
             return None
         return self._solve()
 
-    def _solve(self) -> InitOutcome | None:
+    def _arrays(self) -> dict[str, Any]:
         dR, al, be, dt, cov = (np.array([p[i] for p in self._pre]) for i in range(5))
-        args: dict[str, Any] = dict(R_ck_ck1=np.array(self._rot), p_ck_ck1=np.array(self._trans), delta_R=dR,
-                                    alpha=al, beta=be, dt=dt, T_cb=self.T_cb, pose_cov=np.array(self._cov),
-                                    imu_cov=cov)
+        return dict(R_ck_ck1=np.array(self._rot), p_ck_ck1=np.array(self._trans), delta_R=dR, alpha=al, beta=be,
+                    dt=dt, T_cb=self.T_cb, pose_cov=np.array(self._cov), imu_cov=cov)
+
+    def _newest_from(self, res: AlignmentResult, args: dict[str, Any]) -> np.ndarray | None:
+        """The newest interval's translation as the solve's model has it (``imu.alignment``'s visual row,
+        ``p = c + v dt - 1/2 G g dt^2`` with the solve's velocity and gravity): the window's visual
+        translations smoothed through the IMU, from past frames only."""
+        if not (np.isfinite(res.v_ck).all() and np.isfinite(res.g_c0).all()):
+            return None
+        R_cb, p_cb = self.T_cb[:3, :3], self.T_cb[:3, 3]
+        dR, h = args["delta_R"], float(args["dt"][-1])
+        R_c0_ck = np.eye(3)
+        for k in range(dR.shape[0] - 1):
+            R_c0_ck = R_c0_ck @ (R_cb @ dR[k] @ R_cb.T)
+        R_last = R_cb @ dR[-1] @ R_cb.T
+        c = R_cb @ args["alpha"][-1] - (R_last - np.eye(3)) @ p_cb
+        p = c + res.v_ck[-2] * h - 0.5 * h * h * (R_c0_ck.T @ res.g_c0)
+        return p if np.isfinite(p).all() else None
+
+    def _provisional(self) -> np.ndarray | None:
+        """A solve of the window so far (not yet ``window_s``), whatever its conditioning: only the newest
+        interval's translation is taken from it, never the start."""
+        args = self._arrays()
+        try:
+            res = align_visual_inertial(**args, fix_scale=1.0 if self.fix_scale is None else self.fix_scale,
+                                        min_condition=0.0)
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        return self._newest_from(res, args)
+
+    def _solve(self) -> InitOutcome | None:
+        args = self._arrays()
+        dR, be, dt = args["delta_R"], args["beta"], args["dt"]
         self.attempts += 1
         res = align_visual_inertial(**args, fix_scale=self.fix_scale, min_condition=self.min_condition)
         self.last = res
+        if self.smooth_min_intervals:
+            self.newest_translation = self._newest_from(res, args) if res.ok else self._provisional()
         if not res.ok:
             return None
         free = res if self.fix_scale is None else align_visual_inertial(**args, min_condition=0.0)

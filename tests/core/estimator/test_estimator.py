@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from dynadepth_core.estimator import (
     Estimator,
@@ -299,3 +300,45 @@ def test_pose_scale_std_widens_the_translation_covariance_along_the_motion() -> 
     assert along[1] > 1.2 * along[0]
     with pytest.raises(EstimatorConfigError, match="pose_scale_std"):
         EstimatorConfig(pose_scale_std=1.5)
+
+
+class _NoisyPose(StubModel):
+    """The stub's pose net with a fixed white error on each pair's translation (keyed by the frame index)."""
+
+    def __init__(self, sim: object, std: float, seed: int) -> None:
+        super().__init__(sim, meas_std=(1e-3, std))
+        self.err = np.random.default_rng(seed).normal(0.0, std, (len(sim.frame_ns), 3))  # type: ignore[attr-defined]
+
+    def pose(self, img_a: torch.Tensor, img_b: torch.Tensor) -> PoseOutput:
+        out = super().pose(img_a, img_b)
+        err = torch.from_numpy(self.err[self._index(img_b)]).float()[None]
+        return PoseOutput(out.phi, out.trans + err, out.cov)
+
+
+def test_smoothing_the_start_changes_only_the_initialising_frames() -> None:
+    """``align_smooth_min_intervals``: while the alignment window fills, the published translation comes from
+    a solve of the window so far (closer to the truth than the visual translation, covariance unchanged);
+    the alignment, hence the filter and everything after, is the same as without it."""
+    sim = simulate(n_frames=30, speed=6.0)
+    late_err: dict[int, list[np.ndarray]] = {0: [], 6: []}
+    for seed in range(4):
+        runs = {}
+        for n in (0, 6):
+            est = Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=2.0,
+                                            align_smooth_min_intervals=n), model=_NoisyPose(sim, 0.05, seed))
+            runs[n] = feed_stream(est, sim)
+        init = [k for k, r in enumerate(runs[0]) if r.flags.initialising]
+        assert init == list(range(1, 21))
+        err = {n: np.array([runs[n][k].T_ck_ck1[:3, 3] - sim.T_ck_ck1[k][:3, 3] for k in init]) for n in runs}
+        np.testing.assert_array_equal(err[0][:5], err[6][:5])  # fewer than 6 intervals: the visual translation
+        for n in runs:
+            late_err[n].append(err[n][10:])
+        for k in init:
+            np.testing.assert_array_equal(runs[6][k].cov_ck_ck1, runs[0][k].cov_ck_ck1)
+        for a, b in zip(runs[0][21:], runs[6][21:], strict=True):  # the same alignment: the same filter
+            assert not a.flags.initialising
+            np.testing.assert_allclose(b.T_ck_ck1, a.T_ck_ck1, atol=1e-12)
+    rms = {n: float(np.sqrt(np.mean(np.concatenate(e) ** 2))) for n, e in late_err.items()}
+    assert rms[6] < 0.75 * rms[0], rms
+    with pytest.raises(ValueError, match="align_smooth_min_intervals"):
+        EstimatorConfig(align_smooth_min_intervals=-1)

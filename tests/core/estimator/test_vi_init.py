@@ -58,3 +58,53 @@ def test_alignment_started_state_is_consistent_monte_carlo() -> None:
     assert 0.4 * lo < np.mean(nees_v) < hi, (np.mean(nees_v), lo, hi)
     # gravity: rank-2 covariance on the sphere + floor; its NEES must not be optimistic
     assert np.mean(nees_g) < hi
+
+
+def _smoothing_errors(seed: int, smooth_min: int) -> tuple[list[float], list[float], list[bool]]:
+    """One 2-s window at 10 Hz: per interval, the error [m] of the raw noisy visual translation and of the
+    window's smoothed newest translation (nan when there is none), and whether one was there."""
+    rng = np.random.default_rng(100 + seed)
+    traj = SinusoidTrajectory(v_w0=np.array([8.0, 0.0, 0.0]), amp_p=np.array([1.0, 0.6, 0.1]),
+                              freq_p=np.array([0.3, 0.4, 0.6]), phase_p=rng.uniform(0, 6, 3))
+    t0, n = 1_000_000_000, 20
+    frames = t0 + np.arange(n + 1) * 100_000_000
+    imu_ns = sample_stamps_ns(t0 - 50_000_000, int(frames[-1]) + 50_000_000, 200.0)
+    imu = imu_from_trajectory(traj.state((imu_ns - t0) * 1e-9), NOISE, rng, stamp_offset_ns=t0)
+    st = traj.state((frames - t0) * 1e-9)
+    T_wb = np.tile(np.eye(4), (n + 1, 1, 1))
+    T_wb[:, :3, :3], T_wb[:, :3, 3] = st.R_wb, st.p_wb
+    T_wc = T_wb @ inv(T_CB)
+    win = AlignmentWindow(T_CB, NOISE, window_s=2.0, fix_scale=1.0, smooth_min_intervals=smooth_min)
+    sigma_t = 0.05
+    cov = np.diag([SIGMA_R**2] * 3 + [sigma_t**2] * 3)
+    raw, smoothed, present = [], [], []
+    for k in range(n):
+        T_true = inv(T_wc[k]) @ T_wc[k + 1]
+        T = T_true.copy()
+        T[:3, 3] += rng.normal(0, sigma_t, 3)
+        sel = (imu.stamps_ns >= frames[k] - 10_000_000) & (imu.stamps_ns <= frames[k + 1] + 10_000_000)
+        win.add(imu.stamps_ns[sel], imu.gyro[sel], imu.accel[sel], int(frames[k]), int(frames[k + 1]), T, cov)
+        raw.append(float(np.linalg.norm(T[:3, 3] - T_true[:3, 3])))
+        p = win.newest_translation
+        present.append(p is not None)
+        smoothed.append(float(np.linalg.norm(p - T_true[:3, 3])) if p is not None else float("nan"))
+    return raw, smoothed, present
+
+
+def test_the_window_so_far_smooths_the_newest_translation_through_the_imu() -> None:
+    """``smooth_min_intervals``: while the alignment window fills, the newest interval's translation from a
+    solve of the intervals so far (past frames only) errs less than the visual translation itself, more so
+    as the window grows; off (0) it is never there."""
+    raw, smoothed = [], []
+    for seed in range(12):
+        r, s, present = _smoothing_errors(seed, 4)
+        assert present == [k >= 3 for k in range(20)]  # from the 4th interval on, including the last solve's
+        raw.append(r)
+        smoothed.append(s)
+    raw_a, sm_a = np.array(raw), np.array(smoothed)
+    rms = lambda x: float(np.sqrt(np.mean(x**2)))  # noqa: E731
+    early, late = slice(3, 8), slice(12, 20)
+    assert rms(sm_a[:, late]) < 0.6 * rms(raw_a[:, late]), (rms(sm_a[:, late]), rms(raw_a[:, late]))
+    assert rms(sm_a[:, late]) < rms(sm_a[:, early]) < rms(raw_a[:, early])
+    _, s_off, present_off = _smoothing_errors(0, 0)
+    assert not any(present_off) and np.isnan(s_off).all()
