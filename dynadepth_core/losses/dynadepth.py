@@ -10,6 +10,10 @@
   the norms of the predicted velocity (against GNSS speed) and gravity.
 * ``L_total = L_vis + lambda_1 L_s + lambda_2 L_IMU + lambda_3 L_cons + lambda_4 L_vg``
   (paper's total loss), with lambda = (1e-3, 0.5, 0.01, 1e-3).
+* ``L_gc`` (not the paper's; Bian et al., "Unsupervised Scale-consistent Depth and Ego-motion Learning
+  from Monocular Video", NeurIPS 2019): the target's depth carried into a source view against the
+  source's own predicted depth there, ``|z_t->s - D_s(p)| / (z_t->s + D_s(p))``, so that the net's depth
+  level agrees from frame to frame. Weight ``geometry`` (default 0: off, nothing computed).
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from dataclasses import dataclass
 
 import torch
 
+from dynadepth_core.geometry.camera import backproject
+from dynadepth_core.geometry.warp import inverse_warp
 from dynadepth_core.losses.errors import LossError
 from dynadepth_core.losses.photometric import masked_mean, min_reprojection, photometric_error
 
@@ -38,6 +44,24 @@ class LossWeights:
     consistency: float = 0.01
     vg: float = 1e-3
     ssim_alpha: float = 0.85
+    geometry: float = 0.0
+
+
+def geometry_consistency(
+    depth_tgt: torch.Tensor, depth_src: torch.Tensor, T_src_tgt: torch.Tensor, K: torch.Tensor,
+) -> torch.Tensor:
+    """``L_gc`` of one source (module docstring): the mean over the target pixels that land inside the
+    source image of ``|z - D_s(p)| / (z + D_s(p))``, with ``z`` the depth of the target's point in the
+    source camera and ``D_s(p)`` the source depth sampled (bilinear) where it projects.
+    depth_tgt, depth_src (B, 1, H, W) [m]; T_src_tgt (B, 4, 4); K (B, 3, 3)."""
+    b, _, h, w = depth_tgt.shape
+    sampled, valid = inverse_warp(depth_src, depth_tgt, T_src_tgt, K, padding_mode="border")
+    pts = backproject(torch.nan_to_num(depth_tgt, nan=0.0, posinf=0.0, neginf=0.0), K).reshape(b, 3, h * w)
+    T = T_src_tgt.to(pts.dtype)
+    z = (T[:, 2:3, :3] @ pts + T[:, 2:3, 3:4]).reshape(b, 1, h, w)
+    ok = valid * (z > 1e-3) * (sampled > 1e-3)
+    diff = (z - sampled).abs() / (z + sampled).clamp_min(1e-6)
+    return masked_mean(diff * ok, ok)
 
 
 def photometric_term(
@@ -112,4 +136,6 @@ def total_loss(
         total = total + weights.consistency * terms["cons"]
     if vg:
         total = total + weights.vg * terms["vg"]
+    if weights.geometry > 0 and "gc" in terms:
+        total = total + weights.geometry * terms["gc"]
     return total

@@ -62,7 +62,14 @@ class DataConfig:
 
 @dataclass
 class LossConfig:
-    """Weights of the paper's total loss (Sec. 4.1) and photometric settings."""
+    """Weights of the paper's total loss (Sec. 4.1) and photometric settings.
+
+    geometry_consistency: weight of ``L_gc`` (``losses.geometry_consistency``; Bian et al. 2019, not the
+    paper's): the target's depth carried into each source view (with the fused / IMU motion) against the
+    source's own predicted depth, so the net's depth level agrees from frame to frame (the tracks'
+    translation takes each frame's level). 0 (default) = off: the sources' depth is not even computed;
+    > 0 runs the depth net on the two source frames too (about +1 depth forward and backward each).
+    """
 
     smoothness: float = 1e-3
     imu_photo: float = 0.5
@@ -70,6 +77,7 @@ class LossConfig:
     vg: float = 1e-3
     ssim_alpha: float = 0.85
     automask: bool = True
+    geometry_consistency: float = 0.0
 
 
 @dataclass
@@ -257,6 +265,9 @@ class TrainConfig:
             raise TrainConfigError(f"data.flip_prob must be in [0, 1], got {self.data.flip_prob}")
         if not 0.0 <= self.data.occlusion_prob <= 1.0:
             raise TrainConfigError(f"data.occlusion_prob must be in [0, 1], got {self.data.occlusion_prob}")
+        if not self.loss.geometry_consistency >= 0:
+            raise TrainConfigError(
+                f"loss.geometry_consistency must be >= 0 (0 = off), got {self.loss.geometry_consistency}")
         if self.run.checkpoint_every < 1 or self.run.log_every < 1:
             raise TrainConfigError("run.checkpoint_every and run.log_every must be >= 1")
         try:

@@ -25,6 +25,7 @@ CSV_COLUMNS = (
     "loss_imu",
     "loss_cons",
     "loss_vg",
+    "loss_gc",
     "ego_var_rot",
     "ego_var_trans",
     "ego_var_rx",

@@ -39,6 +39,7 @@ from dynadepth_core.losses import (
     LossWeights,
     consistency_term,
     edge_aware_smoothness,
+    geometry_consistency,
     photometric_term,
     total_loss,
     vg_loss,
@@ -112,15 +113,17 @@ class NetOutputs:
     pose_next: PoseOutput
     vg_prev: tuple[torch.Tensor, torch.Tensor] | None
     vg_next: tuple[torch.Tensor, torch.Tensor] | None
+    disps_src: tuple[torch.Tensor, torch.Tensor] | None = None  # frames k-1, k+1 at scale 0 (loss.geometry_consistency)
 
 
 class TrainForward(nn.Module):
     """Everything a step asks of the networks in one ``forward`` (the module DDP wraps)."""
 
-    def __init__(self, model: DynaDepthModel, need_vg: bool) -> None:
+    def __init__(self, model: DynaDepthModel, need_vg: bool, source_depth: bool = False) -> None:
         super().__init__()
         self.model = model
         self.need_vg = need_vg
+        self.source_depth = source_depth  # the sources' depth too (loss.geometry_consistency > 0)
 
     def forward(self, net_images: torch.Tensor, derotation: PoseDerotation | None = None) -> NetOutputs:
         """net_images (B, 3, 3, H, W), frames k-1, k, k+1 (augmented) -> :class:`NetOutputs`.
@@ -135,7 +138,10 @@ class TrainForward(nn.Module):
         if self.need_vg and m.cfg.vg_net != "none":
             vg_prev = m.velocity_gravity(i_km1, i_k, raw_prev)
             vg_next = m.velocity_gravity(i_k, i_k1, raw_next)
-        return NetOutputs(disps, pose_prev, pose_next, vg_prev, vg_next)
+        disps_src = None
+        if self.source_depth:  # separate calls: the target's batch statistics stay those of the target alone
+            disps_src = (m.depth_net(i_km1)[0], m.depth_net(i_k1)[0])
+        return NetOutputs(disps, pose_prev, pose_next, vg_prev, vg_next, disps_src)
 
 
 def pose_to_transform(pose: PoseOutput) -> torch.Tensor:
@@ -311,6 +317,8 @@ def compute_losses(
     focal = model.focal_factor(K, w)  # canonical -> metric depth of a focal-normalised model, else None
     zero = i_k.new_zeros(())
     terms = {"vis": zero, "imu": zero, "cons": zero, "smooth": zero}
+    if w8.geometry > 0 and out.disps_src is None:
+        raise TrainingError("loss.geometry_consistency > 0 needs the sources' depth: TrainForward(source_depth=True)")
     for s, disp in out.disps.items():
         disp = disp.float()
         disp_full = (
@@ -341,8 +349,18 @@ def compute_losses(
                 )
         img_s = i_k if disp.shape[-2:] == (h, w) else F.interpolate(i_k, disp.shape[-2:], mode="area")
         terms["smooth"] = terms["smooth"] + edge_aware_smoothness(disp, img_s) / (2**s)
+        if s == 0 and w8.geometry > 0 and out.disps_src is not None:
+            # the metric (fused / IMU) motion where there is one: the depth level is then held to the IMU's
+            T_gc = T_imu if T_imu else T_vis
+            gc = zero
+            for d_src, T in zip(out.disps_src, T_gc, strict=True):
+                d_src = d_src.float()
+                if d_src.shape[-2:] != (h, w):
+                    d_src = F.interpolate(d_src, (h, w), mode="bilinear", align_corners=False)
+                gc = gc + geometry_consistency(depth, model.disp_to_depth(d_src, focal), T, K)
+            terms["gc"] = 0.5 * gc
     n = float(len(out.disps))
-    terms = {k: v / n for k, v in terms.items()}
+    terms = {k: (v / n if k != "gc" else v) for k, v in terms.items()}
     terms["vg"] = zero
     use_vg = False
     if opts.vg and opts.needs_vg_nets and out.vg_prev is not None and out.vg_next is not None:

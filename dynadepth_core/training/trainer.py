@@ -83,7 +83,8 @@ def step_options(cfg: TrainConfig) -> StepOptions:
     """The per-step switches of a config."""
     m, lw = cfg.method, cfg.loss
     return StepOptions(
-        weights=LossWeights(lw.smoothness, lw.imu_photo, lw.consistency, lw.vg, lw.ssim_alpha),
+        weights=LossWeights(lw.smoothness, lw.imu_photo, lw.consistency, lw.vg, lw.ssim_alpha,
+                            lw.geometry_consistency),
         imu_photo=m.imu_photo,
         consistency=m.consistency,
         vg=m.vg,
@@ -211,7 +212,7 @@ class Trainer:
         self.model.to(self.info.device)
         if cfg.run.channels_last:
             self.model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
-        self.forward: nn.Module = TrainForward(self.model, opts.needs_vg_nets)
+        self.forward: nn.Module = TrainForward(self.model, opts.needs_vg_nets, opts.weights.geometry > 0)
         if self.info.distributed:
             ids = [self.info.device.index] if self.info.device.type == "cuda" else None
             self.forward = DistributedDataParallel(self.forward, device_ids=ids)

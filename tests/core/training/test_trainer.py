@@ -180,3 +180,27 @@ def test_frame_stride_reaches_the_training_set_only(tmp_path: Path, tiny_bag: Pa
     assert trainer.train_set[0].stamps_ns.diff().tolist() == [200_000_000, 200_000_000]
     assert trainer.val_set[0].stamps_ns.diff().tolist() == [100_000_000, 100_000_000]
     assert trainer.run()["step"] == 1
+
+
+def test_geometry_consistency_runs_the_sources_depth_only_when_on(
+    tmp_path: Path, tiny_datasets: tuple[Any, Any]
+) -> None:
+    """loss.geometry_consistency: > 0 adds L_gc (logged) and runs the depth net on the two sources; 0 (default)
+    computes neither; a negative weight is refused."""
+    calls: dict[float, int] = {}
+    for weight in (0.0, 0.5):
+        trainer = make_trainer(tmp_path / f"g{weight}", tiny_datasets, loss={"geometry_consistency": weight},
+                               optim={"max_steps": 2})
+        seen: list[int] = []
+        hook = trainer.model.depth_encoder.register_forward_hook(lambda *_, seen=seen: seen.append(1))
+        trainer.run()
+        hook.remove()
+        calls[weight] = len(seen)
+        last = read_metrics(tmp_path / f"g{weight}" / "metrics.csv")[-1]
+        if weight:
+            assert 0.0 < float(last["loss_gc"]) < 1.0
+        else:
+            assert last.get("loss_gc", "") in ("", None)
+    assert calls[0.5] >= 3 * 2 and calls[0.5] - calls[0.0] == 2 * 2, calls  # two more depth calls per step
+    with pytest.raises(Exception, match="geometry_consistency"):
+        config_from_dict(tiny_config_dict(loss={"geometry_consistency": -1.0}))
