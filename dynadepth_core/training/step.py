@@ -350,8 +350,10 @@ def compute_losses(
         img_s = i_k if disp.shape[-2:] == (h, w) else F.interpolate(i_k, disp.shape[-2:], mode="area")
         terms["smooth"] = terms["smooth"] + edge_aware_smoothness(disp, img_s) / (2**s)
         if s == 0 and w8.geometry > 0 and out.disps_src is not None:
-            # the metric (fused / IMU) motion where there is one: the depth level is then held to the IMU's
-            T_gc = T_imu if T_imu else T_vis
+            # the metric (fused / IMU) motion where a sample has one, else the pose net's: the depth level is
+            # then held to the IMU's
+            T_gc = ([torch.where(ok.reshape(-1, 1, 1) > 0, a, b) for a, b, ok in zip(T_imu, T_vis, imu_ok, strict=True)]
+                    if T_imu else T_vis)
             gc = zero
             for d_src, T in zip(out.disps_src, T_gc, strict=True):
                 d_src = d_src.float()
