@@ -403,11 +403,12 @@ class EstimatorConfig:
         if int(self.pose_noise_settle) != self.pose_noise_settle or self.pose_noise_settle < 0:
             raise EstimatorConfigError(f"pose_noise_settle must be an integer >= 0, got {self.pose_noise_settle}")
         self.pose_noise_settle = int(self.pose_noise_settle)
-        if not (isinstance(self.align_smooth_min_intervals, (int, np.integer))
-                and not isinstance(self.align_smooth_min_intervals, bool) and self.align_smooth_min_intervals >= 0):
+        n_smooth = self.align_smooth_min_intervals
+        if isinstance(n_smooth, bool) or not isinstance(n_smooth, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(n_smooth) or int(n_smooth) != n_smooth or n_smooth < 0:
             raise EstimatorConfigError(
-                f"align_smooth_min_intervals must be an integer >= 0 (0 = off), got {self.align_smooth_min_intervals!r}"
-            )
+                f"align_smooth_min_intervals must be an integer >= 0 (0 = off), got {n_smooth!r}")
+        self.align_smooth_min_intervals = int(n_smooth)
         if not (np.isfinite(self.align_min_condition) and self.align_min_condition >= 0):
             raise EstimatorConfigError(f"align_min_condition must be >= 0, got {self.align_min_condition}")
         if not (np.isfinite(self.unmodelled_accel) and self.unmodelled_accel >= 0):

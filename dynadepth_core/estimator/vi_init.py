@@ -77,7 +77,8 @@ class AlignmentWindow:
     attempts: int = 0
     last_rotation: tuple[np.ndarray, np.ndarray] | None = None  # the newest interval's gyro R_bk_bk+1, cov (3, 3)
     # the newest interval's translation p_ck_ck+1 (3,) in camera axes from a solve of the window so far
-    # (``smooth_min_intervals``); None when off, with too few intervals or when the solve failed
+    # (``smooth_min_intervals``), set by each ``add`` (also the one whose solve starts the filter, which then
+    # clears the window); None when off, with too few intervals or when the solve failed
     newest_translation: np.ndarray | None = None
 
     def clear(self) -> None:

@@ -340,5 +340,7 @@ def test_smoothing_the_start_changes_only_the_initialising_frames() -> None:
             np.testing.assert_allclose(b.T_ck_ck1, a.T_ck_ck1, atol=1e-12)
     rms = {n: float(np.sqrt(np.mean(np.concatenate(e) ** 2))) for n, e in late_err.items()}
     assert rms[6] < 0.75 * rms[0], rms
-    with pytest.raises(ValueError, match="align_smooth_min_intervals"):
-        EstimatorConfig(align_smooth_min_intervals=-1)
+    for bad in (-1, 2.5, True, "six"):
+        with pytest.raises(ValueError, match="align_smooth_min_intervals"):
+            EstimatorConfig(align_smooth_min_intervals=bad)  # type: ignore[arg-type]
+    assert EstimatorConfig(align_smooth_min_intervals=6.0).align_smooth_min_intervals == 6  # a YAML float
