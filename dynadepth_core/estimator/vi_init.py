@@ -23,7 +23,7 @@ import torch
 
 from dynadepth_core.estimator.filter_state import CarriedState, initial_state
 from dynadepth_core.imu import preintegrate_interval, slice_interval
-from dynadepth_core.imu.alignment import AlignmentResult, align_visual_inertial
+from dynadepth_core.imu.alignment import AlignmentResult, align_visual_inertial, model_translations
 from dynadepth_core.imu.types import ImuNoise
 
 __all__ = ["AlignmentWindow", "InitOutcome", "refine_with_speeds"]
@@ -126,19 +126,9 @@ class AlignmentWindow:
                     dt=dt, T_cb=self.T_cb, pose_cov=np.array(self._cov), imu_cov=cov)
 
     def _newest_from(self, res: AlignmentResult, args: dict[str, Any]) -> np.ndarray | None:
-        """The newest interval's translation as the solve's model has it (``imu.alignment``'s visual row,
-        ``p = c + v dt - 1/2 G g dt^2`` with the solve's velocity and gravity): the window's visual
-        translations smoothed through the IMU, from past frames only."""
-        if not (np.isfinite(res.v_ck).all() and np.isfinite(res.g_c0).all()):
-            return None
-        R_cb, p_cb = self.T_cb[:3, :3], self.T_cb[:3, 3]
-        dR, h = args["delta_R"], float(args["dt"][-1])
-        R_c0_ck = np.eye(3)
-        for k in range(dR.shape[0] - 1):
-            R_c0_ck = R_c0_ck @ (R_cb @ dR[k] @ R_cb.T)
-        R_last = R_cb @ dR[-1] @ R_cb.T
-        c = R_cb @ args["alpha"][-1] - (R_last - np.eye(3)) @ p_cb
-        p = c + res.v_ck[-2] * h - 0.5 * h * h * (R_c0_ck.T @ res.g_c0)
+        """The newest interval's translation as the solve's model has it (``imu.alignment.model_translations``):
+        the window's visual translations smoothed through the IMU, from past frames only."""
+        p = model_translations(res, args["delta_R"], args["alpha"], self.T_cb, args["dt"])[-1]
         return p if np.isfinite(p).all() else None
 
     def _provisional(self) -> np.ndarray | None:
@@ -158,8 +148,9 @@ class AlignmentWindow:
         self.attempts += 1
         res = align_visual_inertial(**args, fix_scale=self.fix_scale, min_condition=self.min_condition)
         self.last = res
-        if self.smooth_min_intervals:
-            self.newest_translation = self._newest_from(res, args) if res.ok else self._provisional()
+        if self.smooth_min_intervals:  # a fixed-scale solve failing on its conditioning is the provisional one
+            self.newest_translation = (self._newest_from(res, args) if res.ok or self.fix_scale is not None
+                                       else self._provisional())
         if not res.ok:
             return None
         free = res if self.fix_scale is None else align_visual_inertial(**args, min_condition=0.0)

@@ -61,7 +61,8 @@ from scipy.linalg import solve_triangular
 from dynadepth_core.imu.errors import ImuError
 from dynadepth_core.imu.types import ImuNoise
 
-__all__ = ["AlignmentResult", "AxisScales", "align_axis_scales", "align_visual_inertial", "pool_axis_gains"]
+__all__ = ["AlignmentResult", "AxisScales", "align_axis_scales", "align_visual_inertial", "model_translations",
+           "pool_axis_gains"]
 
 GRAVITY_NORM = 9.80665
 DEFAULT_REL_TRANS_STD = 0.02  # without pose_cov: visual translation 1-sigma = 2 % of the step (+1 mm)
@@ -135,6 +136,17 @@ def _motion_terms(R_vis: np.ndarray, dR: np.ndarray, alpha: np.ndarray, beta: np
     c = np.einsum("ij,nj->ni", R_cb, alpha) - np.einsum("nij,j->ni", R - np.eye(3), p_cb)
     d = np.einsum("ij,nj->ni", R_cb, beta)
     return R, G, c, d
+
+
+def model_translations(res: AlignmentResult, delta_R: np.ndarray, alpha: np.ndarray, T_cb: np.ndarray,
+                       dt: np.ndarray) -> np.ndarray:
+    """(N, 3) metric translations ``p_k = c_k + v_k dt - 1/2 G_k g dt^2`` (the visual row of the module
+    docstring) at a solve's velocities and gravity, gyro rotations (``rotations="imu"``): the clip's visual
+    translations smoothed through the IMU. NaN where the solve is not finite."""
+    # with gyro rotations _motion_terms ignores its visual-rotation argument, and beta only enters d (unused)
+    _, G, c, _ = _motion_terms(delta_R, delta_R, alpha, np.zeros_like(alpha), T_cb, "imu")
+    h = np.asarray(dt, dtype=np.float64)[:, None]
+    return c + res.v_ck[:-1] * h - 0.5 * h * h * np.einsum("nij,j->ni", G, res.g_c0)
 
 
 def _default_pose_cov(p_vis: np.ndarray) -> np.ndarray:

@@ -317,8 +317,10 @@ def compute_losses(
     focal = model.focal_factor(K, w)  # canonical -> metric depth of a focal-normalised model, else None
     zero = i_k.new_zeros(())
     terms = {"vis": zero, "imu": zero, "cons": zero, "smooth": zero}
-    if w8.geometry > 0 and out.disps_src is None:
-        raise TrainingError("loss.geometry_consistency > 0 needs the sources' depth: TrainForward(source_depth=True)")
+    if w8.geometry > 0 and (out.disps_src is None or 0 not in out.disps):
+        raise TrainingError("loss.geometry_consistency > 0 needs the sources' depth (TrainForward(source_depth=True)) "
+                            "and the full-resolution scale 0 in model.scales")
+    depth_0 = zero  # the full-resolution scale's depth (L_gc)
     for s, disp in out.disps.items():
         disp = disp.float()
         disp_full = (
@@ -349,20 +351,22 @@ def compute_losses(
                 )
         img_s = i_k if disp.shape[-2:] == (h, w) else F.interpolate(i_k, disp.shape[-2:], mode="area")
         terms["smooth"] = terms["smooth"] + edge_aware_smoothness(disp, img_s) / (2**s)
-        if s == 0 and w8.geometry > 0 and out.disps_src is not None:
-            # the metric (fused / IMU) motion where a sample has one, else the pose net's: the depth level is
-            # then held to the IMU's
-            T_gc = ([torch.where(ok.reshape(-1, 1, 1) > 0, a, b) for a, b, ok in zip(T_imu, T_vis, imu_ok, strict=True)]
-                    if T_imu else T_vis)
-            gc = zero
-            for d_src, T in zip(out.disps_src, T_gc, strict=True):
-                d_src = d_src.float()
-                if d_src.shape[-2:] != (h, w):
-                    d_src = F.interpolate(d_src, (h, w), mode="bilinear", align_corners=False)
-                gc = gc + geometry_consistency(depth, model.disp_to_depth(d_src, focal), T, K)
-            terms["gc"] = 0.5 * gc
+        if s == 0:
+            depth_0 = depth
     n = float(len(out.disps))
-    terms = {k: (v / n if k != "gc" else v) for k, v in terms.items()}
+    terms = {k: v / n for k, v in terms.items()}
+    if w8.geometry > 0 and out.disps_src is not None:  # L_gc at the full-resolution scale only
+        # the metric (fused / IMU) motion where a sample has one, else the pose net's: the depth level is
+        # then held to the IMU's
+        T_gc = ([torch.where(ok.reshape(-1, 1, 1) > 0, a, b) for a, b, ok in zip(T_imu, T_vis, imu_ok, strict=True)]
+                if T_imu else T_vis)
+        gc = zero
+        for d_src, T in zip(out.disps_src, T_gc, strict=True):
+            d_src = d_src.float()
+            if d_src.shape[-2:] != (h, w):
+                d_src = F.interpolate(d_src, (h, w), mode="bilinear", align_corners=False)
+            gc = gc + geometry_consistency(depth_0, model.disp_to_depth(d_src, focal), T, K)
+        terms["gc"] = 0.5 * gc
     terms["vg"] = zero
     use_vg = False
     if opts.vg and opts.needs_vg_nets and out.vg_prev is not None and out.vg_next is not None:
