@@ -30,6 +30,7 @@ import argparse
 import functools
 import hashlib
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -111,24 +112,34 @@ def evaluate(bag: Path, checkpoint: str | None, degrade: str, estimator_options:
 
 
 def run_pass(bag: Path, checkpoint: str | None, degrade: str, estimator_options: dict[str, Any],
-             cache: Path | None, max_frames: int | None) -> Any:
-    """One ``dynadepth eval`` pass (optionally through the pose-net cache); returns the ``EvalRun``."""
+             cache: Path | None, max_frames: int | None,
+             configure: Callable[[Any], None] | None = None) -> Any:
+    """One ``dynadepth eval`` pass (optionally through the pose-net cache); returns the ``EvalRun``.
+    ``configure``: called with the pass's ``Estimator`` once it is built (diagnostics such as
+    ``benchmarks.level_error``'s oracle rows; None for every table)."""
     from dynadepth_core.evaluation import runner as runner_mod
     from dynadepth_core.evaluation.runner import EvalOptions, run_evaluation
 
     options = EvalOptions(bag=bag, checkpoint=checkpoint, degrade=degrade, max_frames=max_frames,
                           estimator_options=dict(estimator_options), progress=False)
-    if cache is None:
+    if cache is None and configure is None:
         return run_evaluation(options)
-    cache.mkdir(parents=True, exist_ok=True)
-    path = cache / f"{bag.name}_{degrade}_{max_frames or 'all'}_{_checkpoint_tag(checkpoint)}_v2.npz"
-    record = not path.exists()
-    store: dict[str, Any] = {} if record else load_store(path)
+    store: dict[str, Any] = {}
+    record = False
+    path = None
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+        path = cache / f"{bag.name}_{degrade}_{max_frames or 'all'}_{_checkpoint_tag(checkpoint)}_v2.npz"
+        record = not path.exists()
+        store = {} if record else load_store(path)
     original = runner_mod._make_estimator
 
     def make(opts: Any, ctx: Any) -> Any:
         est = original(opts, ctx)
-        est.runner = CachedRunner(est.runner, store, record)
+        if cache is not None:
+            est.runner = CachedRunner(est.runner, store, record)
+        if configure is not None:
+            configure(est)
         LAST_ESTIMATOR[0] = est
         return est
 
@@ -137,7 +148,7 @@ def run_pass(bag: Path, checkpoint: str | None, degrade: str, estimator_options:
         run = run_evaluation(options)
     finally:
         runner_mod._make_estimator = original  # type: ignore[assignment]
-    if record:
+    if record and path is not None:
         save_store(store, path)
     return run
 

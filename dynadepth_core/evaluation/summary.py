@@ -49,6 +49,7 @@ class MotionArrays:
     T_w_gt: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))  # (P, 4, 4) at the result stamps
     T_w_est: dict[str, np.ndarray] = field(default_factory=dict)  # source -> (P, 4, 4) chained
     bridged: dict[str, int] = field(default_factory=dict)
+    pairs: list[tuple[int, int]] = field(default_factory=list)  # (M,) the intervals' (t0, t1) stamps [ns]
 
 
 def motion_arrays(run: EvalRun) -> MotionArrays | None:
@@ -68,7 +69,7 @@ def motion_arrays(run: EvalRun) -> MotionArrays | None:
         return None
     pairs = [run.interval_stamps_ns[i] for i in idx]
     t_gt = np.stack([np.linalg.inv(pose_at[t0]) @ pose_at[t1] for t0, t1 in pairs])
-    out = MotionArrays(T_gt=t_gt, T_w_gt=t_w_c)
+    out = MotionArrays(T_gt=t_gt, T_w_gt=t_w_c, pairs=list(pairs))
     by_interval = {run.interval_stamps_ns[i]: k for k, i in enumerate(idx)}
     for source in MOTION_SOURCES:
         out.est[source] = np.stack([run.motions[source][i] for i in idx])
