@@ -201,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
 
         options.update(read_estimator_yaml(args.estimator_config))
     options.update(_parse_set(args.set))
+    if options.get("visual_translation", "tracks") != "tracks":
+        raise SystemExit(f"visual_translation {options['visual_translation']!r}: this benchmark measures the tracks' "
+                         "level error; use visual_translation: tracks (the default)")
     results: dict[str, Any] = {"estimator_options": options, "tau_s": args.tau, "drives": {}}
     for item in args.bag:
         name, sep, path = item.partition("=")
