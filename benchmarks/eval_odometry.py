@@ -238,30 +238,49 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def add_pass_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of one evaluation pass, shared by the benchmarks built on :func:`run_pass`: ``--bag``,
+    ``--checkpoint``, ``--degrade``, ``--estimator-config``, ``--set``, ``--cache``, ``--json``."""
     parser.add_argument("--bag", nargs="+", required=True, help="NAME=BAG_DIR (or BAG_DIR: its folder name)")
     parser.add_argument("--checkpoint", default=None, help="model .pt (default: the shipped model)")
     parser.add_argument("--degrade", nargs="+", default=["none"])
     parser.add_argument("--estimator-config", default=None, help="YAML of EstimatorConfig fields")
     parser.add_argument("--set", nargs="*", default=[], help="EstimatorConfig overrides key=value (YAML values)")
-    parser.add_argument("--cache", type=Path, default=None, help="pose-net output cache folder (see module doc)")
-    parser.add_argument("--max-frames", type=int, default=None)
+    parser.add_argument("--cache", type=Path, default=None, help="pose-net output cache folder (eval_odometry doc)")
     parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args(argv)
+
+
+def estimator_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``--estimator-config``'s fields, then ``--set``'s overrides."""
     options: dict[str, Any] = {}
     if args.estimator_config:
         from dynadepth_core.estimator.config import read_estimator_yaml
 
         options.update(read_estimator_yaml(args.estimator_config))
     options.update(_parse_set(args.set))
+    return options
+
+
+def named_bags(items: list[str]) -> list[tuple[str, Path]]:
+    """``--bag`` items ``NAME=BAG_DIR`` (or ``BAG_DIR``, named by its folder) as (name, path) pairs."""
+    out = []
+    for item in items:
+        name, sep, path = item.partition("=")
+        bag = Path(path if sep else name)
+        out.append((name if sep else bag.name, bag))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_pass_arguments(parser)
+    parser.add_argument("--max-frames", type=int, default=None)
+    args = parser.parse_args(argv)
+    options = estimator_options(args)
     results: dict[str, Any] = {"checkpoint": args.checkpoint or "default", "estimator_options": options, "drives": {}}
     print(HEADER)
     common: list[str] = []
-    for item in args.bag:
-        name, sep, path = item.partition("=")
-        bag = Path(path if sep else name)
-        name = name if sep else bag.name
+    for name, bag in named_bags(args.bag):
         for degrade in args.degrade:
             label = name if degrade == "none" else f"{name}_{degrade}"
             summary = evaluate(bag, args.checkpoint, degrade, options, args.cache, args.max_frames)

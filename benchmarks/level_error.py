@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.eval_odometry import _parse_set, run_pass
+from benchmarks.eval_odometry import add_pass_arguments, estimator_options, named_bags, run_pass
 from dynadepth_core.files import write_json_atomic
 
 HORIZONS = (1, 2, 3, 5, 10, 20)
@@ -184,35 +184,23 @@ def _fmt(x: float | None) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--bag", nargs="+", required=True, help="NAME=BAG_DIR (or BAG_DIR: its folder name)")
-    parser.add_argument("--checkpoint", default=None, help="model .pt (default: the shipped model)")
-    parser.add_argument("--degrade", nargs="+", default=["none"])
-    parser.add_argument("--estimator-config", default=None, help="YAML of EstimatorConfig fields")
-    parser.add_argument("--set", nargs="*", default=[], help="EstimatorConfig overrides key=value (YAML values)")
-    parser.add_argument("--cache", type=Path, default=None, help="network output cache (benchmarks.eval_odometry)")
+    add_pass_arguments(parser)
     parser.add_argument("--tau", nargs="+", type=float, default=[1.0, 3.0], help="time constants [s] of the split")
-    parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     if any(not t > 0 for t in args.tau):
         raise SystemExit(f"--tau {args.tau}: time constants must be > 0 seconds")
-    options: dict[str, Any] = {}
-    if args.estimator_config:
-        from dynadepth_core.estimator.config import read_estimator_yaml
-
-        options.update(read_estimator_yaml(args.estimator_config))
-    options.update(_parse_set(args.set))
+    options = estimator_options(args)
     if options.get("visual_translation", "tracks") != "tracks":
         raise SystemExit(f"visual_translation {options['visual_translation']!r}: this benchmark measures the tracks' "
                          "level error; use visual_translation: tracks (the default)")
     results: dict[str, Any] = {"estimator_options": options, "tau_s": args.tau, "drives": {}}
-    for item in args.bag:
-        name, sep, path = item.partition("=")
-        bag = Path(path if sep else name)
-        name = name if sep else bag.name
+    by_degrade: dict[str, list[np.ndarray]] = {}
+    for name, bag in named_bags(args.bag):
         for degrade in args.degrade:
             label = name if degrade == "none" else f"{name}_{degrade}"
             r = level_report(bag, args.checkpoint, degrade, options, args.cache, tuple(args.tau))
             results["drives"][label] = r
+            by_degrade.setdefault(degrade, []).append(np.asarray(r["level_error"]))
             we = " ".join(f"{n}:{v:.2f}" for n, v in r["white_equivalent_pct"].items())
             at = " / ".join("–" if v is None else f"{v:.2f}" for v in r["along_track_rms_pct"].values())
             off = r["offset_sigma_m_s2"]
@@ -222,10 +210,6 @@ def main(argv: list[str] | None = None) -> int:
                   f"along-track RMS tracks / fused / dead reckoning {at} % | forward acceleration offset "
                   f"1-sigma at the start {_fmt(off['start'])} at the end {_fmt(off['end'])} m/s^2 | "
                   f"fused RPE {r['fused_rpe_pct']:.2f} % | oracle, level error removed: {oracle}", flush=True)
-    by_degrade: dict[str, list[np.ndarray]] = {}
-    for label, r in results["drives"].items():
-        degrade = next((d for d in args.degrade if d != "none" and label.endswith(f"_{d}")), "none")
-        by_degrade.setdefault(degrade, []).append(np.asarray(r["level_error"]))
     results["pooled_white_equivalent_pct"] = {}
     for degrade, errors in by_degrade.items():
         pooled = {str(n): 100 * pooled_white_equivalent_sigma(errors, n) for n in HORIZONS}
