@@ -4,8 +4,8 @@
 width: 320                 # [px] rendered = model input size (CPU preset)
 height: 96
 train:                     # seeds >= 100 and the 'heldout' world are evaluation-only (checked)
-  - world: default         # the four street styles of the first shipped model (no-regression target)
-    seeds: {from: 1, to: 6}
+  - world: default         # the four street styles of the first shipped model (no-regression target); seeds 7-18
+    seeds: {from: 1, to: 18} # since the 21st session: more streets steady the depth net's level (docs/RESULTS.md)
     frames: 250
   - world: randomized      # domain-randomized city: turns, shadows, varied cameras and mounts (docs/SYNTHETIC.md)
     seeds: {from: 1, to: 16}
