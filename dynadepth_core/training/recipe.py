@@ -1,6 +1,6 @@
 """The one-command recipe that reproduces the shipped models (issue #18 point 5, issue #14 point 4).
 
-    python -m dynadepth_core.training.recipe --recipe config/ship.yaml [--out runs/ship] [--stage all]
+    python -m dynadepth_core.training.recipe --recipe config/ship.yaml [--out runs/ship] [--stage all] [--no-baseline]
     make model        # the same, with the defaults
 
 Stages, each resumable (a stage whose output is complete is skipped; training uses ``--resume``):
@@ -245,16 +245,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "ship", help="data and run directory")
     parser.add_argument("--stage", choices=("all", "data", "train", "calibrate", "ship"), default="all")
     parser.add_argument("--models-dir", type=Path, default=None, help="where to ship (default dynadepth_core/models)")
+    parser.add_argument("--no-baseline", action="store_true",
+                        help="train, calibrate and ship the DynaDepth model only (the vision-only baseline is neither "
+                             "trained nor shipped; the shipped one stays); the DynaDepth run then has all the cores")
     args = parser.parse_args(argv)
     try:
         r = load_recipe(args.recipe)
+        if args.no_baseline:
+            r.baseline_config = None
         t0 = time.time()
         bags = render(r, args.out / "data")
         t_data = time.time() - t0
         if args.stage == "data":
             return 0
         runs = train_all(r, bags, args.out) if args.stage in ("all", "train") else {
-            "dynadepth": args.out / "run_dynadepth", "baseline": args.out / "run_baseline"}
+            "dynadepth": args.out / "run_dynadepth", **({"baseline": args.out / "run_baseline"} if r.baseline_config
+                                                       else {})}
         if args.stage == "train":
             return 0
         from dynadepth_core.training.calibration import calibrate_run

@@ -92,3 +92,19 @@ def test_calibration_factor_matches_a_known_variance() -> None:
     # ... and leaves the net the other half: 0.02 + k 0.01 = 0.04
     assert not out["reference_dominates"][4] and out["pose_cov_scale"][4] == pytest.approx(2.0, rel=0.1)
     assert out["fraction_within_1sigma_vs_sensors_after"][0] == pytest.approx(0.683, abs=0.02)
+
+
+def test_no_baseline_trains_only_the_dynadepth_run(tmp_path: Path) -> None:
+    """``--no-baseline`` renders and trains the DynaDepth run alone (real synth bags, real training steps)."""
+    from dynadepth_core.training.recipe import main, run_finished
+
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("train:\n  - {world: default, seeds: [1], frames: 8}\n"
+                      "val:\n  - {world: default, seeds: [50], frames: 6}\n"
+                      "dynadepth_config: config/train_cpu.yaml\nbaseline_config: config/train_cpu_vision_only.yaml\n"
+                      "max_steps: 2\n")
+    out = tmp_path / "out"
+    assert main(["--recipe", str(recipe), "--out", str(out), "--stage", "train", "--no-baseline"]) == 0
+    assert run_finished(out / "run_dynadepth", 2)
+    assert not (out / "run_baseline").exists()
+    assert (out / "data" / "train_default_s1.done").exists() and (out / "data" / "val_default_s50.done").exists()
