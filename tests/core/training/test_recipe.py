@@ -98,10 +98,14 @@ def test_no_baseline_trains_only_the_dynadepth_run(tmp_path: Path) -> None:
     """``--no-baseline`` renders and trains the DynaDepth run alone (real synth bags, real training steps)."""
     from dynadepth_core.training.recipe import main, run_finished
 
+    config = tmp_path / "train.yaml"  # the shipped config without the loss compile (~45 s of a 2-step run)
+    text = (REPO / "config" / "train_cpu.yaml").read_text()
+    assert "compile_losses: true" in text
+    config.write_text(text.replace("compile_losses: true", "compile_losses: false"))
     recipe = tmp_path / "recipe.yaml"
     recipe.write_text("train:\n  - {world: default, seeds: [1], frames: 8}\n"
                       "val:\n  - {world: default, seeds: [50], frames: 6}\n"
-                      "dynadepth_config: config/train_cpu.yaml\nbaseline_config: config/train_cpu_vision_only.yaml\n"
+                      f"dynadepth_config: {config}\nbaseline_config: config/train_cpu_vision_only.yaml\n"
                       "max_steps: 2\n")
     out = tmp_path / "out"
     assert main(["--recipe", str(recipe), "--out", str(out), "--stage", "train", "--no-baseline"]) == 0
