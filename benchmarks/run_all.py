@@ -68,6 +68,7 @@ SECTIONS: tuple[Section, ...] = (
             ("--duration", "30", "--json", "{out}/soak_node.json")),
     Section("synth", "bench_synth", (), ("--frames", "6", "--seeds", "0")),
     Section("dataset", "bench_dataset", (), ("--frames", "40", "--samples", "20")),
+    Section("cache_memory", "bench_cache_memory", (), ("--samples", "100")),
     Section("kitti2bag", "bench_kitti2bag", (), ("--frames", "10")),
     Section("training", "bench_training", (),  # this tree vs 08b8010 on a synth drive, train_cpu.yaml settings
             ("--steps", "1", "--rounds", "1", "--height", "64", "--width", "128", "--no-compile")),

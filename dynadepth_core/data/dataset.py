@@ -510,14 +510,23 @@ class BagDataset(Dataset[Sample]):
         return [x for x in rgb if x is not None], depth
 
     def __getitem__(self, index: int) -> Sample:
+        return self.sample(index)
+
+    def sample(self, index: int, uint8_images: bool = False) -> Sample:
+        """Sample ``index``; ``uint8_images``: ``images`` as the decoded uint8 (0-255) instead of float
+        in [0, 1] (what :class:`~dynadepth_core.training.data.CachedDataset` stores: no float copy made)."""
         b, k = (int(x) for x in self._samples[index])
         e = self._entries[b]
         ks = [k - 1, k, k + 1]
         rgb, depth = self._read_frames(b, ks)
         # channel-first in uint8, then float in numpy: single-threaded and cache friendly (torch's
         # intra-op threads only add contention inside a data-loading call)
-        chw = np.ascontiguousarray(np.stack(rgb).transpose(0, 3, 1, 2)).astype(np.float32)
-        images = torch.from_numpy(np.divide(chw, np.float32(255.0), out=chw))
+        chw = np.ascontiguousarray(np.stack(rgb).transpose(0, 3, 1, 2))
+        if uint8_images:
+            images = torch.from_numpy(chw)
+        else:
+            f32 = chw.astype(np.float32)
+            images = torch.from_numpy(np.divide(f32, np.float32(255.0), out=f32))
         return Sample(
             images=images,
             K=torch.from_numpy(e.K).to(self.dtype),

@@ -18,9 +18,12 @@ Samples and batches are :class:`~dynadepth_core.data.sample.Sample` records (sta
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
+import functools
 import logging
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import torch
@@ -32,7 +35,7 @@ from dynadepth_core.training.errors import TrainingError
 
 __all__ = [
     "CachedDataset", "ResumableBatches", "augment", "collate", "color_jitter", "flip_batch", "mirror_motion", "occlude",
-    "open_bag_dataset",
+    "open_bag_dataset", "trim_heap",
 ]
 
 LOG = logging.getLogger("dynadepth.train")
@@ -84,6 +87,36 @@ def open_bag_dataset(
     return ds
 
 
+_TRIM_EVERY = 32
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    try:
+        trim = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc (musl, macOS, Windows)
+        return None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return trim  # type: ignore[no-any-return]
+
+
+def trim_heap() -> bool:
+    """Return the C heap's free pages to the system (glibc ``malloc_trim(0)``); False where the C
+    library has no such call (then nothing is done)."""
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True
+
+
+def _as_uint8(images: torch.Tensor) -> torch.Tensor:
+    """Images as the cache stores them: uint8 as they are, float in [0, 1] rounded to 0-255."""
+    if images.dtype == torch.uint8:
+        return images
+    return torch.mul(images, 255.0).clamp_(0, 255).round_().to(torch.uint8)
+
+
 def _cached_gt(gt: GroundTruth | None, drop_gt_depth: bool) -> GroundTruth | None:
     """GT as the cache stores it: depth in float16 (or dropped); None when nothing is left."""
     if gt is None or gt.depth is None:
@@ -98,6 +131,15 @@ class CachedDataset(Dataset[Sample]):
     """Materialise ``base`` once: images as uint8, GT depth as float16 (or dropped), the rest as is.
 
     drop_gt_depth: leave the ground-truth depth out (the training set: only validation reads it).
+
+    A base with a ``sample(index, uint8_images=True)`` method (:class:`~dynadepth_core.data.dataset.BagDataset`)
+    hands over its decoded uint8 images as they are; any other base's float images are converted.
+    Memory: the float temporaries of a per-sample conversion, freed between the small tensors the
+    cache keeps, stayed resident as holes in the glibc heap: 3.3 MB per 320x96 sample where the
+    images take 0.28 MB (about 20 GB for the recipe's 6,100 samples on a 24 GB machine). No float
+    copy for bag datasets, and the heap's free pages returned to the system every
+    ``_TRIM_EVERY`` samples and at the end, bring it to ~0.3 MB per sample (docs/PERFORMANCE.md,
+    ``benchmarks/bench_cache_memory.py``).
     """
 
     def __init__(
@@ -112,15 +154,15 @@ class CachedDataset(Dataset[Sample]):
         if limit is not None:
             n = min(n, limit)
         self.items: list[Sample] = []
+        as_uint8 = getattr(base, "sample", None)
         for i in tqdm(range(n), desc=desc, disable=not show_progress, mininterval=5.0):
-            item = base[i]
+            item = as_uint8(i, uint8_images=True) if as_uint8 is not None else base[i]
             self.items.append(
-                dataclasses.replace(
-                    item,
-                    images=(item.images.clamp(0, 1) * 255.0).round().to(torch.uint8),
-                    gt=_cached_gt(item.gt, drop_gt_depth),
-                )
+                dataclasses.replace(item, images=_as_uint8(item.images), gt=_cached_gt(item.gt, drop_gt_depth))
             )
+            if i % _TRIM_EVERY == _TRIM_EVERY - 1:
+                trim_heap()
+        trim_heap()
 
     def __len__(self) -> int:
         return len(self.items)

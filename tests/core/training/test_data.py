@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from dynadepth_core.training.data import CachedDataset, open_bag_dataset
+from dynadepth_core.training.data import CachedDataset, open_bag_dataset, trim_heap
 
 from .conftest import TINY_H, TINY_W
 
@@ -26,3 +26,29 @@ def test_cache_returns_the_samples_it_stored(tiny_bag: Path) -> None:
     assert depth_only[0].gt is not None  # the GT motion stays (the oracle row reads it)
     no_gt = open_bag_dataset([tiny_bag], TINY_H, TINY_W, with_gt=False)
     assert CachedDataset(no_gt, drop_gt_depth=True, show_progress=False, limit=1)[0].gt is None
+
+
+def test_cache_stores_the_bag_images_exactly_without_a_float_copy(tiny_bag: Path) -> None:
+    """The cache takes the bag's decoded uint8 images as they are (no float copy to convert, the
+    cause of the ~20 GB heap of the recipe's run) and they equal the float images of ``base[i]``
+    rounded back; a base without ``sample()`` (a plain list) still has its float images converted."""
+    base = open_bag_dataset([tiny_bag], TINY_H, TINY_W, with_gt=True)
+    assert base.sample(0, uint8_images=True).images.dtype == torch.uint8  # type: ignore[attr-defined]
+    val = CachedDataset(base, show_progress=False, limit=3)
+    plain = CachedDataset([base[i] for i in range(3)], show_progress=False)  # type: ignore[arg-type]
+    for i in range(3):
+        s = base[i]
+        want = (s.images.clamp(0, 1) * 255.0).round().to(torch.uint8)
+        assert torch.equal(val.items[i].images, want) and torch.equal(plain.items[i].images, want)
+        assert torch.equal(val[i].images, s.images)  # the round trip float -> uint8 -> float is exact
+        assert val.items[i].gt is not None and s.gt is not None and s.gt.depth is not None
+        torch.testing.assert_close(val.items[i].gt.depth, s.gt.depth.half(), rtol=0, atol=0, equal_nan=True)  # type: ignore[union-attr]
+
+
+def test_trim_heap_runs_here() -> None:
+    """glibc (this project's Linux targets) has malloc_trim; elsewhere trim_heap says False."""
+    import platform
+
+    got = trim_heap()
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert got is True
