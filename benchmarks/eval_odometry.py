@@ -285,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
             label = name if degrade == "none" else f"{name}_{degrade}"
             summary = evaluate(bag, args.checkpoint, degrade, options, args.cache, args.max_frames)
             results["drives"][label] = {"ego_motion": summary["ego_motion"], "estimator": summary["estimator"],
+                                        "depth": summary["depth"],
                                         "odometry_covariance": summary.get("odometry_covariance"),
                                         "ego_motion_common": summary.get("ego_motion_common")}
             print("\n".join(table_rows(label, summary)), flush=True)
