@@ -158,7 +158,7 @@ def save_store(store: dict[str, Any], path: Path) -> None:
 
     store: key -> ``(phi (3,), trans (3,), cov (6, 6), (v, g) | None)`` as ``ModelRunner.pose`` returns,
     or ``"depth:..."`` -> the depth net's (1, 1, h, w) output."""
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, Any] = {}  # ndarrays (Any: numpy's savez stub would match them to allow_pickle)
     for key, value in store.items():
         if key.startswith("depth:"):
             arrays[f"{key}|depth"] = value
