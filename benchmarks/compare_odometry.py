@@ -1,5 +1,6 @@
 """Compare two or more ``benchmarks.eval_odometry --json`` results drive by drive (e.g. an old and a new
-model on the same bags, degradations and estimator settings): one markdown table per figure.
+model on the same bags, degradations and estimator settings): one markdown table, a row per drive and
+a column per figure, each cell the results' values in order.
 
 Usage: ``python -m benchmarks.compare_odometry old=OLD.json new=NEW.json [--groups v=v5 s=s10]``
 
@@ -15,8 +16,9 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any
+
+from benchmarks.eval_odometry import named_bags
 
 DEGRADES = ("moving-objects", "illumination")
 
@@ -78,27 +80,27 @@ def build_table(results: dict[str, dict[str, Any]], groups: dict[str, str]) -> s
     return "\n".join(out) + "\n"
 
 
-def _named(items: list[str], what: str) -> dict[str, str]:
+def _groups(items: list[str]) -> dict[str, str]:
     out = {}
     for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or not name or not value:
-            raise SystemExit(f"compare_odometry: {what} {item!r}: write NAME=VALUE")
-        out[name] = value
+        name, sep, prefix = item.partition("=")
+        if not sep or not name or not prefix:
+            raise SystemExit(f"compare_odometry: --groups {item!r}: write NAME=LABEL_PREFIX")
+        out[name] = prefix
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("results", nargs="+", help="NAME=eval_odometry JSON (first = the reference)")
+    parser.add_argument("results", nargs="+", help="NAME=eval_odometry JSON, or the JSON (named by its file name)")
     parser.add_argument("--groups", nargs="*", default=[], help="NAME=LABEL_PREFIX: mean rows")
     args = parser.parse_args(argv)
     results = {}
-    for name, path in _named(args.results, "result").items():
-        if not Path(path).is_file():
+    for name, path in named_bags(args.results):
+        if not path.is_file():
             raise SystemExit(f"compare_odometry: no file {path}: run benchmarks.eval_odometry --json {path} first")
-        results[name] = json.loads(Path(path).read_text())
-    print(build_table(results, _named(args.groups, "group")), end="")
+        results[name] = json.loads(path.read_text())
+    print(build_table(results, _groups(args.groups)), end="")
     return 0
 
 

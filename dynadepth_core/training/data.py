@@ -132,11 +132,11 @@ class CachedDataset(Dataset[Sample]):
 
     drop_gt_depth: leave the ground-truth depth out (the training set: only validation reads it).
 
-    A base with a ``sample(index, uint8_images=True)`` method (:class:`~dynadepth_core.data.dataset.BagDataset`)
-    hands over its decoded uint8 images as they are; any other base's float images are converted.
+    A :class:`~dynadepth_core.data.dataset.BagDataset` base hands over its decoded uint8 images as they
+    are (``sample(i, uint8_images=True)``); any other base's float images are converted.
     Memory: the float temporaries of a per-sample conversion, freed between the small tensors the
-    cache keeps, stayed resident as holes in the glibc heap: 3.3 MB per 320x96 sample where the
-    images take 0.28 MB (about 20 GB for the recipe's 6,100 samples on a 24 GB machine). No float
+    cache keeps, stayed resident as holes in the glibc heap: 1.1-3.3 MB per 320x96 sample where the
+    images take 0.28 MB (up to ~20 GB for the recipe's ~6,100 samples on a 24 GB machine). No float
     copy for bag datasets, and the heap's free pages returned to the system every
     ``_TRIM_EVERY`` samples and at the end, bring it to ~0.3 MB per sample (docs/PERFORMANCE.md,
     ``benchmarks/bench_cache_memory.py``).
@@ -154,9 +154,11 @@ class CachedDataset(Dataset[Sample]):
         if limit is not None:
             n = min(n, limit)
         self.items: list[Sample] = []
-        as_uint8 = getattr(base, "sample", None)
+        from dynadepth_core.data.dataset import BagDataset
+
+        bag = base if isinstance(base, BagDataset) else None
         for i in tqdm(range(n), desc=desc, disable=not show_progress, mininterval=5.0):
-            item = as_uint8(i, uint8_images=True) if as_uint8 is not None else base[i]
+            item = bag.sample(i, uint8_images=True) if bag is not None else base[i]
             self.items.append(
                 dataclasses.replace(item, images=_as_uint8(item.images), gt=_cached_gt(item.gt, drop_gt_depth))
             )
