@@ -145,6 +145,12 @@ depth_node:
       # [rad] with nonholonomic_std: 1-sigma of the unobserved yaw between base_link's x axis and the direction of
       #   travel (a real car's ~0.0087); the published covariances consider it; 0 = off; range 0..0.5; dynamic
       nonholonomic_yaw_std: 0.0
+      # with nonholonomic_std and visual_translation tracks: learn that yaw online from the tracks' direction of
+      #   travel (nonholonomic_yaw_std its prior); the constraint turns by the estimate and the covariances consider
+      #   its remaining 1-sigma; dynamic
+      nonholonomic_yaw_estimate: false
+      # [rad/sqrt(s)] random walk of the learned yaw (slip that varies over seconds); range 0..1; dynamic
+      nonholonomic_yaw_walk: 0.0
       # translation of the visual measurement: tracks (Lucas-Kanade tracks lifted with the predicted depth, the
       #   gyro's rotation; the pose net's where they fail; ~9 ms per frame), or pose_net; one of: pose_net, tracks;
       #   dynamic

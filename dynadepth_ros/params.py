@@ -215,6 +215,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "[rad] with nonholonomic_std: 1-sigma of the unobserved yaw between base_link's x axis and the "
               "direction of travel (a real car's ~0.0087); the published covariances consider it; 0 = off",
               float_range=(0.0, 0.5), dynamic=True),
+    ParamSpec("estimator.nonholonomic_yaw_estimate", _EST.nonholonomic_yaw_estimate,
+              "with nonholonomic_std and visual_translation tracks: learn that yaw online from the tracks' "
+              "direction of travel (nonholonomic_yaw_std its prior); the constraint turns by the estimate and "
+              "the covariances consider its remaining 1-sigma", dynamic=True),
+    ParamSpec("estimator.nonholonomic_yaw_walk", _EST.nonholonomic_yaw_walk,
+              "[rad/sqrt(s)] random walk of the learned yaw (slip that varies over seconds)",
+              float_range=(0.0, 1.0), dynamic=True),
     ParamSpec("estimator.visual_translation", _EST.visual_translation,
               "translation of the visual measurement: tracks (Lucas-Kanade tracks lifted with the predicted "
               "depth, the gyro's rotation; the pose net's where they fail; ~9 ms per frame), or pose_net",

@@ -18,6 +18,16 @@ nonholonomic_std: 0.1
 # constraint cannot average that away, so the published covariances consider a 0.5 deg yaw (docs/EKF.md):
 # on synth --side-slip drives the GNSS-aided sideways (e/sigma)^2 went from 9.9-27 to 0.9-1.4.
 nonholonomic_yaw_std: 0.0087
+# With the tracks (the default visual translation) that yaw is measured every frame: base_link's chord over the
+# interval, turned back by half the gyro's turn, points along the direction of travel. A scalar Kalman filter
+# learns it (estimator/mount_yaw.py; 0.0087 its prior), the constraint turns by the estimate and the covariances
+# consider only its remaining 1-sigma; 0.002 rad/sqrt(s) of random walk, so that over a long drive it follows a
+# real car's slip (~0.28 deg RMS, varying over seconds) instead of becoming certain. Synthetic --side-slip drives
+# (mounting yaw 0.2-0.7 deg) learned to within 0.08-0.19 deg in 100 frames; on the validation drives v640_50-53
+# it took the camera + IMU sideways 1-sigma share from 0.98-1.00 to 0.88-0.98 without slip and the GNSS-aided
+# RPE with slip from 0.9-1.1 to 0.8-1.0 % (docs/RESULTS.md, twenty-fifth session).
+nonholonomic_yaw_estimate: true
+nonholonomic_yaw_walk: 0.002
 # The camera + IMU filter on a car (eighteenth session, chosen on the 640x192 validation drives v640_50-53,
 # docs/RESULTS.md): a chi^2 gate on the visual update (6 dof, 99.9 %): the IMU prior, held by the
 # constraint, keeps frames whose tracks' translation is far off (a depth net misjudging one frame's scale

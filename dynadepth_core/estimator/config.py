@@ -40,9 +40,12 @@ RANDOM_CHECKPOINT = "random"
 # and, since the eighteenth session, the camera + IMU filter's smaller unmodelled acceleration (0.2, a car's
 # motion is smooth and the constraint holds two of its axes) and its chi^2 gate on the visual update (22.46,
 # 6 dof 99.9 %): both chosen on the 640x192 validation drives (docs/RESULTS.md, eighteenth session); since the
-# nineteenth, the start-up frames smoothed through the IMU from the sixth interval on (same drives).
-WHEELED_VEHICLE: dict[str, float] = {"nonholonomic_std": 0.1, "nonholonomic_yaw_std": 0.0087,
-                                     "unmodelled_accel": 0.2, "nis_gate": 22.46, "align_smooth_min_intervals": 6}
+# nineteenth, the start-up frames smoothed through the IMU from the sixth interval on (same drives); since the
+# twenty-fifth, that yaw learned online from the tracks (0.0087 its prior, 0.002 rad/sqrt(s) its walk: a real
+# car's slip varies by ~0.28 deg RMS over seconds; estimator.mount_yaw, docs/EKF.md).
+WHEELED_VEHICLE: dict[str, float | bool] = {
+    "nonholonomic_std": 0.1, "nonholonomic_yaw_std": 0.0087, "nonholonomic_yaw_estimate": True,
+    "nonholonomic_yaw_walk": 0.002, "unmodelled_accel": 0.2, "nis_gate": 22.46, "align_smooth_min_intervals": 6}
 """``checkpoint`` value that builds a randomly initialised model (tests, benchmarks; no weights)."""
 
 
@@ -219,7 +222,12 @@ class EstimatorConfig:
             a few tenths of a degree and steady, which the constraint, applied every frame as white noise,
             cannot average away. The published covariances consider it: each relative motion's sideways
             variance gets ``(std |t|)^2`` and the odometry's position ``std^2 q q^T`` (``q = z x p``, the
-            cross-track drift of a constant yaw over the distance). 0 = off.
+            cross-track drift of a constant yaw over the distance). 0 = off. With
+            ``nonholonomic_yaw_estimate`` it is the prior 1-sigma of that yaw instead.
+        nonholonomic_yaw_estimate: learn that yaw online from the tracks' direction of travel
+            (``estimator.mount_yaw``; needs ``visual_translation: tracks``): the constraint turns by the
+            estimate and the covariances consider only its remaining 1-sigma.
+        nonholonomic_yaw_walk: [rad/sqrt(s)] random walk of the estimated yaw (slip that varies over seconds).
         odom_scale_std, gnss_odom_scale_std: relative 1-sigma of the correlated (scale-like) part of the
             odometry's translation error, without / with GNSS speed: the published pose covariance adds
             ``s^2 p p^T`` (p: position since the origin) to the chained per-frame covariance, so it grows
@@ -286,6 +294,8 @@ class EstimatorConfig:
     gnss_nis_gate: float | None = 22.46
     nonholonomic_std: float | None = None
     nonholonomic_yaw_std: float = 0.0
+    nonholonomic_yaw_estimate: bool = False
+    nonholonomic_yaw_walk: float = 0.0
     visual_translation: str = "tracks"
     online_scale: str = "auto"
     online_scale_window_s: float = 2.0
@@ -345,6 +355,13 @@ class EstimatorConfig:
                 f"online_scale: {self.online_scale} measures the depth's scale from the tracks' translations: it "
                 f"needs visual_translation: tracks and vg_init: alignment (got {self.visual_translation}, "
                 f"{self.vg_init}); set online_scale: off or auto")
+        if self.nonholonomic_yaw_estimate and not (self.nonholonomic_std and self.nonholonomic_yaw_std > 0
+                                                   and self.visual_translation == "tracks"):
+            raise EstimatorConfigError(
+                "nonholonomic_yaw_estimate learns the no-side-slip constraint's yaw from the tracks' direction of "
+                f"travel: it needs nonholonomic_std > 0 (got {self.nonholonomic_std}), nonholonomic_yaw_std > 0 as "
+                f"its prior (got {self.nonholonomic_yaw_std}) and visual_translation: tracks (got "
+                f"{self.visual_translation}); use config/estimator/wheeled_vehicle.yaml or turn it off")
         for name in ("online_scale_window_s", "online_scale_apply_std", "online_scale_max_window_std",
                      "online_scale_min_condition"):
             value = getattr(self, name)
@@ -384,7 +401,7 @@ class EstimatorConfig:
             if value is not None and not (np.isfinite(value) and 0 <= value < 1):
                 raise EstimatorConfigError(f"{name} must be in [0, 1) (relative), got {value}")
         for name in ("gnss_min_speed_m_s", "gnss_unmodelled_accel", "odom_scale_std", "gnss_odom_scale_std",
-                     "nonholonomic_yaw_std"):
+                     "nonholonomic_yaw_std", "nonholonomic_yaw_walk"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value >= 0):
                 raise EstimatorConfigError(f"{name} must be >= 0, got {value}")

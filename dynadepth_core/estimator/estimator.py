@@ -46,6 +46,7 @@ from dynadepth_core.estimator.inference import (
 )
 from dynadepth_core.estimator.innovation_noise import InnovationNoise
 from dynadepth_core.estimator.intake import Frame, StreamIntake
+from dynadepth_core.estimator.mount_yaw import MountYaw
 from dynadepth_core.estimator.odometry import (
     OdometryChain,
     gravity_aligned_rotation,
@@ -188,6 +189,10 @@ class Estimator:
         self._gnss_scale_std = cfg.pose_scale_std if cfg.gnss_pose_scale_std is None else cfg.gnss_pose_scale_std
         self._gnss_nis_gate = cfg.nis_gate if cfg.gnss_nis_gate is None else cfg.gnss_nis_gate
         self._R_base_b = cfg.T_base_imu[:3, :3].copy()
+        # the constraint's direction of travel, learned from the tracks (nonholonomic_yaw_estimate; kept over
+        # resets: it describes the vehicle, not the filter's state)
+        self.mount_yaw: MountYaw | None = (
+            MountYaw(cfg.nonholonomic_yaw_std, cfg.nonholonomic_yaw_walk) if cfg.nonholonomic_yaw_estimate else None)
         self._gnss = GnssBuffer()
         self._gnss_gated_run = 0
         self._vio_state: fs.CarriedState | None = None  # camera + IMU only, beside the GNSS-aided filter
@@ -266,6 +271,10 @@ class Estimator:
             snap.depth_scale, snap.depth_scale_estimate, snap.depth_scale_rel_std = (
                 online.scale, online.estimate, online.rel_std)
             snap.depth_scale_windows, snap.depth_scale_windows_rejected = online.windows_used, online.windows_rejected
+        if self.mount_yaw is not None:
+            yaw = self.mount_yaw.snapshot()
+            snap.mount_yaw_deg, snap.mount_yaw_std_deg = float(np.degrees(yaw.yaw)), float(np.degrees(yaw.std))
+            snap.mount_yaw_updates, snap.mount_yaw_rejected = yaw.updates, yaw.rejected
         return snap
 
     @property
@@ -747,6 +756,8 @@ class Estimator:
                                                                         vio_aid is not None)
                 elif cfg.baselines:
                     self._vio_state = fused.next_state
+                if self.mount_yaw is not None and aid is not None and aid.R_base_b is not None:
+                    self._learn_mount_yaw(T_vis, cov_vis, fused.T_ck_ck1, dt_s)
                 if self._dr_state is not None:
                     dead = fs.fuse_step(self._dr_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                         self._T_cb_np, None, None, None, cfg.imu_noise, self._ekf_config)
@@ -797,7 +808,7 @@ class Estimator:
                     self._stats.resets += 1
                     self._stats.last_reset_reason = flags.reset_reason
         constrained = fused is not None and aid is not None and aid.R_base_b is not None
-        yaw_std = cfg.nonholonomic_yaw_std if constrained else 0.0
+        yaw_std = self._yaw_std() if constrained else 0.0
         cov_rel = self._yaw_considered(T_rel, cov_rel, constrained)
         T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_c_base)
         T_ob, cov_ob = self._odom.step(T_b, cov_b)
@@ -850,12 +861,34 @@ class Estimator:
         cfg = self.config
         if cfg.nonholonomic_std is None:
             return None
-        return fs.Aiding(R_base_b=self._R_base_b, nonholonomic_var=cfg.nonholonomic_std**2)
+        R = self._R_base_b if self.mount_yaw is None else self.mount_yaw.travel_rotation() @ self._R_base_b
+        return fs.Aiding(R_base_b=R, nonholonomic_var=cfg.nonholonomic_std**2)
+
+    def _yaw_std(self) -> float:
+        """The constraint's yaw 1-sigma the covariances consider: the learned estimate's
+        (``nonholonomic_yaw_estimate``), else ``nonholonomic_yaw_std``."""
+        return self.config.nonholonomic_yaw_std if self.mount_yaw is None else self.mount_yaw.std
+
+    def _learn_mount_yaw(self, T_vis: np.ndarray, cov_vis: np.ndarray, T_fused: np.ndarray, dt_s: float) -> None:
+        """One interval into ``mount_yaw``: the tracks' translation (only the tracks' direction is geometric)
+        with the filter's rotation (the gyro's), as base_link's motion; its sideways variance from the tracks'
+        translation block alone."""
+        assert self.mount_yaw is not None
+        self.mount_yaw.predict(dt_s)
+        if not self._translation_from_tracks:
+            return
+        T = np.array(T_vis, dtype=np.float64, copy=True)
+        T[:3, :3] = T_fused[:3, :3]
+        cov = np.zeros((6, 6))
+        cov[3:, 3:] = cov_vis[3:, 3:]
+        T_b, cov_b = relative_to_body(T, cov, self._T_c_base)
+        turn = float(np.arctan2(T_b[1, 0], T_b[0, 0]))
+        self.mount_yaw.measure(T_b[:3, 3], cov_b[3:, 3:], turn, dt_s)
 
     def _yaw_considered(self, T: np.ndarray, cov: np.ndarray, constrained: bool) -> np.ndarray:
         """``nonholonomic_yaw_std``'s sideways term on a constrained filter's relative-motion covariance: the
         constraint's unobserved yaw (mounting, slip) is a sideways error along the motion (config docs)."""
-        yaw_std = self.config.nonholonomic_yaw_std if constrained else 0.0
+        yaw_std = self._yaw_std() if constrained else 0.0
         if yaw_std <= 0 or not np.isfinite(cov).all():
             return cov
         out = cov.copy()

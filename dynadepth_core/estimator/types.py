@@ -162,6 +162,9 @@ class EstimatorStats:
     depth_scale_windows_rejected: ``online_scale``: the factor applied to the depth now (1.0 until
     applied), the running estimate and its relative 1-sigma (NaN before the first window), windows
     used and rejected (``estimator.online_scale``).
+    mount_yaw_deg / mount_yaw_std_deg / mount_yaw_updates / mount_yaw_rejected: ``nonholonomic_yaw_estimate``:
+    the learned yaw of the direction of travel in base_link and its 1-sigma [deg] (NaN when off), tracked
+    intervals used and gated out (``estimator.mount_yaw``).
     """
 
     frames_in: int = 0
@@ -197,6 +200,10 @@ class EstimatorStats:
     depth_scale_rel_std: float = float("nan")
     depth_scale_windows: int = 0
     depth_scale_windows_rejected: int = 0
+    mount_yaw_deg: float = float("nan")
+    mount_yaw_std_deg: float = float("nan")
+    mount_yaw_updates: int = 0
+    mount_yaw_rejected: int = 0
 
     @property
     def imu_rejected(self) -> int:

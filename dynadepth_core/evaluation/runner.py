@@ -124,6 +124,7 @@ class EvalRun:
     inference: dict[str, Any] = field(default_factory=dict)
     alignment: dict[str, Any] | None = None
     online_scale: dict[str, Any] | None = None  # the estimator's online depth scale (None when off)
+    mount_yaw: dict[str, Any] | None = None  # the learned direction of travel (None when off)
     depth_scales: list[float] = field(default_factory=list)  # the scale applied to each result's depth
     scored_depth_scales: list[float] = field(default_factory=list)  # ... to each scored image (depth.ratios' order)
     odometry: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # stamp -> T_odom_base, cov
@@ -389,6 +390,11 @@ def run_evaluation(options: EvalOptions) -> EvalRun:
         run.alignment = _alignment_info(getattr(estimator, "alignment", None))
         run.online_scale = _online_scale_info(getattr(estimator, "online_scale", None), run.depth_scales,
                                               getattr(estimator, "online_scale_mode", None))
+        yaw = getattr(estimator, "mount_yaw", None)
+        if yaw is not None:
+            snap = yaw.snapshot()
+            run.mount_yaw = {"yaw_deg": float(np.degrees(snap.yaw)), "std_deg": float(np.degrees(snap.std)),
+                             "updates": snap.updates, "rejected": snap.rejected}
         matcher.finish()
         run.unmatched_gt_depth = matcher.dropped_gts
         _set_child_to_camera(run, ctx)

@@ -255,6 +255,7 @@ def summarize(run: EvalRun) -> dict[str, Any]:
             "gnss_gated_intervals": run.gnss_gated,
             "alignment": run.alignment,
             "online_scale": run.online_scale,
+            "mount_yaw": run.mount_yaw,
         },
         "odometry_covariance": odometry_calibration(run, arrays) if arrays else None,
         "translation_uncertainty": {
