@@ -171,6 +171,9 @@ class NodeStats:
                 "depth_scale_rel_std": f"{est.depth_scale_rel_std:.3g}",
                 "depth_scale_windows": f"{est.depth_scale_windows} used, {est.depth_scale_windows_rejected} rejected",
             })
+            if np.isfinite(est.mount_yaw_deg):  # nonholonomic_yaw_estimate: the learned direction of travel
+                values["mount_yaw_deg"] = f"{est.mount_yaw_deg:.3f} +- {est.mount_yaw_std_deg:.3f}"
+                values["mount_yaw_intervals"] = f"{est.mount_yaw_updates} used, {est.mount_yaw_rejected} gated"
             if np.isfinite(est.last_nis) and est.last_nis > NIS_CHI2_6DOF_999:
                 health = "innovation above the chi2(6) 99.9 % bound"
         values["filter_health"] = health
