@@ -182,6 +182,10 @@ def _print_summary(summary: dict[str, Any]) -> None:
     if common:  # the filter against each sensor alone, on the intervals they all have
         print(f"  same {common['intervals']} of {common['of']} intervals, rpe_t[m]: "
               + "  ".join(f"{s} {f(common[s]['rpe_trans_m'])}" for s in common["sources"]))
+    yaw = summary.get("estimator", {}).get("mount_yaw")
+    if yaw is not None:  # nonholonomic_yaw_estimate: the direction of travel learned from the tracks
+        print(f"  learned yaw of travel in base_link: {yaw['yaw_deg']:+.3f} ± {yaw['std_deg']:.3f} deg "
+              f"({yaw['updates']} intervals, {yaw['rejected']} gated)")
 
 
 def run(args: argparse.Namespace) -> int:

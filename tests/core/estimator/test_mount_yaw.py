@@ -119,16 +119,16 @@ def drives(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"slip": _drive(root, 101, True), "plain": _drive(root, 101, False)}
 
 
-def _learned(bag: Path) -> dict:
+def _summary(bag: Path) -> dict:
     from dynadepth_core.evaluation.runner import EvalOptions, run_evaluation
     from dynadepth_core.evaluation.summary import summarize
 
     opts = {**WHEELED_VEHICLE, "precision": "fp32"}
-    return summarize(run_evaluation(EvalOptions(bag=bag, device="cpu", progress=False,
-                                                estimator_options=opts)))["estimator"]["mount_yaw"]
+    return summarize(run_evaluation(EvalOptions(bag=bag, device="cpu", progress=False, estimator_options=opts)))
 
 
-def test_a_rendered_car_learns_its_yaw_off_the_direction_of_travel(drives: dict[str, Path]) -> None:
+def test_a_rendered_car_learns_its_yaw_off_the_direction_of_travel(drives: dict[str, Path],
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
     """With the shipped model's depth and the tracks: seed 101's slipping car travels ~0.60 deg to the right of
     its x axis over these 6 s (a 0.59 deg mounting yaw plus slow slip, ``SideSlipTrajectory``; the estimator
     never sees it), the same drive without slip 0. Measured 2026-12-25 here (320x96, 60 frames, 39 tracked
@@ -139,9 +139,14 @@ def test_a_rendered_car_learns_its_yaw_off_the_direction_of_travel(drives: dict[
 
     beta, _ = SideSlipTrajectory(None, 101).beta(np.linspace(0.0, 6.0, 61))
     true_psi = -math.degrees(float(beta.mean()))  # the body turned by +beta travels at -beta in its axes
-    slip, plain = _learned(drives["slip"]), _learned(drives["plain"])
+    summary = _summary(drives["slip"])
+    slip, plain = summary["estimator"]["mount_yaw"], _summary(drives["plain"])["estimator"]["mount_yaw"]
     for info in (slip, plain):
         assert info["updates"] >= 30 and info["std_deg"] < 0.6 * math.degrees(0.0087), info
     assert abs(slip["yaw_deg"] - true_psi) < 0.45, (slip, true_psi)
     assert abs(plain["yaw_deg"]) < 0.35, plain
     assert slip["yaw_deg"] - plain["yaw_deg"] < 0.4 * true_psi, (slip, plain, true_psi)
+    from dynadepth_core.cli.eval import _print_summary
+
+    _print_summary(summary)  # dynadepth eval prints it
+    assert f"learned yaw of travel in base_link: {slip['yaw_deg']:+.3f}" in capsys.readouterr().out
