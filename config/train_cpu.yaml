@@ -33,6 +33,7 @@ loss:                     # paper Sec. 4.1: lambda_1..4 = 1e-3, 0.5, 0.01, 1e-3
   ssim_alpha: 0.85        # SSIM vs L1 mix of the photometric error
   automask: true          # monodepth2 auto-masking
   geometry_consistency: 0.0  # L_gc: the depth level held from frame to frame (Bian et al. 2019; docs/TRAINING.md); 0 = off
+  occlusion_invariance: 0.0  # the depth elsewhere unchanged by pasted occluders (docs/TRAINING.md); 0 = off
 
 method:                   # ablation switches (paper Table 3); all IMU terms off = vision-only baseline
   use_ekf: true           # fuse IMU and pose net in the camera-centric EKF for the IMU losses

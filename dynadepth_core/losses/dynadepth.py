@@ -45,6 +45,7 @@ class LossWeights:
     vg: float = 1e-3
     ssim_alpha: float = 0.85
     geometry: float = 0.0
+    occlusion: float = 0.0
 
 
 def geometry_consistency(
@@ -138,4 +139,6 @@ def total_loss(
         total = total + weights.vg * terms["vg"]
     if weights.geometry > 0 and "gc" in terms:
         total = total + weights.geometry * terms["gc"]
+    if weights.occlusion > 0 and "occ" in terms:
+        total = total + weights.occlusion * terms["occ"]
     return total

@@ -69,6 +69,12 @@ class LossConfig:
     source's own predicted depth, so the net's depth level agrees from frame to frame (the tracks'
     translation takes each frame's level). 0 (default) = off: the sources' depth is not even computed;
     > 0 runs the depth net on the two source frames too (about +1 depth forward and backward each).
+    occlusion_invariance: weight of an occluder-invariance term (not the paper's): the target frame once more
+    through the depth net with 1-3 rectangles cut from *other* samples' frames pasted on it
+    (``training.data.paste_patches``: real texture at a wrong place, not the evaluation's flat squares), and
+    the mean ``|log D_occ - log D|`` outside the pasted rectangles against the clean frame's depth (no
+    gradient through that one): what an occluder does to the depth elsewhere, the depth level the odometry's
+    tracks take, is penalised directly. 0 (default) = off; > 0 costs one more depth forward and backward.
     """
 
     smoothness: float = 1e-3
@@ -78,6 +84,7 @@ class LossConfig:
     ssim_alpha: float = 0.85
     automask: bool = True
     geometry_consistency: float = 0.0
+    occlusion_invariance: float = 0.0
 
 
 @dataclass
@@ -265,6 +272,9 @@ class TrainConfig:
             raise TrainConfigError(f"data.flip_prob must be in [0, 1], got {self.data.flip_prob}")
         if not 0.0 <= self.data.occlusion_prob <= 1.0:
             raise TrainConfigError(f"data.occlusion_prob must be in [0, 1], got {self.data.occlusion_prob}")
+        if not self.loss.occlusion_invariance >= 0:
+            raise TrainConfigError(
+                f"loss.occlusion_invariance must be >= 0 (0 = off), got {self.loss.occlusion_invariance}")
         if not self.loss.geometry_consistency >= 0:
             raise TrainConfigError(
                 f"loss.geometry_consistency must be >= 0 (0 = off), got {self.loss.geometry_consistency}")

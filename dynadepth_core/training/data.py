@@ -289,6 +289,31 @@ def occlude(images: torch.Tensor, gen: torch.Generator, prob: float, max_boxes: 
     return out
 
 
+def paste_patches(images: torch.Tensor, gen: torch.Generator, max_boxes: int = 3,
+                  size: tuple[float, float] = (0.15, 0.45)) -> tuple[torch.Tensor, torch.Tensor]:
+    """Occluders with real texture for ``loss.occlusion_invariance``: each image of the batch gets 1..``max_boxes``
+    rectangles (side ``size`` x the image height, aspect 0.5-2) cut from another image of the batch at a random
+    place and pasted at another random place. images (B, 3, H, W) -> (a new tensor of the same shape and memory
+    format, mask (B, 1, H, W) float: 1 where pasted). A batch of one pastes from itself. The draw depends only on
+    ``gen``."""
+    b, _, h, w = images.shape
+    out = images.clone()
+    mask = torch.zeros(b, 1, h, w, dtype=images.dtype, device=images.device)
+    for i in range(b):
+        n = int(torch.randint(1, max_boxes + 1, (1,), generator=gen))
+        u = torch.rand(n, 6, generator=gen)
+        src = (i + 1 + int(torch.randint(0, max(b - 1, 1), (1,), generator=gen))) % b if b > 1 else i
+        for k in range(n):
+            side = (size[0] + (size[1] - size[0]) * float(u[k, 0])) * h
+            aspect = 2.0 ** (2.0 * float(u[k, 1]) - 1.0)
+            bh, bw = max(1, min(h, round(side))), max(1, min(w, round(side * aspect)))
+            y0, x0 = int(float(u[k, 2]) * (h - bh + 1)), int(float(u[k, 3]) * (w - bw + 1))
+            ys, xs = int(float(u[k, 4]) * (h - bh + 1)), int(float(u[k, 5]) * (w - bw + 1))
+            out[i, :, y0:y0 + bh, x0:x0 + bw] = images[src, :, ys:ys + bh, xs:xs + bw]
+            mask[i, :, y0:y0 + bh, x0:x0 + bw] = 1.0
+    return out, mask
+
+
 def augment(batch: Sample, gen: torch.Generator, flip_prob: float, jitter: bool,
             occlusion_prob: float = 0.0) -> tuple[Sample, torch.Tensor]:
     """-> (batch for the losses, maybe flipped; network input images (B,3,3,H,W), also jittered and,

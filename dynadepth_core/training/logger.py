@@ -26,6 +26,7 @@ CSV_COLUMNS = (
     "loss_cons",
     "loss_vg",
     "loss_gc",
+    "loss_occ",
     "ego_var_rot",
     "ego_var_trans",
     "ego_var_rx",

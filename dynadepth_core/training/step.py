@@ -44,7 +44,7 @@ from dynadepth_core.losses import (
     total_loss,
     vg_loss,
 )
-from dynadepth_core.losses.photometric import photometric_error
+from dynadepth_core.losses.photometric import masked_mean, photometric_error
 from dynadepth_core.nets.model import DynaDepthModel
 from dynadepth_core.nets.pose_net import PoseOutput
 from dynadepth_core.training.errors import TrainingError
@@ -114,20 +114,26 @@ class NetOutputs:
     vg_prev: tuple[torch.Tensor, torch.Tensor] | None
     vg_next: tuple[torch.Tensor, torch.Tensor] | None
     disps_src: tuple[torch.Tensor, torch.Tensor] | None = None  # frames k-1, k+1 at scale 0 (loss.geometry_consistency)
+    disp_occ: torch.Tensor | None = None  # the target with pasted occluders, scale 0 (loss.occlusion_invariance)
+    occ_mask: torch.Tensor | None = None  # (B, 1, H, W) 1 where pasted
 
 
 class TrainForward(nn.Module):
     """Everything a step asks of the networks in one ``forward`` (the module DDP wraps)."""
 
-    def __init__(self, model: DynaDepthModel, need_vg: bool, source_depth: bool = False) -> None:
+    def __init__(self, model: DynaDepthModel, need_vg: bool, source_depth: bool = False,
+                 occluded_depth: bool = False) -> None:
         super().__init__()
         self.model = model
         self.need_vg = need_vg
         self.source_depth = source_depth  # the sources' depth too (loss.geometry_consistency > 0)
+        self.occluded_depth = occluded_depth  # the occluded target's depth too (loss.occlusion_invariance > 0)
 
-    def forward(self, net_images: torch.Tensor, derotation: PoseDerotation | None = None) -> NetOutputs:
+    def forward(self, net_images: torch.Tensor, derotation: PoseDerotation | None = None,
+                occluded: torch.Tensor | None = None) -> NetOutputs:
         """net_images (B, 3, 3, H, W), frames k-1, k, k+1 (augmented) -> :class:`NetOutputs`.
-        ``derotation``: the gyro rotations a ``pose_derotate`` model needs (:func:`pose_derotation`)."""
+        ``derotation``: the gyro rotations a ``pose_derotate`` model needs (:func:`pose_derotation`);
+        ``occluded`` (B, 3, H, W): the target with pasted occluders (``loss.occlusion_invariance``)."""
         m = self.model
         i_km1, i_k, i_k1 = net_images[:, 0], net_images[:, 1], net_images[:, 2]
         disps = m.depth_net(i_k)
@@ -141,7 +147,12 @@ class TrainForward(nn.Module):
         disps_src = None
         if self.source_depth:  # separate calls: the target's batch statistics stay those of the target alone
             disps_src = (m.depth_net(i_km1)[0], m.depth_net(i_k1)[0])
-        return NetOutputs(disps, pose_prev, pose_next, vg_prev, vg_next, disps_src)
+        disp_occ = None
+        if self.occluded_depth:  # a separate call, as the sources': the target's batch statistics stay its own
+            if occluded is None:
+                raise TrainingError("loss.occlusion_invariance > 0: pass the occluded target (training.data.paste_patches)")
+            disp_occ = m.depth_net(occluded)[0]
+        return NetOutputs(disps, pose_prev, pose_next, vg_prev, vg_next, disps_src, disp_occ)
 
 
 def pose_to_transform(pose: PoseOutput) -> torch.Tensor:
@@ -367,6 +378,15 @@ def compute_losses(
                 d_src = F.interpolate(d_src, (h, w), mode="bilinear", align_corners=False)
             gc = gc + geometry_consistency(depth_0, model.disp_to_depth(d_src, focal), T, K)
         terms["gc"] = 0.5 * gc
+    if w8.occlusion > 0 and out.disp_occ is not None and out.occ_mask is not None and 0 in out.disps:
+        # the clean target's depth is the reference (no gradient): only the occluded pass learns
+        d_occ = out.disp_occ.float()
+        if d_occ.shape[-2:] != (h, w):
+            d_occ = F.interpolate(d_occ, (h, w), mode="bilinear", align_corners=False)
+        log_ratio = torch.log(model.disp_to_depth(d_occ, focal).clamp_min(1e-6)) - torch.log(
+            depth_0.detach().clamp_min(1e-6))
+        keep = 1.0 - out.occ_mask.float()
+        terms["occ"] = masked_mean(log_ratio.abs() * keep, keep)
     terms["vg"] = zero
     use_vg = False
     if opts.vg and opts.needs_vg_nets and out.vg_prev is not None and out.vg_next is not None:

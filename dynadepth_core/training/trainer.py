@@ -46,7 +46,7 @@ from dynadepth_core.nets.resnet import load_imagenet_weights
 from dynadepth_core.training.alignment_table import AlignmentTable
 from dynadepth_core.training.checkpoint import read_checkpoint, save_checkpoint
 from dynadepth_core.training.config import TrainConfig, save_config
-from dynadepth_core.training.data import CachedDataset, ResumableBatches, augment, open_bag_dataset
+from dynadepth_core.training.data import CachedDataset, ResumableBatches, augment, open_bag_dataset, paste_patches
 from dynadepth_core.training.distributed import (
     DistInfo,
     all_reduce_flag,
@@ -84,7 +84,7 @@ def step_options(cfg: TrainConfig) -> StepOptions:
     m, lw = cfg.method, cfg.loss
     return StepOptions(
         weights=LossWeights(lw.smoothness, lw.imu_photo, lw.consistency, lw.vg, lw.ssim_alpha,
-                            lw.geometry_consistency),
+                            lw.geometry_consistency, lw.occlusion_invariance),
         imu_photo=m.imu_photo,
         consistency=m.consistency,
         vg=m.vg,
@@ -212,7 +212,8 @@ class Trainer:
         self.model.to(self.info.device)
         if cfg.run.channels_last:
             self.model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
-        self.forward: nn.Module = TrainForward(self.model, opts.needs_vg_nets, opts.weights.geometry > 0)
+        self.forward: nn.Module = TrainForward(self.model, opts.needs_vg_nets, opts.weights.geometry > 0,
+                                               opts.weights.occlusion > 0)
         if self.info.distributed:
             ids = [self.info.device.index] if self.info.device.type == "cuda" else None
             self.forward = DistributedDataParallel(self.forward, device_ids=ids)
@@ -373,12 +374,16 @@ class Trainer:
             b, f, c, h, w = net_images.shape
             net_images = net_images.reshape(b * f, c, h, w).contiguous(memory_format=torch.channels_last)
             net_images = net_images.reshape(b, f, c, h, w)
+        occluded = occ_mask = None
+        if cfg.loss.occlusion_invariance > 0:  # drawn last: the other draws of a step stay as they were
+            occluded, occ_mask = paste_patches(net_images[:, 1], gen)
         self.optimizer.zero_grad(set_to_none=True)
         bad = False
         logs: dict[str, float] = {}
         try:
             with self._autocast():
-                out = self.forward(net_images, pose_derotation(self.model, batch))
+                out = self.forward(net_images, pose_derotation(self.model, batch), occluded)
+            out.occ_mask = occ_mask
             loss, logs = compute_losses(self.opts, self.model, batch, out, self.noise)
             bad = not bool(torch.isfinite(loss))
         except EkfError as err:

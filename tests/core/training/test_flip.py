@@ -125,3 +125,27 @@ def test_occluders_go_on_the_network_inputs_only_one_frame_at_a_time() -> None:
     _, plain = augment(batch, torch.Generator().manual_seed(1), flip_prob=0.0, jitter=True)
     _, plain0 = augment(batch, torch.Generator().manual_seed(1), flip_prob=0.0, jitter=True, occlusion_prob=0.0)
     assert torch.equal(plain, plain0)
+
+
+def test_pasted_occluders_come_from_other_images_and_the_mask_says_where() -> None:
+    """training.data.paste_patches (loss.occlusion_invariance): every image gets at least one rectangle, the
+    mask covers exactly the changed pixels' rectangles, what is pasted is texture of another image of the
+    batch, the input is untouched and the draw is the generator's."""
+    import torch
+
+    from dynadepth_core.training.data import paste_patches
+
+    imgs = torch.stack([torch.full((3, 24, 40), float(i) / 4) for i in range(4)])
+    imgs[2, :, 5:9, 7:13] = 0.9  # some texture in one image
+    before = imgs.clone()
+    out, mask = paste_patches(imgs, torch.Generator().manual_seed(3))
+    assert torch.equal(imgs, before) and out.shape == imgs.shape and mask.shape == (4, 1, 24, 40)
+    for i in range(4):
+        inside = mask[i, 0] > 0
+        assert inside.any()
+        assert torch.equal(out[i][:, ~inside], imgs[i][:, ~inside])  # untouched outside the mask
+        pasted = out[i][:, inside]
+        others = torch.cat([imgs[j].flatten(1) for j in range(4) if j != i], 1)
+        assert all(bool((others == v[:, None]).all(0).any()) for v in pasted.T[::17])  # another image's pixels
+    again, mask2 = paste_patches(imgs, torch.Generator().manual_seed(3))
+    assert torch.equal(again, out) and torch.equal(mask2, mask)

@@ -45,7 +45,8 @@ def test_a_validation_seed_that_is_also_a_training_seed_is_refused(tmp_path: Pat
 
 
 def test_every_shipped_recipe_loads() -> None:
-    for name in ("ship.yaml", "ship_imu.yaml", "ship_imu_drone.yaml", "ship_imu_lowrate.yaml", "ship_transinit.yaml"):
+    for name in ("ship.yaml", "ship_imu.yaml", "ship_imu_drone.yaml", "ship_imu_lowrate.yaml", "ship_transinit.yaml",
+                 "ship_occ.yaml"):
         load_recipe(REPO / "config" / name)
 
 

@@ -204,3 +204,27 @@ def test_geometry_consistency_runs_the_sources_depth_only_when_on(
     assert calls[0.5] >= 3 * 2 and calls[0.5] - calls[0.0] == 2 * 2, calls  # two more depth calls per step
     with pytest.raises(Exception, match="geometry_consistency"):
         config_from_dict(tiny_config_dict(loss={"geometry_consistency": -1.0}))
+
+
+def test_occlusion_invariance_runs_the_occluded_target_only_when_on(
+    tmp_path: Path, tiny_datasets: tuple[Any, Any]
+) -> None:
+    """loss.occlusion_invariance: > 0 runs the depth net once more per step, on the target with pasted
+    occluders, and logs the term; 0 (default) does neither; a negative weight is refused."""
+    calls: dict[float, int] = {}
+    for weight in (0.0, 0.5):
+        trainer = make_trainer(tmp_path / f"o{weight}", tiny_datasets, loss={"occlusion_invariance": weight},
+                               optim={"max_steps": 2})
+        seen: list[int] = []
+        hook = trainer.model.depth_encoder.register_forward_hook(lambda *_, seen=seen: seen.append(1))
+        trainer.run()
+        hook.remove()
+        calls[weight] = len(seen)
+        last = read_metrics(tmp_path / f"o{weight}" / "metrics.csv")[-1]
+        if weight:
+            assert 0.0 < float(last["loss_occ"]) < 5.0
+        else:
+            assert last.get("loss_occ", "") in ("", None)
+    assert calls[0.5] - calls[0.0] == 2, calls  # one more depth call per step
+    with pytest.raises(Exception, match="occlusion_invariance"):
+        config_from_dict(tiny_config_dict(loss={"occlusion_invariance": -1.0}))
