@@ -150,7 +150,8 @@ class TrainForward(nn.Module):
         disp_occ = None
         if self.occluded_depth:  # a separate call, as the sources': the target's batch statistics stay its own
             if occluded is None:
-                raise TrainingError("loss.occlusion_invariance > 0: pass the occluded target (training.data.paste_patches)")
+                raise TrainingError("loss.occlusion_invariance > 0: pass the occluded target "
+                                    "(training.data.paste_patches)")
             disp_occ = m.depth_net(occluded)[0]
         return NetOutputs(disps, pose_prev, pose_next, vg_prev, vg_next, disps_src, disp_occ)
 
