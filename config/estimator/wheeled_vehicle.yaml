@@ -23,8 +23,8 @@ nonholonomic_yaw_std: 0.0087
 # learns it (estimator/mount_yaw.py; 0.0087 its prior), the constraint turns by the estimate and the covariances
 # consider only its remaining 1-sigma; 0.002 rad/sqrt(s) of random walk, so that over a long drive it follows a
 # real car's slip (~0.28 deg RMS, varying over seconds) instead of becoming certain. Synthetic --side-slip drives
-# (mounting yaw 0.2-0.7 deg) learned to within 0.08-0.19 deg in 100 frames; on the validation drives v640_50-53
-# it took the camera + IMU sideways 1-sigma share from 0.98-1.00 to 0.88-0.98 without slip and the GNSS-aided
+# (mounting yaw 0.2-0.7 deg) learned to within 0.05-0.31 deg in 100 frames; on the validation drives v640_50-53
+# it took the camera + IMU sideways 1-sigma share from 0.98-1.00 to 0.90-0.98 without slip and the GNSS-aided
 # RPE with slip from 0.9-1.1 to 0.8-1.0 % (docs/RESULTS.md, twenty-fifth session).
 nonholonomic_yaw_estimate: true
 nonholonomic_yaw_walk: 0.002

@@ -332,7 +332,11 @@ def compute_losses(
     if w8.geometry > 0 and (out.disps_src is None or 0 not in out.disps):
         raise TrainingError("loss.geometry_consistency > 0 needs the sources' depth (TrainForward(source_depth=True)) "
                             "and the full-resolution scale 0 in model.scales")
-    depth_0 = zero  # the full-resolution scale's depth (L_gc)
+    if w8.occlusion > 0 and (out.disp_occ is None or out.occ_mask is None or 0 not in out.disps):
+        raise TrainingError("loss.occlusion_invariance > 0 needs the occluded target's depth and its mask "
+                            "(TrainForward(occluded_depth=True), training.data.paste_patches) and the "
+                            "full-resolution scale 0 in model.scales")
+    depth_0 = zero  # the full-resolution scale's depth (L_gc, occlusion invariance)
     for s, disp in out.disps.items():
         disp = disp.float()
         disp_full = (
@@ -379,7 +383,7 @@ def compute_losses(
                 d_src = F.interpolate(d_src, (h, w), mode="bilinear", align_corners=False)
             gc = gc + geometry_consistency(depth_0, model.disp_to_depth(d_src, focal), T, K)
         terms["gc"] = 0.5 * gc
-    if w8.occlusion > 0 and out.disp_occ is not None and out.occ_mask is not None and 0 in out.disps:
+    if w8.occlusion > 0 and out.disp_occ is not None and out.occ_mask is not None:
         # the clean target's depth is the reference (no gradient): only the occluded pass learns
         d_occ = out.disp_occ.float()
         if d_occ.shape[-2:] != (h, w):

@@ -133,8 +133,8 @@ def test_a_rendered_car_learns_its_yaw_off_the_direction_of_travel(drives: dict[
     its x axis over these 6 s (a 0.59 deg mounting yaw plus slow slip, ``SideSlipTrajectory``; the estimator
     never sees it), the same drive without slip 0. Measured 2026-12-25 here (320x96, 60 frames, 39 tracked
     intervals after the 2 s start): -0.23 deg learned with slip, +0.20 deg without, 1-sigma 0.27 deg; the
-    tracks' direction carries a +0.1-0.2 deg bias of their own on plain drives (docs/RESULTS.md, twenty-fifth
-    session), hence the bounds; at 640x192 and 100 frames -0.46 and +0.11 deg."""
+    learned yaw reads +0.12 to +0.27 deg on the plain 640x192 test drives (the tracks' direction has a bias of
+    its own; docs/RESULTS.md, twenty-fifth session), hence the bounds; at 640x192 and 100 frames -0.49 and +0.13 deg."""
     from dynadepth_core.data.synthetic.trajectory import SideSlipTrajectory
 
     beta, _ = SideSlipTrajectory(None, 101).beta(np.linspace(0.0, 6.0, 61))

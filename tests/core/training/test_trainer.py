@@ -182,15 +182,18 @@ def test_frame_stride_reaches_the_training_set_only(tmp_path: Path, tiny_bag: Pa
     assert trainer.run()["step"] == 1
 
 
-def test_geometry_consistency_runs_the_sources_depth_only_when_on(
-    tmp_path: Path, tiny_datasets: tuple[Any, Any]
+@pytest.mark.parametrize(("key", "column", "extra_calls", "upper"), [
+    ("geometry_consistency", "loss_gc", 2, 1.0),  # the two sources' depth
+    ("occlusion_invariance", "loss_occ", 1, 5.0),  # the target with pasted occluders
+])
+def test_extra_depth_terms_run_their_depth_passes_only_when_on(
+    tmp_path: Path, tiny_datasets: tuple[Any, Any], key: str, column: str, extra_calls: int, upper: float
 ) -> None:
-    """loss.geometry_consistency: > 0 adds L_gc (logged) and runs the depth net on the two sources; 0 (default)
-    computes neither; a negative weight is refused."""
+    """loss.geometry_consistency / loss.occlusion_invariance: > 0 adds the term (logged) and runs the depth net
+    that many more times per step; 0 (default) computes neither; a negative weight is refused."""
     calls: dict[float, int] = {}
     for weight in (0.0, 0.5):
-        trainer = make_trainer(tmp_path / f"g{weight}", tiny_datasets, loss={"geometry_consistency": weight},
-                               optim={"max_steps": 2})
+        trainer = make_trainer(tmp_path / f"g{weight}", tiny_datasets, loss={key: weight}, optim={"max_steps": 2})
         seen: list[int] = []
         hook = trainer.model.depth_encoder.register_forward_hook(lambda *_, seen=seen: seen.append(1))
         trainer.run()
@@ -198,33 +201,10 @@ def test_geometry_consistency_runs_the_sources_depth_only_when_on(
         calls[weight] = len(seen)
         last = read_metrics(tmp_path / f"g{weight}" / "metrics.csv")[-1]
         if weight:
-            assert 0.0 < float(last["loss_gc"]) < 1.0
+            assert 0.0 < float(last[column]) < upper
         else:
-            assert last.get("loss_gc", "") in ("", None)
-    assert calls[0.5] >= 3 * 2 and calls[0.5] - calls[0.0] == 2 * 2, calls  # two more depth calls per step
-    with pytest.raises(Exception, match="geometry_consistency"):
-        config_from_dict(tiny_config_dict(loss={"geometry_consistency": -1.0}))
+            assert last.get(column, "") in ("", None)
+    assert calls[0.5] >= (1 + extra_calls) * 2 and calls[0.5] - calls[0.0] == extra_calls * 2, calls  # 2 steps
+    with pytest.raises(Exception, match=key):
+        config_from_dict(tiny_config_dict(loss={key: -1.0}))
 
-
-def test_occlusion_invariance_runs_the_occluded_target_only_when_on(
-    tmp_path: Path, tiny_datasets: tuple[Any, Any]
-) -> None:
-    """loss.occlusion_invariance: > 0 runs the depth net once more per step, on the target with pasted
-    occluders, and logs the term; 0 (default) does neither; a negative weight is refused."""
-    calls: dict[float, int] = {}
-    for weight in (0.0, 0.5):
-        trainer = make_trainer(tmp_path / f"o{weight}", tiny_datasets, loss={"occlusion_invariance": weight},
-                               optim={"max_steps": 2})
-        seen: list[int] = []
-        hook = trainer.model.depth_encoder.register_forward_hook(lambda *_, seen=seen: seen.append(1))
-        trainer.run()
-        hook.remove()
-        calls[weight] = len(seen)
-        last = read_metrics(tmp_path / f"o{weight}" / "metrics.csv")[-1]
-        if weight:
-            assert 0.0 < float(last["loss_occ"]) < 5.0
-        else:
-            assert last.get("loss_occ", "") in ("", None)
-    assert calls[0.5] - calls[0.0] == 2, calls  # one more depth call per step
-    with pytest.raises(Exception, match="occlusion_invariance"):
-        config_from_dict(tiny_config_dict(loss={"occlusion_invariance": -1.0}))
