@@ -37,6 +37,7 @@ from threadpoolctl import ThreadpoolController
 from torch import nn
 
 from dynadepth_core.estimator import Estimator, EstimatorConfig
+from dynadepth_core.estimator.config import WHEELED_VEHICLE
 from dynadepth_core.estimator.inference import cpu_has_fast_bf16
 from dynadepth_core.files import write_json_atomic
 from dynadepth_core.imu import SinusoidTrajectory, imu_from_trajectory, sample_stamps_ns
@@ -164,6 +165,9 @@ def bench_imu_ekf(args: argparse.Namespace) -> dict[str, Any]:
         "numpy": {"ekf_backend": "numpy", "use_gnss": False},
         "numpy_gnss": {"ekf_backend": "numpy"},
         "numpy_gnss_baselines": {"ekf_backend": "numpy", "baselines": True},
+        # the wheeled-vehicle profile (config/estimator/wheeled_vehicle.yaml): the no-side-slip constraint and the
+        # yaw it considers, with GNSS
+        "numpy_gnss_wheeled": {"ekf_backend": "numpy", **WHEELED_VEHICLE},
         "torch": {"ekf_backend": "torch", "use_gnss": False},
     }
     ests = [Estimator(EstimatorConfig(T_cb=T_CB, precision="fp32", backend="eager", **extra), model=_FreeModel())
@@ -274,7 +278,8 @@ def main() -> None:
     print(f"\nIMU/EKF per frame at {args.imu_hz:.0f} Hz IMU, {args.cam_hz:.0f} Hz camera "
           f"(~{args.imu_hz / args.cam_hz:.0f} samples/frame):")
     labels = {"numpy": "numpy hot path", "numpy_gnss": "numpy + GNSS", "numpy_gnss_baselines":
-              "numpy + GNSS + eval baselines", "torch": "torch reference"}
+              "numpy + GNSS + eval baselines", "numpy_gnss_wheeled": "numpy + GNSS, wheeled profile",
+              "torch": "torch reference"}
     for key, label in labels.items():
         r, i = imu[key], imu[key]["initialising"]
         print(f"  {label:<30} steady mean {r['mean_ms']:5.2f} ms  p95 {r['p95_ms']:5.2f} ms | while "

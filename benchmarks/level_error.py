@@ -11,7 +11,7 @@ so its error along the direction of travel is the depth net's level in that fram
 * the level error ``e_k = log(|t_tracks| / |t_true|)`` of each interval: its drive mean, its RMS, and its
   white-noise-equivalent 1-sigma over a horizon of N intervals, ``sqrt(N var(mean of N consecutive))``
   (drive mean removed), N = 1, 2, 3, 5, 10, 20. A white error gives the same figure for every N; the
-  filter's model of the tracks assumes one such figure (``estimator._TRACKS.depth_rel_sigma``, 5.6 %);
+  filter's model of the tracks assumes one such figure (``EstimatorConfig.tracks_rel_sigma[0]``, 5.6 %);
 * the along-track error (signed, % of the true step; RMS) of the tracks, the camera + IMU filter and
   IMU-only dead reckoning, and the camera + IMU filter's 1-sigma of the forward *acceleration offset* (the
   gravity estimate's and the accelerometer bias's components along the velocity, combined) at its start

@@ -155,6 +155,10 @@ depth_node:
       #   gyro's rotation; the pose net's where they fail; ~9 ms per frame), or pose_net; one of: pose_net, tracks;
       #   dynamic
       visual_translation: tracks
+      # with visual_translation tracks: the tracks' translation error the filter is told, relative 1-sigmas of the
+      #   step [along, sideways, vertical] (white-noise equivalents; measure a rig's with python -m
+      #   benchmarks.tracks_noise); dynamic
+      tracks_rel_sigma: [0.056, 0.029, 0.007]
       # the depth net's scale on this drive measured at run time and applied to the published depth: imu
       #   (free-scale visual-inertial alignment of the tracks' translations), gnss (GNSS distance over the tracks'
       #   translations), off, or auto (= imu for a model trained with velocity_source imu); one of: auto, gnss,

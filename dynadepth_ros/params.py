@@ -226,6 +226,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "translation of the visual measurement: tracks (Lucas-Kanade tracks lifted with the predicted "
               "depth, the gyro's rotation; the pose net's where they fail; ~9 ms per frame), or pose_net",
               choices=VISUAL_TRANSLATIONS, dynamic=True),
+    ParamSpec("estimator.tracks_rel_sigma", list(_EST.tracks_rel_sigma),
+              "with visual_translation tracks: the tracks' translation error the filter is told, relative 1-sigmas of "
+              "the step [along, sideways, vertical] (white-noise equivalents; measure a rig's with python -m "
+              "benchmarks.tracks_noise)", dynamic=True),
     ParamSpec("estimator.online_scale", _EST.online_scale,
               "the depth net's scale on this drive measured at run time and applied to the published depth: imu "
               "(free-scale visual-inertial alignment of the tracks' translations), gnss (GNSS distance over the "

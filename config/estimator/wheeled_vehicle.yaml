@@ -26,6 +26,8 @@ nonholonomic_yaw_std: 0.0087
 # (mounting yaw 0.2-0.7 deg) learned to within 0.05-0.31 deg in 100 frames; on the validation drives v640_50-53
 # it took the camera + IMU sideways 1-sigma share from 0.98-1.00 to 0.90-0.98 without slip and the GNSS-aided
 # RPE with slip from 0.9-1.1 to 0.8-1.0 % (docs/RESULTS.md, twenty-fifth session).
+# How much of that 1-sigma a relative motion's covariance takes is measured by a shadow filter with the constraint
+# turned by 1e-4 rad (twenty-sixth session): the validation drives' sideways share 0.90-0.98 -> 0.76-0.83.
 nonholonomic_yaw_estimate: true
 nonholonomic_yaw_walk: 0.002
 # The camera + IMU filter on a car (eighteenth session, chosen on the 640x192 validation drives v640_50-53,

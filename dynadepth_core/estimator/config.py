@@ -34,6 +34,14 @@ EKF_BACKENDS = ("numpy", "torch")
 VISUAL_TRANSLATIONS = TRANSLATION_SOURCES
 ONLINE_SCALES = ("auto", "off", "imu", "gnss")
 RANDOM_CHECKPOINT = "random"
+# the tracks' relative 1-sigmas along / sideways / up-down across the step (EstimatorConfig.tracks_rel_sigma):
+# white-noise equivalents rms * sqrt((1 + rho) / (1 - rho)) of the validation drives' tracks (seeds 50-53,
+# twelfth session: RMS 3.0 / 1.15 / 0.42 %, rho 0.55 / 0.73 / 0.48). Re-measured in the twenty-sixth session
+# (`python -m benchmarks.tracks_noise`, pooled white equivalents): the default world's 640x192 validation drives
+# 4.0 / 1.3 / 0.8 %, its test drives 6.8 / 1.0 / 0.7 %, the held-out street world 22 / 3.6 / 1.5 %. Kept: a default
+# has to hold on worlds not seen, and the filter matches the covariance to each drive's innovations
+# (innovation_noise) anyway; a rig measures its own with that benchmark
+TRACKS_REL_SIGMA = (0.056, 0.029, 0.007)
 # EstimatorConfig overrides for wheeled vehicles (mirrored by config/estimator/wheeled_vehicle.yaml, which
 # says why; a test keeps the two equal): the no-side-slip constraint, 0.1 m/s chosen on validation seed 50, and
 # the unobserved yaw of the direction of travel it considers, 0.0087 rad (0.5 deg: a real car's, KITTI's OXTS);
@@ -198,6 +206,13 @@ class EstimatorConfig:
             (the pose net's translation, the paper's). Measured in docs/RESULTS.md (eleventh session:
             camera + IMU RPE 14-16 % -> 2.5-4.1 % of the step on unseen car drives; twelfth session, with an
             unbiased tracker: 2.4-3.7 %); ~5 ms per pair at 320x96 (``benchmarks.bench_tracks``: 4.7 ms).
+        tracks_rel_sigma: the tracks' translation error the filter is told, three relative 1-sigmas of the
+            step (along it, sideways across it, up/down across it), added to the residuals' part
+            (``geometry.tracks.TrackOptions``: ``depth_rel_sigma``, ``cross_rel_sigma``,
+            ``cross_y_rel_sigma``). White-noise equivalents of errors correlated from frame to frame, measured
+            per rig with ``python -m benchmarks.tracks_noise`` on validation drives (its "to configure" line);
+            the default is the twelfth session's (it holds on the held-out street world too; docs/RESULTS.md,
+            twenty-sixth session).
         online_scale: the depth net's scale on this drive measured at run time (``estimator.online_scale``)
             and, once its relative 1-sigma is at most ``online_scale_apply_std``, multiplied into the
             published depth and the filter's visual translation: ``imu`` by free-scale visual-inertial
@@ -220,9 +235,11 @@ class EstimatorConfig:
         nonholonomic_yaw_std: [rad] 1-sigma of the unobserved yaw between base_link's x axis and the
             direction of travel (mounting, calibration, slip) while that constraint is on: a real car's is
             a few tenths of a degree and steady, which the constraint, applied every frame as white noise,
-            cannot average away. The published covariances consider it: each relative motion's sideways
-            variance gets ``(std |t|)^2`` and the odometry's position ``std^2 q q^T`` (``q = z x p``, the
-            cross-track drift of a constant yaw over the distance). 0 = off. With
+            cannot average away. The published covariances consider it: each relative motion's translation
+            gets ``std^2 s s^T`` with s its sensitivity to that yaw, measured by a shadow filter with the
+            constraint turned a little (``Estimator._yaw_sensitivity``; a third to a half of ``|t|`` sideways
+            when tracks see the direction of travel), and the odometry's position ``std^2 q q^T``
+            (``q = z x p``, the cross-track drift of a constant yaw over the distance). 0 = off. With
             ``nonholonomic_yaw_estimate`` it is the prior 1-sigma of that yaw instead.
         nonholonomic_yaw_estimate: learn that yaw online from the tracks' direction of travel
             (``estimator.mount_yaw``; needs ``visual_translation: tracks``): the constraint turns by the
@@ -297,6 +314,7 @@ class EstimatorConfig:
     nonholonomic_yaw_estimate: bool = False
     nonholonomic_yaw_walk: float = 0.0
     visual_translation: str = "tracks"
+    tracks_rel_sigma: tuple[float, ...] = TRACKS_REL_SIGMA
     online_scale: str = "auto"
     online_scale_window_s: float = 2.0
     online_scale_every: int = 10
@@ -407,6 +425,12 @@ class EstimatorConfig:
                 raise EstimatorConfigError(f"{name} must be >= 0, got {value}")
         if not (np.isfinite(self.gnss_var_floor) and self.gnss_var_floor > 0):
             raise EstimatorConfigError(f"gnss_var_floor must be > 0 ((m/s)^2), got {self.gnss_var_floor}")
+        self.tracks_rel_sigma = tuple(float(x) for x in self.tracks_rel_sigma)
+        if len(self.tracks_rel_sigma) != 3 or not all(np.isfinite(x) and 0 <= x < 1 for x in self.tracks_rel_sigma):
+            raise EstimatorConfigError(
+                "tracks_rel_sigma needs 3 relative 1-sigmas in [0, 1) [along, sideways, vertical] of the step, got "
+                f"{list(self.tracks_rel_sigma)}: measure them with python -m benchmarks.tracks_noise"
+            )
         self.pose_var_scale = tuple(float(x) for x in self.pose_var_scale)
         if len(self.pose_var_scale) != 6 or not all(np.isfinite(x) and x > 0 for x in self.pose_var_scale):
             raise EstimatorConfigError(
@@ -473,6 +497,7 @@ class EstimatorConfig:
         out["imu_noise"] = dataclasses.asdict(self.imu_noise)
         out["input_size"] = list(self.input_size) if self.input_size is not None else None
         out["pose_var_scale"] = list(self.pose_var_scale)
+        out["tracks_rel_sigma"] = list(self.tracks_rel_sigma)
         return out
 
 

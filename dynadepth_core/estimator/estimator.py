@@ -14,6 +14,7 @@ methods serialise on their own lock.
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 import time
 import warnings
@@ -27,7 +28,7 @@ from threadpoolctl import ThreadpoolController
 
 from dynadepth_core.ekf import EkfConfig
 from dynadepth_core.estimator import filter_state as fs
-from dynadepth_core.estimator.config import EstimatorConfig
+from dynadepth_core.estimator.config import TRACKS_REL_SIGMA, EstimatorConfig
 from dynadepth_core.estimator.errors import EstimatorConfigError
 from dynadepth_core.estimator.gnss import (
     GnssBuffer,
@@ -70,11 +71,14 @@ from dynadepth_core.geometry.undistort import CameraCalibration, scale_intrinsic
 
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
 _NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
-# visual_translation: tracks: the measurement's relative 1-sigma along / sideways / up-down across the direction of
-# travel, from the validation drives' per-axis errors (seeds 50-53, twelfth session: RMS 3.0 / 1.15 / 0.42 % of the
-# step with lag-1 autocorrelations 0.55 / 0.73 / 0.48, so a white-noise-equivalent sigma of
-# rms * sqrt((1 + r) / (1 - r)) = 5.6 / 2.9 / 0.7 %; the residual-RMS part is ~0.3 %; docs/ESTIMATOR.md)
-_TRACKS = TrackOptions(depth_rel_sigma=0.056, cross_rel_sigma=0.029, cross_y_rel_sigma=0.007)
+# visual_translation: tracks: the tracker's settings; the relative 1-sigmas of its translation along / sideways /
+# up-down across the direction of travel are EstimatorConfig.tracks_rel_sigma (Estimator._tracks_options)
+_TRACKS = TrackOptions(depth_rel_sigma=TRACKS_REL_SIGMA[0], cross_rel_sigma=TRACKS_REL_SIGMA[1],
+                       cross_y_rel_sigma=TRACKS_REL_SIGMA[2])
+# the constraint's yaw perturbation of the shadow filters that measure how the fused motion depends on that yaw
+# (Estimator._yaw_sensitivity): small enough that the second-order part (the forward component, ~0.04 m/rad per
+# 2 mrad) vanishes, large against float64 rounding
+_YAW_SHADOW_RAD = 1e-4
 _GNSS_TIMEOUT_S = 1.0  # the GNSS-aided settings apply while the newest epoch is at most this old
 _GNSS_REACQUIRE = 3  # speeds gated in a row before the next one is taken ungated
 
@@ -165,8 +169,8 @@ class Estimator:
         # Odometry is of base_link: motion of the IMU moved to base_link with T_c_base = T_cb T_imu_base.
         self._T_c_base = self._T_cb_np @ transform_inverse_np(cfg.T_base_imu)
         self._T_base_c = transform_inverse_np(self._T_c_base)
-        side_c = self._T_c_base[:3, :3][:, 1]  # base_link's y (left) axis in camera axes (nonholonomic_yaw_std)
-        self._side_c_outer = np.outer(side_c, side_c)
+        # shadow filters for the yaw's consider terms: key -> (shadow state, the main state it runs beside)
+        self._shadows: dict[str, tuple[fs.CarriedState, fs.CarriedState]] = {}
         # per-axis calibration of the pose net's covariance (pose_var_scale) as factors on its std
         self._pose_std_scale = np.sqrt(np.asarray(cfg.pose_var_scale, dtype=np.float64))
         self._translation_from_tracks = False  # this frame's measured translation came from tracks
@@ -423,6 +427,7 @@ class Estimator:
         self._align.clear()
         if self.online_scale is not None:  # the estimate describes the net on this drive: it is kept
             self.online_scale.break_chain()
+        self._shadows.clear()
         if odometry:
             self._odom = OdometryChain()
         self._reset_flag = reason
@@ -568,6 +573,13 @@ class Estimator:
         R_cb = self._T_cb_np[:3, :3]
         return R_cb @ window.rotation(t0, t1, bias) @ R_cb.T
 
+    def _tracks_options(self) -> TrackOptions:
+        """The tracker's settings with this config's ``tracks_rel_sigma`` (along, sideways, vertical)."""
+        along, side, vertical = self.config.tracks_rel_sigma
+        if (along, side, vertical) == (_TRACKS.depth_rel_sigma, _TRACKS.cross_rel_sigma, _TRACKS.cross_y_rel_sigma):
+            return _TRACKS
+        return dataclasses.replace(_TRACKS, depth_rel_sigma=along, cross_rel_sigma=side, cross_y_rel_sigma=vertical)
+
     def _tracks_translation(
         self, prev: _Previous, uv: tuple[np.ndarray, np.ndarray] | None, depth: np.ndarray | None, frame: Frame,
         trans: np.ndarray, cov_vis: np.ndarray,
@@ -579,7 +591,8 @@ class Estimator:
         R = self._gyro_rotation_c(prev.stamp_ns, frame)
         est = None
         if R is not None and uv is not None and depth is not None:
-            est = translation_from_tracks(uv[0], uv[1], depth, self._scaled_K(frame), R, "b", trans, _TRACKS)
+            est = translation_from_tracks(uv[0], uv[1], depth, self._scaled_K(frame), R, "b", trans,
+                                         self._tracks_options())
         with self._stats_lock:
             if est is None:
                 self._stats.tracks_fallbacks += 1
@@ -667,6 +680,7 @@ class Estimator:
         T_vio, cov_vio = np.full((4, 4), np.nan), np.full((6, 6), np.nan)
         T_gnss, cov_gnss = np.full((4, 4), np.nan), np.full((6, 6), np.nan)
         gnss_nis = float("nan")
+        yaw_sens: np.ndarray | None = None  # d(fused translation)/d(constraint yaw), camera axes (consider term)
         T_init, cov_init = T_vis, cov_vis
         if use_imu:
             window = self._buffer.window(t0_imu, t1_imu)
@@ -727,6 +741,8 @@ class Estimator:
                 fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
                                      self._T_cb_np, phi, trans, self._adapted(R_net),
                                      noise, self._ekf_config, cfg.ekf_backend, gate, aid)
+                yaw_sens = self._yaw_sensitivity("main", self._state, fused, window, t0_imu, t1_imu, phi, trans,
+                                                 self._adapted(R_net), noise, aid)
                 if self.online_scale is not None:
                     self._feed_online_scale(window, t0_imu, t1_imu, fused.next_state, gnss_on, dt_s)
                 if self.pose_noise is not None:  # the filter's own innovation (skipped when non-finite)
@@ -748,12 +764,14 @@ class Estimator:
                     if self.online_scale_mode == "gnss" and self._raw_vis is not None:  # no GNSS in this one
                         trans_v, cov_v = self._raw_vis[0][:3, 3], self._raw_vis[1]
                     vio_aid = self._vehicle_aiding()  # a car's no-side-slip term needs no GNSS
+                    R_vio = self._measurement_cov(cov_v, trans_v)
                     vio = fs.fuse_step(self._vio_state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
-                                       self._T_cb_np, phi, trans_v, self._measurement_cov(cov_v, trans_v),
+                                       self._T_cb_np, phi, trans_v, R_vio,
                                        self._filter_noise, self._ekf_config, cfg.ekf_backend, cfg.nis_gate, vio_aid)
+                    vio_sens = self._yaw_sensitivity("vio", self._vio_state, vio, window, t0_imu, t1_imu, phi,
+                                                     trans_v, R_vio, self._filter_noise, vio_aid)
                     self._vio_state = vio.next_state
-                    T_vio, cov_vio = vio.T_ck_ck1, self._yaw_considered(vio.T_ck_ck1, vio.cov_ck_ck1,
-                                                                        vio_aid is not None)
+                    T_vio, cov_vio = vio.T_ck_ck1, self._yaw_considered(vio.cov_ck_ck1, vio_sens)
                 elif cfg.baselines:
                     self._vio_state = fused.next_state
                 if self.mount_yaw is not None and aid is not None and aid.R_base_b is not None:
@@ -807,9 +825,11 @@ class Estimator:
                 with self._stats_lock:
                     self._stats.resets += 1
                     self._stats.last_reset_reason = flags.reset_reason
-        constrained = fused is not None and aid is not None and aid.R_base_b is not None
+        if fused is None or self._state is None:  # no fused motion (or it diverged): nothing to consider
+            yaw_sens = None
+        constrained = yaw_sens is not None
         yaw_std = self._yaw_std() if constrained else 0.0
-        cov_rel = self._yaw_considered(T_rel, cov_rel, constrained)
+        cov_rel = self._yaw_considered(cov_rel, yaw_sens)
         T_b, cov_b = relative_to_body(T_rel, cov_rel, self._T_c_base)
         T_ob, cov_ob = self._odom.step(T_b, cov_b)
         # A correlated (scale-like) translation error does not average over frames: the published
@@ -820,7 +840,12 @@ class Estimator:
             p_o = T_ob[:3, 3]
             cov_ob = cov_ob.copy()
             cov_ob[3:, 3:] += (s_odom * s_odom) * np.outer(p_o, p_o)
-        if yaw_std > 0:  # a constant yaw drifts the position across the track in proportion to the distance
+        if yaw_std > 0:
+            # The trajectory's direction of travel, uncertain by the yaw's 1-sigma, drifts the position across the
+            # track in proportion to the distance. Here all of it: the relative motions follow the constraint's
+            # yaw only in part (above), but on slipping drives the cross-track drift is as large as the whole
+            # yaw's (the tracks' own direction error, the heading) and the partial sensitivity accumulated made
+            # the position over-confident across the track (docs/RESULTS.md, twenty-sixth session).
             q = np.array([-T_ob[1, 3], T_ob[0, 3], 0.0])  # z x p
             cov_ob = cov_ob.copy()
             cov_ob[3:, 3:] += (yaw_std * yaw_std) * np.outer(q, q)
@@ -885,14 +910,49 @@ class Estimator:
         turn = float(np.arctan2(T_b[1, 0], T_b[0, 0]))
         self.mount_yaw.measure(T_b[:3, 3], cov_b[3:, 3:], turn, dt_s)
 
-    def _yaw_considered(self, T: np.ndarray, cov: np.ndarray, constrained: bool) -> np.ndarray:
-        """``nonholonomic_yaw_std``'s sideways term on a constrained filter's relative-motion covariance: the
-        constraint's unobserved yaw (mounting, slip) is a sideways error along the motion (config docs)."""
-        yaw_std = self._yaw_std() if constrained else 0.0
-        if yaw_std <= 0 or not np.isfinite(cov).all():
+    def _yaw_sensitivity(self, key: str, state_in: fs.CarriedState, step: fs.FusedStep, window: Any, t0_imu: int,
+                         t1_imu: int, phi: np.ndarray, trans: np.ndarray, R_meas: np.ndarray, noise: Any,
+                         aid: fs.Aiding | None) -> np.ndarray | None:
+        """d t / d psi (3,), camera axes: how this interval's fused translation depends on the no-side-slip
+        constraint's yaw psi (``nonholonomic_yaw_std`` / the learned one), a consider parameter of the filter.
+
+        A Schmidt consider term by perturbation: a shadow of the filter (``key``: ``main`` or ``vio``) runs every
+        interval the same step with the constraint turned by ``_YAW_SHADOW_RAD`` more and the main step's gate
+        decisions, and carries its own state, so the difference holds both this interval's constraint and the
+        velocity it carried in. Where the tracks see the direction of travel in every frame, the fused motion
+        follows the constraint's yaw only in part; the consider term used to assume all of it (``(sigma |t|)^2``
+        sideways). A shadow whose main state was replaced (start, reset, a frame without IMU) starts again from
+        it. None where the step has no constraint or the yaw is not considered (one ``fuse_step`` saved)."""
+        if aid is None or aid.R_base_b is None or not self._yaw_std() > 0:
+            self._shadows.pop(key, None)
+            return None
+        prev = self._shadows.get(key)
+        start = prev[0] if prev is not None and prev[1] is state_in else state_in
+        c, s = math.cos(_YAW_SHADOW_RAD), math.sin(_YAW_SHADOW_RAD)
+        shadow_aid = dataclasses.replace(aid, R_base_b=np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+                                         @ aid.R_base_b)
+        if aid.speed is not None:  # the main step's gate decision on the speed, not the shadow's own
+            shadow_aid = dataclasses.replace(shadow_aid, speed_gate=None) if step.speed_accepted else \
+                dataclasses.replace(shadow_aid, speed=None, vertical_speed=None)
+        taken = step.accepted  # the main step's visual update: taken (ungated here) or not at all
+        shadow = fs.fuse_step(start, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu, self._T_cb_np,
+                              phi if taken else None, trans if taken else None, R_meas if taken else None,
+                              noise, self._ekf_config, self.config.ekf_backend, None, shadow_aid)
+        sens = (shadow.T_ck_ck1[:3, 3] - step.T_ck_ck1[:3, 3]) / _YAW_SHADOW_RAD
+        if not (np.isfinite(sens).all() and np.isfinite(shadow.next_state.P0).all()):
+            self._shadows.pop(key, None)
+            return None
+        self._shadows[key] = (shadow.next_state, step.next_state)
+        return sens
+
+    def _yaw_considered(self, cov: np.ndarray, sens: np.ndarray | None) -> np.ndarray:
+        """The constraint's yaw as a consider parameter on a relative-motion covariance: ``+ sigma^2 s s^T`` on
+        the translation, s = :meth:`_yaw_sensitivity`'s, sigma its 1-sigma (:meth:`_yaw_std`)."""
+        yaw_std = self._yaw_std()
+        if sens is None or yaw_std <= 0 or not np.isfinite(cov).all():
             return cov
         out = cov.copy()
-        out[3:, 3:] += (yaw_std * float(np.linalg.norm(T[:3, 3]))) ** 2 * self._side_c_outer
+        out[3:, 3:] += (yaw_std * yaw_std) * np.outer(sens, sens)
         return out
 
     def _gyro_rotation(self, T_vis: np.ndarray, cov_vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -132,33 +132,56 @@ def test_the_wheeled_vehicle_yaml_is_the_profile_in_code() -> None:
     EstimatorConfig(**WHEELED_VEHICLE)  # valid fields and values
 
 
-def test_the_constraints_unobserved_yaw_widens_the_published_sideways_covariance() -> None:
+def _yawed(T_base_imu: np.ndarray, yaw: float) -> np.ndarray:
+    """``T_base_imu`` with base_link turned so that the constraint's direction of travel moves by ``yaw`` (the
+    constraint applies in ``Rz(-yaw) R_base_b``, ``MountYaw.travel_rotation``)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = T_base_imu.copy()
+    out[:3, :3] = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ T_base_imu[:3, :3]
+    return out
+
+
+@pytest.mark.parametrize("gnss", [True, False])
+def test_the_constraints_unobserved_yaw_is_considered_as_far_as_the_fused_motion_follows_it(gnss: bool) -> None:
     """``nonholonomic_yaw_std``: a car's direction of travel is a few tenths of a degree off base_link's x
-    axis, which the no-side-slip constraint cannot see. The published relative motion gets (std |t|)^2 more
-    sideways variance (the other axes unchanged) and the odometry's position a cross-track term that grows
-    with the distance; the motion itself is the same."""
+    axis, which the no-side-slip constraint cannot see. The published relative motion gets ``sigma^2 s s^T``
+    on its translation, s = d t / d yaw measured by a shadow filter (Schmidt consider by perturbation), and
+    the motion itself is the same. s must be what the whole pipeline does: the fused translation of an
+    estimator whose constraint really is turned (base_link yawed in ``T_base_imu``), by finite difference.
+    The visual measurement sees the direction here, so the motion follows the constraint only in part: the
+    term is below the full ``(sigma |t|)^2`` sideways the estimator used to add. The odometry's position gets
+    the whole yaw's cross-track drift, ``sigma^2 (z x p)(z x p)^T`` (on slipping drives the drift is that large)."""
     traj = SinusoidTrajectory(v_w0=np.array([8.0, 0.0, 0.0]), amp_p=np.array([0.5, 0.0, 0.0]), amp_r=np.zeros(3))
     sim = simulate(n_frames=30, speed=8.0, traj=traj)
+    base = EstimatorConfig(T_cb=T_CB).T_base_imu
     out = {}
-    for yaw in (0.0, 0.01):
+    for name, yaw_std, turn in (("plain", 0.0, 0.0), ("considered", 0.01, 0.0), ("turned", 0.0, 2e-4)):
         cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, nonholonomic_std=0.1,
-                              nonholonomic_yaw_std=yaw)
-        out[yaw] = feed_stream(Estimator(cfg, model=StubModel(sim)), sim, gnss=_gnss_epochs(sim))
-    fused = [k for k, r in enumerate(out[0.0]) if r.flags.gnss_aided and not r.flags.initialising]
+                              nonholonomic_yaw_std=yaw_std, T_base_imu=_yawed(base, turn))
+        out[name] = feed_stream(Estimator(cfg, model=StubModel(sim)), sim, gnss=_gnss_epochs(sim) if gnss else None)
+    fused = [k for k, r in enumerate(out["plain"]) if not r.flags.initialising and not r.flags.vision_only
+             and (r.flags.gnss_aided or not gnss)]
     assert len(fused) >= 3
+    fractions = []
     for k in fused:
-        a, b = out[0.0][k], out[0.01][k]
+        a, b, c = out["plain"][k], out["considered"][k], out["turned"][k]
         np.testing.assert_allclose(b.T_ck_ck1, a.T_ck_ck1, atol=1e-12)
-        t = float(np.linalg.norm(a.T_ck_ck1[:3, 3]))
+        sens = (c.T_ck_ck1[:3, 3] - a.T_ck_ck1[:3, 3]) / 2e-4  # the whole pipeline's d t / d yaw
         d = b.cov_ck_ck1 - a.cov_ck_ck1
-        side = EstimatorConfig(T_cb=T_CB).T_base_imu  # base_link = IMU here: its y axis in camera axes
-        y_c = (T_CB[:3, :3] @ side[:3, :3].T)[:, 1]
-        np.testing.assert_allclose(d[3:, 3:], (0.01 * t) ** 2 * np.outer(y_c, y_c), atol=1e-12)
         np.testing.assert_allclose(d[:3, :], 0.0, atol=1e-15)
-    last_a, last_b = out[0.0][fused[-1]], out[0.01][fused[-1]]
+        w, V = np.linalg.eigh(d[3:, 3:])
+        assert w.min() > -1e-15 and w[1] < 1e-6 * max(w[2], 1e-30)  # sigma^2 s s^T: rank one, PSD
+        s_shadow = np.sqrt(max(w[2], 0.0)) / 0.01 * V[:, 2]
+        s_shadow = s_shadow if float(s_shadow @ sens) >= 0 else -s_shadow
+        step = float(np.linalg.norm(a.T_ck_ck1[:3, 3]))
+        assert np.linalg.norm(s_shadow - sens) <= 0.05 * np.linalg.norm(sens) + 0.002 * step, (k, s_shadow, sens)
+        y_c = (T_CB[:3, :3] @ base[:3, :3].T)[:, 1]  # base_link's y (left) in camera axes
+        fractions.append(abs(float(sens @ y_c)) / step)
+    assert 0.02 < float(np.median(fractions)) < 0.9, fractions  # followed in part, not all of it
+    last_a, last_b = out["plain"][fused[-1]], out["considered"][fused[-1]]
     p = last_a.T_odom_base[:3, 3]
     grow = np.linalg.eigvalsh(last_b.cov_pose[3:, 3:] - last_a.cov_pose[3:, 3:]).max()
-    assert grow >= (0.01 * np.linalg.norm(p[:2])) ** 2  # at least the cross-track drift of the yaw
+    assert grow >= (0.01 * np.linalg.norm(p[:2])) ** 2  # the odometry: the whole yaw's cross-track drift
     with pytest.raises(EstimatorConfigError, match="nonholonomic_yaw_std"):
         EstimatorConfig(nonholonomic_yaw_std=-1.0)
 
