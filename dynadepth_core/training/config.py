@@ -187,6 +187,9 @@ class RunConfig:
     log_every / checkpoint_every / val_every: in steps (0 disables validation).
     val_max_samples: validation samples per run of the validation. max_nonfinite_in_a_row: stop after
     this many consecutive non-finite losses. compile_losses: ``torch.compile`` the photometric error.
+    keep_heap: tune glibc's allocator so that a step's activations are served from the heap instead of freshly
+    faulted-in pages (``training.data.keep_heap_for_steps``; default on; no effect where the C library is not
+    glibc).
     """
 
     seed: int = 0
@@ -199,6 +202,7 @@ class RunConfig:
     val_max_samples: int = 64
     max_nonfinite_in_a_row: int = 20
     compile_losses: bool = False
+    keep_heap: bool = True
     imagenet_weights: str | None = None
 
 

@@ -35,7 +35,7 @@ from dynadepth_core.training.errors import TrainingError
 
 __all__ = [
     "CachedDataset", "ResumableBatches", "augment", "collate", "color_jitter", "flip_batch", "mirror_motion", "occlude",
-    "open_bag_dataset", "trim_heap",
+    "open_bag_dataset", "trim_heap", "keep_heap_for_steps",
 ]
 
 LOG = logging.getLogger("dynadepth.train")
@@ -98,6 +98,40 @@ def _malloc_trim() -> Callable[[int], int] | None:
         return None
     trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
     return trim  # type: ignore[no-any-return]
+
+
+@functools.cache
+def _mallopt() -> Callable[[int, int], int] | None:
+    try:
+        fn = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+    except (OSError, AttributeError):  # not glibc
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return fn  # type: ignore[no-any-return]
+
+
+# glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
+HEAP_MMAP_THRESHOLD = 32 << 20
+"""Blocks up to this size come from the heap, not from fresh ``mmap`` pages (glibc's largest threshold)."""
+HEAP_TRIM_THRESHOLD = 1 << 30
+HEAP_TOP_PAD = 256 << 20
+
+
+def keep_heap_for_steps() -> bool:
+    """Tune glibc's allocator for a training loop: the activations of a step (tensors of 0.1-30 MB, allocated and
+    freed every step) are served from the heap and kept there, instead of glibc's dynamic mmap threshold handing out
+    fresh pages that the kernel must fault in and zero each step (17,000-28,000 minor faults a step on the default
+    CPU step, 252-316 ms against 287-366 ms per step; docs/PERFORMANCE.md, twenty-sixth session). The heap then
+    stays at the step's peak; :func:`trim_heap` still returns it on request. Process-wide, as the
+    ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` / ``MALLOC_TOP_PAD_`` environment variables would be;
+    False where the C library is not glibc (nothing is done)."""
+    fn = _mallopt()
+    if fn is None:
+        return False
+    ok = fn(_M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD) == 1
+    ok = fn(_M_TRIM_THRESHOLD, HEAP_TRIM_THRESHOLD) == 1 and ok
+    return fn(_M_TOP_PAD, HEAP_TOP_PAD) == 1 and ok
 
 
 def trim_heap() -> bool:

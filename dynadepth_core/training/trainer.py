@@ -46,7 +46,14 @@ from dynadepth_core.nets.resnet import load_imagenet_weights
 from dynadepth_core.training.alignment_table import AlignmentTable
 from dynadepth_core.training.checkpoint import read_checkpoint, save_checkpoint
 from dynadepth_core.training.config import TrainConfig, save_config
-from dynadepth_core.training.data import CachedDataset, ResumableBatches, augment, open_bag_dataset, paste_patches
+from dynadepth_core.training.data import (
+    CachedDataset,
+    ResumableBatches,
+    augment,
+    keep_heap_for_steps,
+    open_bag_dataset,
+    paste_patches,
+)
 from dynadepth_core.training.distributed import (
     DistInfo,
     all_reduce_flag,
@@ -176,6 +183,8 @@ class Trainer:
         self.info: DistInfo = init_distributed(req.device)
         if cfg.run.num_threads > 0:
             torch.set_num_threads(cfg.run.num_threads)
+        if cfg.run.keep_heap:
+            keep_heap_for_steps()
         self.run_dir = req.out_dir
         self.ckpt_path = self.run_dir / "checkpoints" / "last.pt"
         if self.info.is_main:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 import torch
@@ -52,3 +53,48 @@ def test_trim_heap_runs_here() -> None:
     got = trim_heap()
     if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
         assert got is True
+
+
+
+_FAULTS = """
+import resource, sys, torch
+from dynadepth_core.training.data import keep_heap_for_steps
+assert keep_heap_for_steps()
+def step():  # a step's activations: blocks of 0.25-20 MB allocated and touched, then all freed
+    xs = [torch.empty(n).fill_(1.0) for n in (1 << 18, 3 << 20, 1 << 16, 5 << 20, 1 << 19, 2 << 20)]
+    del xs
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+step()
+f1 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    step()
+print(f1 - f0, (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f1) / 10)
+"""
+
+
+def test_keep_heap_serves_later_steps_from_the_heap_and_the_trainer_sets_it(monkeypatch, tiny_bag: Path) -> None:
+    """``keep_heap_for_steps``: once the first step has grown the heap, later steps' blocks come from it without
+    a page fault (glibc's default thresholds, which adapt, trim the heap's top and mmap large blocks, left the
+    training step with 17,000-28,000 minor faults a step, ~0-300 with it; docs/PERFORMANCE.md). In a fresh
+    process: mallopt is process-wide. The trainer sets it unless ``run.keep_heap`` is off."""
+    import platform
+    import subprocess
+    import sys
+
+    from dynadepth_core.training import trainer as trainer_mod
+
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        first, later = map(float, subprocess.run([sys.executable, "-c", _FAULTS], check=True, capture_output=True,
+                                                 text=True, timeout=120).stdout.split())
+        assert first > 2000 and later < 0.1 * first, (first, later)  # 11 MB of fresh pages once, then ~none
+    calls: list[int] = []
+    monkeypatch.setattr(trainer_mod, "keep_heap_for_steps", lambda: calls.append(1) or True)
+    from dynadepth_core.training.config import config_from_dict
+
+    for keep in (True, False):
+        cfg = config_from_dict({"model": {"preset": "cpu", "height": TINY_H, "width": TINY_W},
+                                "optim": {"batch_size": 2, "max_steps": 1}, "run": {"keep_heap": keep}})
+        with tempfile.TemporaryDirectory() as tmp:
+            trainer_mod.Trainer(cfg, trainer_mod.TrainRequest(bags=[tiny_bag], out_dir=Path(tmp) / "r",
+                                                              device="cpu", quiet=True))
+    assert calls == [1]
