@@ -34,8 +34,17 @@ from dynadepth_core.data.sample import GroundTruth, Sample, collate
 from dynadepth_core.training.errors import TrainingError
 
 __all__ = [
-    "CachedDataset", "ResumableBatches", "augment", "collate", "color_jitter", "flip_batch", "mirror_motion", "occlude",
-    "open_bag_dataset", "trim_heap", "keep_heap_for_steps",
+    "CachedDataset",
+    "ResumableBatches",
+    "augment",
+    "collate",
+    "color_jitter",
+    "flip_batch",
+    "keep_heap_for_steps",
+    "mirror_motion",
+    "occlude",
+    "open_bag_dataset",
+    "trim_heap",
 ]
 
 LOG = logging.getLogger("dynadepth.train")
