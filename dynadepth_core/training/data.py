@@ -131,7 +131,8 @@ def keep_heap_for_steps() -> bool:
     """Tune glibc's allocator for a training loop: the activations of a step (tensors of 0.1-30 MB, allocated and
     freed every step) are served from the heap and kept there, instead of glibc's dynamic mmap threshold handing out
     fresh pages that the kernel must fault in and zero each step (17,000-28,000 minor faults a step on the default
-    CPU step, 252-316 ms against 287-366 ms per step; docs/PERFORMANCE.md, twenty-sixth session). The heap then
+    CPU step, 0-640 with it; the step 8-25 % faster in five of six alternating pairs; docs/PERFORMANCE.md,
+    twenty-sixth session). The heap then
     stays at the step's peak; :func:`trim_heap` still returns it on request. Process-wide, as the
     ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` / ``MALLOC_TOP_PAD_`` environment variables would be;
     False where the C library is not glibc (nothing is done)."""
