@@ -144,6 +144,10 @@ def _rows_estimator(d: dict[str, Any]) -> list[Row]:
         tag = f"IMU/EKF {ie.get('imu_hz', 0):.0f} Hz IMU, {ie.get('cam_hz', 0):.0f} Hz camera"
         rows.append((tag, "numpy ms/frame mean (p95)", f"{ie['numpy']['mean_ms']:.2f} ({ie['numpy']['p95_ms']:.2f})",
                      "well under 5"))
+        w = ie.get("numpy_gnss_wheeled")
+        if w:
+            rows.append((tag, "numpy + GNSS, wheeled profile ms/frame mean (p95)",
+                         f"{w['mean_ms']:.2f} ({w['p95_ms']:.2f})", "under 5"))
         rows.append((tag, "torch / numpy", ie.get("ratio_torch_over_numpy", float("nan")), ""))
         rows.append((tag, "feed_imu us/sample", ie.get("feed_imu_us", float("nan")), ""))
         o = ie.get("online_scale")
