@@ -35,26 +35,13 @@ import numpy as np
 from benchmarks.eval_odometry import add_pass_arguments, estimator_options, named_bags, run_pass
 from benchmarks.level_error import pooled_white_equivalent_sigma
 from dynadepth_core.files import write_json_atomic
-
-AXES = ("along", "sideways", "vertical")
-
-
-def step_axes(t_true: np.ndarray) -> np.ndarray:
-    """(3, 3) rows u (along the step), s (across it in the camera's x-z plane), w = u x s; the same
-    construction as ``geometry.tracks.cross_covariance`` (s = the camera's x axis for a step along y)."""
-    t = np.asarray(t_true, dtype=np.float64)
-    n = float(np.linalg.norm(t))
-    if n == 0.0:
-        raise ValueError("a zero step has no direction")
-    u = t / n
-    h = float(np.hypot(u[0], u[2]))
-    s = np.array([u[2] / h, 0.0, -u[0] / h]) if h > 1e-9 else np.array([1.0, 0.0, 0.0])
-    return np.stack([u, s, np.cross(u, s)])
+from dynadepth_core.geometry.tracks import step_axes
 
 
 def relative_errors(t_est: np.ndarray, t_true: np.ndarray, cov: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Per interval: the error ``t_est - t_true`` on (u, s, w), over |t_true| -> (N, 3); with ``cov``
+    """Per interval: the error ``t_est - t_true`` on (u, s, w) (``geometry.tracks.step_axes`` of the true
+    step, the axes the tracks' sigmas are stated on), over |t_true| -> (N, 3); with ``cov``
     (N, 3, 3) also the stated 1-sigma on those axes over |t_true| -> (N, 3). Rows where anything is
     non-finite or the step is zero are NaN."""
     n = len(t_true)

@@ -738,11 +738,12 @@ class Estimator:
                 noise, scale_std, gate = (self._gnss_noise, self._gnss_scale_std, self._gnss_nis_gate) if gnss_on \
                     else (self._filter_noise, cfg.pose_scale_std, cfg.nis_gate)
                 R_net = self._measurement_cov(cov_vis, trans, scale_std, adapt=False)
+                R_used = self._adapted(R_net)
                 fused = fs.fuse_step(self._state, window.stamps_ns, window.gyro, window.accel, t0_imu, t1_imu,
-                                     self._T_cb_np, phi, trans, self._adapted(R_net),
+                                     self._T_cb_np, phi, trans, R_used,
                                      noise, self._ekf_config, cfg.ekf_backend, gate, aid)
                 yaw_sens = self._yaw_sensitivity("main", self._state, fused, window, t0_imu, t1_imu, phi, trans,
-                                                 self._adapted(R_net), noise, aid)
+                                                 R_used, noise, aid)
                 if self.online_scale is not None:
                     self._feed_online_scale(window, t0_imu, t1_imu, fused.next_state, gnss_on, dt_s)
                 if self.pose_noise is not None:  # the filter's own innovation (skipped when non-finite)

@@ -231,18 +231,29 @@ def solve_translation(
                                rms_px=float(np.sqrt(r2[inl].mean()) * fx))
 
 
-def cross_covariance(t: np.ndarray, rel_x: float, rel_y: float) -> np.ndarray:
-    """(3, 3) ``(rel_x |t|)^2 s s^T + (rel_y |t|)^2 w w^T`` with s the unit vector across ``t`` in the
-    camera's x-z plane and w = u x s (u = t/|t|); zero for a zero t or zero sigmas. A t along the camera's
-    y axis has no x-z direction across it: s is then the camera's x axis."""
+def step_axes(t: np.ndarray) -> np.ndarray:
+    """(3, 3) rows u = t/|t| (along the step), s (the unit vector across it in the camera's x-z plane) and
+    w = u x s (up/down across it): the axes the tracks' relative sigmas are stated on. A t along the camera's
+    y axis has no x-z direction across it: s is then the camera's x axis. A zero t raises ValueError."""
     t = np.asarray(t, dtype=np.float64)
     n = float(np.linalg.norm(t))
-    if n == 0.0 or (rel_x <= 0.0 and rel_y <= 0.0):
-        return np.zeros((3, 3))
+    if n == 0.0:
+        raise ValueError("a zero step has no direction")
     ux, uy, uz = t / n
     h = float(np.hypot(ux, uz))  # e_y x u = (uz, 0, -ux): its length is that of u's x-z part
     s = np.array([uz / h, 0.0, -ux / h]) if h > 1e-9 else np.array([1.0, 0.0, 0.0])
     w = np.array([uy * s[2] - uz * s[1], uz * s[0] - ux * s[2], ux * s[1] - uy * s[0]])  # u x s
+    return np.stack([t / n, s, w])
+
+
+def cross_covariance(t: np.ndarray, rel_x: float, rel_y: float) -> np.ndarray:
+    """(3, 3) ``(rel_x |t|)^2 s s^T + (rel_y |t|)^2 w w^T`` with s, w the across-axes of :func:`step_axes`;
+    zero for a zero t or zero sigmas."""
+    t = np.asarray(t, dtype=np.float64)
+    n = float(np.linalg.norm(t))
+    if n == 0.0 or (rel_x <= 0.0 and rel_y <= 0.0):
+        return np.zeros((3, 3))
+    _, s, w = step_axes(t)
     return (rel_x * n) ** 2 * np.outer(s, s) + (rel_y * n) ** 2 * np.outer(w, w)
 
 

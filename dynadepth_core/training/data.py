@@ -25,6 +25,7 @@ import functools
 import logging
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch.utils.data import Dataset, DistributedSampler
@@ -100,22 +101,13 @@ _TRIM_EVERY = 32
 
 
 @functools.cache
-def _malloc_trim() -> Callable[[int], int] | None:
+def _glibc_call(name: str, argtypes: tuple[Any, ...]) -> Callable[..., int] | None:
+    """glibc's ``name`` (returning int) through ctypes, or None where the C library has none (musl, macOS)."""
     try:
-        trim = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-    except (OSError, AttributeError):  # not glibc (musl, macOS, Windows)
+        fn = getattr(ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6"), name)
+    except (OSError, AttributeError):
         return None
-    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
-    return trim  # type: ignore[no-any-return]
-
-
-@functools.cache
-def _mallopt() -> Callable[[int, int], int] | None:
-    try:
-        fn = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
-    except (OSError, AttributeError):  # not glibc
-        return None
-    fn.argtypes, fn.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    fn.argtypes, fn.restype = list(argtypes), ctypes.c_int
     return fn  # type: ignore[no-any-return]
 
 
@@ -132,11 +124,11 @@ def keep_heap_for_steps() -> bool:
     freed every step) are served from the heap and kept there, instead of glibc's dynamic mmap threshold handing out
     fresh pages that the kernel must fault in and zero each step (17,000-28,000 minor faults a step on the default
     CPU step, 0-640 with it; the step 8-25 % faster in five of six alternating pairs; docs/PERFORMANCE.md,
-    twenty-sixth session). The heap then
-    stays at the step's peak; :func:`trim_heap` still returns it on request. Process-wide, as the
+    twenty-sixth session). The heap then stays at the step's peak; :func:`trim_heap` still returns it on
+    request. Process-wide, as the
     ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` / ``MALLOC_TOP_PAD_`` environment variables would be;
     False where the C library is not glibc (nothing is done)."""
-    fn = _mallopt()
+    fn = _glibc_call("mallopt", (ctypes.c_int, ctypes.c_int))
     if fn is None:
         return False
     ok = fn(_M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD) == 1
@@ -147,7 +139,7 @@ def keep_heap_for_steps() -> bool:
 def trim_heap() -> bool:
     """Return the C heap's free pages to the system (glibc ``malloc_trim(0)``); False where the C
     library has no such call (then nothing is done)."""
-    trim = _malloc_trim()
+    trim = _glibc_call("malloc_trim", (ctypes.c_size_t,))
     if trim is None:
         return False
     trim(0)

@@ -12,12 +12,11 @@ from benchmarks.tracks_noise import (
     configured_sigmas,
     lag1,
     relative_errors,
-    step_axes,
     suggested,
 )
 from dynadepth_core.estimator import EstimatorConfig
 from dynadepth_core.estimator.errors import EstimatorConfigError
-from dynadepth_core.geometry.tracks import cross_covariance
+from dynadepth_core.geometry.tracks import cross_covariance, step_axes
 
 
 def test_step_axes_are_orthonormal_and_match_the_tracks_cross_covariance() -> None:
@@ -32,6 +31,7 @@ def test_step_axes_are_orthonormal_and_match_the_tracks_cross_covariance() -> No
         np.testing.assert_allclose(A @ C @ A.T / n2, np.diag([0.0, 0.03**2, 0.01**2]), atol=1e-12)
     with pytest.raises(ValueError, match="zero step"):
         step_axes(np.zeros(3))
+    assert not cross_covariance(np.zeros(3), 0.03, 0.01).any()  # a zero step: no cross term
 
 
 def test_relative_errors_split_a_known_error_and_a_known_covariance() -> None:

@@ -56,27 +56,28 @@ def test_trim_heap_runs_here() -> None:
 
 
 
-_FAULTS = """
-import resource, sys, torch
+_MMAPPED = """
+import ctypes, sys, torch
 from dynadepth_core.training.data import keep_heap_for_steps
-assert keep_heap_for_steps()
-def step():  # a step's activations: blocks of 0.25-20 MB allocated and touched, then all freed
-    xs = [torch.empty(n).fill_(1.0) for n in (1 << 18, 3 << 20, 1 << 16, 5 << 20, 1 << 19, 2 << 20)]
-    del xs
-f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-step()
-f1 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(10):
-    step()
-print(f1 - f0, (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f1) / 10)
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = MallInfo2
+if sys.argv[1] == "1":
+    assert keep_heap_for_steps()
+before = libc.mallinfo2().hblkhd
+x = torch.empty(5 << 20)  # a 20 MB activation
+print((libc.mallinfo2().hblkhd - before) / 2**20)
 """
 
 
-def test_keep_heap_serves_later_steps_from_the_heap_and_the_trainer_sets_it(monkeypatch, tiny_bag: Path) -> None:
-    """``keep_heap_for_steps``: once the first step has grown the heap, later steps' blocks come from it without
-    a page fault (glibc's default thresholds, which adapt, trim the heap's top and mmap large blocks, left the
-    training step with 17,000-28,000 minor faults a step, ~0-300 with it; docs/PERFORMANCE.md). In a fresh
-    process: mallopt is process-wide. The trainer sets it unless ``run.keep_heap`` is off."""
+def test_keep_heap_serves_a_steps_blocks_from_the_heap_and_the_trainer_sets_it(monkeypatch, tiny_bag: Path) -> None:
+    """By default glibc maps a 20 MB block afresh (``mmap``: new pages the kernel faults in and zeroes, each step:
+    the training step's 17,000-28,000 minor faults, ~0-640 with ``keep_heap_for_steps``; docs/PERFORMANCE.md);
+    with it the block comes from the heap (glibc's ``mallinfo2().hblkhd``, the bytes in mapped blocks, does not
+    grow). Each way in a fresh process: mallopt is process-wide. The trainer sets it unless ``run.keep_heap`` is
+    off."""
     import platform
     import subprocess
     import sys
@@ -84,9 +85,9 @@ def test_keep_heap_serves_later_steps_from_the_heap_and_the_trainer_sets_it(monk
     from dynadepth_core.training import trainer as trainer_mod
 
     if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
-        first, later = map(float, subprocess.run([sys.executable, "-c", _FAULTS], check=True, capture_output=True,
-                                                 text=True, timeout=120).stdout.split())
-        assert first > 2000 and later < 0.1 * first, (first, later)  # 11 MB of fresh pages once, then ~none
+        mapped = {k: float(subprocess.run([sys.executable, "-c", _MMAPPED, k], check=True, capture_output=True,
+                                          text=True, timeout=120).stdout.split()[-1]) for k in ("0", "1")}
+        assert mapped["0"] >= 20.0 and mapped["1"] == 0.0, mapped
     calls: list[int] = []
     monkeypatch.setattr(trainer_mod, "keep_heap_for_steps", lambda: calls.append(1) or True)
     from dynadepth_core.training.config import config_from_dict
