@@ -36,12 +36,36 @@ def depth_to_logit(depth_m: float, min_depth: float, max_depth: float) -> float:
     return math.log(s / (1.0 - s))
 
 
+class ReflectConv2d(nn.Conv2d):
+    """3x3 convolution with 1-pixel reflection padding, padded in the input's dtype under autocast.
+
+    CPU autocast lists ``reflection_pad2d`` among its float32 operators: inside a bf16 region a plain
+    ``Conv2d(padding_mode="reflect")`` casts its bf16 input up to float32, pads, and the convolution
+    casts the padded map back to bf16 (and the backward does both casts again). Padding copies values,
+    so padding the bf16 map directly gives the same bf16 input to the convolution, bit for bit, without
+    the four full-size casts (issue #17: ~4 % of a bf16 training step, docs/PERFORMANCE.md). Outside
+    autocast (float32, or bf16 weights at inference) the path is ``nn.Conv2d``'s own. The parameters,
+    the state dict and the module's attributes are those of ``nn.Conv2d(.., 3, padding=1,
+    padding_mode="reflect")``.
+    """
+
+    def __init__(self, in_ch: int, out_ch: int) -> None:
+        super().__init__(in_ch, out_ch, 3, padding=1, padding_mode="reflect")
+
+    def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        if not torch.is_autocast_enabled(x.device.type):
+            return super()._conv_forward(x, weight, bias)
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            x = F.pad(x, (1, 1, 1, 1), mode="reflect")
+        return F.conv2d(x, weight, bias, self.stride, 0, self.dilation, self.groups)
+
+
 class ConvBlock(nn.Module):
     """3x3 reflection-padded convolution followed by ELU."""
 
     def __init__(self, in_ch: int, out_ch: int) -> None:
         super().__init__()
-        self.conv = nn.Conv2d(in_ch, out_ch, 3, padding=1, padding_mode="reflect")
+        self.conv = ReflectConv2d(in_ch, out_ch)
         self.act = nn.ELU(inplace=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -80,7 +104,7 @@ class DepthDecoder(nn.Module):
             in1 = self.num_ch_dec[i] + (num_ch_enc[i - 1] if i > 0 else 0)
             self.upconv1.append(ConvBlock(in1, self.num_ch_dec[i]))
         self.dispconvs = nn.ModuleDict(
-            {str(s): nn.Conv2d(self.num_ch_dec[s], 1, 3, padding=1, padding_mode="reflect") for s in self.scales}
+            {str(s): ReflectConv2d(self.num_ch_dec[s], 1) for s in self.scales}
         )
         bias = depth_to_logit(init_depth, min_depth, max_depth)
         for conv in self.dispconvs.values():
