@@ -125,3 +125,24 @@ def test_amp_precision_rules(monkeypatch: pytest.MonkeyPatch) -> None:
     assert amp_precision("fp16", cpu)[0] == "fp32"
     assert amp_precision("fp32", cpu) == ("fp32", None)
     assert amp_precision("bf16", cuda) == ("bf16", None) and amp_precision("fp16", cuda) == ("fp16", None)
+
+
+def test_compiled_losses_train_like_the_plain_photometric_error(
+    tmp_path: Path, tiny_datasets: tuple[Any, Any]
+) -> None:
+    """``run.compile_losses``: the photometric error with its hand-derived backward, compiled
+    (``losses.fast_photometric``), against autograd through the plain formula on the same trainer settings."""
+    trainers = []
+    for name, compiled in (("compiled", True), ("plain", False)):
+        cfg = config_from_dict(tiny_config_dict(run={"channels_last": True, "compile_losses": compiled},
+                                                method={"pose_trans_init": "none"}))
+        trainers.append(Trainer(cfg, TrainRequest(bags=["tiny"], out_dir=tmp_path / name, device="cpu", quiet=True),
+                                datasets=tiny_datasets))
+    compiled_tr, plain_tr = trainers
+    assert compiled_tr.opts.error_fn is not plain_tr.opts.error_fn
+    (l_c, l_p), (g_c, g_p) = _first_step((compiled_tr, plain_tr))
+    # the same formula: step 1's loss bit-identical here, its gradient 7e-7 relative (float32 rounding)
+    assert abs(l_c - l_p) <= 1e-6 * abs(l_p)
+    assert 0 < float(g_p.norm()) and _rel(g_c, g_p) < 1e-5
+    losses_c, losses_p = _train(compiled_tr), _train(plain_tr)
+    torch.testing.assert_close(torch.tensor(losses_c), torch.tensor(losses_p), rtol=LOSS_RTOL, atol=0)
