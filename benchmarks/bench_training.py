@@ -13,7 +13,9 @@ the settings of ``config/train_cpu.yaml`` — cpu preset (ResNet-18 width 0.5, 3
 a 40-frame ``dynadepth synth`` drive made here), v/g from the bag's odometry in both trees. After one
 warm-up step (the compile), ``--steps`` steps are timed. The cases alternate round by round (order
 reversed every other round), so load changes hit all of them; the reported figure is the best round,
-``ratio`` = samples/s / the first case's. The 1-minute load average is recorded around every case.
+``ratio`` = samples/s / the first case's; ``median`` = the median over rounds of each round's ratio to the first
+case in that round (the machine's rate drifts by more than the trees differ, so this is the steadier figure).
+The 1-minute load average is recorded around every case.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -202,16 +205,24 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         best = max(runs, key=lambda x: x["samples_per_s"])
         rows.append({"variant": case, **best, "rounds_samples_per_s": [x["samples_per_s"] for x in runs]})
     ref = rows[0]["samples_per_s"]
+    # each round's ratio to the first case's rate in the same round: the machine's speed drifts by more than the
+    # trees differ (docs/PERFORMANCE.md), and a round's cases ran minutes apart at most
+    for r in rows:
+        r["round_ratios"] = [x / y for x, y in zip(r["rounds_samples_per_s"], rows[0]["rounds_samples_per_s"],
+                                                   strict=True)]
+        r["median_round_ratio"] = float(statistics.median(r["round_ratios"]))
     print(f"training step (train_cpu.yaml settings: cpu preset, batch 6, scale 0, {args.threads} thread(s) unless "
           "the case names its own), "
           f"old = {args.ref}, best of {args.rounds} rounds x {args.steps} steps")
-    print(f"{'case':<12} {'runs':<6} {'thr':>3} {'s/step':>7} {'samples/s':>10} {'ratio':>6}  per round")
+    print(f"{'case':<12} {'runs':<6} {'thr':>3} {'s/step':>7} {'samples/s':>10} {'ratio':>6} {'median':>6}  "
+          "per round (ratio in that round)")
     for r in rows:
         r["ratio"] = r["samples_per_s"] / ref
-        rounds = ", ".join(f"{x:.2f}" for x in r["rounds_samples_per_s"])
+        rounds = ", ".join(f"{x:.2f} ({q:.2f})" for x, q in zip(r["rounds_samples_per_s"], r["round_ratios"],
+                                                                  strict=True))
         print(f"{r['variant']:<12} {r['precision_run']:<6} {r['torch_threads']:>3} {r['sec_per_step']:>7.2f} "
               f"{r['samples_per_s']:>10.2f} "
-              f"{r['ratio']:>6.2f}  {rounds}")
+              f"{r['ratio']:>6.2f} {r['median_round_ratio']:>6.2f}  {rounds}")
     result = {
         "benchmark": "training",
         "ref": args.ref,

@@ -40,6 +40,7 @@ def test_bench_training_old_vs_new(tmp_path: Path) -> None:
     for row in (old, new):
         assert row["samples_per_s"] > 0 and row["torch_threads"] == 1 and len(row["losses"]) == 1
     assert old["ratio"] == 1.0 and new["ratio"] > 0
+    assert old["round_ratios"] == [1.0] and new["median_round_ratio"] == pytest.approx(new["ratio"])
     assert isinstance(result["load_average_1min_end"], float)
 
 
