@@ -207,22 +207,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ref = rows[0]["samples_per_s"]
     # each round's ratio to the first case's rate in the same round: the machine's speed drifts by more than the
     # trees differ (docs/PERFORMANCE.md), and a round's cases ran minutes apart at most
-    for r in rows:
-        r["round_ratios"] = [x / y for x, y in zip(r["rounds_samples_per_s"], rows[0]["rounds_samples_per_s"],
-                                                   strict=True)]
-        r["median_round_ratio"] = float(statistics.median(r["round_ratios"]))
+    for row in rows:
+        row["round_ratios"] = [x / y for x, y in zip(row["rounds_samples_per_s"], rows[0]["rounds_samples_per_s"],
+                                                     strict=True)]
+        row["median_round_ratio"] = float(statistics.median(row["round_ratios"]))
     print(f"training step (train_cpu.yaml settings: cpu preset, batch 6, scale 0, {args.threads} thread(s) unless "
           "the case names its own), "
           f"old = {args.ref}, best of {args.rounds} rounds x {args.steps} steps")
     print(f"{'case':<12} {'runs':<6} {'thr':>3} {'s/step':>7} {'samples/s':>10} {'ratio':>6} {'median':>6}  "
           "per round (ratio in that round)")
-    for r in rows:
-        r["ratio"] = r["samples_per_s"] / ref
-        rounds = ", ".join(f"{x:.2f} ({q:.2f})" for x, q in zip(r["rounds_samples_per_s"], r["round_ratios"],
+    for row in rows:
+        row["ratio"] = row["samples_per_s"] / ref
+        rounds = ", ".join(f"{x:.2f} ({q:.2f})" for x, q in zip(row["rounds_samples_per_s"], row["round_ratios"],
                                                                   strict=True))
-        print(f"{r['variant']:<12} {r['precision_run']:<6} {r['torch_threads']:>3} {r['sec_per_step']:>7.2f} "
-              f"{r['samples_per_s']:>10.2f} "
-              f"{r['ratio']:>6.2f} {r['median_round_ratio']:>6.2f}  {rounds}")
+        print(f"{row['variant']:<12} {row['precision_run']:<6} {row['torch_threads']:>3} {row['sec_per_step']:>7.2f} "
+              f"{row['samples_per_s']:>10.2f} "
+              f"{row['ratio']:>6.2f} {row['median_round_ratio']:>6.2f}  {rounds}")
     result = {
         "benchmark": "training",
         "ref": args.ref,

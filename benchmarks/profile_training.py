@@ -13,6 +13,7 @@ read from the operator table. Prints ms per step.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import os
 import tempfile
@@ -58,13 +59,20 @@ def main(argv: list[str] | None = None) -> None:
     d["run"].update(val_every=0, precision=args.precision, channels_last=not args.no_channels_last,
                     compile_losses=not args.no_compile)
     cfg = config_from_dict(d)
-    for name, label in (("imu_motions", "ekf (imu_motions)"), ("inverse_warp", "warps"),
+    for name, label in (("imu_motions", "ekf (imu_motions)"),
                         ("photometric_term", "photometric terms"), ("consistency_term", "consistency"),
                         ("edge_aware_smoothness", "smoothness")):
         _wrap(step, name, label)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, TrainRequest(bags=[args.bag], out_dir=Path(tmp) / "run", device="cpu", quiet=True))
         _wrap(trainer.forward, "forward", "nets forward")
+        warp = trainer.opts.warp_fn  # the step calls it through its options (compiled with compile_losses)
+
+        def labelled_warp(*a: Any, **k: Any) -> Any:
+            with record_function("warps"):
+                return warp(*a, **k)
+
+        trainer.opts = dataclasses.replace(trainer.opts, warp_fn=labelled_warp)
         _wrap(trainer.optimizer, "step", "adam")
         it = trainer.batches.iterate(0)
 

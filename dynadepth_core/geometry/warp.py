@@ -8,13 +8,15 @@ Each target pixel ``y`` with depth ``z`` is backprojected, moved into the source
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.nn.functional as F
 
 from dynadepth_core.geometry.camera import backproject, project
 from dynadepth_core.geometry.errors import GeometryError
 
-__all__ = ["inverse_warp", "pixel_to_grid", "rotate_view"]
+__all__ = ["compiled_inverse_warp", "inverse_warp", "pixel_to_grid", "rotate_view", "warp_grid"]
 
 PADDING_MODES = ("border", "zeros")
 
@@ -24,6 +26,20 @@ def pixel_to_grid(pix: torch.Tensor, height: int, width: int) -> torch.Tensor:
     ``align_corners=False`` (pixel ``j``'s centre at ``(2 j + 1) / W - 1``)."""
     scale = torch.tensor([2.0 / width, 2.0 / height], dtype=pix.dtype, device=pix.device)
     return (pix + 0.5) * scale - 1.0
+
+
+def _check_warp_inputs(src: torch.Tensor, depth_tgt: torch.Tensor, T_src_tgt: torch.Tensor, K: torch.Tensor) -> None:
+    if src.ndim != 4 or depth_tgt.ndim != 4 or depth_tgt.shape[1] != 1:
+        raise GeometryError(
+            f"inverse_warp needs src (B, C, H, W) and depth_tgt (B, 1, H, W); got "
+            f"{tuple(src.shape)}, {tuple(depth_tgt.shape)}"
+        )
+    b, _, h, w = src.shape
+    if depth_tgt.shape != (b, 1, h, w) or T_src_tgt.shape != (b, 4, 4) or K.shape != (b, 3, 3):
+        raise GeometryError(
+            f"inverse_warp shapes disagree: src {tuple(src.shape)}, depth_tgt {tuple(depth_tgt.shape)}, "
+            f"T_src_tgt {tuple(T_src_tgt.shape)} (want (B, 4, 4)), K {tuple(K.shape)} (want (B, 3, 3))"
+        )
 
 
 def inverse_warp(
@@ -52,17 +68,19 @@ def inverse_warp(
     """
     if padding_mode not in PADDING_MODES:
         raise GeometryError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
-    if src.ndim != 4 or depth_tgt.ndim != 4 or depth_tgt.shape[1] != 1:
-        raise GeometryError(
-            f"inverse_warp needs src (B, C, H, W) and depth_tgt (B, 1, H, W); got "
-            f"{tuple(src.shape)}, {tuple(depth_tgt.shape)}"
-        )
-    b, _, h, w = src.shape
-    if depth_tgt.shape != (b, 1, h, w) or T_src_tgt.shape != (b, 4, 4) or K.shape != (b, 3, 3):
-        raise GeometryError(
-            f"inverse_warp shapes disagree: src {tuple(src.shape)}, depth_tgt {tuple(depth_tgt.shape)}, "
-            f"T_src_tgt {tuple(T_src_tgt.shape)} (want (B, 4, 4)), K {tuple(K.shape)} (want (B, 3, 3))"
-        )
+    _check_warp_inputs(src, depth_tgt, T_src_tgt, K)
+    grid, valid = warp_grid(depth_tgt, T_src_tgt, K, min_depth)
+    warped = F.grid_sample(src, grid.to(src.dtype), mode="bilinear", padding_mode=padding_mode, align_corners=False)
+    return warped, valid.to(src.dtype)
+
+
+def warp_grid(
+    depth_tgt: torch.Tensor, T_src_tgt: torch.Tensor, K: torch.Tensor, min_depth: float = 1e-3
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The geometry of :func:`inverse_warp` (inputs already checked): the ``grid_sample`` grid (B, H, W, 2) of
+    every target pixel's projection into the source, and ``valid`` (B, 1, H, W) bool. Pixel-wise arithmetic
+    only, so ``torch.compile`` fuses it into one loop (:func:`compiled_inverse_warp`)."""
+    b, _, h, w = depth_tgt.shape
     finite = torch.isfinite(depth_tgt)
     depth = torch.where(finite, depth_tgt, torch.zeros_like(depth_tgt))
     points_tgt = backproject(depth, K)
@@ -72,11 +90,34 @@ def inverse_warp(
     u, v = pix[..., 0], pix[..., 1]
     # In-image = inside the image area (pixel edges, grid in [-1, 1] for align_corners=False).
     inside = (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
-    valid = finite & (depth > min_depth) & (z_src > min_depth) & inside[:, None]
+    in_front = finite & (depth > min_depth) & (z_src > min_depth)
+    valid = in_front & inside[:, None]
     grid = pixel_to_grid(pix, h, w)
     # Points behind either camera get a grid far outside, so they sample padding, not garbage.
-    behind = ~(finite & (depth > min_depth) & (z_src > min_depth))[:, 0, :, :, None]
-    grid = torch.where(behind, torch.full_like(grid, -2.0), grid)
+    grid = torch.where(~in_front[:, 0, :, :, None], torch.full_like(grid, -2.0), grid)
+    return grid, valid
+
+
+_COMPILED_GRID: list[Any] = []
+
+
+def compiled_inverse_warp(
+    src: torch.Tensor,
+    depth_tgt: torch.Tensor,
+    T_src_tgt: torch.Tensor,
+    K: torch.Tensor,
+    padding_mode: str = "border",
+    min_depth: float = 1e-3,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`inverse_warp` with its geometry (:func:`warp_grid`) compiled by ``torch.compile`` (the training
+    step's warps with ``run.compile_losses``; the sampling stays ATen's ``grid_sample``). The same values to float32
+    rounding (tests); ~4-5 ms of a training step's four warps, forward and backward (docs/PERFORMANCE.md)."""
+    if padding_mode not in PADDING_MODES:
+        raise GeometryError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
+    if not _COMPILED_GRID:  # lazily: importing this module compiles nothing
+        _COMPILED_GRID.append(torch.compile(warp_grid, dynamic=False))
+    _check_warp_inputs(src, depth_tgt, T_src_tgt, K)
+    grid, valid = _COMPILED_GRID[0](depth_tgt, T_src_tgt, K, min_depth)
     warped = F.grid_sample(src, grid.to(src.dtype), mode="bilinear", padding_mode=padding_mode, align_corners=False)
     return warped, valid.to(src.dtype)
 

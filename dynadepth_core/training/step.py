@@ -69,7 +69,8 @@ class StepOptions:
     (GNSS speed along the forward axis) or ``nets`` (the paper's M_v/M_g with L_vg); nhc: the
     vehicle model's across-track noise.
     automask: monodepth2 auto-masking. ekf_dtype: dtype the filter runs in. error_fn: the
-    photometric error (:func:`photometric_error` or a ``torch.compile`` of it). imu_accel: False =
+    photometric error (:func:`photometric_error`, or its compiled form with the hand-derived backward);
+    warp_fn: the warp of the sources (:func:`inverse_warp` or :func:`compiled_inverse_warp`). imu_accel: False =
     the "constant velocity" ablation (:mod:`dynadepth_core.imu.constant_velocity`). gyro_fallback:
     samples whose velocity source has no value get the gyro's rotation with the pose net's
     translation as their IMU motion (``method.align_gyro_fallback``) instead of dropping out.
@@ -89,6 +90,7 @@ class StepOptions:
     ekf: EkfConfig = field(default_factory=lambda: EkfConfig(check_finite=False))
     ekf_dtype: torch.dtype = torch.float32
     error_fn: Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor] = photometric_error
+    warp_fn: Callable[..., tuple[torch.Tensor, torch.Tensor]] = inverse_warp
     imu_accel: bool = True
     gyro_fallback: bool = False
     gyro_rotation: bool = False
@@ -343,13 +345,13 @@ def compute_losses(
             disp if disp.shape[-2:] == (h, w) else F.interpolate(disp, (h, w), mode="bilinear", align_corners=False)
         )
         depth = model.disp_to_depth(disp_full, focal)
-        vis = [inverse_warp(src, depth, T, K) for src, T in zip(sources, T_vis)]
+        vis = [opts.warp_fn(src, depth, T, K) for src, T in zip(sources, T_vis)]
         l_vis, _ = photometric_term(
             i_k, [a for a, _ in vis], [b for _, b in vis], identity, w8.ssim_alpha, opts.error_fn
         )
         terms["vis"] = terms["vis"] + l_vis
         if T_imu:
-            imu = [inverse_warp(src, depth, T, K) for src, T in zip(sources, T_imu)]
+            imu = [opts.warp_fn(src, depth, T, K) for src, T in zip(sources, T_imu)]
             imu = [(a, b * ok) for (a, b), ok in zip(imu, imu_ok)]
             if opts.imu_photo:
                 l_imu, _ = photometric_term(

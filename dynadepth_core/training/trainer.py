@@ -38,6 +38,7 @@ from dynadepth_core.data.sample import Sample
 from dynadepth_core.data.schema import DEFAULT_TOPICS
 from dynadepth_core.ekf import EkfConfig, EkfError
 from dynadepth_core.files import write_text_atomic
+from dynadepth_core.geometry.warp import compiled_inverse_warp, inverse_warp
 from dynadepth_core.imu.types import ImuNoise
 from dynadepth_core.losses import LossWeights, photometric_error
 from dynadepth_core.losses.fast_photometric import fast_photometric_error
@@ -114,6 +115,7 @@ def step_options(cfg: TrainConfig) -> StepOptions:
         ekf_dtype=torch.float64 if cfg.ekf.dtype == "float64" else torch.float32,
         # compiled with the hand-derived backward (losses/fast_photometric.py): the same values, ~2x less time
         error_fn=fast_photometric_error if cfg.run.compile_losses else photometric_error,
+        warp_fn=compiled_inverse_warp if cfg.run.compile_losses else inverse_warp,  # the geometry fused
     )
 
 

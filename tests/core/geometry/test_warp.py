@@ -133,3 +133,32 @@ def test_rotate_view_turns_one_view_into_another_of_the_same_centre() -> None:
     assert rotate_view(img_b.to(torch.bfloat16), K[None], R_ab).dtype == torch.bfloat16
     with pytest.raises(GeometryError, match="rotate_view needs"):
         rotate_view(img_b, K, R_ab)
+
+
+def test_the_compiled_warp_matches_the_eager_one_with_its_gradients() -> None:
+    """``compiled_inverse_warp`` (training with ``run.compile_losses``): the geometry fused by ``torch.compile``,
+    the same warped images, masks and gradients to float32 rounding, also where depths are invalid."""
+    from dynadepth_core.geometry import compiled_inverse_warp
+
+    g = torch.Generator().manual_seed(3)
+    b = 2
+    src = torch.rand(b, 3, H, W, generator=g)
+    depth0 = 3.0 + 4.0 * torch.rand(b, 1, H, W, generator=g)
+    depth0[0, 0, :2, :3] = float("nan")  # invalid target depth
+    depth0[1, 0, -2:, :4] = -1.0
+    T0 = make_transform(so3_exp(torch.tensor([[0.01, -0.02, 0.005], [0.0, 0.03, -0.01]])),
+                        torch.tensor([[0.1, 0.0, -0.8], [-0.05, 0.02, 0.6]]))
+    Kb = K.float().expand(b, 3, 3).contiguous()
+    out = []
+    for fn in (inverse_warp, compiled_inverse_warp):
+        depth, T = depth0.clone().requires_grad_(True), T0.clone().requires_grad_(True)
+        warped, valid = fn(src, depth, T, Kb)
+        (warped * torch.linspace(0, 1, W)).sum().backward()
+        out.append((warped.detach(), valid, torch.nan_to_num(depth.grad), T.grad))
+    (w_e, v_e, dd_e, dT_e), (w_c, v_c, dd_c, dT_c) = out
+    assert torch.equal(v_c, v_e) and 0 < float(v_e.mean()) < 1
+    torch.testing.assert_close(w_c, w_e, rtol=0, atol=1e-6)  # measured: identical here
+    torch.testing.assert_close(dd_c, dd_e, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(dT_c, dT_e, rtol=1e-5, atol=1e-4)  # measured: 1.5e-5 of 386
+    with pytest.raises(GeometryError, match="padding_mode"):
+        compiled_inverse_warp(src, depth0, T0, Kb, padding_mode="reflect")
