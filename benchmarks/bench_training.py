@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # (fp32, all cores) and with bf16 requested (runs bf16 only where the CPU has it natively)
 DEFAULT_CASES = ["old:bf16:1", "old:fp32:1", "new:fp32:0", "new:bf16:0"]
 # v/g from the bag's odometry: the method keys of the newer config first, then those of 08b8010
+BATCH = 6  # train_cpu.yaml's batch
 METHOD_KEYS = ({"velocity_source": "oracle"}, {"velocity_source": "gt_odom", "gravity_source": "gt_odom"})
 
 
@@ -55,7 +56,7 @@ def worker_config(precision: str, threads: int, compile_losses: bool, size: tupl
                 {
                     "model": model,
                     "method": {"use_ekf": True, "imu_photo": True, "consistency": True, "vg": True, **method},
-                    "optim": {"batch_size": 6, "max_steps": 100_000},
+                    "optim": {"batch_size": BATCH, "max_steps": 100_000},
                     "run": {
                         "precision": precision,
                         "channels_last": True,
@@ -94,6 +95,9 @@ def worker(args: argparse.Namespace) -> None:
         t0 = time.perf_counter()
         trainer.train_step(next(it)[1])
         warmup_s = time.perf_counter() - t0
+        if args.serve:  # --interleave: one timed step per "step" line on stdin, its time as a JSON line
+            _serve(trainer, it, warmup_s, getattr(trainer, "precision", cfg.run.precision))
+            return
         load0 = os.getloadavg()[0]
         losses, times = [], []
         for _ in range(args.steps):
@@ -114,6 +118,86 @@ def worker(args: argparse.Namespace) -> None:
         "torch_threads": torch.get_num_threads(),
     }
     Path(args.worker_out).write_text(json.dumps(result))
+
+
+def _serve(trainer: Any, it: Any, warmup_s: float, precision_run: str) -> None:
+    """Wait for the parent: each ``step`` line runs one timed step and answers ``@@{json}``; ``quit`` ends."""
+    import torch
+
+    print("@@" + json.dumps({"ready": True, "warmup_s": warmup_s, "precision_run": precision_run,
+                             "torch_threads": torch.get_num_threads()}), flush=True)
+    for line in sys.stdin:
+        if line.strip() != "step":
+            break
+        trainer.step += 1
+        batch = next(it)[1]
+        t = time.perf_counter()
+        _, logs = trainer.train_step(batch)
+        dt = time.perf_counter() - t
+        print("@@" + json.dumps({"s": dt, "loss": logs.get("loss", float("nan"))}), flush=True)
+
+
+class _Server:
+    """A case's worker process kept alive between steps (``--interleave``)."""
+
+    def __init__(self, case: str, trees: dict[str, Path], args: argparse.Namespace) -> None:
+        tree_name, precision, threads = parse_case(case, args.threads)
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--serve", "--tree", str(trees[tree_name]),
+               "--bag", str(args.bag), "--precision", precision, "--threads", str(threads)]
+        if args.no_compile:
+            cmd.append("--no-compile")
+        if args.height:
+            cmd += ["--height", str(args.height), "--width", str(args.width)]
+        env = {**os.environ, "PYTHONPATH": str(trees[tree_name])}
+        self.case = case
+        self.proc = subprocess.Popen(cmd, cwd=trees[tree_name], env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True, bufsize=1)
+        self.info = self._read()
+
+    def _read(self) -> dict[str, Any]:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if line.startswith("@@"):
+                return dict(json.loads(line[2:]))
+        raise RuntimeError(f"case {self.case}: the worker ended (exit {self.proc.wait()})")
+
+    def step(self) -> float:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write("step\n")
+        self.proc.stdin.flush()
+        return float(self._read()["s"])
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.write("quit\n")
+            self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+
+
+def interleaved(cases: list[str], trees: dict[str, Path], args: argparse.Namespace) -> dict[str, Any]:
+    """Every case's worker alive at once (each idle while another steps), one step each in turn, the order
+    reversed every other turn: each turn's cases ran within seconds of each other on the same machine."""
+    servers = [_Server(c, trees, args) for c in cases]  # each warms up (compiles) while the others wait
+    times: dict[str, list[float]] = {c: [] for c in cases}
+    try:
+        for i in range(args.interleave):
+            for srv in servers if i % 2 == 0 else servers[::-1]:
+                times[srv.case].append(srv.step())
+    finally:
+        for srv in servers:
+            srv.close()
+    first = times[cases[0]]
+    out: dict[str, Any] = {}
+    for srv in servers:
+        t = times[srv.case]
+        ratios = [a / b for a, b in zip(first, t, strict=True)]  # samples/s ratio = time ratio, per turn
+        out[srv.case] = {"median_step_s": statistics.median(t), "samples_per_s": BATCH / statistics.median(t),
+                         "median_turn_ratio": statistics.median(ratios),
+                         "turn_ratio_quartiles": [float(q) for q in statistics.quantiles(ratios, n=4)]
+                         if len(ratios) >= 2 else [ratios[0]] * 3,
+                         "precision_run": srv.info["precision_run"], "torch_threads": srv.info["torch_threads"],
+                         "step_s": t}
+    return out
 
 
 def make_bag(path: Path, frames: int, size: tuple[int, int]) -> None:
@@ -169,7 +253,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--height", type=int, default=0, help="model input height (0 = the preset's 96)")
     parser.add_argument("--width", type=int, default=0, help="model input width (0 = the preset's 320)")
     parser.add_argument("--out", type=Path, default=Path("out/bench/training.json"))
+    parser.add_argument("--interleave", type=int, default=0,
+                        help="also N turns with every case's worker alive, one step each per turn (0 = off)")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--tree", default=str(ROOT), help=argparse.SUPPRESS)
     parser.add_argument("--precision", default="bf16", help=argparse.SUPPRESS)
     parser.add_argument("--worker-out", default="", help=argparse.SUPPRESS)
@@ -183,6 +270,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return {}
     for case in args.cases:
         parse_case(case, args.threads)
+    if args.rounds < 1 or args.steps < 1 or args.interleave < 0:
+        raise SystemExit("--rounds and --steps must be >= 1, --interleave >= 0")
     per_case: dict[str, list[dict[str, Any]]] = {c: [] for c in args.cases}
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
@@ -200,6 +289,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 print(f"round {r} {case:<12} {res['samples_per_s']:6.2f} samples/s ({res['sec_per_step']:.2f} s/step, "
                       f"ran {res['precision_run']}, load {res['load_1min'][0]:.1f}-{res['load_1min'][1]:.1f})",
                       flush=True)
+        inter = interleaved(args.cases, trees, args) if args.interleave > 0 else None
     rows = []
     for case, runs in per_case.items():
         best = max(runs, key=lambda x: x["samples_per_s"])
@@ -223,6 +313,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         print(f"{row['variant']:<12} {row['precision_run']:<6} {row['torch_threads']:>3} {row['sec_per_step']:>7.2f} "
               f"{row['samples_per_s']:>10.2f} "
               f"{row['ratio']:>6.2f} {row['median_round_ratio']:>6.2f}  {rounds}")
+    if inter is not None:
+        print(f"interleaved: {args.interleave} turns, every case's worker alive, one step each per turn")
+        print(f"{'case':<12} {'median s/step':>14} {'samples/s':>10} {'median turn ratio':>18}  quartiles")
+        for case, r in inter.items():
+            q = r["turn_ratio_quartiles"]
+            print(f"{case:<12} {r['median_step_s']:>14.3f} {r['samples_per_s']:>10.2f} {r['median_turn_ratio']:>18.2f}"
+                  f"  {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f}")
     result = {
         "benchmark": "training",
         "ref": args.ref,
@@ -232,6 +329,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "threads": args.threads,
         "compile_losses": not args.no_compile,
         "rows": rows,
+        "interleaved": inter,
         "machine": platform.machine(),
         "processor": platform.processor(),
         "cpu_count": os.cpu_count(),
