@@ -66,6 +66,7 @@ from dynadepth_core.training.distributed import (
 )
 from dynadepth_core.training.errors import TrainingError
 from dynadepth_core.training.logger import RunLogger
+from dynadepth_core.training.optim import DenseFusedAdam
 from dynadepth_core.training.step import StepOptions, TrainForward, compute_losses, pose_derotation
 from dynadepth_core.training.validation import saturation_message, validate_depth
 from dynadepth_core.training.velocity import NhcParams, mean_gnss_step
@@ -230,10 +231,9 @@ class Trainer:
         if self.info.distributed:
             ids = [self.info.device.index] if self.info.device.type == "cuda" else None
             self.forward = DistributedDataParallel(self.forward, device_ids=ids)
-        # fused: one kernel for all parameters instead of ~10 ops per tensor (CPU and CUDA)
-        self.optimizer = torch.optim.Adam(
-            self.model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, fused=True
-        )
+        # fused: one kernel for all parameters instead of ~10 ops per tensor (CPU and CUDA); on the CPU without
+        # copying the channels_last weights every step (training/optim.py)
+        self.optimizer = DenseFusedAdam(self.model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
         self.precision, why = amp_precision(cfg.run.precision, self.info.device)
         if why is not None and self.info.is_main:
             warnings.warn(why, stacklevel=2)
