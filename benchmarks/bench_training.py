@@ -1,7 +1,8 @@
 """Benchmark: training samples/s of this tree against the 2026-12-13 code (commit 08b8010), same bag, one run.
 
 Usage: ``.venv/bin/python -m benchmarks.bench_training [--bag BAG] [--ref 08b8010] [--steps 3] [--rounds 2]
-[--cases old:bf16:1 old:fp32:1 new:fp32:0 new:bf16:0] [--threads 1] [--no-compile] [--out out/bench/training.json]``
+[--cases old:bf16:1 old:fp32:1 new:fp32:0 new:bf16:0] [--threads 1] [--no-compile] [--interleave N [--turn-steps 3]]
+[--out out/bench/training.json]``
 
 A case is ``TREE:PRECISION[:THREADS]``: ``old`` is ``git archive REF`` (default 08b8010) unpacked into a temporary
 directory, ``new`` this working tree; the precision is the *requested* ``run.precision`` (the new trainer
@@ -16,6 +17,11 @@ reversed every other round), so load changes hit all of them; the reported figur
 ``ratio`` = samples/s / the first case's; ``median`` = the median over rounds of each round's ratio to the first
 case in that round (the machine's rate drifts by more than the trees differ, so this is the steadier figure).
 The 1-minute load average is recorded around every case.
+
+``--interleave N`` then keeps every case's worker process alive at once and runs N turns: in each, every case in turn
+runs ``--turn-steps`` steps (the first untimed: it starts on caches another case has just used), the order reversed
+every other turn, so each turn's figures are seconds apart; reported: each case's median step time and the median
+(and quartiles) over turns of the first case's step time over the case's.
 """
 
 from __future__ import annotations
@@ -95,8 +101,8 @@ def worker(args: argparse.Namespace) -> None:
         t0 = time.perf_counter()
         trainer.train_step(next(it)[1])
         warmup_s = time.perf_counter() - t0
-        if args.serve:  # --interleave: one timed step per "step" line on stdin, its time as a JSON line
-            _serve(trainer, it, warmup_s, getattr(trainer, "precision", cfg.run.precision))
+        if args.serve:  # --interleave: --turn-steps steps per "step" line on stdin, their time as a JSON line
+            _serve(trainer, it, warmup_s, getattr(trainer, "precision", cfg.run.precision), args.steps)
             return
         load0 = os.getloadavg()[0]
         losses, times = [], []
@@ -120,8 +126,9 @@ def worker(args: argparse.Namespace) -> None:
     Path(args.worker_out).write_text(json.dumps(result))
 
 
-def _serve(trainer: Any, it: Any, warmup_s: float, precision_run: str) -> None:
-    """Wait for the parent: each ``step`` line runs one timed step and answers ``@@{json}``; ``quit`` ends."""
+def _serve(trainer: Any, it: Any, warmup_s: float, precision_run: str, steps: int) -> None:
+    """Wait for the parent: each ``step`` line runs ``steps`` steps and answers ``@@{json}`` with the mean time of
+    all but the first (which runs on caches the other case's turn has just used); ``quit`` ends."""
     import torch
 
     print("@@" + json.dumps({"ready": True, "warmup_s": warmup_s, "precision_run": precision_run,
@@ -129,12 +136,15 @@ def _serve(trainer: Any, it: Any, warmup_s: float, precision_run: str) -> None:
     for line in sys.stdin:
         if line.strip() != "step":
             break
-        trainer.step += 1
-        batch = next(it)[1]
-        t = time.perf_counter()
-        _, logs = trainer.train_step(batch)
-        dt = time.perf_counter() - t
-        print("@@" + json.dumps({"s": dt, "loss": logs.get("loss", float("nan"))}), flush=True)
+        times = []
+        for _ in range(steps):
+            trainer.step += 1
+            batch = next(it)[1]
+            t = time.perf_counter()
+            trainer.train_step(batch)
+            times.append(time.perf_counter() - t)
+        timed = times[1:] or times
+        print("@@" + json.dumps({"s": sum(timed) / len(timed)}), flush=True)
 
 
 class _Server:
@@ -143,7 +153,8 @@ class _Server:
     def __init__(self, case: str, trees: dict[str, Path], args: argparse.Namespace) -> None:
         tree_name, precision, threads = parse_case(case, args.threads)
         cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--serve", "--tree", str(trees[tree_name]),
-               "--bag", str(args.bag), "--precision", precision, "--threads", str(threads)]
+               "--bag", str(args.bag), "--precision", precision, "--threads", str(threads),
+               "--steps", str(args.turn_steps)]
         if args.no_compile:
             cmd.append("--no-compile")
         if args.height:
@@ -175,8 +186,8 @@ class _Server:
 
 
 def interleaved(cases: list[str], trees: dict[str, Path], args: argparse.Namespace) -> dict[str, Any]:
-    """Every case's worker alive at once (each idle while another steps), one step each in turn, the order
-    reversed every other turn: each turn's cases ran within seconds of each other on the same machine."""
+    """Every case's worker alive at once (each idle while another steps), ``--turn-steps`` steps each in turn, the
+    order reversed every other turn: each turn's cases ran within seconds of each other on the same machine."""
     servers = [_Server(c, trees, args) for c in cases]  # each warms up (compiles) while the others wait
     times: dict[str, list[float]] = {c: [] for c in cases}
     try:
@@ -254,7 +265,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--width", type=int, default=0, help="model input width (0 = the preset's 320)")
     parser.add_argument("--out", type=Path, default=Path("out/bench/training.json"))
     parser.add_argument("--interleave", type=int, default=0,
-                        help="also N turns with every case's worker alive, one step each per turn (0 = off)")
+                        help="also N turns with every case's worker alive, --turn-steps steps each per turn (0 = off)")
+    parser.add_argument("--turn-steps", type=int, default=3,
+                        help="steps per case and turn with --interleave; the first of each turn is not timed")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--tree", default=str(ROOT), help=argparse.SUPPRESS)
@@ -270,8 +283,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return {}
     for case in args.cases:
         parse_case(case, args.threads)
-    if args.rounds < 1 or args.steps < 1 or args.interleave < 0:
-        raise SystemExit("--rounds and --steps must be >= 1, --interleave >= 0")
+    if args.rounds < 1 or args.steps < 1 or args.interleave < 0 or args.turn_steps < 1:
+        raise SystemExit("--rounds, --steps and --turn-steps must be >= 1, --interleave >= 0")
     per_case: dict[str, list[dict[str, Any]]] = {c: [] for c in args.cases}
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
@@ -314,7 +327,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
               f"{row['samples_per_s']:>10.2f} "
               f"{row['ratio']:>6.2f} {row['median_round_ratio']:>6.2f}  {rounds}")
     if inter is not None:
-        print(f"interleaved: {args.interleave} turns, every case's worker alive, one step each per turn")
+        print(f"interleaved: {args.interleave} turns, every case's worker alive, {args.turn_steps} steps each per "
+              "turn (the first untimed)")
         print(f"{'case':<12} {'median s/step':>14} {'samples/s':>10} {'median turn ratio':>18}  quartiles")
         for case, r in inter.items():
             q = r["turn_ratio_quartiles"]

@@ -29,7 +29,8 @@ def test_bench_training_old_vs_new(tmp_path: Path) -> None:
                    cwd=REPO, check=True, capture_output=True, timeout=300)
     out = tmp_path / "training.json"
     cmd = [sys.executable, "-m", "benchmarks.bench_training", "--bag", str(bag), "--cases", "old:fp32", "new:bf16",
-           "--steps", "1", "--rounds", "1", "--height", "64", "--width", "128", "--no-compile", "--out", str(out)]
+           "--steps", "1", "--rounds", "1", "--height", "64", "--width", "128", "--no-compile", "--out", str(out),
+           "--interleave", "2", "--turn-steps", "2"]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     result = json.loads(out.read_text())
@@ -42,6 +43,9 @@ def test_bench_training_old_vs_new(tmp_path: Path) -> None:
     assert old["ratio"] == 1.0 and new["ratio"] > 0
     assert old["round_ratios"] == [1.0] and new["median_round_ratio"] == pytest.approx(new["ratio"])
     assert isinstance(result["load_average_1min_end"], float)
+    inter = result["interleaved"]  # both workers alive, two turns of two steps each
+    assert set(inter) == {"old:fp32", "new:bf16"} and inter["old:fp32"]["median_turn_ratio"] == 1.0
+    assert len(inter["new:bf16"]["step_s"]) == 2 and inter["new:bf16"]["median_turn_ratio"] > 0
 
 
 def test_bench_training_rejects_a_bad_case() -> None:
