@@ -74,7 +74,7 @@ run:
   precision: fp32         # fp32; bf16 (autocast) only pays on CPUs with AMX/AVX512-BF16 or CUDA (else 8-14x slower)
   channels_last: true     # NHWC convolutions (faster with bf16 on CPU)
   num_threads: 0          # torch threads per process (0 = torch default): the imu recipe trains one model alone
-  compile_losses: true    # torch.compile the photometric error (~2.5x faster loss, ~45 s compile)
+  compile_losses: true    # torch.compile the photometric error and the warps' geometry (~45 s compile)
   log_every: 10           # CSV/TensorBoard row every N steps
   checkpoint_every: 100   # checkpoints/last.pt every N steps (atomic) and at the end
   val_every: 200          # validation on --val-bag every N steps (0 = off)

@@ -68,7 +68,7 @@ run:
   channels_last: true     # NHWC convolutions (faster with bf16 on CPU)
   num_threads: 0          # torch threads per process (0 = torch default: all cores); the recipe gives
                           # runs trained side by side an equal share (docs/PERFORMANCE.md)
-  compile_losses: true    # torch.compile the photometric error (~2.5x faster loss, ~45 s compile)
+  compile_losses: true    # torch.compile the photometric error and the warps' geometry (~45 s compile)
   log_every: 10           # CSV/TensorBoard row every N steps
   checkpoint_every: 100   # checkpoints/last.pt every N steps (atomic) and at the end
   val_every: 200          # validation on --val-bag every N steps (0 = off)

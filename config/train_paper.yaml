@@ -66,7 +66,7 @@ run:
   precision: bf16         # fp32, bf16 (autocast; CPU AMX, CUDA) or fp16 (CUDA AMP)
   channels_last: true     # NHWC convolutions (faster with bf16 on CPU)
   num_threads: 0          # torch threads per process (0 = torch default)
-  compile_losses: false   # torch.compile the photometric error (~2.5x faster loss, ~45 s compile)
+  compile_losses: false   # torch.compile the photometric error and the warps' geometry (~45 s compile)
   log_every: 10           # CSV/TensorBoard row every N steps
   checkpoint_every: 2000  # checkpoints/last.pt every N steps (atomic) and at the end
   val_every: 5000         # validation on --val-bag every N steps (0 = off)
