@@ -8,11 +8,10 @@ Each target pixel ``y`` with depth ``z`` is backprojected, moved into the source
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 import torch.nn.functional as F
 
+from dynadepth_core.compiled import CompiledOrEager
 from dynadepth_core.geometry.camera import backproject, project
 from dynadepth_core.geometry.errors import GeometryError
 
@@ -98,7 +97,7 @@ def warp_grid(
     return grid, valid
 
 
-_COMPILED_GRID: list[Any] = []
+_COMPILED_GRID = CompiledOrEager(warp_grid, "the warps' geometry")  # built at the first call
 
 
 def compiled_inverse_warp(
@@ -114,10 +113,8 @@ def compiled_inverse_warp(
     rounding (tests); ~4-5 ms of a training step's four warps, forward and backward (docs/PERFORMANCE.md)."""
     if padding_mode not in PADDING_MODES:
         raise GeometryError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
-    if not _COMPILED_GRID:  # lazily: importing this module compiles nothing
-        _COMPILED_GRID.append(torch.compile(warp_grid, dynamic=False))
     _check_warp_inputs(src, depth_tgt, T_src_tgt, K)
-    grid, valid = _COMPILED_GRID[0](depth_tgt, T_src_tgt, K, min_depth)
+    grid, valid = _COMPILED_GRID(depth_tgt, T_src_tgt, K, min_depth)
     warped = F.grid_sample(src, grid.to(src.dtype), mode="bilinear", padding_mode=padding_mode, align_corners=False)
     return warped, valid.to(src.dtype)
 

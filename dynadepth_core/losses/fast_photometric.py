@@ -36,6 +36,7 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
+from dynadepth_core.compiled import CompiledOrEager
 from dynadepth_core.losses.errors import LossError
 from dynadepth_core.losses.photometric import SSIM_C1, SSIM_C2, _box3, _check_pair, photometric_error
 
@@ -93,16 +94,13 @@ def _backward(
     return dpx, dpy, l1
 
 
-_COMPILED: dict[str, Callable[..., Any]] = {}
+# compiled at the first call (importing this module compiles nothing); eager where compiling fails
+_COMPILED = (CompiledOrEager(_forward, "the photometric error"),
+             CompiledOrEager(_backward, "the photometric error's backward"))
 
 
 def _kernels(compiled: bool) -> tuple[Callable[..., Any], Callable[..., Any]]:
-    if not compiled:
-        return _forward, _backward
-    if not _COMPILED:  # lazily: importing this module compiles nothing
-        _COMPILED["forward"] = torch.compile(_forward, dynamic=False)
-        _COMPILED["backward"] = torch.compile(_backward, dynamic=False)
-    return _COMPILED["forward"], _COMPILED["backward"]
+    return _COMPILED if compiled else (_forward, _backward)
 
 
 class _PhotometricError(torch.autograd.Function):
