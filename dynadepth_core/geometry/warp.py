@@ -8,6 +8,8 @@ Each target pixel ``y`` with depth ``z`` is backprojected, moved into the source
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 
@@ -65,10 +67,18 @@ def inverse_warp(
         positive, the point lies in front of the source camera and projects inside the source
         image area ``[-0.5, W-0.5] x [-0.5, H-0.5]`` in pixel-centre coordinates).
     """
+    return _sample(src, depth_tgt, T_src_tgt, K, padding_mode, min_depth, warp_grid)
+
+
+def _sample(
+    src: torch.Tensor, depth_tgt: torch.Tensor, T_src_tgt: torch.Tensor, K: torch.Tensor, padding_mode: str,
+    min_depth: float, grid_fn: Callable[..., tuple[torch.Tensor, torch.Tensor]],
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Check the inputs, ``grid_fn`` (:func:`warp_grid` or its compiled form), then ``grid_sample``."""
     if padding_mode not in PADDING_MODES:
         raise GeometryError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
     _check_warp_inputs(src, depth_tgt, T_src_tgt, K)
-    grid, valid = warp_grid(depth_tgt, T_src_tgt, K, min_depth)
+    grid, valid = grid_fn(depth_tgt, T_src_tgt, K, min_depth)
     warped = F.grid_sample(src, grid.to(src.dtype), mode="bilinear", padding_mode=padding_mode, align_corners=False)
     return warped, valid.to(src.dtype)
 
@@ -109,14 +119,10 @@ def compiled_inverse_warp(
     min_depth: float = 1e-3,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`inverse_warp` with its geometry (:func:`warp_grid`) compiled by ``torch.compile`` (the training
-    step's warps with ``run.compile_losses``; the sampling stays ATen's ``grid_sample``). The same values to float32
-    rounding (tests); ~4-5 ms of a training step's four warps, forward and backward (docs/PERFORMANCE.md)."""
-    if padding_mode not in PADDING_MODES:
-        raise GeometryError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
-    _check_warp_inputs(src, depth_tgt, T_src_tgt, K)
-    grid, valid = _COMPILED_GRID(depth_tgt, T_src_tgt, K, min_depth)
-    warped = F.grid_sample(src, grid.to(src.dtype), mode="bilinear", padding_mode=padding_mode, align_corners=False)
-    return warped, valid.to(src.dtype)
+    step's warps with ``run.compile_losses``; the sampling stays ATen's ``grid_sample``; eager where compiling
+    fails). The same values to float32 rounding (tests); 16-20 ms of a ~390 ms bf16 training step's four warps,
+    forward and backward (docs/PERFORMANCE.md)."""
+    return _sample(src, depth_tgt, T_src_tgt, K, padding_mode, min_depth, _COMPILED_GRID)
 
 
 def rotate_view(img: torch.Tensor, K: torch.Tensor, R_img_new: torch.Tensor) -> torch.Tensor:

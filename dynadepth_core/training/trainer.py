@@ -114,7 +114,8 @@ def step_options(cfg: TrainConfig) -> StepOptions:
             check_finite=False,
         ),
         ekf_dtype=torch.float64 if cfg.ekf.dtype == "float64" else torch.float32,
-        # compiled with the hand-derived backward (losses/fast_photometric.py): the same values, ~2x less time
+        # compiled, with a hand-derived backward (losses/fast_photometric.py): the same values; the forward ~5x,
+        # the two-input consistency call's forward + backward 1.4x faster
         error_fn=fast_photometric_error if cfg.run.compile_losses else photometric_error,
         warp_fn=compiled_inverse_warp if cfg.run.compile_losses else inverse_warp,  # the geometry fused
     )
