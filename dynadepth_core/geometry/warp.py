@@ -87,18 +87,34 @@ def warp_grid(
     depth_tgt: torch.Tensor, T_src_tgt: torch.Tensor, K: torch.Tensor, min_depth: float = 1e-3
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The geometry of :func:`inverse_warp` (inputs already checked): the ``grid_sample`` grid (B, H, W, 2) of
-    every target pixel's projection into the source, and ``valid`` (B, 1, H, W) bool. Pixel-wise arithmetic
-    only, so ``torch.compile`` fuses it into one loop (:func:`compiled_inverse_warp`)."""
+    every target pixel's projection into the source, and ``valid`` (B, 1, H, W) bool.
+
+    Per item the 3x3 ``A = K R K^-1`` and ``c = K p`` (``T_src_tgt = [R | p]``), then per pixel ``y = (u, v, 1)``
+    with depth ``z``: ``K (R z K^-1 y + p) = z A y + c`` (paper Eq. 6 times z; its third row is the source depth as
+    K's is ``(0, 0, 1)``). Pixel-wise arithmetic only, so ``torch.compile`` fuses it into one loop
+    (:func:`compiled_inverse_warp`); eagerly it is also faster than backprojecting and projecting through batched
+    matrix products (9.4 against 12.6 ms forward + backward for 6 x 96 x 320, twenty-seventh session)."""
     b, _, h, w = depth_tgt.shape
     finite = torch.isfinite(depth_tgt)
     depth = torch.where(finite, depth_tgt, torch.zeros_like(depth_tgt))
-    points_tgt = backproject(depth, K)
+    K_ = K.to(depth.dtype)
     T = T_src_tgt.to(depth.dtype)
-    points_src = (T[:, :3, :3] @ points_tgt.reshape(b, 3, h * w) + T[:, :3, 3:4]).reshape(b, 3, h, w)
-    pix, z_src = project(points_src, K, eps=min_depth)
-    u, v = pix[..., 0], pix[..., 1]
+    A = K_ @ T[:, :3, :3] @ torch.linalg.inv(K_)  # (B, 3, 3)
+    c = (K_ @ T[:, :3, 3:4])[..., 0]  # (B, 3)
+    u = torch.arange(w, dtype=depth.dtype, device=depth.device).view(1, 1, 1, w)  # pixel centres
+    v = torch.arange(h, dtype=depth.dtype, device=depth.device).view(1, 1, h, 1)
+
+    def row(i: int) -> torch.Tensor:  # (B, 1, H, W)
+        a = A[:, i].reshape(b, 3, 1, 1)
+        return depth * (a[:, 0:1] * u + a[:, 1:2] * v + a[:, 2:3]) + c[:, i].reshape(b, 1, 1, 1)
+
+    x_h, y_h, z_src = row(0), row(1), row(2)
+    # |z| < min_depth divides by min_depth with z's sign so the values stay finite (those points are masked)
+    sign = torch.where(z_src < 0, -torch.ones_like(z_src), torch.ones_like(z_src))
+    z_safe = torch.where(z_src.abs() < min_depth, sign * min_depth, z_src)
+    pix = torch.stack((x_h / z_safe, y_h / z_safe), -1)[:, 0]  # (B, H, W, 2) source pixel coordinates
     # In-image = inside the image area (pixel edges, grid in [-1, 1] for align_corners=False).
-    inside = (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
+    inside = (pix[..., 0] >= -0.5) & (pix[..., 0] <= w - 0.5) & (pix[..., 1] >= -0.5) & (pix[..., 1] <= h - 0.5)
     in_front = finite & (depth > min_depth) & (z_src > min_depth)
     valid = in_front & inside[:, None]
     grid = pixel_to_grid(pix, h, w)
