@@ -151,17 +151,9 @@ class _Server:
     """A case's worker process kept alive between steps (``--interleave``)."""
 
     def __init__(self, case: str, trees: dict[str, Path], args: argparse.Namespace) -> None:
-        tree_name, precision, threads = parse_case(case, args.threads)
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--serve", "--tree", str(trees[tree_name]),
-               "--bag", str(args.bag), "--precision", precision, "--threads", str(threads),
-               "--steps", str(args.turn_steps)]
-        if args.no_compile:
-            cmd.append("--no-compile")
-        if args.height:
-            cmd += ["--height", str(args.height), "--width", str(args.width)]
-        env = {**os.environ, "PYTHONPATH": str(trees[tree_name])}
+        cmd, tree, env = _worker_command(case, trees, args, args.turn_steps, ["--serve"])
         self.case = case
-        self.proc = subprocess.Popen(cmd, cwd=trees[tree_name], env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        self.proc = subprocess.Popen(cmd, cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.DEVNULL, text=True, bufsize=1)
         self.info = self._read()
 
@@ -235,18 +227,25 @@ def parse_case(case: str, default_threads: int) -> tuple[str, str, int]:
     return parts[0], parts[1], int(parts[2]) if len(parts) == 3 else default_threads
 
 
-def run_case(case: str, trees: dict[str, Path], args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+def _worker_command(case: str, trees: dict[str, Path], args: argparse.Namespace, steps: int,
+                    extra: list[str]) -> tuple[list[str], Path, dict[str, str]]:
+    """The worker process of ``case`` (this script with ``--worker``, the case's tree on ``PYTHONPATH``):
+    (command, its working directory, its environment)."""
     tree_name, precision, threads = parse_case(case, args.threads)
-    out = tmp / f"case_{tree_name}_{precision}_{threads}.json"
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--tree", str(trees[tree_name]),
-           "--bag", str(args.bag), "--precision", precision, "--steps", str(args.steps),
-           "--threads", str(threads), "--worker-out", str(out)]
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", *extra, "--tree", str(trees[tree_name]),
+           "--bag", str(args.bag), "--precision", precision, "--steps", str(steps), "--threads", str(threads)]
     if args.no_compile:
         cmd.append("--no-compile")
     if args.height:
         cmd += ["--height", str(args.height), "--width", str(args.width)]
-    env = {**os.environ, "PYTHONPATH": str(trees[tree_name])}
-    proc = subprocess.run(cmd, cwd=trees[tree_name], env=env, capture_output=True, text=True)
+    return cmd, trees[tree_name], {**os.environ, "PYTHONPATH": str(trees[tree_name])}
+
+
+def run_case(case: str, trees: dict[str, Path], args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    tree_name, precision, threads = parse_case(case, args.threads)
+    out = tmp / f"case_{tree_name}_{precision}_{threads}.json"
+    cmd, tree, env = _worker_command(case, trees, args, args.steps, ["--worker-out", str(out)])
+    proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"case {case} failed:\n{proc.stderr[-3000:]}")
     return json.loads(out.read_text())

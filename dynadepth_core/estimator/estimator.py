@@ -72,7 +72,7 @@ from dynadepth_core.geometry.undistort import CameraCalibration, scale_intrinsic
 _UNKNOWN_TWIST_VAR = 1e6  # a first frame has no twist: "unknown", but PD
 _NO_INFO_VAR = 1e6  # variance of a measurement that carries no information
 # visual_translation: tracks: the tracker's settings; the relative 1-sigmas of its translation along / sideways /
-# up-down across the direction of travel are EstimatorConfig.tracks_rel_sigma (Estimator._tracks_options)
+# up-down across the direction of travel are EstimatorConfig.tracks_rel_sigma (Estimator._tracks_opts)
 _TRACKS = TrackOptions(depth_rel_sigma=TRACKS_REL_SIGMA[0], cross_rel_sigma=TRACKS_REL_SIGMA[1],
                        cross_y_rel_sigma=TRACKS_REL_SIGMA[2])
 # the constraint's yaw perturbation of the shadow filters that measure how the fused motion depends on that yaw
@@ -174,6 +174,10 @@ class Estimator:
         # per-axis calibration of the pose net's covariance (pose_var_scale) as factors on its std
         self._pose_std_scale = np.sqrt(np.asarray(cfg.pose_var_scale, dtype=np.float64))
         self._translation_from_tracks = False  # this frame's measured translation came from tracks
+        # the tracker's settings with this config's relative 1-sigmas (along, sideways, vertical) of its translation
+        along, side, vertical = cfg.tracks_rel_sigma
+        self._tracks_opts = dataclasses.replace(_TRACKS, depth_rel_sigma=along, cross_rel_sigma=side,
+                                                cross_y_rel_sigma=vertical)
         # ... and its online, innovation-matched per-axis factors (innovation_noise; kept over resets:
         # they describe the net on this rig, not the filter's state)
         self.pose_noise: InnovationNoise | None = (
@@ -573,13 +577,6 @@ class Estimator:
         R_cb = self._T_cb_np[:3, :3]
         return R_cb @ window.rotation(t0, t1, bias) @ R_cb.T
 
-    def _tracks_options(self) -> TrackOptions:
-        """The tracker's settings with this config's ``tracks_rel_sigma`` (along, sideways, vertical)."""
-        along, side, vertical = self.config.tracks_rel_sigma
-        if (along, side, vertical) == (_TRACKS.depth_rel_sigma, _TRACKS.cross_rel_sigma, _TRACKS.cross_y_rel_sigma):
-            return _TRACKS
-        return dataclasses.replace(_TRACKS, depth_rel_sigma=along, cross_rel_sigma=side, cross_y_rel_sigma=vertical)
-
     def _tracks_translation(
         self, prev: _Previous, uv: tuple[np.ndarray, np.ndarray] | None, depth: np.ndarray | None, frame: Frame,
         trans: np.ndarray, cov_vis: np.ndarray,
@@ -592,7 +589,7 @@ class Estimator:
         est = None
         if R is not None and uv is not None and depth is not None:
             est = translation_from_tracks(uv[0], uv[1], depth, self._scaled_K(frame), R, "b", trans,
-                                         self._tracks_options())
+                                         self._tracks_opts)
         with self._stats_lock:
             if est is None:
                 self._stats.tracks_fallbacks += 1

@@ -20,12 +20,11 @@ from dynadepth_core.geometry.so3 import (
     transform_points,
     vee,
 )
-from dynadepth_core.geometry.warp import compiled_inverse_warp, inverse_warp, pixel_to_grid
+from dynadepth_core.geometry.warp import inverse_warp, pixel_to_grid
 
 __all__ = [
     "GeometryError",
     "backproject",
-    "compiled_inverse_warp",
     "exp_se3_components",
     "inverse_warp",
     "left_jacobian",

@@ -8,8 +8,6 @@ Each target pixel ``y`` with depth ``z`` is backprojected, moved into the source
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import torch
 import torch.nn.functional as F
 
@@ -17,7 +15,7 @@ from dynadepth_core.compiled import CompiledOrEager
 from dynadepth_core.geometry.camera import backproject, project
 from dynadepth_core.geometry.errors import GeometryError
 
-__all__ = ["compiled_inverse_warp", "inverse_warp", "pixel_to_grid", "rotate_view", "warp_grid"]
+__all__ = ["inverse_warp", "pixel_to_grid", "rotate_view", "warp_grid"]
 
 PADDING_MODES = ("border", "zeros")
 
@@ -50,6 +48,7 @@ def inverse_warp(
     K: torch.Tensor,
     padding_mode: str = "border",
     min_depth: float = 1e-3,
+    compiled: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Sample ``src (B, C, H, W)`` at the projection of every target pixel.
 
@@ -61,24 +60,20 @@ def inverse_warp(
         K: (B, 3, 3) intrinsics of both views (same camera).
         padding_mode: ``"border"`` or ``"zeros"`` for samples outside the source image.
         min_depth: points with depth below this [m] in either view count as invalid.
+        compiled: the geometry (:func:`warp_grid`) through ``torch.compile`` (the training step's warps with
+            ``run.compile_losses``; eager where compiling fails); the sampling stays ATen's ``grid_sample``. The
+            same values to float32 rounding (tests); 16-20 ms of a ~390 ms bf16 training step's four warps,
+            forward and backward (docs/PERFORMANCE.md, twenty-seventh session).
 
     Returns:
         ``warped (B, C, H, W)`` and ``valid (B, 1, H, W)`` float (1 where the target depth is
         positive, the point lies in front of the source camera and projects inside the source
         image area ``[-0.5, W-0.5] x [-0.5, H-0.5]`` in pixel-centre coordinates).
     """
-    return _sample(src, depth_tgt, T_src_tgt, K, padding_mode, min_depth, warp_grid)
-
-
-def _sample(
-    src: torch.Tensor, depth_tgt: torch.Tensor, T_src_tgt: torch.Tensor, K: torch.Tensor, padding_mode: str,
-    min_depth: float, grid_fn: Callable[..., tuple[torch.Tensor, torch.Tensor]],
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Check the inputs, ``grid_fn`` (:func:`warp_grid` or its compiled form), then ``grid_sample``."""
     if padding_mode not in PADDING_MODES:
         raise GeometryError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
     _check_warp_inputs(src, depth_tgt, T_src_tgt, K)
-    grid, valid = grid_fn(depth_tgt, T_src_tgt, K, min_depth)
+    grid, valid = (_COMPILED_GRID if compiled else warp_grid)(depth_tgt, T_src_tgt, K, min_depth)
     warped = F.grid_sample(src, grid.to(src.dtype), mode="bilinear", padding_mode=padding_mode, align_corners=False)
     return warped, valid.to(src.dtype)
 
@@ -92,7 +87,7 @@ def warp_grid(
     Per item the 3x3 ``A = K R K^-1`` and ``c = K p`` (``T_src_tgt = [R | p]``), then per pixel ``y = (u, v, 1)``
     with depth ``z``: ``K (R z K^-1 y + p) = z A y + c`` (paper Eq. 6 times z; its third row is the source depth as
     K's is ``(0, 0, 1)``). Pixel-wise arithmetic only, so ``torch.compile`` fuses it into one loop
-    (:func:`compiled_inverse_warp`); eagerly it is also faster than backprojecting and projecting through batched
+    (``inverse_warp(..., compiled=True)``); eagerly it is also faster than backprojecting and projecting through batched
     matrix products (9.4 against 12.6 ms forward + backward for 6 x 96 x 320, twenty-seventh session)."""
     b, _, h, w = depth_tgt.shape
     finite = torch.isfinite(depth_tgt)
@@ -123,22 +118,7 @@ def warp_grid(
     return grid, valid
 
 
-_COMPILED_GRID = CompiledOrEager(warp_grid, "the warps' geometry")  # built at the first call
-
-
-def compiled_inverse_warp(
-    src: torch.Tensor,
-    depth_tgt: torch.Tensor,
-    T_src_tgt: torch.Tensor,
-    K: torch.Tensor,
-    padding_mode: str = "border",
-    min_depth: float = 1e-3,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`inverse_warp` with its geometry (:func:`warp_grid`) compiled by ``torch.compile`` (the training
-    step's warps with ``run.compile_losses``; the sampling stays ATen's ``grid_sample``; eager where compiling
-    fails). The same values to float32 rounding (tests); 16-20 ms of a ~390 ms bf16 training step's four warps,
-    forward and backward (docs/PERFORMANCE.md)."""
-    return _sample(src, depth_tgt, T_src_tgt, K, padding_mode, min_depth, _COMPILED_GRID)
+_COMPILED_GRID = CompiledOrEager(warp_grid, "the warps' geometry")  # built at the first call (inverse_warp)
 
 
 def rotate_view(img: torch.Tensor, K: torch.Tensor, R_img_new: torch.Tensor) -> torch.Tensor:

@@ -187,7 +187,7 @@ class RunConfig:
     log_every / checkpoint_every / val_every: in steps (0 disables validation).
     val_max_samples: validation samples per run of the validation. max_nonfinite_in_a_row: stop after
     this many consecutive non-finite losses. compile_losses: the photometric error (with its hand-derived backward,
-    ``losses.fast_photometric``) and the warps' geometry (``geometry.warp.compiled_inverse_warp``) compiled by
+    ``losses.fast_photometric``) and the warps' geometry (``geometry.warp.inverse_warp(compiled=True)``) compiled by
     ``torch.compile``; needs a C++ compiler on the CPU (without one: eager, with a warning).
     keep_heap: tune glibc's allocator so that a step's activations are served from the heap instead of freshly
     faulted-in pages (``training.data.keep_heap_for_steps``; default on; no effect where the C library is not

@@ -125,9 +125,8 @@ def keep_heap_for_steps() -> bool:
     fresh pages that the kernel must fault in and zero each step (17,000-28,000 minor faults a step on the default
     CPU step, 0-640 with it; the step 8-25 % faster in five of six alternating pairs; docs/PERFORMANCE.md,
     twenty-sixth session). The heap then stays at the step's peak; :func:`trim_heap` still returns it on
-    request. Process-wide, as the
-    ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` / ``MALLOC_TOP_PAD_`` environment variables would be;
-    False where the C library is not glibc (nothing is done)."""
+    request. Process-wide, as the ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` / ``MALLOC_TOP_PAD_``
+    environment variables would be; False where the C library is not glibc (nothing is done)."""
     fn = _glibc_call("mallopt", (ctypes.c_int, ctypes.c_int))
     if fn is None:
         return False

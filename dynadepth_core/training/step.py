@@ -70,7 +70,7 @@ class StepOptions:
     vehicle model's across-track noise.
     automask: monodepth2 auto-masking. ekf_dtype: dtype the filter runs in. error_fn: the
     photometric error (:func:`photometric_error`, or its compiled form with the hand-derived backward);
-    warp_fn: the warp of the sources (:func:`inverse_warp` or :func:`compiled_inverse_warp`). imu_accel: False =
+    warp_fn: the warp of the sources (:func:`inverse_warp`, with ``compiled=True`` or not). imu_accel: False =
     the "constant velocity" ablation (:mod:`dynadepth_core.imu.constant_velocity`). gyro_fallback:
     samples whose velocity source has no value get the gyro's rotation with the pose net's
     translation as their IMU motion (``method.align_gyro_fallback``) instead of dropping out.

@@ -15,6 +15,7 @@ run would have drawn next.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -38,7 +39,7 @@ from dynadepth_core.data.sample import Sample
 from dynadepth_core.data.schema import DEFAULT_TOPICS
 from dynadepth_core.ekf import EkfConfig, EkfError
 from dynadepth_core.files import write_text_atomic
-from dynadepth_core.geometry.warp import compiled_inverse_warp, inverse_warp
+from dynadepth_core.geometry.warp import inverse_warp
 from dynadepth_core.imu.types import ImuNoise
 from dynadepth_core.losses import LossWeights, photometric_error
 from dynadepth_core.losses.fast_photometric import fast_photometric_error
@@ -117,7 +118,7 @@ def step_options(cfg: TrainConfig) -> StepOptions:
         # compiled, with a hand-derived backward (losses/fast_photometric.py): the same values; the forward ~5x,
         # the two-input consistency call's forward + backward 1.4x faster
         error_fn=fast_photometric_error if cfg.run.compile_losses else photometric_error,
-        warp_fn=compiled_inverse_warp if cfg.run.compile_losses else inverse_warp,  # the geometry fused
+        warp_fn=functools.partial(inverse_warp, compiled=cfg.run.compile_losses),  # its geometry compiled
     )
 
 

@@ -77,6 +77,6 @@ def test_tracks_rel_sigma_is_validated_and_reaches_the_tracks() -> None:
     for bad in ([0.04, 0.01], [0.04, -0.01, 0.007], [0.04, float("nan"), 0.007]):
         with pytest.raises(EstimatorConfigError, match=r"tracks_rel_sigma.*benchmarks\.tracks_noise"):
             EstimatorConfig(tracks_rel_sigma=bad)
-    opts = Estimator(EstimatorConfig(checkpoint="random", tracks_rel_sigma=[0.04, 0.013, 0.002]))._tracks_options()
+    opts = Estimator(EstimatorConfig(checkpoint="random", tracks_rel_sigma=[0.04, 0.013, 0.002]))._tracks_opts
     assert (opts.depth_rel_sigma, opts.cross_rel_sigma, opts.cross_y_rel_sigma) == (0.04, 0.013, 0.002)
     assert opts.window == 7  # the tracker's other settings are untouched

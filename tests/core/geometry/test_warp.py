@@ -136,10 +136,12 @@ def test_rotate_view_turns_one_view_into_another_of_the_same_centre() -> None:
 
 
 def test_the_compiled_warp_matches_the_eager_one_with_its_gradients() -> None:
-    """``compiled_inverse_warp`` (training with ``run.compile_losses``): the geometry fused by ``torch.compile``,
-    the same warped images, masks and gradients to float32 rounding, also where depths are invalid."""
-    from dynadepth_core.geometry import compiled_inverse_warp
+    """``inverse_warp(compiled=True)`` (training with ``run.compile_losses``): the geometry fused by
+    ``torch.compile``, the same warped images, masks and gradients to float32 rounding, also where depths are
+    invalid."""
+    import functools
 
+    compiled_inverse_warp = functools.partial(inverse_warp, compiled=True)
     g = torch.Generator().manual_seed(3)
     b = 2
     src = torch.rand(b, 3, H, W, generator=g)
