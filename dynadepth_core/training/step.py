@@ -32,6 +32,7 @@ from dynadepth_core.ekf.config import initial_covariance
 from dynadepth_core.geometry.so3 import make_transform, so3_exp, transform_inverse
 from dynadepth_core.geometry.warp import inverse_warp
 from dynadepth_core.imu.constant_velocity import gravity_only_interval
+from dynadepth_core.imu.interval import stack_intervals
 from dynadepth_core.imu.motion import camera_centric_motion
 from dynadepth_core.imu.preintegration import Preintegration
 from dynadepth_core.imu.types import ImuInterval, ImuNoise
@@ -247,48 +248,55 @@ def imu_motions(opts: StepOptions, batch: Sample, out: NetOutputs, noise: ImuNoi
     so its gain reflects how good that source really is (DESIGN.md section 6, pitfall 7).
     """
     T_cb = batch.T_cb.float()
-    result: list[torch.Tensor] = []
-    gains: list[torch.Tensor] = []
-    gains_t: list[torch.Tensor] = []
-    priors: list[VgPrior] = []
-    pairs: tuple[tuple[Which, PoseOutput, tuple[torch.Tensor, torch.Tensor] | None], ...] = (
+    sides: tuple[tuple[Which, PoseOutput, tuple[torch.Tensor, torch.Tensor] | None], ...] = (
         ("prev", out.pose_prev, out.vg_prev),
         ("next", out.pose_next, out.vg_next),
     )
-    for which, pose, net_out in pairs:
+    priors: list[VgPrior] = []
+    intervals: list[ImuInterval] = []
+    pres: list[Preintegration] = []
+    for which, _, net_out in sides:
         prior = select_vg(opts, batch, net_out, which)
-        priors.append(prior)
-        v, g = prior.v, prior.g
         interval = batch.interval(which).imu()
         pre = batch.interval(which).preintegration()
         if not opts.imu_accel:
-            interval, pre = _constant_velocity(interval, pre, T_cb, g)
-        if opts.use_ekf:
-            dt = opts.ekf_dtype
-            P0 = prior_covariance(initial_covariance(opts.ekf, v.shape[0], dt, v.device), prior)
-            fused = fuse_interval(
-                interval.to(dtype=dt),
-                T_cb.to(dt),
-                v.to(dt),
-                g.to(dt),
-                pose.phi.to(dt),
-                pose.trans.to(dt),
-                pose.cov.to(dt),
-                noise,
-                P0=P0,
-                config=opts.ekf,
-            )
-            result.append(fused.T_ck_ck1.float())
-            gains.append(fused.gain_norm.float())
-            gains_t.append(translation_gain(fused.cov_pose_prior.detach(), pose.cov.detach().to(dt)).float())
-        else:
-            result.append(camera_centric_motion(pre, T_cb, v, g).float())
-        if opts.gyro_fallback and prior.valid is not None:
-            # no v/g for these samples: the gyro's rotation with the pose net's translation
-            T_gyro = make_transform(gyro_rotation_c(T_cb, pre.delta_R), pose.trans.float())
-            result[-1] = torch.where(prior.valid[:, None, None], result[-1], T_gyro)
-    gain = torch.cat(gains).mean().detach() if gains else None
-    gain_t = torch.cat(gains_t).detach() if gains_t else None
+            interval, pre = _constant_velocity(interval, pre, T_cb, prior.g)
+        priors.append(prior)
+        intervals.append(interval)
+        pres.append(pre)
+    poses = [pose for _, pose, _ in sides]
+    gain = gain_t = None
+    if opts.use_ekf:
+        # both intervals as one batch of 2B: the filter's ~4,000 small operators run once, not once per interval
+        # (issue #17); per item the same arithmetic (a shorter interval's padding integrates to nothing)
+        dt = opts.ekf_dtype
+        b = priors[0].v.shape[0]
+        P0 = torch.cat([prior_covariance(initial_covariance(opts.ekf, b, dt, p.v.device), p) for p in priors])
+        meas_cov = torch.cat([pose.cov for pose in poses]).to(dt)
+        fused = fuse_interval(
+            stack_intervals(intervals).to(dtype=dt),
+            (T_cb if T_cb.dim() == 2 else torch.cat([T_cb, T_cb])).to(dt),
+            torch.cat([p.v for p in priors]).to(dt),
+            torch.cat([p.g for p in priors]).to(dt),
+            torch.cat([pose.phi for pose in poses]).to(dt),
+            torch.cat([pose.trans for pose in poses]).to(dt),
+            meas_cov,
+            noise,
+            P0=P0,
+            config=opts.ekf,
+        )
+        T_both = fused.T_ck_ck1.float()
+        result = [T_both[:b], T_both[b:]]
+        gain = fused.gain_norm.float().mean().detach()
+        gain_t = translation_gain(fused.cov_pose_prior.detach(), meas_cov.detach()).float().detach()
+    else:
+        result = [camera_centric_motion(pre, T_cb, p.v, p.g).float() for pre, p in zip(pres, priors, strict=True)]
+    if opts.gyro_fallback:
+        for i, (pre, prior, pose) in enumerate(zip(pres, priors, poses, strict=True)):
+            if prior.valid is not None:
+                # no v/g for these samples: the gyro's rotation with the pose net's translation
+                T_gyro = make_transform(gyro_rotation_c(T_cb, pre.delta_R), pose.trans.float())
+                result[i] = torch.where(prior.valid[:, None, None], result[i], T_gyro)
     p, n = priors
     return ImuMotions(result[0], result[1], gain, p.v, n.v, p.g, n.g, gain_t, p.valid, n.valid)
 
