@@ -1,7 +1,7 @@
 """Benchmark: training samples/s of this tree against the 2026-12-13 code (commit 08b8010), same bag, one run.
 
 Usage: ``.venv/bin/python -m benchmarks.bench_training [--bag BAG] [--ref 08b8010] [--steps 3] [--rounds 2]
-[--cases old:bf16:1 old:fp32:1 new:fp32:0 new:bf16:0] [--threads 1] [--no-compile] [--interleave N [--turn-steps 3]]
+[--cases old:bf16:1 old:fp32:1 new:fp32:0 new:bf16:0] [--threads 1] [--no-compile] [--interleave 20 [--turn-steps 3]]
 [--out out/bench/training.json]``
 
 A case is ``TREE:PRECISION[:THREADS]``: ``old`` is ``git archive REF`` (default 08b8010) unpacked into a temporary
@@ -18,10 +18,12 @@ reversed every other round), so load changes hit all of them; the reported figur
 case in that round (the machine's rate drifts by more than the trees differ, so this is the steadier figure).
 The 1-minute load average is recorded around every case.
 
-``--interleave N`` then keeps every case's worker process alive at once and runs N turns: in each, every case in turn
-runs ``--turn-steps`` steps (the first untimed: it starts on caches another case has just used), the order reversed
-every other turn, so each turn's figures are seconds apart; reported: each case's median step time and the median
-(and quartiles) over turns of the first case's step time over the case's.
+``--interleave N`` (default 20; 0 = rounds only) then keeps every case's worker process alive at once and runs N turns:
+in each, every case in turn runs ``--turn-steps`` steps (the first untimed: it starts on caches another case has just
+used), the order reversed every other turn, so each turn's figures are seconds apart; reported: each case's median step
+time and the median (and quartiles) over turns of the first case's step time over the case's, with the load around the
+turns. On this project's shared 2-core machines that median is the figure to read (docs/PERFORMANCE.md); a round's three
+steps can land in a stretch where another tenant takes a core.
 """
 
 from __future__ import annotations
@@ -182,6 +184,7 @@ def interleaved(cases: list[str], trees: dict[str, Path], args: argparse.Namespa
     order reversed every other turn: each turn's cases ran within seconds of each other on the same machine."""
     servers = [_Server(c, trees, args) for c in cases]  # each warms up (compiles) while the others wait
     times: dict[str, list[float]] = {c: [] for c in cases}
+    load0 = os.getloadavg()[0]
     try:
         for i in range(args.interleave):
             for srv in servers if i % 2 == 0 else servers[::-1]:
@@ -199,7 +202,7 @@ def interleaved(cases: list[str], trees: dict[str, Path], args: argparse.Namespa
                          "turn_ratio_quartiles": [float(q) for q in statistics.quantiles(ratios, n=4)]
                          if len(ratios) >= 2 else [ratios[0]] * 3,
                          "precision_run": srv.info["precision_run"], "torch_threads": srv.info["torch_threads"],
-                         "step_s": t}
+                         "step_s": t, "load_1min": [load0, os.getloadavg()[0]]}
     return out
 
 
@@ -263,8 +266,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--height", type=int, default=0, help="model input height (0 = the preset's 96)")
     parser.add_argument("--width", type=int, default=0, help="model input width (0 = the preset's 320)")
     parser.add_argument("--out", type=Path, default=Path("out/bench/training.json"))
-    parser.add_argument("--interleave", type=int, default=0,
-                        help="also N turns with every case's worker alive, --turn-steps steps each per turn (0 = off)")
+    parser.add_argument("--interleave", type=int, default=20,
+                        help="also N turns with every case's worker alive, --turn-steps steps each per turn (0 = off); "
+                             "the steadier figure on a shared machine (docs/PERFORMANCE.md)")
     parser.add_argument("--turn-steps", type=int, default=3,
                         help="steps per case and turn with --interleave; the first of each turn is not timed")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -326,8 +330,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
               f"{row['samples_per_s']:>10.2f} "
               f"{row['ratio']:>6.2f} {row['median_round_ratio']:>6.2f}  {rounds}")
     if inter is not None:
+        load = next(iter(inter.values()))["load_1min"]
         print(f"interleaved: {args.interleave} turns, every case's worker alive, {args.turn_steps} steps each per "
-              "turn (the first untimed)")
+              f"turn (the first untimed), load {load[0]:.1f}-{load[1]:.1f}")
         print(f"{'case':<12} {'median s/step':>14} {'samples/s':>10} {'median turn ratio':>18}  quartiles")
         for case, r in inter.items():
             q = r["turn_ratio_quartiles"]

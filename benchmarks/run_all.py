@@ -71,7 +71,8 @@ SECTIONS: tuple[Section, ...] = (
     Section("cache_memory", "bench_cache_memory", (), ("--samples", "100")),
     Section("kitti2bag", "bench_kitti2bag", (), ("--frames", "10")),
     Section("training", "bench_training", (),  # this tree vs 08b8010 on a synth drive, train_cpu.yaml settings
-            ("--steps", "1", "--rounds", "1", "--height", "64", "--width", "128", "--no-compile")),
+            ("--steps", "1", "--rounds", "1", "--height", "64", "--width", "128", "--no-compile",
+             "--interleave", "2")),
 )
 
 
@@ -239,6 +240,17 @@ def _rows_cases(d: dict[str, Any]) -> list[Row]:
     return rows or _rows_generic(d)
 
 
+def _rows_training(d: dict[str, Any]) -> list[Row]:
+    """bench_training: the rounds' rows and, with ``--interleave``, each case's median turn ratio (the steadier
+    figure; issue #17's target is >= 2x for this tree's bf16 against 08b8010 as configured)."""
+    rows = _rows_cases(d)
+    for case, r in (d.get("interleaved") or {}).items():
+        rows.append((f"{case} interleaved", "samples/s (median turn)", r["samples_per_s"], ""))
+        rows.append((f"{case} interleaved", "median turn ratio", r["median_turn_ratio"],
+                     ">= 2x" if case.startswith("new:bf16") else ""))
+    return rows
+
+
 def _rows_fast_backends(d: dict[str, Any]) -> list[Row]:
     rows: list[Row] = []
     for preset, p in d.get("presets", {}).items():
@@ -270,7 +282,7 @@ EXTRACTORS: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "flops": _rows_flops,
     "synth": _rows_cases,
     "dataset": _rows_cases,
-    "training": _rows_cases,
+    "training": _rows_training,
     "kitti2bag": _rows_cases,
     "node_fast_backends": _rows_node,
     "fast_backends": _rows_fast_backends,

@@ -46,6 +46,7 @@ def test_bench_training_old_vs_new(tmp_path: Path) -> None:
     inter = result["interleaved"]  # both workers alive, two turns of two steps each
     assert set(inter) == {"old:fp32", "new:bf16"} and inter["old:fp32"]["median_turn_ratio"] == 1.0
     assert len(inter["new:bf16"]["step_s"]) == 2 and inter["new:bf16"]["median_turn_ratio"] > 0
+    assert all(isinstance(x, float) for x in inter["new:bf16"]["load_1min"])
 
 
 def test_bench_training_rejects_a_bad_case() -> None:
