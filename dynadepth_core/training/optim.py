@@ -39,6 +39,9 @@ class DenseFusedAdam(torch.optim.Adam):
     def __init__(self, params: Any, **kwargs: Any) -> None:
         kwargs["fused"] = True
         super().__init__(params, **kwargs)
+        # per parameter: (exp_avg, exp_avg_sq, step, the layout's stride, the kernel's p / exp_avg / exp_avg_sq);
+        # rebuilt when the state's tensors are replaced (load_state_dict) or a gradient's layout differs
+        self._kernel_args: dict[torch.Tensor, tuple[Any, ...]] = {}
 
     def _plain(self, closure: Callable[[], Any] | None, kwargs: dict[str, Any]) -> bool:
         if closure is not None or kwargs:
@@ -49,6 +52,19 @@ class DenseFusedAdam(torch.optim.Adam):
             if any(p.device.type != "cpu" for p in group["params"]):
                 return True
         return False
+
+    def _build_args(self, p: torch.Tensor, state: dict[str, Any]) -> tuple[Any, ...]:
+        """The fused kernel's tensors for ``p``: 1-D aliases when the parameter, its gradient and both moments share
+        one dense layout, else the tensors themselves (``args[4] is p``)."""
+        assert p.grad is not None
+        quad = [p, p.grad, state["exp_avg"], state["exp_avg_sq"]]
+        aliases = [_dense_alias(t) for t in quad]
+        flat: list[torch.Tensor] = [a for a in aliases if a is not None]
+        if len(flat) != 4 or len({t.stride() for t in quad}) != 1:
+            flat = quad
+        args = (state["exp_avg"], state["exp_avg_sq"], state["step"], p.grad.stride(), flat[0], flat[2], flat[3])
+        self._kernel_args[p] = args
+        return args
 
     @torch.no_grad()
     def step(self, closure: Callable[[], Any] | None = None, **kwargs: Any) -> Any:  # type: ignore[override]
@@ -70,15 +86,17 @@ class DenseFusedAdam(torch.optim.Adam):
                     state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
                     state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
                     state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-                quad = [p, p.grad, state["exp_avg"], state["exp_avg_sq"]]
-                aliases = [_dense_alias(t) for t in quad]
-                flat: list[torch.Tensor] = [a for a in aliases if a is not None]
-                if len(flat) != 4 or len({t.stride() for t in quad}) != 1:
-                    flat = quad  # the fused kernel's own (copying) path
-                params.append(flat[0])
-                grads.append(flat[1])
-                m1.append(flat[2])
-                m2.append(flat[3])
+                args = self._kernel_args.get(p)
+                if (args is None or args[0] is not state["exp_avg"] or args[1] is not state["exp_avg_sq"]
+                        or args[2] is not state["step"] or args[3] != p.grad.stride()):
+                    args = self._build_args(p, state)
+                if args[4] is p:  # not one dense layout: the fused kernel's own (copying) path
+                    grads.append(p.grad)
+                else:
+                    grads.append(p.grad.as_strided((p.numel(),), (1,), p.grad.storage_offset()))
+                params.append(args[4])
+                m1.append(args[5])
+                m2.append(args[6])
                 steps.append(state["step"])
             if not params:
                 continue

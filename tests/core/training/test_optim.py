@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from torch.profiler import ProfilerActivity, profile
 
@@ -37,7 +39,7 @@ def test_the_same_updates_and_state_as_torch_fused_adam() -> None:
             assert torch.equal(a, b) and a.stride() == b.stride()
             for key in ("step", "exp_avg", "exp_avg_sq"):
                 assert torch.equal(ref.state[a][key], ours.state[b][key])
-        assert float(ours_p[0].sub(_params()[0]).abs().max()) > 1e-3  # it did move
+        assert float(ours_p[0].detach().sub(_params()[0].detach()).abs().max()) > 1e-3  # it did move
 
 
 def _weight_copies(opt: torch.optim.Optimizer) -> int:
@@ -74,3 +76,22 @@ def test_amsgrad_falls_back_to_torchs_own_step() -> None:
         ref.step()
         ours.step()
     assert all(torch.equal(a, b) for a, b in zip(ref_p, ours_p, strict=True))
+
+
+def test_cached_kernel_arguments_follow_a_resume_and_a_gradient_layout_change() -> None:
+    """The per-parameter aliases are cached between steps: a resumed state (new moment tensors) and a gradient in
+    another layout must rebuild them, or the update would go to stale buffers."""
+    ref_p, ours_p = _params(), _params()
+    ref = torch.optim.Adam(ref_p, lr=1e-2, fused=True)
+    ours = DenseFusedAdam(ours_p, lr=1e-2)
+    for step in range(4):
+        if step == 2:
+            ours.load_state_dict(copy.deepcopy(ref.state_dict()))  # new tensors replace ours (a resume)
+        _grads(ref_p, step, odd_layout=step == 3)
+        _grads(ours_p, step, odd_layout=step == 3)
+        ref.step()
+        ours.step()
+    for a, b in zip(ref_p, ours_p, strict=True):
+        assert torch.equal(a, b)
+        for key in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(ref.state[a][key], ours.state[b][key])
