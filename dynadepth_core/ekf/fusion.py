@@ -58,6 +58,7 @@ class VelocityAiding:
     R_base_b (B,3,3): base_link-from-IMU rotation for the wheeled-vehicle pseudo-measurement "no
         side slip, no vertical speed" (:func:`.update.nonholonomic_model`) with variance
         ``nonholonomic_var`` [(m/s)^2] per axis; None = off (handheld rigs and drones violate it).
+        ``nonholonomic_vertical_var`` [(m/s)^2]: the vertical axis's own variance (None: ``nonholonomic_var``).
     All arrays of the back end in use (torch tensors for :func:`run_filter`, numpy for
     :func:`run_filter_numpy`, where a leading batch axis of 1 is added if missing).
     """
@@ -71,6 +72,7 @@ class VelocityAiding:
     vertical_var: Array | None = None
     R_base_b: Array | None = None
     nonholonomic_var: float = 0.01
+    nonholonomic_vertical_var: float | None = None
 
 
 @dataclass
@@ -314,7 +316,12 @@ def _apply_aiding(
             post = _inject(post, dx_v, ops)
     if aid.R_base_b is not None:
         h2, H2 = nonholonomic_model(post.R_ck_bt, post.v_ck, aid.R_base_b, ops)
-        R2 = ops.eye(2, h2) * aid.nonholonomic_var + 0.0 * H2[:, :, :2]
+        if aid.nonholonomic_vertical_var is None:
+            R2 = ops.eye(2, h2) * aid.nonholonomic_var + 0.0 * H2[:, :, :2]
+        else:  # diag(sideways, vertical)
+            per_axis = ops.cat((ops.full((1,), aid.nonholonomic_var, h2),
+                                ops.full((1,), aid.nonholonomic_vertical_var, h2)), 0)
+            R2 = ops.eye(2, h2) * per_axis + 0.0 * H2[:, :, :2]
         upd2 = update(P, H2, -h2, R2, jitter, ops)
         post, P = _inject(post, upd2.dx, ops), upd2.P
     return post, P, innov_out, nis_out, acc_out
@@ -416,7 +423,11 @@ def _aiding_np(aid: VelocityAiding, samples: int) -> VelocityAiding:
         R = np.asarray(aid.R_base_b, dtype=np.float64).reshape(1, 3, 3)
         if not aid.nonholonomic_var > 0:
             raise EkfError(f"VelocityAiding.nonholonomic_var must be > 0, got {aid.nonholonomic_var}")
-    return VelocityAiding(speed, var, index, tau, aid.speed_gate, vs, vv, R, float(aid.nonholonomic_var))
+        if aid.nonholonomic_vertical_var is not None and not aid.nonholonomic_vertical_var > 0:
+            raise EkfError(f"VelocityAiding.nonholonomic_vertical_var must be > 0 or None, got "
+                           f"{aid.nonholonomic_vertical_var}")
+    vvar = None if aid.nonholonomic_vertical_var is None else float(aid.nonholonomic_vertical_var)
+    return VelocityAiding(speed, var, index, tau, aid.speed_gate, vs, vv, R, float(aid.nonholonomic_var), vvar)
 
 
 def fuse_interval(

@@ -876,6 +876,8 @@ class Estimator:
                     aid.vertical_speed = float(samples[-1].v_enu[2])
                     aid.vertical_var = float(up_var) if np.isfinite(up_var) and up_var > cfg.gnss_var_floor \
                         else cfg.gnss_var_floor
+        if cfg.gnss_nonholonomic_vertical_std is not None and aid.R_base_b is not None:
+            aid.nonholonomic_vertical_var = cfg.gnss_nonholonomic_vertical_std**2
         return aid if aid.speed is not None or aid.R_base_b is not None else None
 
     def _vehicle_aiding(self) -> fs.Aiding | None:

@@ -40,7 +40,8 @@ class Aiding:
     speed [m/s], speed_var [(m/s)^2], speed_t_ns: when it was measured (IMU clock, inside the
     interval) or speed None; speed_gate: chi^2 (1 dof) or None; vertical_speed [m/s] (up, same time)
     and vertical_var, or None; R_base_b (3, 3) and
-    nonholonomic_var [(m/s)^2] for the no-side-slip pseudo-measurement, or R_base_b None.
+    nonholonomic_var [(m/s)^2] for the no-side-slip pseudo-measurement, or R_base_b None;
+    nonholonomic_vertical_var: its vertical axis's own (None: nonholonomic_var).
     """
 
     speed: float | None = None
@@ -51,6 +52,7 @@ class Aiding:
     vertical_var: float = 0.0
     R_base_b: np.ndarray | None = None
     nonholonomic_var: float = 0.01
+    nonholonomic_vertical_var: float | None = None
 
 
 @dataclass
@@ -192,6 +194,7 @@ def fuse_step(
             vertical_speed=None if aiding.vertical_speed is None else np.array([aiding.vertical_speed]),
             vertical_var=np.array([aiding.vertical_var]),
             R_base_b=aiding.R_base_b, nonholonomic_var=aiding.nonholonomic_var,
+            nonholonomic_vertical_var=aiding.nonholonomic_vertical_var,
         )
     if backend == "numpy":
         s, g, a = interval_samples(stamps_ns, gyro, accel, t0_ns, t1_ns)
@@ -218,6 +221,7 @@ def fuse_step(
             vertical_speed=None if aid.vertical_speed is None else torch.from_numpy(aid.vertical_speed),
             vertical_var=None if aid.vertical_var is None else torch.from_numpy(aid.vertical_var),
             R_base_b=None if aid.R_base_b is None else t(aid.R_base_b), nonholonomic_var=aid.nonholonomic_var,
+            nonholonomic_vertical_var=aid.nonholonomic_vertical_var,
         )
     res = run_filter(
         interval, torch.from_numpy(np.ascontiguousarray(T_cb, dtype=np.float64)), t(state.v_ck), t(state.g_ck),

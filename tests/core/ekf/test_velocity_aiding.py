@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from dynadepth_core.ekf import EkfConfig, VelocityAiding, run_filter, run_filter_numpy
+from dynadepth_core.ekf.errors import EkfError
 from dynadepth_core.ekf.ops import NUMPY
 from dynadepth_core.ekf.update import nonholonomic_model, speed_model, vertical_speed_model
 from dynadepth_core.geometry.so3_np import so3_exp
@@ -137,3 +138,37 @@ def test_backends_agree_with_aiding(drive: SimDrive) -> None:
     plain = run_filter_numpy(iv.stamps_ns[0].numpy(), iv.gyro[0].numpy(), iv.accel[0].numpy(), T_cb, v, g, NOISE,
                              *args, P0=P, config=CONFIG)
     assert not np.allclose(plain.v_ck1, res_np.v_ck1)  # the aiding did something
+
+
+def test_constraint_vertical_variance_of_its_own(drive: SimDrive) -> None:
+    """The constraint's vertical axis takes its own variance (both back ends alike); equal variances are the old
+    single one."""
+    iv = drive.intervals[10]
+    T_cb, v, g = drive.T_cb.numpy(), drive.v_ck0[0].numpy(), drive.g_ck0[0].numpy()
+    v = v + np.array([0.0, 0.3, 0.0])  # a vertical (camera y) velocity error for the constraint to act on
+    P = np.diag(np.repeat([0.0, 0.0, 0.04, 1e-4, 1e-8, 1e-3], 3))
+    R_base_b = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]) @ T_cb[:3, :3]  # base <- camera <- b
+    args = (drive.meas_phi[10].numpy(), drive.meas_p[10].numpy(), drive.meas_cov[10].numpy())
+
+    def run(vvar: float | None, var: float = 0.04) -> object:
+        aid = VelocityAiding(R_base_b=R_base_b, nonholonomic_var=var, nonholonomic_vertical_var=vvar)
+        return run_filter_numpy(iv.stamps_ns[0].numpy(), iv.gyro[0].numpy(), iv.accel[0].numpy(), T_cb, v, g, NOISE,
+                                *args, P0=P, config=CONFIG, aiding=aid)
+
+    one, same, tight = run(None), run(0.04), run(1e-4)
+    np.testing.assert_array_equal(one.P_next, same.P_next)
+    base_v = lambda res: (R_base_b @ T_cb[:3, :3].T @ res.v_ck1[0])  # noqa: E731 (base_link velocity)
+    assert abs(base_v(tight)[2]) < 0.5 * abs(base_v(one)[2])  # a tighter vertical variance pulls harder
+    assert abs(base_v(tight)[1] - base_v(one)[1]) < 0.2 * abs(base_v(one)[1]) + 1e-3  # sideways nearly unchanged
+
+    def t(x: np.ndarray | float) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(x, dtype=np.float64))[None]
+
+    res_t = run_filter(iv, drive.T_cb, t(v), t(g), NOISE, *(torch.from_numpy(a)[None] for a in args), P0=t(P),
+                       config=CONFIG, aiding=VelocityAiding(R_base_b=t(R_base_b), nonholonomic_var=0.04,
+                                                            nonholonomic_vertical_var=1e-4))
+    for name in ("v_ck1", "P_next", "T_ck_ck1", "cov_pose"):
+        np.testing.assert_allclose(getattr(res_t, name).numpy(), getattr(tight, name), rtol=1e-9, atol=1e-12,
+                                   err_msg=name)
+    with pytest.raises(EkfError, match="nonholonomic_vertical_var"):
+        run(-1.0)
