@@ -142,8 +142,11 @@ depth_node:
       # [m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement of the
       #   filter, with GNSS and without; 0 = off (handheld rigs and drones violate it); range 0..100; dynamic
       nonholonomic_std: 0.0
-      # [m/s] with nonholonomic_std: the GNSS-aided filter's 1-sigma of the constraint's vertical axis
-      #   (config/estimator/wheeled_vehicle.yaml: 0.04); -1 = same as estimator.nonholonomic_std; range -1..100; dynamic
+      # [m/s] with nonholonomic_std: 1-sigma of the constraint's vertical axis (config/estimator/wheeled_vehicle.yaml:
+      #   0.08); -1 = same as estimator.nonholonomic_std; range -1..100; dynamic
+      nonholonomic_vertical_std: -1.0
+      # [m/s] the same for the GNSS-aided filter (config/estimator/wheeled_vehicle.yaml: 0.04); -1 = same as
+      #   estimator.nonholonomic_vertical_std; range -1..100; dynamic
       gnss_nonholonomic_vertical_std: -1.0
       # [rad] with nonholonomic_std: 1-sigma of the unobserved yaw between base_link's x axis and the direction of
       #   travel (a real car's ~0.0087); the published covariances consider it; 0 = off; range 0..0.5; dynamic

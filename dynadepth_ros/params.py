@@ -211,11 +211,15 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "[m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement "
               "of the GNSS-aided filter; 0 = off (handheld rigs and drones violate it)",
               float_range=(0.0, 100.0), dynamic=True),
+    ParamSpec("estimator.nonholonomic_vertical_std", -1.0 if _EST.nonholonomic_vertical_std is None
+              else _EST.nonholonomic_vertical_std,
+              "[m/s] with nonholonomic_std: 1-sigma of the constraint's vertical axis "
+              "(config/estimator/wheeled_vehicle.yaml: 0.08); -1 = same as estimator.nonholonomic_std",
+              float_range=(-1.0, 100.0), dynamic=True),
     ParamSpec("estimator.gnss_nonholonomic_vertical_std", -1.0 if _EST.gnss_nonholonomic_vertical_std is None
               else _EST.gnss_nonholonomic_vertical_std,
-              "[m/s] with nonholonomic_std: the GNSS-aided filter's 1-sigma of the constraint's vertical axis "
-              "(config/estimator/wheeled_vehicle.yaml: 0.04); -1 = same as estimator.nonholonomic_std",
-              float_range=(-1.0, 100.0), dynamic=True),
+              "[m/s] the same for the GNSS-aided filter (config/estimator/wheeled_vehicle.yaml: 0.04); -1 = same as "
+              "estimator.nonholonomic_vertical_std", float_range=(-1.0, 100.0), dynamic=True),
     ParamSpec("estimator.nonholonomic_yaw_std", _EST.nonholonomic_yaw_std,
               "[rad] with nonholonomic_std: 1-sigma of the unobserved yaw between base_link's x axis and the "
               "direction of travel (a real car's ~0.0087); the published covariances consider it; 0 = off",
@@ -456,7 +460,8 @@ def estimator_config_from_values(merged: dict[str, Any]) -> EstimatorConfig:
     for name in ("align_fix_scale", "nis_gate", "gnss_gate", "nonholonomic_std"):
         if name in values and float(values[name]) <= 0:
             values[name] = None
-    for name in ("gnss_unmodelled_accel", "gnss_pose_scale_std", "gnss_nis_gate", "gnss_nonholonomic_vertical_std"):
+    for name in ("gnss_unmodelled_accel", "gnss_pose_scale_std", "gnss_nis_gate", "nonholonomic_vertical_std",
+                 "gnss_nonholonomic_vertical_std"):
         if name in values and float(values[name]) < 0:
             values[name] = None
     if values.get("gnss_nis_gate") is not None and float(values["gnss_nis_gate"]) == 0:

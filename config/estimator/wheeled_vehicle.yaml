@@ -12,15 +12,17 @@
 # vertical axis overconfident (0.32-0.37 of intervals within 1 sigma), 0.3 underconfident (0.83-0.90).
 # Handheld rigs and drones violate it: leave it off there.
 nonholonomic_std: 0.1
-# The GNSS-aided filter's (the published one's) vertical 1-sigma of the constraint. The constraint's noise is white
-# per frame, a car's heave is a correlated motion the IMU follows: with 0.1 on both axes the vertical relative
-# motion's stated covariance was 1.4x its error on the validation drives v640_50-53 (mean (e/sigma)^2 0.72; test
-# drive s100: 0.89 of the intervals within 1 sigma). 0.04 makes the validation mean 0.97 (0.07 / 0.05 / 0.03 / 0.02: 0.73 / 0.85 / 1.13 / 1.32);
-# test drives s100-s102 vertical 1-sigma shares 0.89 / 0.78 / 0.77 -> 0.82 / 0.69 / 0.71, published RPE 0.71-0.79 ->
-# 0.74-0.85 % of the step (docs/RESULTS.md, twenty-ninth session). The camera + IMU filter keeps 0.1: without
-# GNSS's up speed a tighter vertical raised its RPE (1.32 -> 1.40 % at 0.05, twenty-sixth session). Matching the
-# heave's variance to the constraint's innovations instead recovered the heave (0.056-0.086 m/s against the car's
-# true 0.08-0.095 RMS) and left the share at 0.88: the white model, not the heave's size, is what over-states it.
+# The constraint's vertical 1-sigma of its own. Its noise is white per frame, a car's heave is a correlated motion the
+# IMU follows: with 0.1 on both axes the vertical relative motion's stated covariance was 1.3-1.4x its error on the
+# validation drives v640_50-53 (mean vertical (e/sigma)^2 0.76 camera + IMU, 0.72 with GNSS; test drive s100: 0.86 /
+# 0.89 of the intervals within 1 sigma). Chosen where that mean is nearest 1 (docs/RESULTS.md, twenty-ninth
+# session): camera + IMU 0.08 (0.98; 0.085 / 0.07 / 0.05: 0.91 / 1.17 / 1.93), with GNSS 0.04 (0.97; 0.07 / 0.05 /
+# 0.03 / 0.02: 0.73 / 0.85 / 1.13 / 1.32). Test drives s100-s102, vertical 1-sigma shares: camera + IMU 0.86 / 0.73 /
+# 0.68 -> 0.79 / 0.67 / 0.61 (RPE within 0.01 point), published 0.89 / 0.78 / 0.77 -> 0.82 / 0.69 / 0.71 (RPE 0.71-0.79
+# -> 0.74-0.85 %). Matching the heave's variance to the constraint's innovations instead recovered the heave
+# (0.056-0.086 m/s against the car's true 0.08-0.095 RMS) and left the share at 0.88: the white model, not the
+# heave's size, is what over-states it.
+nonholonomic_vertical_std: 0.08
 gnss_nonholonomic_vertical_std: 0.04
 # The constraint's direction is base_link's x axis, but a real car moves a few tenths of a degree off it
 # (mounting yaw and slip: KITTI 2011_09_26_drive_0001's OXTS reads 0.087 m/s RMS sideways at 9.7 m/s, a

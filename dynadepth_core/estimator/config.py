@@ -51,11 +51,11 @@ TRACKS_REL_SIGMA = (0.056, 0.029, 0.007)
 # nineteenth, the start-up frames smoothed through the IMU from the sixth interval on (same drives); since the
 # twenty-fifth, that yaw learned online from the tracks (0.0087 its prior, 0.002 rad/sqrt(s) its walk: a real
 # car's slip varies by ~0.28 deg RMS over seconds; estimator.mount_yaw, docs/EKF.md); since the twenty-ninth, the
-# GNSS-aided filter's vertical 1-sigma of the constraint 0.04 m/s (the same validation drives' vertical (e/sigma)^2).
+# constraint's vertical 1-sigma 0.08 m/s, 0.04 with GNSS (where the same validation drives' vertical (e/sigma)^2 is 1).
 WHEELED_VEHICLE: dict[str, float | bool] = {
     "nonholonomic_std": 0.1, "nonholonomic_yaw_std": 0.0087, "nonholonomic_yaw_estimate": True,
     "nonholonomic_yaw_walk": 0.002, "unmodelled_accel": 0.2, "nis_gate": 22.46, "align_smooth_min_intervals": 6,
-    "gnss_nonholonomic_vertical_std": 0.04}
+    "nonholonomic_vertical_std": 0.08, "gnss_nonholonomic_vertical_std": 0.04}
 """``checkpoint`` value that builds a randomly initialised model (tests, benchmarks; no weights)."""
 
 
@@ -201,13 +201,14 @@ class EstimatorConfig:
             validation drives 1.96 -> 1.87 % clean, 3.91 -> 3.65 % under moving objects, 2.69 -> 2.48 % with
             illumination changes; docs/RESULTS.md, seventeenth session); ``None`` (default) = off (handheld
             rigs and drones violate it).
-        gnss_nonholonomic_vertical_std: [m/s] the GNSS-aided filter's 1-sigma of that constraint's vertical axis
-            (``None`` = ``nonholonomic_std``; needs it). The constraint's noise is white per frame while a car's
-            heave is a correlated motion that the IMU follows: the vertical relative motion's covariance came out
-            1.4x its error on the validation drives (mean (e/sigma)^2 0.72); the wheeled profile's 0.04 is the
-            value that makes it 1 there (0.97), the RPE unchanged (docs/RESULTS.md, twenty-ninth session). The
-            camera + IMU filter keeps ``nonholonomic_std``: without GNSS's up speed a tighter vertical raised its
-            RPE (twenty-sixth session).
+        nonholonomic_vertical_std: [m/s] that constraint's vertical 1-sigma (``None`` = ``nonholonomic_std``; needs
+            it). The constraint's noise is white per frame while a car's heave is a correlated motion that the IMU
+            follows: with 0.1 m/s on both axes the vertical relative motion's covariance came out 1.3x its error on
+            the validation drives (camera + IMU mean (e/sigma)^2 0.76); the wheeled profile's 0.08 makes it 0.98, the
+            RPE within 0.03 points (docs/RESULTS.md, twenty-ninth session).
+        gnss_nonholonomic_vertical_std: [m/s] the same for the GNSS-aided filter (``None`` = the camera + IMU
+            filter's): the wheeled profile's 0.04 makes the published filter's validation mean (e/sigma)^2 0.97
+            (0.72 with 0.1).
         visual_translation: the translation of the visual measurement: ``tracks`` (default), Lucas-Kanade
             tracks of the previous frame lifted with this frame's predicted depth,
             rotated by the gyro, the translation solved robustly (``geometry.tracks``; the pose net's
@@ -322,6 +323,7 @@ class EstimatorConfig:
     nonholonomic_yaw_std: float = 0.0
     nonholonomic_yaw_estimate: bool = False
     nonholonomic_yaw_walk: float = 0.0
+    nonholonomic_vertical_std: float | None = None
     gnss_nonholonomic_vertical_std: float | None = None
     visual_translation: str = "tracks"
     tracks_rel_sigma: tuple[float, ...] = TRACKS_REL_SIGMA
@@ -390,15 +392,16 @@ class EstimatorConfig:
                 f"travel: it needs nonholonomic_std > 0 (got {self.nonholonomic_std}), nonholonomic_yaw_std > 0 as "
                 f"its prior (got {self.nonholonomic_yaw_std}) and visual_translation: tracks (got "
                 f"{self.visual_translation}); use config/estimator/wheeled_vehicle.yaml or turn it off")
-        if self.gnss_nonholonomic_vertical_std is not None:
-            v = self.gnss_nonholonomic_vertical_std
+        for name in ("nonholonomic_vertical_std", "gnss_nonholonomic_vertical_std"):
+            v = getattr(self, name)
+            if v is None:
+                continue
             if not (np.isfinite(v) and v > 0):
-                raise EstimatorConfigError(f"gnss_nonholonomic_vertical_std must be a positive number or null, got {v}")
+                raise EstimatorConfigError(f"{name} must be a positive number or null, got {v}")
             if not self.nonholonomic_std:
                 raise EstimatorConfigError(
-                    "gnss_nonholonomic_vertical_std is the no-side-slip constraint's vertical 1-sigma with GNSS: it "
-                    f"needs nonholonomic_std > 0 (got {self.nonholonomic_std}); use "
-                    "config/estimator/wheeled_vehicle.yaml or set it to null")
+                    f"{name} is the no-side-slip constraint's vertical 1-sigma: it needs nonholonomic_std > 0 (got "
+                    f"{self.nonholonomic_std}); use config/estimator/wheeled_vehicle.yaml or set it to null")
         for name in ("online_scale_window_s", "online_scale_apply_std", "online_scale_max_window_std",
                      "online_scale_min_condition"):
             value = getattr(self, name)

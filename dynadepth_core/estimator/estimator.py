@@ -887,7 +887,8 @@ class Estimator:
         if cfg.nonholonomic_std is None:
             return None
         R = self._R_base_b if self.mount_yaw is None else self.mount_yaw.travel_rotation() @ self._R_base_b
-        return fs.Aiding(R_base_b=R, nonholonomic_var=cfg.nonholonomic_std**2)
+        vertical = None if cfg.nonholonomic_vertical_std is None else cfg.nonholonomic_vertical_std**2
+        return fs.Aiding(R_base_b=R, nonholonomic_var=cfg.nonholonomic_std**2, nonholonomic_vertical_var=vertical)
 
     def _yaw_std(self) -> float:
         """The constraint's yaw 1-sigma the covariances consider: the learned estimate's

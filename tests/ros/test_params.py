@@ -208,17 +208,17 @@ def test_filter_and_gnss_parameters_map_onto_the_estimator() -> None:
     cfg = params_from_values({}).estimator
     assert cfg.nis_gate is None and cfg.nonholonomic_std is None and cfg.use_gnss
     assert cfg.gnss_gate == pytest.approx(10.83) and cfg.align_fix_scale == 1.0
-    assert cfg.gnss_nonholonomic_vertical_std is None
+    assert cfg.gnss_nonholonomic_vertical_std is None and cfg.nonholonomic_vertical_std is None
     cfg = params_from_values({
         "estimator.nis_gate": 22.46, "estimator.align_fix_scale": 0.0, "estimator.align_window_s": 1.5,
         "estimator.gnss_gate": 0.0, "estimator.gnss_time_offset_s": 0.037, "estimator.gnss_unmodelled_accel": -1.0,
         "estimator.nonholonomic_std": 0.1, "estimator.pose_scale_std": 0.05, "estimator.use_gnss": False,
-        "estimator.gnss_nonholonomic_vertical_std": 0.04,
+        "estimator.gnss_nonholonomic_vertical_std": 0.04, "estimator.nonholonomic_vertical_std": 0.08,
     }).estimator
     assert cfg.nis_gate == 22.46 and cfg.align_fix_scale is None and cfg.align_window_s == 1.5
     assert cfg.gnss_gate is None and cfg.gnss_time_offset_ns == 37_000_000 and cfg.gnss_unmodelled_accel is None
     assert cfg.nonholonomic_std == 0.1 and cfg.pose_scale_std == 0.05 and not cfg.use_gnss
-    assert cfg.gnss_nonholonomic_vertical_std == 0.04
+    assert cfg.gnss_nonholonomic_vertical_std == 0.04 and cfg.nonholonomic_vertical_std == 0.08
 
 
 def test_a_float_parameter_takes_an_integer_and_refuses_a_non_number() -> None:

@@ -214,40 +214,49 @@ def test_the_no_side_slip_constraint_also_holds_the_camera_imu_filter() -> None:
         assert err[(case, 0.1)] < 0.25 * err[(case, None)], err
 
 
-def test_the_gnss_filters_own_vertical_sigma_tightens_only_its_vertical_covariance() -> None:
-    """``gnss_nonholonomic_vertical_std``: the GNSS-aided filter's constraint takes its own vertical 1-sigma. The
-    published vertical covariance shrinks, the sideways one stays; the camera + IMU filter beside it and a drive
-    without GNSS are untouched (the online scale and the pose net's innovation-matched noise off: both are learned
-    from the GNSS-aided filter and handed to the other one too)."""
+def test_the_constraints_vertical_sigmas_tighten_only_their_filters_vertical_covariance() -> None:
+    """``nonholonomic_vertical_std`` / ``gnss_nonholonomic_vertical_std``: the constraint's vertical axis takes its
+    own 1-sigma, the GNSS-aided filter's its own again. The filter's vertical covariance shrinks, the sideways one
+    stays; the GNSS-aided one's setting leaves the camera + IMU filter beside it and a drive without GNSS untouched
+    (the online scale and the pose net's innovation-matched noise off: both are learned from the GNSS-aided filter
+    and handed to the other one too)."""
     traj = SinusoidTrajectory(v_w0=np.array([8.0, 0.0, 0.0]), amp_p=np.array([0.5, 0.0, 0.1]), amp_r=np.zeros(3))
     sim = simulate(n_frames=30, speed=8.0, traj=traj)
-    out = {}
-    for gnss in (True, False):
-        for vstd in (None, 0.02):
-            cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, nonholonomic_std=0.1,
-                                  gnss_nonholonomic_vertical_std=vstd, baselines=gnss, online_scale="off",
-                                  pose_noise_adapt=False)
-            out[(gnss, vstd)] = feed_stream(Estimator(cfg, model=StubModel(sim)), sim,
-                                            gnss=_gnss_epochs(sim) if gnss else [])
-    fused = [k for k, r in enumerate(out[(True, None)]) if not r.flags.initialising and r.flags.gnss_aided]
-    assert len(fused) >= 10
     base = EstimatorConfig(T_cb=T_CB).T_base_imu
     R_base_c = base[:3, :3] @ T_CB[:3, :3].T
-    vert, side = [], []
+
+    def run(gnss: bool, **sigmas: float) -> list:  # type: ignore[type-arg]
+        cfg = EstimatorConfig(T_cb=T_CB, precision="fp32", align_window_s=1.0, nonholonomic_std=0.1, baselines=gnss,
+                              online_scale="off", pose_noise_adapt=False, **sigmas)
+        return feed_stream(Estimator(cfg, model=StubModel(sim)), sim, gnss=_gnss_epochs(sim) if gnss else [])
+
+    def ratios(wide: list, tight: list, frames: list[int]) -> tuple[float, float]:  # type: ignore[type-arg]
+        vert, side = [], []
+        for k in frames:  # the translation covariance in base_link axes
+            cw = R_base_c @ wide[k].cov_ck_ck1[3:, 3:] @ R_base_c.T
+            ct = R_base_c @ tight[k].cov_ck_ck1[3:, 3:] @ R_base_c.T
+            vert.append(ct[2, 2] / cw[2, 2])
+            side.append(ct[1, 1] / cw[1, 1])
+        return float(np.median(vert)), float(np.median(side))
+
+    wide, tight = run(True), run(True, gnss_nonholonomic_vertical_std=0.02)
+    fused = [k for k, r in enumerate(wide) if not r.flags.initialising and r.flags.gnss_aided]
+    assert len(fused) >= 10
     for k in fused:
-        wide, tight = out[(True, None)][k], out[(True, 0.02)][k]
-        np.testing.assert_array_equal(tight.T_ck_ck1_vio, wide.T_ck_ck1_vio)
-        np.testing.assert_array_equal(tight.cov_ck_ck1_vio, wide.cov_ck_ck1_vio)
-        cw = R_base_c @ wide.cov_ck_ck1[3:, 3:] @ R_base_c.T  # translation covariance in base_link axes
-        ct = R_base_c @ tight.cov_ck_ck1[3:, 3:] @ R_base_c.T
-        vert.append(ct[2, 2] / cw[2, 2])
-        side.append(ct[1, 1] / cw[1, 1])
-    assert float(np.median(vert)) < 0.8, vert
-    assert 0.9 < float(np.median(side)) < 1.1, side
-    for a, b in zip(out[(False, None)], out[(False, 0.02)], strict=True):
+        np.testing.assert_array_equal(tight[k].T_ck_ck1_vio, wide[k].T_ck_ck1_vio)
+        np.testing.assert_array_equal(tight[k].cov_ck_ck1_vio, wide[k].cov_ck_ck1_vio)
+    vert, side = ratios(wide, tight, fused)
+    assert vert < 0.8 and 0.9 < side < 1.1, (vert, side)
+    plain, gnss_only = run(False), run(False, gnss_nonholonomic_vertical_std=0.02)
+    for a, b in zip(plain, gnss_only, strict=True):
         np.testing.assert_array_equal(a.T_ck_ck1, b.T_ck_ck1)
         np.testing.assert_array_equal(a.cov_ck_ck1, b.cov_ck_ck1)
-    with pytest.raises(EstimatorConfigError, match="nonholonomic_std"):
-        EstimatorConfig(gnss_nonholonomic_vertical_std=0.04).validate()
-    with pytest.raises(EstimatorConfigError, match="gnss_nonholonomic_vertical_std"):
-        EstimatorConfig(nonholonomic_std=0.1, gnss_nonholonomic_vertical_std=-0.1).validate()
+    tight_vio = run(False, nonholonomic_vertical_std=0.02)
+    fused = [k for k, r in enumerate(plain) if not r.flags.initialising and not r.flags.vision_only]
+    vert, side = ratios(plain, tight_vio, fused)
+    assert vert < 0.8 and 0.9 < side < 1.1, (vert, side)
+    for name in ("nonholonomic_vertical_std", "gnss_nonholonomic_vertical_std"):
+        with pytest.raises(EstimatorConfigError, match="needs nonholonomic_std"):
+            EstimatorConfig(**{name: 0.04}).validate()
+        with pytest.raises(EstimatorConfigError, match=name):
+            EstimatorConfig(nonholonomic_std=0.1, **{name: -0.1}).validate()
