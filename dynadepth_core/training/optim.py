@@ -40,7 +40,8 @@ class DenseFusedAdam(torch.optim.Adam):
         kwargs["fused"] = True
         super().__init__(params, **kwargs)
         # per parameter: (exp_avg, exp_avg_sq, step, the layout's stride, the kernel's p / exp_avg / exp_avg_sq);
-        # rebuilt when the state's tensors are replaced (load_state_dict) or a gradient's layout differs
+        # rebuilt when the state's tensors are replaced (load_state_dict), the parameter's storage is (``p.data =``,
+        # a ``.to()`` after the optimizer was built) or a gradient's layout differs
         self._kernel_args: dict[torch.Tensor, tuple[Any, ...]] = {}
 
     def _plain(self, closure: Callable[[], Any] | None, kwargs: dict[str, Any]) -> bool:
@@ -88,7 +89,8 @@ class DenseFusedAdam(torch.optim.Adam):
                     state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
                 args = self._kernel_args.get(p)
                 if (args is None or args[0] is not state["exp_avg"] or args[1] is not state["exp_avg_sq"]
-                        or args[2] is not state["step"] or args[3] != p.grad.stride()):
+                        or args[2] is not state["step"] or args[3] != p.grad.stride()
+                        or args[4].data_ptr() != p.data_ptr()):
                     args = self._build_args(p, state)
                 if args[4] is p:  # not one dense layout: the fused kernel's own (copying) path
                     grads.append(p.grad)

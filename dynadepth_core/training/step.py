@@ -267,7 +267,7 @@ def imu_motions(opts: StepOptions, batch: Sample, out: NetOutputs, noise: ImuNoi
     poses = [pose for _, pose, _ in sides]
     gain = gain_t = None
     if opts.use_ekf:
-        # both intervals as one batch of 2B: the filter's ~4,000 small operators run once, not once per interval
+        # both intervals as one batch of 2B: the filter's many small operators run once, not once per interval
         # (issue #17); per item the same arithmetic (a shorter interval's padding integrates to nothing)
         dt = opts.ekf_dtype
         b = priors[0].v.shape[0]

@@ -78,15 +78,18 @@ def test_amsgrad_falls_back_to_torchs_own_step() -> None:
     assert all(torch.equal(a, b) for a, b in zip(ref_p, ours_p, strict=True))
 
 
-def test_cached_kernel_arguments_follow_a_resume_and_a_gradient_layout_change() -> None:
-    """The per-parameter aliases are cached between steps: a resumed state (new moment tensors) and a gradient in
-    another layout must rebuild them, or the update would go to stale buffers."""
+def test_cached_kernel_arguments_follow_a_resume_new_storage_and_a_gradient_layout_change() -> None:
+    """The per-parameter aliases are cached between steps: a resumed state (new moment tensors), a parameter given
+    new storage and a gradient in another layout must rebuild them, or the update would go to stale buffers."""
     ref_p, ours_p = _params(), _params()
     ref = torch.optim.Adam(ref_p, lr=1e-2, fused=True)
     ours = DenseFusedAdam(ours_p, lr=1e-2)
-    for step in range(4):
+    for step in range(5):
         if step == 2:
             ours.load_state_dict(copy.deepcopy(ref.state_dict()))  # new tensors replace ours (a resume)
+        if step == 4:
+            with torch.no_grad():
+                ours_p[1].data = ours_p[1].data.clone(memory_format=torch.channels_last)  # new storage, same layout
         _grads(ref_p, step, odd_layout=step == 3)
         _grads(ours_p, step, odd_layout=step == 3)
         ref.step()
