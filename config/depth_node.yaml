@@ -140,7 +140,8 @@ depth_node:
       # re-solve the alignment's gravity/velocity with the GNSS speeds of its window; dynamic
       gnss_refine_alignment: true
       # [m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement of the
-      #   filter, with GNSS and without; 0 = off (handheld rigs and drones violate it); range 0..100; dynamic
+      #   filter, with GNSS and without (the vertical axis: estimator.nonholonomic_vertical_std); 0 = off (handheld
+      #   rigs and drones violate it); range 0..100; dynamic
       nonholonomic_std: 0.0
       # [m/s] with nonholonomic_std: 1-sigma of the constraint's vertical axis (config/estimator/wheeled_vehicle.yaml:
       #   0.08); -1 = same as estimator.nonholonomic_std; range -1..100; dynamic

@@ -209,7 +209,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "re-solve the alignment's gravity/velocity with the GNSS speeds of its window", dynamic=True),
     ParamSpec("estimator.nonholonomic_std", float(_EST.nonholonomic_std or 0.0),
               "[m/s] wheeled vehicles only: 'no side slip, no vertical speed' of base_link as a pseudo-measurement "
-              "of the GNSS-aided filter; 0 = off (handheld rigs and drones violate it)",
+              "of the filter, with GNSS and without (the vertical axis: estimator.nonholonomic_vertical_std); 0 = off "
+              "(handheld rigs and drones violate it)",
               float_range=(0.0, 100.0), dynamic=True),
     ParamSpec("estimator.nonholonomic_vertical_std", -1.0 if _EST.nonholonomic_vertical_std is None
               else _EST.nonholonomic_vertical_std,
