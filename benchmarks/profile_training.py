@@ -28,15 +28,19 @@ from benchmarks.bench_training import ROOT
 from dynadepth_core.data.sample import Sample
 
 
-def _wrap(owner: Any, name: str, label: str) -> None:
-    fn = getattr(owner, name)
+def _labelled(fn: Any, label: str) -> Any:
+    """``fn`` inside a profiler ``record_function(label)``."""
 
     @functools.wraps(fn)
     def wrapped(*args: Any, **kwargs: Any) -> Any:
         with record_function(label):
             return fn(*args, **kwargs)
 
-    setattr(owner, name, wrapped)
+    return wrapped
+
+
+def _wrap(owner: Any, name: str, label: str) -> None:
+    setattr(owner, name, _labelled(getattr(owner, name), label))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -66,13 +70,8 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, TrainRequest(bags=[args.bag], out_dir=Path(tmp) / "run", device="cpu", quiet=True))
         _wrap(trainer.forward, "forward", "nets forward")
-        warp = trainer.opts.warp_fn  # the step calls it through its options (compiled with compile_losses)
-
-        def labelled_warp(*a: Any, **k: Any) -> Any:
-            with record_function("warps"):
-                return warp(*a, **k)
-
-        trainer.opts = dataclasses.replace(trainer.opts, warp_fn=labelled_warp)
+        # the step calls the warp through its options (compiled with compile_losses)
+        trainer.opts = dataclasses.replace(trainer.opts, warp_fn=_labelled(trainer.opts.warp_fn, "warps"))
         _wrap(trainer.optimizer, "step", "adam")
         it = trainer.batches.iterate(0)
 

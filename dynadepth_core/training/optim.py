@@ -8,12 +8,17 @@ update of a dense tensor does not depend on its layout: :class:`DenseFusedAdam` 
 each parameter, its gradient and its two moment buffers when all four share one dense layout, and the tensors
 themselves otherwise. The state (``step``, ``exp_avg``, ``exp_avg_sq``) and ``state_dict`` are torch's Adam's, so
 checkpoints resume either way; the values are bit-identical to ``Adam(fused=True)`` (test).
+
+A gradient in another layout than its parameter (a row-major gradient set on a channels_last weight; autograd's own
+gradients follow the parameter's layout) is copied into the parameter's layout first: torch's fused CPU kernel walks
+the tensors in memory order, so it would apply such a gradient to the wrong elements (torch 2.13: 0.012 off the
+non-fused Adam after one such step of the test's weights), and so would the aliases.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from torch.optim.adam import adam as _adam_functional
@@ -31,6 +36,23 @@ def _dense_alias(t: torch.Tensor) -> torch.Tensor | None:
     return None
 
 
+class _KernelArgs(NamedTuple):
+    """What the fused kernel gets for one parameter, and the state it was built from (to tell when it is stale)."""
+
+    exp_avg: torch.Tensor  # the state's tensors it was built from
+    exp_avg_sq: torch.Tensor
+    step: torch.Tensor
+    param: torch.Tensor  # the kernel's: 1-D aliases, or the tensors themselves (``param is p``) when not one layout
+    m1: torch.Tensor
+    m2: torch.Tensor
+
+    def fits(self, p: torch.Tensor, state: dict[str, Any]) -> bool:
+        """Still valid: the same state tensors (no resume replaced them) and the parameter's storage (no ``p.data =``,
+        no ``.to()`` after the optimizer was built)."""
+        return (self.exp_avg is state["exp_avg"] and self.exp_avg_sq is state["exp_avg_sq"]
+                and self.step is state["step"] and self.param.data_ptr() == p.data_ptr())
+
+
 class DenseFusedAdam(torch.optim.Adam):
     """``torch.optim.Adam(..., fused=True)`` that steps dense non-contiguous tensors through 1-D aliases (module
     docstring). Anything this does not cover (amsgrad, CUDA, a grad scaler, a closure, differentiable or capturable
@@ -39,10 +61,7 @@ class DenseFusedAdam(torch.optim.Adam):
     def __init__(self, params: Any, **kwargs: Any) -> None:
         kwargs["fused"] = True
         super().__init__(params, **kwargs)
-        # per parameter: (exp_avg, exp_avg_sq, step, the layout's stride, the kernel's p / exp_avg / exp_avg_sq);
-        # rebuilt when the state's tensors are replaced (load_state_dict), the parameter's storage is (``p.data =``,
-        # a ``.to()`` after the optimizer was built) or a gradient's layout differs
-        self._kernel_args: dict[torch.Tensor, tuple[Any, ...]] = {}
+        self._kernel_args: dict[torch.Tensor, _KernelArgs] = {}  # per parameter, rebuilt when stale
 
     def _plain(self, closure: Callable[[], Any] | None, kwargs: dict[str, Any]) -> bool:
         if closure is not None or kwargs:
@@ -54,18 +73,16 @@ class DenseFusedAdam(torch.optim.Adam):
                 return True
         return False
 
-    def _build_args(self, p: torch.Tensor, state: dict[str, Any]) -> tuple[Any, ...]:
-        """The fused kernel's tensors for ``p``: 1-D aliases when the parameter, its gradient and both moments share
-        one dense layout, else the tensors themselves (``args[4] is p``)."""
-        assert p.grad is not None
-        quad = [p, p.grad, state["exp_avg"], state["exp_avg_sq"]]
-        aliases = [_dense_alias(t) for t in quad]
+    @staticmethod
+    def _build_args(p: torch.Tensor, state: dict[str, Any]) -> _KernelArgs:
+        """The fused kernel's tensors for ``p``: 1-D aliases when the parameter and both moments share one dense
+        layout (its gradient is given that layout in :meth:`step`), else the tensors themselves."""
+        trio = [p, state["exp_avg"], state["exp_avg_sq"]]
+        aliases = [_dense_alias(t) for t in trio]
         flat: list[torch.Tensor] = [a for a in aliases if a is not None]
-        if len(flat) != 4 or len({t.stride() for t in quad}) != 1:
-            flat = quad
-        args = (state["exp_avg"], state["exp_avg_sq"], state["step"], p.grad.stride(), flat[0], flat[2], flat[3])
-        self._kernel_args[p] = args
-        return args
+        if len(flat) != 3 or len({t.stride() for t in trio}) != 1:
+            flat = trio
+        return _KernelArgs(state["exp_avg"], state["exp_avg_sq"], state["step"], *flat)
 
     @torch.no_grad()
     def step(self, closure: Callable[[], Any] | None = None, **kwargs: Any) -> Any:  # type: ignore[override]
@@ -88,17 +105,18 @@ class DenseFusedAdam(torch.optim.Adam):
                     state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
                     state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
                 args = self._kernel_args.get(p)
-                if (args is None or args[0] is not state["exp_avg"] or args[1] is not state["exp_avg_sq"]
-                        or args[2] is not state["step"] or args[3] != p.grad.stride()
-                        or args[4].data_ptr() != p.data_ptr()):
-                    args = self._build_args(p, state)
-                if args[4] is p:  # not one dense layout: the fused kernel's own (copying) path
-                    grads.append(p.grad)
+                if args is None or not args.fits(p, state):
+                    args = self._kernel_args[p] = self._build_args(p, state)
+                grad = p.grad
+                if grad.stride() != p.stride():  # the kernel walks memory: the gradient in the parameter's layout
+                    grad = torch.empty_like(p).copy_(grad)
+                if args.param is p:  # not one dense layout: the fused kernel's own path
+                    grads.append(grad)
                 else:
-                    grads.append(p.grad.as_strided((p.numel(),), (1,), p.grad.storage_offset()))
-                params.append(args[4])
-                m1.append(args[5])
-                m2.append(args[6])
+                    grads.append(grad.as_strided((p.numel(),), (1,), grad.storage_offset()))
+                params.append(args.param)
+                m1.append(args.m1)
+                m2.append(args.m2)
                 steps.append(state["step"])
             if not params:
                 continue

@@ -26,12 +26,14 @@ def _grads(params: list[torch.nn.Parameter], step: int, odd_layout: bool) -> Non
 
 
 def test_the_same_updates_and_state_as_torch_fused_adam() -> None:
+    """Bit for bit torch's fused Adam given gradients in their parameters' layouts; a gradient in another layout is
+    applied as that (torch's own fused CPU step walks memory and would put it on the wrong elements)."""
     for odd_layout in (False, True):
         ref_p, ours_p = _params(), _params()
         ref = torch.optim.Adam(ref_p, lr=1e-2, weight_decay=1e-3, fused=True)
         ours = DenseFusedAdam(ours_p, lr=1e-2, weight_decay=1e-3)
         for step in range(4):
-            _grads(ref_p, step, odd_layout)
+            _grads(ref_p, step, False)
             _grads(ours_p, step, odd_layout)
             ref.step()
             ours.step()
@@ -40,6 +42,13 @@ def test_the_same_updates_and_state_as_torch_fused_adam() -> None:
             for key in ("step", "exp_avg", "exp_avg_sq"):
                 assert torch.equal(ref.state[a][key], ours.state[b][key])
         assert float(ours_p[0].detach().sub(_params()[0].detach()).abs().max()) > 1e-3  # it did move
+        eager_p = _params()  # and the non-fused Adam agrees to rounding, whatever the gradient's layout
+        eager = torch.optim.Adam(eager_p, lr=1e-2, weight_decay=1e-3, foreach=False)
+        for step in range(4):
+            _grads(eager_p, step, odd_layout)
+            eager.step()
+        for a, b in zip(eager_p, ours_p, strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
 
 
 def _weight_copies(opt: torch.optim.Optimizer) -> int:
@@ -79,8 +88,9 @@ def test_amsgrad_falls_back_to_torchs_own_step() -> None:
 
 
 def test_cached_kernel_arguments_follow_a_resume_new_storage_and_a_gradient_layout_change() -> None:
-    """The per-parameter aliases are cached between steps: a resumed state (new moment tensors), a parameter given
-    new storage and a gradient in another layout must rebuild them, or the update would go to stale buffers."""
+    """The per-parameter aliases are cached between steps: a resumed state (new moment tensors) and a parameter given
+    new storage must rebuild them, or the update would go to stale buffers; a gradient in another layout between
+    cached steps is still applied as that gradient."""
     ref_p, ours_p = _params(), _params()
     ref = torch.optim.Adam(ref_p, lr=1e-2, fused=True)
     ours = DenseFusedAdam(ours_p, lr=1e-2)
@@ -90,7 +100,7 @@ def test_cached_kernel_arguments_follow_a_resume_new_storage_and_a_gradient_layo
         if step == 4:
             with torch.no_grad():
                 ours_p[1].data = ours_p[1].data.clone(memory_format=torch.channels_last)  # new storage, same layout
-        _grads(ref_p, step, odd_layout=step == 3)
+        _grads(ref_p, step, odd_layout=False)
         _grads(ours_p, step, odd_layout=step == 3)
         ref.step()
         ours.step()
