@@ -132,7 +132,7 @@ def photometric_error_with_analytic_backward(
     _check_pair(pred, target, "photometric_error")
     if not 0.0 <= alpha <= 1.0:
         raise LossError(f"photometric alpha must be in [0, 1], got {alpha}")
-    if alpha == 0.0 or min(pred.shape[-2:]) < 2:  # L1 alone; reflection needs 2 pixels (the plain path says so)
+    if alpha == 0.0 or min(pred.shape[-2:]) < 2:  # L1 alone; reflection needs 2 pixels (the plain path's error)
         return photometric_error(pred, target, alpha)
     return _PhotometricError.apply(pred, target, float(alpha), compiled)
 

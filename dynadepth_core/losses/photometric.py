@@ -46,6 +46,9 @@ def ssim_dissimilarity(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     x, y: (B, C, H, W) in [0, 1] -> (B, C, H, W).
     """
     _check_pair(x, y, "ssim")
+    if min(x.shape[-2:]) < 2:
+        raise LossError(f"ssim: its 3x3 window reflects one pixel at the borders and needs images of at least 2 x 2 "
+                        f"pixels, got {tuple(x.shape[-2:])}; use a larger image (or photometric alpha 0, L1 only)")
     x = F.pad(x, (1, 1, 1, 1), mode="reflect")
     y = F.pad(y, (1, 1, 1, 1), mode="reflect")
     mu_x = _box3(x)

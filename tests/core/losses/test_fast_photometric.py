@@ -64,3 +64,8 @@ def test_alpha_zero_small_images_and_bad_input_take_the_plain_path_or_fail_clear
         photometric_error_with_analytic_backward(x, y, 1.5, compiled=False)
     with pytest.raises(LossError, match="equal shape"):
         photometric_error_with_analytic_backward(x, y[..., :-1], compiled=False)
+    for fn in (photometric_error, photometric_error_with_analytic_backward):  # one row: no 3x3 window to reflect
+        with pytest.raises(LossError, match="at least 2 x 2"):
+            fn(x[..., :1, :], y[..., :1, :])
+    assert torch.equal(photometric_error_with_analytic_backward(x[..., :1, :], y[..., :1, :], 0.0),
+                       photometric_error(x[..., :1, :], y[..., :1, :], 0.0))
