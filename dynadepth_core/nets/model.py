@@ -43,6 +43,11 @@ class ModelConfig:
     multiplies the 0.01-scaled translation head (1 = the original; see ``nets.pose_net``).
     pose_cov_scale: per-axis factors [rx, ry, rz, tx, ty, tz] on the pose net's variances, fitted
     after training from sensors only (``training.calibration``); ones = uncalibrated.
+    depth_scale: the depth net's level, fitted after training from sensors only
+    (:func:`dynadepth_core.training.calibration.fit_depth_scale`: the tracks' steps lifted with this depth
+    against the IMU propagated from the GNSS speed): metric depth is the network's times this; 1 =
+    uncalibrated. A trained net's level lands a few percent off from run to run (the photometric losses
+    cannot see it, the IMU's share of it is small on a car), and a car's camera + IMU odometry takes it whole.
     pose_derotate: the pose net sees its second image turned into the first's orientation by the
     gyro's rotation over the interval (:meth:`DynaDepthModel.pose_pair`), so the pair differs only by
     the translation it is asked for; every caller then passes the gyro rotation and ``K``.
@@ -77,6 +82,7 @@ class ModelConfig:
     pose_cov_scale: tuple[float, float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     pose_derotate: bool = False
     focal_ref_over_width: float = 0.0
+    depth_scale: float = 1.0
 
     def validate(self) -> None:
         """Raise :class:`NetError` naming the first invalid field."""
@@ -101,6 +107,8 @@ class ModelConfig:
                            f"KITTI's), got {self.focal_ref_over_width}")
         if len(self.pose_cov_scale) != 6 or not all(0 < float(x) < float("inf") for x in self.pose_cov_scale):
             raise NetError(f"pose_cov_scale must be 6 positive finite factors, got {list(self.pose_cov_scale)}")
+        if not 0.2 <= float(self.depth_scale) <= 5.0:
+            raise NetError(f"depth_scale must be a factor in [0.2, 5] (1 = uncalibrated), got {self.depth_scale}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (lists instead of tuples) for YAML, JSON and checkpoints."""
@@ -228,8 +236,11 @@ class DynaDepthModel(nn.Module):
 
     def disp_to_depth(self, sigmoid_disp: torch.Tensor, focal: torch.Tensor | None = None) -> torch.Tensor:
         """Sigmoid disparity -> metric depth [m] in [min_depth, max_depth] (times ``focal``, the
-        :meth:`focal_factor` of a focal-normalised model: the range is then the canonical camera's)."""
+        :meth:`focal_factor` of a focal-normalised model: the range is then the canonical camera's), times
+        the calibrated level ``depth_scale``."""
         depth = sigmoid_to_depth(sigmoid_disp, self.cfg.min_depth, self.cfg.max_depth)
+        if self.cfg.depth_scale != 1.0:
+            depth = depth * self.cfg.depth_scale
         return depth if focal is None else depth * focal.to(depth)
 
     def predict_depth(self, img: torch.Tensor, K: torch.Tensor | None = None) -> torch.Tensor:

@@ -19,6 +19,15 @@ against residuals of 3-30 mm, and the run-time filter needed a hand-fitted corre
 The gyro makes the rotation reference far better than the net, so rotation is calibrated well;
 the translation reference is good along the motion (GNSS speed) and limited across it by the
 vehicle model's ``nhc`` noise.
+
+**The depth net's level** (``ModelConfig.depth_scale``, :func:`depth_level_residuals`, :func:`fit_depth_scale`;
+the thirtieth session, docs/TRAINING.md "The depth level from sensors"): the photometric losses are blind to a
+common scale of depth and translation, so a trained net's level is whatever the IMU and GNSS terms left it at:
+the twenty-fourth and twenty-fifth sessions' runs landed between -2.7 % and +0.9 % on the same validation drives,
+and a car's camera + IMU odometry takes that level whole (a car's IMU does not observe it). On the validation bags
+the translation from image tracks lifted with the net's depth and turned by the gyro (what the estimator's
+visual measurement is) is compared with the same interval's translation from the IMU propagated from the GNSS
+speed (the reference above; no ground truth); the factor is ``exp(-median log(|t_tracks| / |t_ref|))``.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ import torch
 from dynadepth_core.training.errors import TrainingError
 
 TARGET_FRACTION = 0.6827
+LEVEL_MIN_STEP_M = 0.2  # intervals whose reference step is shorter carry no level (a car standing still)
 K_RANGE = (1e-3, 1e3)
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 
@@ -100,6 +110,80 @@ def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
+@torch.no_grad()
+def depth_level_residuals(model: Any, dataset: Any, opts: Any, noise: Any,
+                          batch_size: int = 16) -> dict[str, np.ndarray]:
+    """``log(|t_tracks| / |t_ref|)`` per "next" interval of ``dataset`` with a sensor reference step of at least
+    ``LEVEL_MIN_STEP_M``: ``t_tracks`` from :func:`geometry.tracks.pair_translation` (frame k+1's depth from
+    ``model``, the gyro's rotation), ``t_ref`` the IMU propagated from the velocity source (GNSS speed + vehicle
+    model) as in :func:`sensor_residuals`. Returns ``log_ratio (M,)``, ``bag_index (M,)``, ``ref_step_m (M,)``
+    and ``intervals`` (how many had a reference at all)."""
+    from dynadepth_core.data.sample import collate
+    from dynadepth_core.ekf.config import initial_covariance
+    from dynadepth_core.ekf.fusion import run_filter
+    from dynadepth_core.geometry.tracks import pair_translation
+    from dynadepth_core.training.step import gyro_rotation_c, select_vg
+    from dynadepth_core.training.velocity import prior_covariance
+
+    model.eval()
+    ratios: list[float] = []
+    bags: list[int] = []
+    steps: list[float] = []
+    referenced = 0
+    for i in range(0, len(dataset), batch_size):
+        batch = collate([dataset[j] for j in range(i, min(i + batch_size, len(dataset)))])
+        imgs = batch.images.float()
+        K = batch.K.float()
+        depth = model.predict_depth(imgs[:, 2], K)[:, 0].numpy()
+        R = gyro_rotation_c(batch.T_cb.float(), batch.next.delta_R).double().numpy()
+        prior = select_vg(opts, batch, None, "next")
+        dt = torch.float64
+        P0 = prior_covariance(initial_covariance(opts.ekf, imgs.shape[0], dt), prior)
+        ref = run_filter(batch.next.imu().to(dtype=dt), batch.T_cb.to(dt), prior.v.to(dt), prior.g.to(dt), noise,
+                         None, None, None, P0=P0, config=opts.ekf)
+        ref_step = torch.linalg.norm(ref.T_ck_ck1_prior[:, :3, 3], dim=-1).numpy()
+        valid = prior.valid.numpy()
+        for b in range(imgs.shape[0]):
+            if not valid[b]:
+                continue
+            referenced += 1
+            if not ref_step[b] >= LEVEL_MIN_STEP_M:
+                continue
+            est = pair_translation(imgs[b, 1].numpy(), imgs[b, 2].numpy(), depth[b], K[b].double().numpy(), R[b], "b")
+            if est is None:
+                continue
+            ratios.append(float(np.log(np.linalg.norm(est.t) / ref_step[b])))
+            bags.append(int(batch.bag_index[b]))
+            steps.append(float(ref_step[b]))
+    return {"log_ratio": np.asarray(ratios), "bag_index": np.asarray(bags, dtype=np.int64),
+            "ref_step_m": np.asarray(steps), "intervals": np.asarray(referenced)}
+
+
+def fit_depth_scale(res: dict[str, np.ndarray], current: float = 1.0, min_intervals: int = 20) -> dict[str, Any]:
+    """The ``depth_scale`` that makes the median tracks' step equal the sensors' (``current`` times
+    ``exp(-median log_ratio)``), with the per-bag medians and the spread. Raises :class:`TrainingError` with
+    fewer than ``min_intervals`` usable intervals (too few to state a level)."""
+    r = np.asarray(res["log_ratio"], dtype=np.float64)
+    r = r[np.isfinite(r)]
+    if len(r) < min_intervals:
+        raise TrainingError(f"only {len(r)} validation intervals with tracks and a moving sensor reference "
+                            f"(GNSS speed; steps of at least {LEVEL_MIN_STEP_M} m): need {min_intervals} to fit the "
+                            "depth level; add validation drives that move, or pass the level calibration by")
+    med = float(np.median(r))
+    bags = np.asarray(res["bag_index"])
+    per_bag = {int(b): float(np.median(np.asarray(res["log_ratio"])[bags == b])) for b in np.unique(bags)}
+    return {
+        "depth_scale": float(current * np.exp(-med)),
+        "level_before_pct": float(100.0 * np.expm1(med)),
+        "level_per_bag_pct": {str(k): float(100.0 * np.expm1(v)) for k, v in per_bag.items()},
+        "spread_pct": float(100.0 * 1.4826 * np.median(np.abs(r - med))),
+        "intervals": len(r),
+        "intervals_referenced": int(res["intervals"]),
+        "method": "median of log(|t_tracks| / |t_ref|): image tracks lifted with the depth net's depth and turned by "
+                  "the gyro against the IMU propagated from the GNSS speed + vehicle model (no ground truth)",
+    }
+
+
 def calibrate(res: dict[str, np.ndarray]) -> dict[str, Any]:
     """Per-axis factors and the 1-sigma fractions against the sensor reference before/after."""
     ref_dominates = np.mean(res["r2"] <= res["var_ref"], axis=0) >= TARGET_FRACTION
@@ -126,8 +210,27 @@ def calibrate(res: dict[str, np.ndarray]) -> dict[str, Any]:
     }
 
 
-def calibrate_run(run_dir: Path, val_bags: list[Path], out_name: str = "calibrated.pt") -> dict[str, Any]:
-    """Fit ``pose_cov_scale`` for ``run_dir/checkpoints/last.pt`` on ``val_bags`` and write ``out_name``."""
+def calibrate_run(run_dir: Path, val_bags: list[Path], out_name: str = "calibrated.pt",
+                  depth_level: bool = True, level_bags: list[Path] | None = None) -> dict[str, Any]:
+    """Fit ``pose_cov_scale`` (and, with ``depth_level``, ``depth_scale``) for ``run_dir/checkpoints/last.pt``
+    and write ``out_name`` beside it (:func:`calibrate_checkpoint`)."""
+    src = run_dir / "checkpoints" / "last.pt"
+    if not src.exists():
+        raise TrainingError(f"{src} does not exist: train first")
+    return calibrate_checkpoint(src, val_bags, run_dir / "checkpoints" / out_name, depth_level, level_bags=level_bags)
+
+
+def calibrate_checkpoint(src: Path, val_bags: list[Path], dst: Path, depth_level: bool = True,
+                         min_level_intervals: int = 20, level_bags: list[Path] | None = None) -> dict[str, Any]:
+    """The sensor-only calibrations of the checkpoint ``src``, written to ``dst`` (atomic): first the depth
+    level (``depth_level``, on ``level_bags``, by default ``val_bags``: :func:`fit_depth_scale`, stored as
+    ``model_config.depth_scale`` and ``meta.depth_level_calibration``), then the pose net's per-axis covariance
+    on ``val_bags`` (:func:`calibrate`, stored as ``pose_cov_scale`` and ``meta.cov_calibration``). A net that is
+    not focal-normalised has a level per camera (and image pipeline): give ``level_bags`` of the camera it
+    will run with. Returns the covariance result with the level's under ``"depth_level"`` (None when not
+    fitted)."""
+    import dataclasses
+
     from dynadepth_core.imu.config import load_imu_noise
     from dynadepth_core.imu.types import ImuNoise
     from dynadepth_core.training.checkpoint import atomic_torch_save, model_from_checkpoint_dict, read_checkpoint
@@ -135,24 +238,36 @@ def calibrate_run(run_dir: Path, val_bags: list[Path], out_name: str = "calibrat
     from dynadepth_core.training.data import open_bag_dataset
     from dynadepth_core.training.trainer import step_options
 
-    src = run_dir / "checkpoints" / "last.pt"
-    if not src.exists():
-        raise TrainingError(f"{src} does not exist: train first")
-    ckpt = read_checkpoint(src)
+    if not Path(src).exists():
+        raise TrainingError(f"{src} does not exist: train first, or name a checkpoint that does")
+    ckpt = read_checkpoint(Path(src))
     model, _ = model_from_checkpoint_dict(ckpt, str(src))
     tc = ckpt.get("train_config") or {}
     cfg = config_from_dict(copy.deepcopy(tc), str(src))
     if cfg.method.velocity_source != "gnss":
-        raise TrainingError("the sensor-only covariance calibration needs velocity_source 'gnss' (a speed reference)")
+        raise TrainingError("the sensor-only calibrations need velocity_source 'gnss' (a speed reference)")
     opts = step_options(cfg)
     noise = load_imu_noise(cfg.data.imu_noise_file) if cfg.data.imu_noise_file else ImuNoise()
     ds = open_bag_dataset([str(b) for b in val_bags], cfg.model.height, cfg.model.width, cfg.data.time_offset_ns,
                           cfg.data.max_imu_gap_s, with_gt=False, topics=cfg.data.topics)
+    level = None
+    model_config = dict(ckpt["model_config"])
+    if depth_level:
+        lds = ds if level_bags is None else open_bag_dataset(
+            [str(b) for b in level_bags], cfg.model.height, cfg.model.width, cfg.data.time_offset_ns,
+            cfg.data.max_imu_gap_s, with_gt=False, topics=cfg.data.topics)
+        level = fit_depth_scale(depth_level_residuals(model, lds, opts, noise), float(model.cfg.depth_scale),
+                                min_level_intervals)
+        level["bags"] = [Path(b).name for b in (level_bags or val_bags)]
+        model.cfg = dataclasses.replace(model.cfg, depth_scale=level["depth_scale"])
+        model_config["depth_scale"] = level["depth_scale"]
     result = calibrate(sensor_residuals(model, ds, opts, noise))
     ckpt = dict(ckpt)
-    ckpt["model_config"] = {**ckpt["model_config"], "pose_cov_scale": result["pose_cov_scale"]}
+    ckpt["model_config"] = {**model_config, "pose_cov_scale": result["pose_cov_scale"]}
     meta = dict(ckpt.get("meta") or {})
     meta["cov_calibration"] = result
+    if level is not None:
+        meta["depth_level_calibration"] = level
     ckpt["meta"] = meta
-    atomic_torch_save(ckpt, run_dir / "checkpoints" / out_name)
-    return result
+    atomic_torch_save(ckpt, Path(dst))
+    return {**result, "depth_level": level}

@@ -10,9 +10,13 @@ Stages, each resumable (a stage whose output is complete is skipped; training us
    held-out world family is never used for training).
 2. ``train``: ``dynadepth train`` for DynaDepth and for the vision-only baseline on the same bags,
    schedule and budget (run side by side when ``parallel: true``: an equal share of the cores each,
-   one torch thread per run on a 2-core machine).
-3. ``calibrate``: the per-axis pose-net covariance calibration from sensors only
-   (``training.calibration``) on the validation bags, stored in the model.
+   one torch thread per run on a 2-core machine); with a ``finetune: {config, steps}`` entry, then
+   ``steps`` more DynaDepth steps from the trained run's weights under another training config
+   (``--init-from``; the run ``run_dynadepth_finetune``, all the cores), and that run is the one calibrated
+   and shipped.
+3. ``calibrate``: the depth net's level and the per-axis pose-net covariance, both from sensors only
+   (``training.calibration``: the IMU propagated from the GNSS speed), on the validation bags, stored in
+   the model (``depth_scale``, ``pose_cov_scale``).
 4. ``ship``: export both into ``dynadepth_core/models/`` with their model cards (command, data,
    wall time, velocity source, mean Kalman gain).
 
@@ -46,16 +50,20 @@ EVAL_SEEDS_FROM = 100
 
 @dataclass(frozen=True)
 class DriveSet:
-    """Drives of one world family: ``seeds``, ``frames`` each, extra ``synth`` flags."""
+    """Drives of one world family: ``seeds``, ``frames`` each, extra ``synth`` flags, and a size of their own
+    (``width`` x ``height``; None = the recipe's)."""
 
     world: str
     seeds: tuple[int, ...]
     frames: int
     extra: tuple[str, ...] = ()
+    width: int | None = None
+    height: int | None = None
 
     def names(self, role: str) -> list[str]:
-        """Bag directory names (``train_default_s1`` ...)."""
-        return [f"{role}_{self.world}_s{s}" for s in self.seeds]
+        """Bag directory names (``train_default_s1`` ...; ``level_default_s50_640x192`` with a size of its own)."""
+        size = f"_{self.width}x{self.height}" if self.width else ""
+        return [f"{role}_{self.world}_s{s}{size}" for s in self.seeds]
 
 
 @dataclass
@@ -73,6 +81,9 @@ class Recipe:
     render_workers: int = 1
     model_name: str = "dynadepth_default"
     baseline_name: str = "vision_only"
+    finetune_config: str | None = None
+    finetune_steps: int = 0
+    level_val: list[DriveSet] = field(default_factory=list)
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict)
 
@@ -87,8 +98,11 @@ def _drive_sets(items: Any, where: str) -> list[DriveSet]:
         seeds = it["seeds"]
         if isinstance(seeds, dict):  # {from: a, to: b} inclusive
             seeds = list(range(int(seeds["from"]), int(seeds["to"]) + 1))
+        if ("width" in it) != ("height" in it):
+            raise TrainingError(f"{where}[{i}]: give both width and height (or neither: the recipe's)")
         out.append(DriveSet(str(it["world"]), tuple(int(s) for s in seeds), int(it["frames"]),
-                            tuple(str(x) for x in it.get("extra", []))))
+                            tuple(str(x) for x in it.get("extra", [])),
+                            int(it["width"]) if "width" in it else None, int(it["height"]) if "height" in it else None))
     return out
 
 
@@ -96,10 +110,14 @@ def load_recipe(path: str | Path) -> Recipe:
     """Read and check a recipe YAML (one-line errors naming the key)."""
     raw = read_yaml_mapping(Path(path), "training recipe", TrainingError)
     known = {"width", "height", "train", "val", "dynadepth_config", "baseline_config", "max_steps", "parallel",
-             "render_workers", "model_name", "baseline_name"}
+             "render_workers", "model_name", "baseline_name", "finetune", "level_val"}
     unknown = set(raw) - known
     if unknown:
         raise TrainingError(f"{path}: unknown recipe key(s) {sorted(unknown)}; known: {sorted(known)}")
+    finetune = raw.get("finetune")
+    if finetune is not None and (not isinstance(finetune, dict) or set(finetune) != {"config", "steps"}
+                                 or int(finetune["steps"]) < 1):
+        raise TrainingError(f"{path}: finetune must be {{config: TRAIN.yaml, steps: N >= 1}}, got {finetune!r}")
     r = Recipe(
         width=int(raw.get("width", 320)), height=int(raw.get("height", 96)),
         train=_drive_sets(raw.get("train"), "train"), val=_drive_sets(raw.get("val"), "val"),
@@ -107,7 +125,10 @@ def load_recipe(path: str | Path) -> Recipe:
         max_steps=int(raw["max_steps"]), parallel=bool(raw.get("parallel", True)),
         render_workers=int(raw.get("render_workers", 1)),
         model_name=str(raw.get("model_name", "dynadepth_default")),
-        baseline_name=str(raw.get("baseline_name", "vision_only")), source=str(path), raw=raw,
+        baseline_name=str(raw.get("baseline_name", "vision_only")),
+        finetune_config=None if finetune is None else str(finetune["config"]),
+        finetune_steps=0 if finetune is None else int(finetune["steps"]),
+        level_val=_drive_sets(raw["level_val"], "level_val") if "level_val" in raw else [], source=str(path), raw=raw,
     )
     check_recipe(r)
     return r
@@ -118,7 +139,7 @@ def check_recipe(r: Recipe) -> None:
     never sees a training seed's scene."""
     from dynadepth_core.training.config import load_config
 
-    for ds in r.train + r.val:
+    for ds in r.train + r.val + r.level_val:
         if ds.world not in TRAIN_WORLDS:
             raise TrainingError(
                 f"world {ds.world!r} may not be used for training or validation (only {TRAIN_WORLDS}); "
@@ -128,7 +149,7 @@ def check_recipe(r: Recipe) -> None:
         if bad:
             raise TrainingError(f"seeds {bad} are reserved for evaluation (>= {EVAL_SEEDS_FROM}): use smaller seeds")
     trained = {(ds.world, s) for ds in r.train for s in ds.seeds}
-    for ds in r.val:
+    for ds in r.val + r.level_val:
         overlap = sorted(s for s in ds.seeds if (ds.world, s) in trained)
         if overlap:  # a seed renders the same scene: validation would select and calibrate on a training drive
             raise TrainingError(
@@ -136,12 +157,36 @@ def check_recipe(r: Recipe) -> None:
                 "the same scene, so model selection and the covariance calibration would see training data; "
                 "pick validation seeds outside the training range (and below "
                 f"{EVAL_SEEDS_FROM})")
-    cfg = load_config(REPO / r.dynadepth_config if not Path(r.dynadepth_config).is_absolute() else r.dynadepth_config)
-    if cfg.uses_imu and cfg.method.velocity_source not in ("gnss", "imu"):
-        raise TrainingError(
-            f"{r.dynadepth_config}: a shipped model's velocity_source must be gnss or imu, not "
-            f"{cfg.method.velocity_source!r} (ground truth is for upper-bound rows only)"
-        )
+    for config in (r.dynadepth_config, r.finetune_config):
+        if config is None:
+            continue
+        cfg = load_config(repo_path(config))
+        if cfg.uses_imu and cfg.method.velocity_source not in ("gnss", "imu"):
+            raise TrainingError(
+                f"{config}: a shipped model's velocity_source must be gnss or imu, not "
+                f"{cfg.method.velocity_source!r} (ground truth is for upper-bound rows only)"
+            )
+
+
+def repo_path(path: str | Path) -> Path:
+    """A recipe's path: absolute as given, else relative to the repository."""
+    return Path(path) if Path(path).is_absolute() else REPO / path
+
+
+def dynadepth_steps(r: Recipe) -> int:
+    """The steps of the DynaDepth run that is shipped (the fine-tune's end when there is one)."""
+    return r.max_steps + r.finetune_steps
+
+
+def recipe_runs(r: Recipe, out: Path) -> dict[str, Path]:
+    """Run directories: ``dynadepth`` (the one calibrated and shipped), ``dynadepth_base`` when a fine-tune
+    follows it, ``baseline``."""
+    runs = {"dynadepth": out / "run_dynadepth"}
+    if r.finetune_config:
+        runs = {"dynadepth": out / "run_dynadepth_finetune", "dynadepth_base": out / "run_dynadepth"}
+    if r.baseline_config:
+        runs["baseline"] = out / "run_baseline"
+    return runs
 
 
 def _run(cmd: list[str]) -> None:
@@ -156,8 +201,8 @@ def _dynadepth() -> list[str]:
 def render(r: Recipe, data_dir: Path) -> dict[str, list[Path]]:
     """Render every drive that is not complete yet (``.done`` marker written after the bag)."""
     data_dir.mkdir(parents=True, exist_ok=True)
-    out: dict[str, list[Path]] = {"train": [], "val": []}
-    for role, sets in (("train", r.train), ("val", r.val)):
+    out: dict[str, list[Path]] = {"train": [], "val": [], "level": []}
+    for role, sets in (("train", r.train), ("val", r.val), ("level", r.level_val)):
         for ds in sets:
             for name, seed in zip(ds.names(role), ds.seeds):
                 bag = data_dir / name
@@ -165,7 +210,8 @@ def render(r: Recipe, data_dir: Path) -> dict[str, list[Path]]:
                 if (data_dir / f"{name}.done").exists():
                     continue
                 cmd = [*_dynadepth(), "synth", "--world", ds.world, "--out", str(bag), "--seed", str(seed),
-                       "--frames", str(ds.frames), "--width", str(r.width), "--height", str(r.height),
+                       "--frames", str(ds.frames), "--width", str(ds.width or r.width),
+                       "--height", str(ds.height or r.height),
                        "--workers", str(r.render_workers), "--overwrite", *ds.extra]
                 _run(cmd)
                 write_text_atomic(data_dir / f"{name}.done", shlex.join(cmd) + "\n")
@@ -226,7 +272,7 @@ def run_trainings(jobs: dict[str, tuple[list[str], Path]], parallel: bool = True
 
 
 def train_all(r: Recipe, bags: dict[str, list[Path]], out: Path) -> dict[str, Path]:
-    """Train DynaDepth and the baseline (side by side when ``parallel``); resumable."""
+    """Train DynaDepth and the baseline (side by side when ``parallel``), then the fine-tune; resumable."""
     runs = {"dynadepth": (r.dynadepth_config, out / "run_dynadepth")}
     if r.baseline_config:
         runs["baseline"] = (r.baseline_config, out / "run_baseline")
@@ -236,7 +282,13 @@ def train_all(r: Recipe, bags: dict[str, list[Path]], out: Path) -> dict[str, Pa
     threads = share_threads(len(runs)) if r.parallel else None
     run_trainings({key: (train_command(config, bags, run_dir, r.max_steps, threads), run_dir)
                    for key, (config, run_dir) in todo.items()}, r.parallel)
-    return {k: v[1] for k, v in runs.items()}
+    dirs = recipe_runs(r, out)
+    if r.finetune_config and not run_finished(dirs["dynadepth"], dynadepth_steps(r)):
+        cmd = train_command(repo_path(r.finetune_config), bags, dirs["dynadepth"], dynadepth_steps(r))
+        if "--resume" not in cmd:
+            cmd += ["--init-from", str(dirs["dynadepth_base"] / "checkpoints" / "last.pt")]
+        run_trainings({"finetune": (cmd, dirs["dynadepth"])})
+    return dirs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -258,17 +310,15 @@ def main(argv: list[str] | None = None) -> int:
         t_data = time.time() - t0
         if args.stage == "data":
             return 0
-        runs = train_all(r, bags, args.out) if args.stage in ("all", "train") else {
-            "dynadepth": args.out / "run_dynadepth", **({"baseline": args.out / "run_baseline"} if r.baseline_config
-                                                       else {})}
+        runs = train_all(r, bags, args.out) if args.stage in ("all", "train") else recipe_runs(r, args.out)
         if args.stage == "train":
             return 0
         from dynadepth_core.training.calibration import calibrate_run
         from dynadepth_core.training.config import load_config
 
         if args.stage in ("all", "calibrate"):
-            if load_config(REPO / r.dynadepth_config).method.velocity_source == "gnss":
-                calibrate_run(runs["dynadepth"], bags["val"])
+            if load_config(repo_path(r.finetune_config or r.dynadepth_config)).method.velocity_source == "gnss":
+                calibrate_run(runs["dynadepth"], bags["val"], level_bags=bags["level"] or None)
             else:  # the sensor reference needs a speed sensor; imu models keep their learned covariance
                 print("recipe: no covariance calibration without a GNSS speed reference (velocity_source imu)")
         if args.stage in ("all", "ship"):
@@ -282,10 +332,15 @@ def main(argv: list[str] | None = None) -> int:
                 "render_wall_time_s_this_invocation": round(t_data, 1),
                 "repository_commit": _commit(),
                 "train_bags": [b.name for b in bags["train"]], "val_bags": [b.name for b in bags["val"]],
+                "depth_level_bags": [b.name for b in bags["level"]],
                 "evaluation_seeds_never_trained_on": f">= {EVAL_SEEDS_FROM}; world 'heldout' never trained on",
             }
-            if not run_finished(runs["dynadepth"], r.max_steps):
-                raise TrainingError(f"{runs['dynadepth']} has not reached {r.max_steps} steps: run the train stage")
+            base = runs.get("dynadepth_base")
+            if base is not None and (base / "run.json").exists():  # the fine-tune's start, for the model card
+                data["finetune_of"] = {"run": str(base), **json.loads((base / "run.json").read_text())}
+            if not run_finished(runs["dynadepth"], dynadepth_steps(r)):
+                raise TrainingError(f"{runs['dynadepth']} has not reached {dynadepth_steps(r)} steps: run the train "
+                                    "stage")
             ship_run(runs["dynadepth"], r.model_name, data, checkpoint="checkpoints/calibrated.pt"
                      if (runs["dynadepth"] / "checkpoints" / "calibrated.pt").exists() else "checkpoints/last.pt",
                      models_dir=models)

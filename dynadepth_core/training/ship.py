@@ -76,6 +76,7 @@ def ship_run(
         **(gain_summary(rows) if uses_imu else {}),
         "method": cfg.get("method"),
         "cov_calibration": meta.get("cov_calibration"),
+        "depth_level_calibration": meta.get("depth_level_calibration"),
         "bags": meta.get("bags"),
         "val_bags": meta.get("val_bags"),
         "data": data or {},

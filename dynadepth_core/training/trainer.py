@@ -318,14 +318,18 @@ class Trainer:
     def _load_resume(self) -> None:
         ckpt = read_checkpoint(self.ckpt_path, map_location=self.info.device)
         try:
-            same = ModelConfig.from_dict(ckpt["model_config"]) == self.model.cfg
+            saved = ModelConfig.from_dict(ckpt["model_config"])
         except NetError:
-            same = False
-        if not same:
+            saved = None
+        # the calibrations a warm start took from its checkpoint (:meth:`_warm_start`) are the run's own
+        own = None if saved is None else dataclasses.replace(self.model.cfg, pose_cov_scale=saved.pose_cov_scale,
+                                                              depth_scale=saved.depth_scale)
+        if saved is None or saved != own:
             raise TrainingError(
                 f"--resume: {self.ckpt_path} holds a different model config than {self.run_dir}'s config; "
                 "resume with the same --config"
             )
+        self.model.cfg = own
         self.model.load_state_dict(ckpt["model_state"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         if self.scaler is not None and ckpt.get("scaler"):
@@ -340,15 +344,19 @@ class Trainer:
         """Weights (not optimizer/RNG) from ``path``; the step count continues from it.
 
         The model config must match except ``pose_trans_gain``: the translation rows of the pose
-        head are rescaled by old/new gain, so the warm-started net computes the same function.
+        head are rescaled by old/new gain, so the warm-started net computes the same function. The
+        sensor calibrations (``pose_cov_scale``, ``depth_scale``) are the checkpoint's, whatever the config
+        says: they are part of the function a shipped model computes, not of its architecture.
         """
         ckpt = read_checkpoint(path)
         src = ModelConfig.from_dict(ckpt["model_config"])
-        own = self.model.cfg
+        own = dataclasses.replace(self.model.cfg, pose_cov_scale=src.pose_cov_scale, depth_scale=src.depth_scale)
         if dataclasses.replace(src, pose_trans_gain=own.pose_trans_gain) != own:
             raise TrainingError(
-                f"--init-from {path}: its model config differs from this config's (beyond pose_trans_gain)"
+                f"--init-from {path}: its model config differs from this config's (beyond pose_trans_gain and "
+                "the calibrations)"
             )
+        self.model.cfg = own
         state = {k: v.float() if v.is_floating_point() else v for k, v in ckpt["model_state"].items()}
         ratio = src.pose_trans_gain / own.pose_trans_gain
         if ratio != 1.0:

@@ -113,3 +113,55 @@ def test_no_baseline_trains_only_the_dynadepth_run(tmp_path: Path) -> None:
     assert run_finished(out / "run_dynadepth", 2)
     assert not (out / "run_baseline").exists()
     assert (out / "data" / "train_default_s1.done").exists() and (out / "data" / "val_default_s50.done").exists()
+
+
+def test_a_finetune_entry_trains_on_from_the_run_and_is_what_ships(tmp_path: Path) -> None:
+    """``finetune: {config, steps}``: after the run, ``steps`` more from its weights under the other config
+    (real synth bags and training steps); the calibrate and ship stages then take the fine-tune's run."""
+    import json
+
+    from dynadepth_core.training.recipe import dynadepth_steps, load_recipe, main, recipe_runs, run_finished
+
+    config = tmp_path / "train.yaml"
+    text = (REPO / "config" / "train_cpu.yaml").read_text()
+    config.write_text(text.replace("compile_losses: true", "compile_losses: false"))
+    tuned = tmp_path / "tuned.yaml"
+    tuned.write_text(config.read_text().replace("occlusion_invariance: 0.0", "occlusion_invariance: 0.1"))
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("train:\n  - {world: default, seeds: [1], frames: 8}\n"
+                      "val:\n  - {world: default, seeds: [50], frames: 6}\n"
+                      f"dynadepth_config: {config}\nbaseline_config: null\nmax_steps: 2\n"
+                      f"finetune: {{config: {tuned}, steps: 1}}\n")
+    r = load_recipe(recipe)
+    out = tmp_path / "out"
+    runs = recipe_runs(r, out)
+    assert dynadepth_steps(r) == 3 and runs["dynadepth"].name == "run_dynadepth_finetune"
+    assert main(["--recipe", str(recipe), "--out", str(out), "--stage", "train"]) == 0
+    assert run_finished(out / "run_dynadepth", 2) and run_finished(runs["dynadepth"], 3)
+    info = json.loads((runs["dynadepth"] / "run.json").read_text())
+    assert "--init-from" in info["command"] and str(out / "run_dynadepth") in info["command"]
+    assert "occlusion_invariance: 0.1" in (runs["dynadepth"] / "config.yaml").read_text()
+    # a finished recipe is not trained again (the stage only checks the runs)
+    assert main(["--recipe", str(recipe), "--out", str(out), "--stage", "train"]) == 0
+    assert json.loads((runs["dynadepth"] / "run.json").read_text())["wall_time_s"] == info["wall_time_s"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(recipe.read_text().replace("steps: 1", "steps: 0"))
+    with pytest.raises(TrainingError, match="finetune must be"):
+        load_recipe(bad)
+
+
+def test_level_validation_drives_have_a_size_of_their_own_and_are_checked(tmp_path: Path) -> None:
+    from dynadepth_core.training.recipe import load_recipe
+
+    base = _write(tmp_path, "  - {world: default, seeds: [1], frames: 10}").read_text()
+    path = tmp_path / "level.yaml"
+    path.write_text(base + "level_val:\n  - {world: default, seeds: [50, 51], frames: 60, width: 640, height: 192}\n")
+    r = load_recipe(path)
+    assert r.level_val[0].names("level") == ["level_default_s50_640x192", "level_default_s51_640x192"]
+    assert r.val[0].names("val") == ["val_default_s50"]  # the recipe's own size: no suffix
+    path.write_text(base + "level_val:\n  - {world: default, seeds: [1], frames: 60}\n")
+    with pytest.raises(TrainingError, match="also training seeds"):
+        load_recipe(path)
+    path.write_text(base + "level_val:\n  - {world: default, seeds: [50], frames: 60, width: 640}\n")
+    with pytest.raises(TrainingError, match="both width and height"):
+        load_recipe(path)

@@ -158,6 +158,14 @@ def test_init_from_rescales_the_translation_head_without_changing_the_net(
     x, y = torch.rand(1, 3, 64, 128), torch.rand(1, 3, 64, 128)
     with torch.no_grad():
         torch.testing.assert_close(warm.model.pose(x, y).trans, src.pose(x, y).trans)
+    # the calibrations come with the weights (a shipped model's depth level and covariance factors)
+    ckpt = torch.load(tmp_path / "a" / "model.pt", weights_only=True)
+    ckpt["model_config"]["depth_scale"] = 1.1
+    torch.save(ckpt, tmp_path / "cal.pt")
+    plain = config_from_dict(tiny_config_dict())
+    warm2 = Trainer(plain, TrainRequest(bags=["t"], out_dir=tmp_path / "d", device="cpu", quiet=True,
+                                        init_from=tmp_path / "cal.pt"), datasets=tiny_datasets)
+    assert warm2.model.cfg.depth_scale == 1.1 and plain.model.depth_scale == 1.0
     bad = config_from_dict(tiny_config_dict(model={"encoder_width": 0.25}))
     with pytest.raises(TrainingError, match="differs"):
         Trainer(
