@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, str] = {
     "kitti2bag": "convert a KITTI raw drive (synced images + 100 Hz extract OXTS) into a rosbag2 bag",
     "euroc2bag": "convert a EuRoC/ASL folder (mav0: cameras, 200 Hz IMU, ground truth) into a rosbag2 bag",
     "train": "train the DynaDepth depth/pose networks from bags (CPU, GPU, torchrun for many)",
+    "calibrate": "fit a trained model's depth level and pose covariance from IMU + GNSS bags (no ground truth)",
     "eval": "evaluate depth, scale and ego-motion (with covariance) on a bag with ground truth",
     "replay": "run the node's estimator offline on a bag and write its output topics into a bag",
     "ablate": "train and evaluate the paper's Table 3/4 variants on synthetic data",

@@ -23,7 +23,7 @@ vehicle model's ``nhc`` noise.
 **The depth net's level** (``ModelConfig.depth_scale``, :func:`depth_level_residuals`, :func:`fit_depth_scale`;
 the thirtieth session, docs/TRAINING.md "The depth level from sensors"): the photometric losses are blind to a
 common scale of depth and translation, so a trained net's level is whatever the IMU and GNSS terms left it at:
-the twenty-fourth and twenty-fifth sessions' runs landed between -2.7 % and +0.9 % on the same validation drives,
+the twenty-fourth and twenty-fifth sessions' runs landed between -2.7 % and +0.1 % on the same validation drives,
 and a car's camera + IMU odometry takes that level whole (a car's IMU does not observe it). On the validation bags
 the translation from image tracks lifted with the net's depth and turned by the gyro (what the estimator's
 visual measurement is) is compared with the same interval's translation from the IMU propagated from the GNSS
@@ -43,6 +43,7 @@ from dynadepth_core.training.errors import TrainingError
 
 TARGET_FRACTION = 0.6827
 LEVEL_MIN_STEP_M = 0.2  # intervals whose reference step is shorter carry no level (a car standing still)
+LEVEL_RANGE = (0.2, 5.0)  # the depth_scale a ModelConfig accepts
 K_RANGE = (1e-3, 1e3)
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 
@@ -168,12 +169,18 @@ def fit_depth_scale(res: dict[str, np.ndarray], current: float = 1.0, min_interv
     if len(r) < min_intervals:
         raise TrainingError(f"only {len(r)} validation intervals with tracks and a moving sensor reference "
                             f"(GNSS speed; steps of at least {LEVEL_MIN_STEP_M} m): need {min_intervals} to fit the "
-                            "depth level; add validation drives that move, or pass the level calibration by")
+                            "depth level: add validation drives that move (the recipe's level_val), or calibrate "
+                            "without the level (dynadepth calibrate --no-depth-level; depth_level=False)")
     med = float(np.median(r))
+    factor = float(current * np.exp(-med))
+    if not LEVEL_RANGE[0] <= factor <= LEVEL_RANGE[1]:
+        raise TrainingError(f"the tracks' steps are {np.exp(med):.3g}x the sensors' (a depth scale of {factor:.3g}, "
+                            f"outside {LEVEL_RANGE}): the bags' camera or IMU/GNSS does not match the model's, or the "
+                            "net has not learned a depth; check the validation bags")
     bags = np.asarray(res["bag_index"])
     per_bag = {int(b): float(np.median(np.asarray(res["log_ratio"])[bags == b])) for b in np.unique(bags)}
     return {
-        "depth_scale": float(current * np.exp(-med)),
+        "depth_scale": factor,
         "level_before_pct": float(100.0 * np.expm1(med)),
         "level_per_bag_pct": {str(k): float(100.0 * np.expm1(v)) for k, v in per_bag.items()},
         "spread_pct": float(100.0 * 1.4826 * np.median(np.abs(r - med))),

@@ -69,3 +69,28 @@ def test_calibrated_checkpoint_reads_level_zero_on_the_same_bag(tmp_path: Path, 
     plain = calibrate_checkpoint(src, [tiny_bag], tmp_path / "cov_only.pt", depth_level=False)
     assert plain["depth_level"] is None
     assert read_checkpoint(tmp_path / "cov_only.pt")["model_config"].get("depth_scale", 1.0) == 1.0
+
+
+def test_a_level_far_off_names_the_bags() -> None:
+    res = {"log_ratio": np.full(30, np.log(8.0)), "bag_index": np.zeros(30), "intervals": np.asarray(30)}
+    with pytest.raises(TrainingError, match="check the validation bags"):
+        fit_depth_scale(res)
+
+
+def test_cli_calibrate_writes_the_calibrated_checkpoint(tmp_path: Path, tiny_bag: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from dynadepth_core.cli.main import main
+
+    torch.manual_seed(0)
+    tc = tiny_config_dict()
+    src = tmp_path / "model.pt"
+    save_checkpoint(src, build_model(config_from_dict(tc).model), train_config=tc)
+    assert main(["calibrate", "--checkpoint", str(src), "--val-bag", str(tiny_bag), "--out", str(src)]) == 2
+    assert "is the input checkpoint" in capsys.readouterr().err
+    # the tiny bag has 9 intervals, under the 20 a level needs: the error names the fix
+    out = str(tmp_path / "c.pt")
+    assert main(["calibrate", "--checkpoint", str(src), "--val-bag", str(tiny_bag), "--out", out]) == 2
+    assert "--no-depth-level" in capsys.readouterr().err and not (tmp_path / "c.pt").exists()
+    assert main(["calibrate", "--checkpoint", str(src), "--val-bag", str(tiny_bag), "--no-depth-level",
+                 "--out", str(tmp_path / "c.pt")]) == 0
+    assert "pose_cov_scale" in capsys.readouterr().out and (tmp_path / "c.pt").exists()
