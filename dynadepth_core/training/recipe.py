@@ -284,7 +284,7 @@ def train_all(r: Recipe, bags: dict[str, list[Path]], out: Path) -> dict[str, Pa
                    for key, (config, run_dir) in todo.items()}, r.parallel)
     dirs = recipe_runs(r, out)
     if r.finetune_config and not run_finished(dirs["dynadepth"], dynadepth_steps(r)):
-        cmd = train_command(repo_path(r.finetune_config), bags, dirs["dynadepth"], dynadepth_steps(r))
+        cmd = train_command(r.finetune_config, bags, dirs["dynadepth"], dynadepth_steps(r))  # as given, like the run's
         if "--resume" not in cmd:
             cmd += ["--init-from", str(dirs["dynadepth_base"] / "checkpoints" / "last.pt")]
         run_trainings({"finetune": (cmd, dirs["dynadepth"])})
