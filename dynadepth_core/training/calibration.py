@@ -67,6 +67,23 @@ def fit_scale(r2: np.ndarray, var_net: np.ndarray, var_ref: np.ndarray, target: 
     return float(np.exp(hi))
 
 
+def sensor_reference(opts: Any, batch: Any, noise: Any) -> tuple[Any, torch.Tensor]:
+    """The "next" interval's sensor reference of a batch: the IMU propagated (float64) from the velocity source's
+    v, g and their covariances (GNSS speed + vehicle model), no visual update. Returns (the filter's result,
+    ``valid`` (B,) bool: intervals that have a reference)."""
+    from dynadepth_core.ekf.config import initial_covariance
+    from dynadepth_core.ekf.fusion import run_filter
+    from dynadepth_core.training.step import select_vg
+    from dynadepth_core.training.velocity import prior_covariance
+
+    prior = select_vg(opts, batch, None, "next")
+    dt = torch.float64
+    P0 = prior_covariance(initial_covariance(opts.ekf, batch.T_cb.shape[0], dt), prior)
+    ref = run_filter(batch.next.imu().to(dtype=dt), batch.T_cb.to(dt), prior.v.to(dt), prior.g.to(dt), noise,
+                     None, None, None, P0=P0, config=opts.ekf)
+    return ref, prior.valid
+
+
 @torch.no_grad()
 def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size: int = 16) -> dict[str, np.ndarray]:
     """Residuals of the pose net against the sensor reference over ``dataset`` ("next" intervals).
@@ -74,11 +91,8 @@ def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size
     Returns ``r2 (M, 6)``, ``var_net (M, 6)`` (uncalibrated), ``var_ref (M, 6)``.
     """
     from dynadepth_core.data.sample import collate
-    from dynadepth_core.ekf.config import initial_covariance
-    from dynadepth_core.ekf.fusion import run_filter
     from dynadepth_core.geometry.so3 import so3_log
-    from dynadepth_core.training.step import pose_derotation, select_vg
-    from dynadepth_core.training.velocity import prior_covariance
+    from dynadepth_core.training.step import pose_derotation
 
     model.eval()
     out: dict[str, list[np.ndarray]] = {"r2": [], "var_net": [], "var_ref": []}
@@ -91,15 +105,11 @@ def sensor_residuals(model: Any, dataset: Any, opts: Any, noise: Any, batch_size
             rot = pose_derotation(model, batch)
             K, R_ab = (rot[0], rot[2]) if rot is not None else (None, None)
             pose, _ = model.pose_with_vg(*model.pose_pair(imgs[:, 1], imgs[:, 2], K, R_ab))
-            prior = select_vg(opts, batch, None, "next")
+            ref, ok = sensor_reference(opts, batch, noise)
             dt = torch.float64
-            P0 = prior_covariance(initial_covariance(opts.ekf, imgs.shape[0], dt), prior)
-            ref = run_filter(batch.next.imu().to(dtype=dt), batch.T_cb.to(dt),
-                             prior.v.to(dt), prior.g.to(dt), noise, None, None, None, P0=P0, config=opts.ekf)
             T_ref = ref.T_ck_ck1_prior
             xi_ref = torch.cat((so3_log(T_ref[:, :3, :3]), T_ref[:, :3, 3]), -1)
             xi_net = torch.cat((pose.phi, pose.trans), -1).to(dt)
-            ok = prior.valid
             r = (xi_net - xi_ref)[ok]
             out["r2"].append((r * r).numpy())
             out["var_net"].append(torch.diagonal(pose.cov, dim1=-2, dim2=-1)[ok].double().numpy())
@@ -120,11 +130,8 @@ def depth_level_residuals(model: Any, dataset: Any, opts: Any, noise: Any,
     model) as in :func:`sensor_residuals`. Returns ``log_ratio (M,)``, ``bag_index (M,)``, ``ref_step_m (M,)``
     and ``intervals`` (how many had a reference at all)."""
     from dynadepth_core.data.sample import collate
-    from dynadepth_core.ekf.config import initial_covariance
-    from dynadepth_core.ekf.fusion import run_filter
     from dynadepth_core.geometry.tracks import pair_translation
-    from dynadepth_core.training.step import gyro_rotation_c, select_vg
-    from dynadepth_core.training.velocity import prior_covariance
+    from dynadepth_core.training.step import gyro_rotation_c
 
     model.eval()
     ratios: list[float] = []
@@ -137,13 +144,9 @@ def depth_level_residuals(model: Any, dataset: Any, opts: Any, noise: Any,
         K = batch.K.float()
         depth = model.predict_depth(imgs[:, 2], K)[:, 0].numpy()
         R = gyro_rotation_c(batch.T_cb.float(), batch.next.delta_R).double().numpy()
-        prior = select_vg(opts, batch, None, "next")
-        dt = torch.float64
-        P0 = prior_covariance(initial_covariance(opts.ekf, imgs.shape[0], dt), prior)
-        ref = run_filter(batch.next.imu().to(dtype=dt), batch.T_cb.to(dt), prior.v.to(dt), prior.g.to(dt), noise,
-                         None, None, None, P0=P0, config=opts.ekf)
+        ref, ok = sensor_reference(opts, batch, noise)
         ref_step = torch.linalg.norm(ref.T_ck_ck1_prior[:, :3, 3], dim=-1).numpy()
-        valid = prior.valid.numpy()
+        valid = ok.numpy()
         for b in range(imgs.shape[0]):
             if not valid[b]:
                 continue
