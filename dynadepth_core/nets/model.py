@@ -28,6 +28,9 @@ from dynadepth_core.nets.errors import NetError
 from dynadepth_core.nets.pose_net import HEAD_SCALE, PoseNet, PoseOutput, VectorNet
 from dynadepth_core.nets.resnet import ResNetEncoder
 
+DEPTH_SCALE_RANGE = (0.2, 5.0)
+"""The calibrated depth levels a :class:`ModelConfig` accepts (``depth_scale``)."""
+
 
 @dataclass
 class ModelConfig:
@@ -107,8 +110,9 @@ class ModelConfig:
                            f"KITTI's), got {self.focal_ref_over_width}")
         if len(self.pose_cov_scale) != 6 or not all(0 < float(x) < float("inf") for x in self.pose_cov_scale):
             raise NetError(f"pose_cov_scale must be 6 positive finite factors, got {list(self.pose_cov_scale)}")
-        if not 0.2 <= float(self.depth_scale) <= 5.0:
-            raise NetError(f"depth_scale must be a factor in [0.2, 5] (1 = uncalibrated), got {self.depth_scale}")
+        if not DEPTH_SCALE_RANGE[0] <= float(self.depth_scale) <= DEPTH_SCALE_RANGE[1]:
+            raise NetError(f"depth_scale must be a factor in {list(DEPTH_SCALE_RANGE)} (1 = uncalibrated), got "
+                           f"{self.depth_scale}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (lists instead of tuples) for YAML, JSON and checkpoints."""

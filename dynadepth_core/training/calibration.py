@@ -39,11 +39,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from dynadepth_core.nets.model import DEPTH_SCALE_RANGE
 from dynadepth_core.training.errors import TrainingError
 
 TARGET_FRACTION = 0.6827
 LEVEL_MIN_STEP_M = 0.2  # intervals whose reference step is shorter carry no level (a car standing still)
-LEVEL_RANGE = (0.2, 5.0)  # the depth_scale a ModelConfig accepts
 K_RANGE = (1e-3, 1e3)
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 
@@ -176,10 +176,10 @@ def fit_depth_scale(res: dict[str, np.ndarray], current: float = 1.0, min_interv
                             "without the level (dynadepth calibrate --no-depth-level; depth_level=False)")
     med = float(np.median(r))
     factor = float(current * np.exp(-med))
-    if not LEVEL_RANGE[0] <= factor <= LEVEL_RANGE[1]:
+    if not DEPTH_SCALE_RANGE[0] <= factor <= DEPTH_SCALE_RANGE[1]:
         raise TrainingError(f"the tracks' steps are {np.exp(med):.3g}x the sensors' (a depth scale of {factor:.3g}, "
-                            f"outside {LEVEL_RANGE}): the bags' camera or IMU/GNSS does not match the model's, or the "
-                            "net has not learned a depth; check the validation bags")
+                            f"outside {DEPTH_SCALE_RANGE}): the bags' camera or IMU/GNSS does not match the model's, "
+                            "or the net has not learned a depth; check the validation bags")
     bags = np.asarray(res["bag_index"])
     per_bag = {int(b): float(np.median(np.asarray(res["log_ratio"])[bags == b])) for b in np.unique(bags)}
     return {

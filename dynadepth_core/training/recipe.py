@@ -273,16 +273,16 @@ def run_trainings(jobs: dict[str, tuple[list[str], Path]], parallel: bool = True
 
 def train_all(r: Recipe, bags: dict[str, list[Path]], out: Path) -> dict[str, Path]:
     """Train DynaDepth and the baseline (side by side when ``parallel``), then the fine-tune; resumable."""
-    runs = {"dynadepth": (r.dynadepth_config, out / "run_dynadepth")}
+    dirs = recipe_runs(r, out)
+    runs = {"dynadepth": (r.dynadepth_config, dirs.get("dynadepth_base", dirs["dynadepth"]))}
     if r.baseline_config:
-        runs["baseline"] = (r.baseline_config, out / "run_baseline")
+        runs["baseline"] = (r.baseline_config, dirs["baseline"])
     todo = {key: v for key, v in runs.items() if not run_finished(v[1], r.max_steps)}
     # the share of all the recipe's runs, also when one of them already finished: a resumed run keeps
     # the thread count (and so the floating-point reduction order) it started with
     threads = share_threads(len(runs)) if r.parallel else None
     run_trainings({key: (train_command(config, bags, run_dir, r.max_steps, threads), run_dir)
                    for key, (config, run_dir) in todo.items()}, r.parallel)
-    dirs = recipe_runs(r, out)
     if r.finetune_config and not run_finished(dirs["dynadepth"], dynadepth_steps(r)):
         cmd = train_command(r.finetune_config, bags, dirs["dynadepth"], dynadepth_steps(r))  # as given, like the run's
         if "--resume" not in cmd:

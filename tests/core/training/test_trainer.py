@@ -162,10 +162,14 @@ def test_init_from_rescales_the_translation_head_without_changing_the_net(
     ckpt = torch.load(tmp_path / "a" / "model.pt", weights_only=True)
     ckpt["model_config"]["depth_scale"] = 1.1
     torch.save(ckpt, tmp_path / "cal.pt")
-    plain = config_from_dict(tiny_config_dict())
+    plain = config_from_dict(tiny_config_dict(optim={"max_steps": 3}))
     warm2 = Trainer(plain, TrainRequest(bags=["t"], out_dir=tmp_path / "d", device="cpu", quiet=True,
                                         init_from=tmp_path / "cal.pt"), datasets=tiny_datasets)
     assert warm2.model.cfg.depth_scale == 1.1 and plain.model.depth_scale == 1.0
+    warm2.run()  # ... and a resume of that run keeps them, although its config says 1
+    resumed = Trainer(plain, TrainRequest(bags=["t"], out_dir=tmp_path / "d", device="cpu", quiet=True, resume=True),
+                      datasets=tiny_datasets)
+    assert resumed.step == 3 and resumed.model.cfg.depth_scale == 1.1
     bad = config_from_dict(tiny_config_dict(model={"encoder_width": 0.25}))
     with pytest.raises(TrainingError, match="differs"):
         Trainer(
